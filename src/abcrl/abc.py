@@ -1,0 +1,126 @@
+"""ABC-RL-Sample and ABC-RL with ε doubling (paper Algorithms 1–2, SPEC §3–4).
+
+Round r owns tickets [r·N_sam, (r+1)·N_sam) and threshold ε_r = ε₀·2^r. The
+accepted model is the lowest ticket of the earliest round with d_k < ε_r. Draws
+rejected at ε_r are not re-judged at 2ε_r (they would no longer be prior
+draws): each round draws afresh. This is the sequential reference that the
+distributed coordinator must reproduce bit for bit.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from abcrl.tickets import TicketJob, TicketResults, compute_tickets
+
+
+@dataclass(frozen=True)
+class AbcSettings:
+    n_sam: int = 1000  # prior draws per ε level
+    epsilon: float = 1e-2  # ε₀
+    max_rounds: int = 30  # ε doublings allowed before giving up (ε₀·2^29 ≈ 5·10⁸ ε₀)
+    block: int = 125  # tickets per vectorised pass; changes speed, never the answer
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.epsilon, (int, float)) and math.isfinite(self.epsilon)):
+            raise ValueError(f"epsilon must be a finite number, got {self.epsilon!r}")
+        if self.epsilon <= 0:
+            raise ValueError(
+                f"epsilon must be > 0, got {self.epsilon!r}: a threshold ≤ 0 never doubles "
+                "into a positive one"
+            )
+        for name in ("n_sam", "max_rounds", "block"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+
+
+class NoModelAccepted(RuntimeError):
+    """Raised when max_rounds levels of ε passed without an acceptance."""
+
+
+@dataclass
+class AbcResult:
+    ticket: int
+    theta: np.ndarray
+    distance: float
+    utility: float  # Û_k of the accepted model
+    epsilon: float  # the level that accepted it
+    rounds: int  # levels tried, the accepting one included
+    tickets_simulated: int
+
+
+def round_range(r: int, n_sam: int) -> tuple[int, int]:
+    """The tickets [k0, k1) of round r."""
+    return r * n_sam, (r + 1) * n_sam
+
+
+def round_epsilon(epsilon0: float, r: int) -> float:
+    return epsilon0 * 2.0**r
+
+
+def abc_rl_sample(
+    job: TicketJob,
+    epsilon: float,
+    k0: int,
+    n_sam: int,
+    *,
+    block: int = 125,
+    first_only: bool = True,
+) -> tuple[TicketResults, int]:
+    """Algorithm 1 over tickets [k0, k0 + n_sam): the accepted results and tickets simulated.
+
+    With ``first_only`` (τ = {|M̂| = 1}) it stops at the block holding the lowest
+    accepted ticket and returns that one ticket; otherwise it returns every
+    accepted ticket of the round.
+    """
+    accepted: list[TicketResults] = []
+    simulated = 0
+    for b0 in range(k0, k0 + n_sam, block):
+        b1 = min(b0 + block, k0 + n_sam)
+        res = compute_tickets(job, b0, b1)
+        simulated += b1 - b0
+        hit = np.flatnonzero(res.distance < epsilon)
+        if hit.size:
+            if first_only:
+                i = hit[:1]
+                return TicketResults(
+                    res.ticket[i], res.theta[i], res.utility[i], res.distance[i]
+                ), simulated
+            accepted.append(
+                TicketResults(res.ticket[hit], res.theta[hit], res.utility[hit], res.distance[hit])
+            )
+    if not accepted:
+        p = job.prior.dim
+        empty = TicketResults(np.empty(0, np.int64), np.empty((0, p)), np.empty(0), np.empty(0))
+        return empty, simulated
+    return TicketResults.concat(accepted), simulated
+
+
+def abc_rl(job: TicketJob, settings: AbcSettings = AbcSettings()) -> AbcResult:
+    """Algorithm 2: the lowest accepted ticket, doubling ε after each empty round."""
+    simulated = 0
+    for r in range(settings.max_rounds):
+        eps = round_epsilon(settings.epsilon, r)
+        k0, _ = round_range(r, settings.n_sam)
+        acc, n = abc_rl_sample(job, eps, k0, settings.n_sam, block=settings.block)
+        simulated += n
+        if len(acc):
+            return AbcResult(
+                ticket=int(acc.ticket[0]),
+                theta=acc.theta[0].copy(),
+                distance=float(acc.distance[0]),
+                utility=float(acc.utility[0]),
+                epsilon=eps,
+                rounds=r + 1,
+                tickets_simulated=simulated,
+            )
+    last = round_epsilon(settings.epsilon, settings.max_rounds - 1)
+    raise NoModelAccepted(
+        f"no model accepted in {settings.max_rounds} rounds of {settings.n_sam} draws "
+        f"(ε went from {settings.epsilon:g} to {last:g}); "
+        "raise max_rounds or epsilon, or check that the prior covers the data"
+    )

@@ -1,0 +1,90 @@
+"""The RBF grid basis of SPEC §6, with a constant feature."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class RBFBasis:
+    """ψ(s) = [1, ψ_1(s) … ψ_{K^D}(s)] with Gaussian bumps on a uniform K-per-dimension grid.
+
+    Cell width Δ = (high − low)/K, centres low + (i + ½)Δ, width β = Δ/2,
+    ψ_j(s) = exp(−½ Σ_d ((s_d − c_jd)/β_d)²). The Gaussian is separable, so the
+    grid is an outer product of per-dimension factors: D·K exponentials per
+    state instead of K^D.
+    """
+
+    low: np.ndarray
+    high: np.ndarray
+    k: int = 4
+
+    def __post_init__(self) -> None:
+        low = np.asarray(self.low, dtype=np.float64).reshape(-1)
+        high = np.asarray(self.high, dtype=np.float64).reshape(-1)
+        if low.shape != high.shape or low.size == 0:
+            raise ValueError("basis bounds must be two vectors of the same non-zero length")
+        if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high)) and np.all(low < high)):
+            raise ValueError(f"basis bounds need finite low < high, got {low} and {high}")
+        if not isinstance(self.k, (int, np.integer)) or self.k < 1:
+            raise ValueError(f"basis k must be a positive integer, got {self.k!r}")
+        object.__setattr__(self, "low", low)
+        object.__setattr__(self, "high", high)
+        object.__setattr__(self, "k", int(self.k))
+
+    @property
+    def dim(self) -> int:
+        return self.low.size
+
+    @property
+    def n_features(self) -> int:
+        return 1 + self.k**self.dim
+
+    def centres(self) -> np.ndarray:
+        """Per-dimension centres, shape ``(D, K)``."""
+        width = (self.high - self.low) / self.k
+        return self.low[:, None] + (np.arange(self.k) + 0.5) * width[:, None]
+
+    def features(self, states: np.ndarray) -> np.ndarray:
+        """Features ``(n, 1 + K^D)`` of states ``(n, D)``; the last dimension varies fastest."""
+        s = np.asarray(states, dtype=np.float64)
+        n, k = s.shape[0], self.k
+        beta = 0.5 * (self.high - self.low) / k
+        centres = self.centres()
+        factors = []
+        for d in range(self.dim):
+            z = (s[:, d : d + 1] - centres[d]) / beta[d]
+            z *= z
+            z *= -0.5
+            factors.append(np.exp(z, out=z))
+        out = np.empty((n, self.n_features))
+        out[:, 0] = 1.0
+        grid = out[:, 1:].reshape((n,) + (k,) * self.dim)  # a view: rows are contiguous
+        if self.dim == 1:
+            grid[...] = factors[0]
+        else:
+            partial = factors[0]
+            for f in factors[1:-1]:
+                partial = partial[..., None] * f.reshape((n,) + (1,) * (partial.ndim - 1) + (k,))
+            np.multiply(
+                partial[..., None],
+                factors[-1].reshape((n,) + (1,) * (partial.ndim - 1) + (k,)),
+                out=grid,
+            )
+        return out
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"kind": "rbf", "low": self.low.tolist(), "high": self.high.tolist(), "k": self.k}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> RBFBasis:
+        if d.get("kind") != "rbf":
+            raise ValueError(f"unknown basis kind {d.get('kind')!r}; allowed: rbf")
+        return cls(
+            np.asarray(d["low"], dtype=np.float64),
+            np.asarray(d["high"], dtype=np.float64),
+            int(d["k"]),
+        )

@@ -1,0 +1,98 @@
+"""Least-squares policy iteration (Lagoudakis & Parr 2003) as SPEC §6 fixes it.
+
+φ(s, a) has one block per action: block a holds f(s) = [1, ψ(s)], the others
+are zero. That structure is used directly: with F_a the features of the
+transitions that took action a and F'_a those of their successors,
+
+    A[a, a]  = ridge·I + F_aᵀ F_a                        (fixed across iterations)
+    A[a, a'] −= γ F_aᵀ F'_a   over rows with π(s') = a', s' not terminal
+    b[a]     = F_aᵀ r_a                                  (fixed)
+
+so an iteration costs n·17² flops instead of n·17·51 for dense φ products.
+w solves A w = b (never an explicit inverse).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from abcrl.basis import RBFBasis
+from abcrl.policies import LinearGreedyPolicy
+from abcrl.rollout import Transitions
+
+
+@dataclass(frozen=True)
+class LspiSettings:
+    gamma: float = 0.99
+    max_iterations: int = 25
+    tolerance: float = 1e-6  # on ‖w_new − w_old‖₂
+    ridge: float = 1e-6
+    rbf_per_dim: int = 4
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.gamma < 1.0:
+            raise ValueError(f"gamma must be in (0, 1), got {self.gamma!r}")
+        if self.max_iterations < 1:
+            raise ValueError(f"max_iterations must be ≥ 1, got {self.max_iterations!r}")
+        if self.tolerance <= 0 or self.ridge < 0:
+            raise ValueError("tolerance must be > 0 and ridge ≥ 0")
+
+
+@dataclass
+class LspiResult:
+    policy: LinearGreedyPolicy
+    iterations: int
+    converged: bool
+
+
+def lspi(
+    transitions: Transitions,
+    basis: RBFBasis,
+    n_actions: int,
+    settings: LspiSettings = LspiSettings(),
+) -> LspiResult:
+    """Policy iteration from w = 0 until the weights stop moving or the budget runs out."""
+    f = basis.n_features
+    gamma = settings.gamma
+    action = np.asarray(transitions.action)
+    if action.size and (action.min() < 0 or action.max() >= n_actions):
+        raise ValueError(f"transition actions must lie in 0 … {n_actions - 1}")
+    cont = ~np.asarray(transitions.terminal, dtype=bool)
+
+    a_fixed = settings.ridge * np.eye(n_actions * f)
+    b = np.zeros(n_actions * f)
+    # Per action: features of its rows and of their successors, the successors of
+    # terminal transitions zeroed so that they do not bootstrap. Built per block,
+    # never as one big array: fresh memory is slow to touch on this kind of host.
+    blocks: list[tuple[np.ndarray, np.ndarray]] = []
+    for a in range(n_actions):
+        rows = np.flatnonzero(action == a)
+        fa = basis.features(transitions.state[rows])
+        fn = basis.features(transitions.next_state[rows])
+        fn[~cont[rows]] = 0.0
+        blk = slice(a * f, (a + 1) * f)
+        a_fixed[blk, blk] += fa.T @ fa
+        b[blk] = fa.T @ transitions.reward[rows]
+        blocks.append((fa, fn))
+
+    weights = np.zeros((n_actions, f))
+    converged = False
+    iterations = 0
+    for iterations in range(1, settings.max_iterations + 1):  # noqa: B007 (reported below)
+        a_mat = a_fixed.copy()
+        for a, (fa, fn) in enumerate(blocks):
+            greedy = np.argmax(fn @ weights.T, axis=1)
+            for a2 in range(n_actions):
+                rows = np.flatnonzero(greedy == a2)
+                if rows.size:
+                    cross = fa.take(rows, axis=0).T @ fn.take(rows, axis=0)
+                    a_mat[a * f : (a + 1) * f, a2 * f : (a2 + 1) * f] -= gamma * cross
+        new = np.linalg.solve(a_mat, b).reshape(n_actions, f)
+        step = float(np.linalg.norm(new - weights))
+        weights = new
+        if step < settings.tolerance:
+            converged = True
+            break
+    return LspiResult(LinearGreedyPolicy(basis, weights), iterations, converged)

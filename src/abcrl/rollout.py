@@ -1,0 +1,242 @@
+"""Batched episodes: many rows, each with its own θ and random stream, in lockstep.
+
+Rows are grouped: group j (rows ``j*g … (j+1)*g − 1``) draws every uniform it
+needs from ``streams[j]``, in a fixed layout — reset uniforms first, then blocks
+of ``CHUNK_STEPS`` steps of shape ``(CHUNK_STEPS, S, g)``. A row's episode is
+therefore a function of its group's stream alone, whatever else is in the
+batch, which is what makes ticket results independent of block splits.
+
+Finished rows are frozen and masked; the arrays are compacted once a quarter of
+the rows have finished, so long batches (mountain car) rarely copy and short
+ones (pendulum) stop paying for dead rows.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from abcrl.envs.base import Simulator
+from abcrl.policies import Policy
+
+#: Steps of uniforms drawn per stream at a time. Part of the reproducibility
+#: contract: changing it changes every simulated number.
+CHUNK_STEPS = 32
+_COMPACT_BELOW = 0.75
+
+
+def horizon_for(gamma: float, tolerance: float = 0.01) -> int:
+    """The smallest h with γ^h ≤ tolerance (459 for γ = 0.99, tolerance 0.01)."""
+    if not 0.0 < gamma < 1.0:
+        raise ValueError(f"gamma must be in (0, 1), got {gamma!r}")
+    h = math.ceil(math.log(tolerance) / math.log(gamma))
+    while gamma**h > tolerance:
+        h += 1
+    while h > 1 and gamma ** (h - 1) <= tolerance:
+        h -= 1
+    return h
+
+
+def utility_range(reward_range: tuple[float, float], gamma: float, horizon: int) -> float:
+    """U_range = (r_max − r_min)(1 − γ^H)/(1 − γ): the span of an episode's utility."""
+    r_min, r_max = reward_range
+    return (r_max - r_min) * (1.0 - gamma**horizon) / (1.0 - gamma)
+
+
+@dataclass
+class Transitions:
+    """(s, a, r, s', terminal) rows for LSPI; ``episode`` is the row that produced each."""
+
+    state: np.ndarray
+    action: np.ndarray
+    reward: np.ndarray
+    next_state: np.ndarray
+    terminal: np.ndarray
+    episode: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.action.shape[0])
+
+    @classmethod
+    def concat(cls, parts: Sequence[Transitions]) -> Transitions:
+        return cls(*(np.concatenate([getattr(p, f) for p in parts]) for f in _FIELDS))
+
+
+_FIELDS = ("state", "action", "reward", "next_state", "terminal", "episode")
+
+
+@dataclass
+class Episodes:
+    """Per-episode results of one :func:`simulate` call."""
+
+    utility: np.ndarray  # discounted (or geometric-mode) utility per row
+    length: np.ndarray  # steps taken
+    terminated: np.ndarray  # ended inside the model, not cut by the horizon
+    transitions: Transitions | None = None
+
+
+def simulate(
+    sim: Simulator,
+    theta: np.ndarray,
+    policy: Policy,
+    streams: Sequence[np.random.Generator],
+    *,
+    horizon: int,
+    gamma: float,
+    start: str = "reset",
+    geometric: bool = False,
+    record: bool = False,
+) -> Episodes:
+    """Run one episode per row of ``theta`` (shape ``(n, P)``).
+
+    ``start="reset"`` uses the simulator's start distribution, ``"uniform"`` draws
+    the start state uniformly over the model's state bounds (planner rollouts).
+    ``geometric=True`` is SPEC §2's optional episode model: stop after each step
+    with probability 1 − γ and sum rewards undiscounted.
+    """
+    theta = np.asfortranarray(theta, dtype=np.float64)
+    n = theta.shape[0]
+    n_groups = len(streams)
+    if n_groups == 0 or n % n_groups:
+        raise ValueError(f"{n} rows cannot be split evenly over {n_groups} streams")
+    if start not in ("reset", "uniform"):
+        raise ValueError(f"start must be 'reset' or 'uniform', got {start!r}")
+    g = n // n_groups
+    pa, ps = policy.n_uniforms, sim.step_uniforms
+    n_u = pa + ps + int(geometric)
+
+    n_reset = sim.reset_uniforms if start == "reset" else sim.state_dim
+    u0 = np.empty((n_reset, n))
+    for j, rng in enumerate(streams):
+        u0[:, j * g : (j + 1) * g] = rng.random((n_reset, g))
+    if start == "reset":
+        state = np.asfortranarray(sim.reset(theta, u0.T))
+    else:
+        low, high = sim.state_bounds(theta)
+        state = np.asfortranarray(low + (high - low) * u0.T)
+
+    utility = np.zeros(n)
+    length = np.zeros(n, dtype=np.int64)
+    terminated = np.zeros(n, dtype=bool)
+
+    rows = np.arange(n)
+    th = theta
+    live = np.ones(n, dtype=bool)
+    acc = np.zeros(n)
+    steps = np.zeros(n, dtype=np.int64)
+    ended_inside = np.zeros(n, dtype=bool)
+    compacted = False
+    stop_p = 1.0 - gamma
+    disc = 1.0
+    recorded: list[tuple[np.ndarray, ...]] = []
+
+    def flush(mask: np.ndarray) -> None:
+        utility[rows[mask]] = acc[mask]
+        length[rows[mask]] = steps[mask]
+        terminated[rows[mask]] = ended_inside[mask]
+
+    draws = _UniformChunks(streams, g, n_u)
+    n_live = n
+    t = 0
+    # Finished rows keep stepping until compaction and may overflow: harmless, masked.
+    with np.errstate(all="ignore"):
+        while t < horizon and rows.size:
+            uniforms = draws.next(rows if compacted else None)
+            for tc in range(min(CHUNK_STEPS, horizon - t)):
+                u = uniforms[tc].T
+                action = policy.act(state, u[:, :pa])
+                nxt, reward, term = sim.step(th, state, action, u[:, pa : pa + ps])
+                if record:
+                    recorded.append(
+                        (state[live], action[live], reward[live], nxt[live], term[live], rows[live])
+                    )
+                # Finished rows keep stepping until compaction; np.where keeps whatever
+                # they compute (even NaN) out of the sums.
+                if n_live == live.size:
+                    acc += disc * reward
+                else:
+                    acc += np.where(live, disc * reward, 0.0)
+                ended = term | (u[:, -1] < stop_p) if geometric else term
+                newly = ended & live
+                if newly.any():
+                    hit = np.flatnonzero(newly)
+                    steps[hit] = t + 1
+                    ended_inside[hit] = term[hit]
+                    live[hit] = False
+                if not geometric:
+                    disc *= gamma
+                t += 1
+                n_live = int(np.count_nonzero(live))
+                state = nxt
+                if n_live < _COMPACT_BELOW * live.size:
+                    flush(~live)
+                    rows, th, acc, steps = rows[live], th[live], acc[live], steps[live]
+                    ended_inside = ended_inside[live]
+                    th, state = np.asfortranarray(th), np.asfortranarray(state[live])
+                    uniforms = uniforms[:, :, live]  # the rest of this chunk
+                    live = np.ones(rows.size, dtype=bool)
+                    compacted = True
+                    if not rows.size:
+                        break
+    steps[live] = t  # rows the horizon cut
+    flush(np.ones(rows.size, dtype=bool))
+
+    transitions = None
+    if record:
+        if recorded:
+            transitions = Transitions(*(np.concatenate(col) for col in zip(*recorded, strict=True)))
+        else:
+            d = sim.state_dim
+            transitions = Transitions(
+                np.empty((0, d)),
+                np.empty(0, np.int64),
+                np.empty(0),
+                np.empty((0, d)),
+                np.empty(0, bool),
+                np.empty(0, np.int64),
+            )
+    return Episodes(utility, length, terminated, transitions)
+
+
+class _UniformChunks:
+    """Draws the next CHUNK_STEPS steps of uniforms for the live rows.
+
+    Only groups with a live row draw (a finished group's stream is never read
+    again). Buffers are reused across chunks: fresh 10 MB arrays would cost
+    more in page faults than the draws themselves.
+    """
+
+    def __init__(self, streams: Sequence[np.random.Generator], g: int, n_u: int) -> None:
+        self.streams, self.g, self.n_u = streams, g, n_u
+        self.drawn = np.empty((len(streams), CHUNK_STEPS, n_u, g))
+        self.chunk = np.empty((CHUNK_STEPS, n_u, len(streams), g))
+
+    def next(self, rows: np.ndarray | None) -> np.ndarray:
+        """Shape ``(CHUNK_STEPS, n_u, len(rows))``, columns following ``rows`` (None: all)."""
+        g = self.g
+        groups = np.arange(len(self.streams)) if rows is None else np.unique(rows // g)
+        drawn, chunk = self.drawn[: groups.size], self.chunk[:, :, : groups.size]
+        for i, j in enumerate(groups):
+            self.streams[j].random(out=drawn[i])
+        np.copyto(chunk, drawn.transpose(1, 2, 0, 3))
+        flat = chunk.reshape(CHUNK_STEPS, self.n_u, -1)
+        if rows is None:
+            return flat
+        pos = np.searchsorted(groups, rows // g) * g + rows % g
+        return np.take(flat, pos, axis=2)
+
+
+def episodes_in_model(
+    sim: Simulator,
+    theta: np.ndarray,
+    n: int,
+    policy: Policy,
+    rng: np.random.Generator,
+    **kwargs,
+) -> Episodes:
+    """``n`` episodes of one model θ (shape ``(P,)``) from a single stream."""
+    rows = np.broadcast_to(np.asarray(theta, dtype=np.float64), (n, sim.n_params))
+    return simulate(sim, rows, policy, [rng], **kwargs)

@@ -1,0 +1,36 @@
+"""Random streams derived from (seed, purpose, key…) only.
+
+Each use of randomness gets its own stream, so a ticket's θ and episodes never
+depend on what else was drawn before it, in which process, or in which block
+(DESIGN §2.1).
+"""
+
+from __future__ import annotations
+
+from enum import IntEnum
+
+import numpy as np
+
+
+class Purpose(IntEnum):
+    """Independent stream families under one job seed."""
+
+    TICKET = 0  # θ_k and its N_trj simulated episodes, keyed by ticket k
+    DATA = 1  # the observed episodes drawn from the real environment
+    PLAN = 2  # the planner's rollouts in the accepted simulator
+    EVAL = 3  # evaluation episodes in the real environment
+
+
+def check_seed(seed: int) -> int:
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    return int(seed)
+
+
+def stream(seed: int, purpose: Purpose, *key: int) -> np.random.Generator:
+    """The generator for (seed, purpose, key…): same inputs, same numbers, anywhere.
+
+    PCG64DXSM: numpy's recommended successor to PCG64, and ~30 % faster here.
+    """
+    ss = np.random.SeedSequence(entropy=check_seed(seed), spawn_key=(int(purpose), *map(int, key)))
+    return np.random.Generator(np.random.PCG64DXSM(ss))

@@ -1,0 +1,226 @@
+"""ABC-LSPI end to end, in one process: the sequential reference of the service.
+
+observe → ABC-RL (sample a model) → plan with LSPI in it → evaluate in the real
+environment, next to the LSPI baseline on the observed data and the random
+policy. Every stage draws from its own stream of the one seed.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from abcrl.abc import AbcResult, AbcSettings, abc_rl
+from abcrl.basis import RBFBasis
+from abcrl.envs.base import Simulator
+from abcrl.lspi import LspiResult, LspiSettings, lspi
+from abcrl.policies import Policy, RandomPolicy
+from abcrl.priors import Prior
+from abcrl.rollout import Episodes, episodes_in_model, horizon_for, utility_range
+from abcrl.seeding import Purpose, check_seed, stream
+from abcrl.statistics import UtilityStatistic
+from abcrl.tickets import TicketJob
+
+
+@dataclass(frozen=True)
+class SolveSettings:
+    """The experiment's knobs; defaults are the paper's Fig. 3 settings (SPEC §7)."""
+
+    n_dat: int = 100
+    seed: int = 0
+    abc: AbcSettings = field(default_factory=AbcSettings)
+    n_trj: int = 100
+    n_rol: int = 2000
+    delta: float = 0.5
+    statistic: str = "hoeffding"
+    gamma: float = 0.99
+    eval_episodes: int = 1000
+    eval_horizon: int = 1000
+    geometric: bool = False
+    lspi: LspiSettings = field(default_factory=LspiSettings)
+
+    def __post_init__(self) -> None:
+        check_seed(self.seed)
+        for name in ("n_dat", "n_trj", "n_rol", "eval_episodes", "eval_horizon"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if not 0.0 < self.gamma < 1.0:
+            raise ValueError(f"gamma must be in (0, 1), got {self.gamma!r}")
+
+    @property
+    def horizon(self) -> int:
+        """H_sim for data and ABC episodes."""
+        return horizon_for(self.gamma)
+
+
+def observe(sim: Simulator, n_dat: int, seed: int, *, horizon: int, gamma: float) -> Episodes:
+    """N_dat episodes of the uniformly random policy in the real environment θ*."""
+    return episodes_in_model(
+        sim,
+        sim.theta_star_array(),
+        n_dat,
+        RandomPolicy(sim.n_actions),
+        stream(seed, Purpose.DATA),
+        horizon=horizon,
+        gamma=gamma,
+        record=True,
+    )
+
+
+def plan(
+    sim: Simulator,
+    theta: np.ndarray,
+    *,
+    n_rol: int,
+    horizon: int,
+    seed: int,
+    settings: LspiSettings = LspiSettings(),
+) -> LspiResult:
+    """ABC-LSPI's planning: N_rol random-policy rollouts in μ_θ from uniform states, then LSPI."""
+    theta = np.asarray(theta, dtype=np.float64)
+    rollouts = episodes_in_model(
+        sim,
+        theta,
+        n_rol,
+        RandomPolicy(sim.n_actions),
+        stream(seed, Purpose.PLAN),
+        horizon=horizon,
+        gamma=settings.gamma,
+        start="uniform",
+        record=True,
+    )
+    low, high = sim.state_bounds(theta)
+    basis = RBFBasis(low, high, settings.rbf_per_dim)
+    return lspi(rollouts.transitions, basis, sim.n_actions, settings)
+
+
+def baseline(sim: Simulator, data: Episodes, settings: LspiSettings = LspiSettings()) -> LspiResult:
+    """LSPI on the observed episodes alone, over the real environment's state box."""
+    low, high = sim.state_bounds(sim.theta_star_array())
+    return lspi(
+        data.transitions, RBFBasis(low, high, settings.rbf_per_dim), sim.n_actions, settings
+    )
+
+
+def evaluate(
+    sim: Simulator, policy: Policy, *, episodes: int, horizon: int, gamma: float, seed: int
+) -> float:
+    """Mean discounted utility of ``policy`` in the real environment."""
+    ep = episodes_in_model(
+        sim,
+        sim.theta_star_array(),
+        episodes,
+        policy,
+        stream(seed, Purpose.EVAL),
+        horizon=horizon,
+        gamma=gamma,
+    )
+    return float(ep.utility.mean())
+
+
+def ticket_job(
+    sim: Simulator, data_utility: float, settings: SolveSettings, prior: Prior | None = None
+) -> TicketJob:
+    """The ABC job for observed data with mean utility ``data_utility``."""
+    horizon = settings.horizon
+    statistic = UtilityStatistic(
+        settings.statistic,
+        settings.n_dat,
+        settings.n_trj,
+        settings.delta,
+        utility_range(sim.reward_range, settings.gamma, horizon),
+    )
+    return TicketJob(
+        simulator=sim,
+        prior=prior or sim.default_prior(),
+        policy=RandomPolicy(sim.n_actions),
+        data_utility=data_utility,
+        statistic=statistic,
+        n_trj=settings.n_trj,
+        horizon=horizon,
+        gamma=settings.gamma,
+        seed=settings.seed,
+        geometric=settings.geometric,
+    )
+
+
+def solve(sim: Simulator, settings: SolveSettings, prior: Prior | None = None) -> dict[str, Any]:
+    """Run the whole experiment once; returns the JSON-ready result."""
+    t_start = time.perf_counter()
+    data = observe(
+        sim, settings.n_dat, settings.seed, horizon=settings.horizon, gamma=settings.gamma
+    )
+    data_utility = float(data.utility.mean())
+    job = ticket_job(sim, data_utility, settings, prior)
+
+    t0 = time.perf_counter()
+    accepted: AbcResult = abc_rl(job, settings.abc)
+    t1 = time.perf_counter()
+    planned = plan(
+        sim,
+        accepted.theta,
+        n_rol=settings.n_rol,
+        horizon=settings.horizon,
+        seed=settings.seed,
+        settings=settings.lspi,
+    )
+    t2 = time.perf_counter()
+    base = baseline(sim, data, settings.lspi)
+    t3 = time.perf_counter()
+    ev = {
+        "episodes": settings.eval_episodes,
+        "horizon": settings.eval_horizon,
+        "gamma": settings.gamma,
+        "seed": settings.seed,
+    }
+    values = {
+        "abc_lspi": evaluate(sim, planned.policy, **ev),
+        "lspi": evaluate(sim, base.policy, **ev),
+        "random": evaluate(sim, RandomPolicy(sim.n_actions), **ev),
+    }
+    t4 = time.perf_counter()
+    return {
+        "env": sim.name,
+        "seed": settings.seed,
+        "n_dat": settings.n_dat,
+        "data_utility": data_utility,
+        "statistic": settings.statistic,
+        "statistic_bound": job.statistic.bound,
+        "epsilon": accepted.epsilon,
+        "rounds": accepted.rounds,
+        "tickets_simulated": accepted.tickets_simulated,
+        "accepted": {
+            "ticket": accepted.ticket,
+            "theta": accepted.theta.tolist(),
+            "params": dict(zip(sim.param_names, accepted.theta.tolist(), strict=True)),
+            "distance": accepted.distance,
+            "utility": accepted.utility,
+        },
+        "theta_star": list(sim.theta_star),
+        "policy": {
+            "basis": planned.policy.basis.to_dict(),
+            "weights": planned.policy.weights.tolist(),
+            "lspi_iterations": planned.iterations,
+            "converged": planned.converged,
+        },
+        "values": values,
+        "settings": _settings_dict(settings),
+        "seconds": {
+            "data": t0 - t_start,
+            "abc": t1 - t0,
+            "planning": t2 - t1,
+            "lspi": t3 - t2,
+            "evaluation": t4 - t3,
+            "total": t4 - t_start,
+        },
+    }
+
+
+def _settings_dict(settings: SolveSettings) -> dict[str, Any]:
+    d = asdict(settings)
+    d["horizon"] = settings.horizon
+    return d

@@ -1,0 +1,180 @@
+"""The ``abcrl`` command line: argument parsing and printing only.
+
+Usage errors exit with code 2 and a message that names the value and what is
+allowed (argparse's convention); a run that fails for other reasons exits 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Sequence
+
+from abcrl import envs
+from abcrl.abc import AbcSettings, NoModelAccepted
+from abcrl.solve import SolveSettings, solve
+from abcrl.statistics import STATISTICS
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer (≥ 1), got {text!r}")
+    return value
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a non-negative integer, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be a non-negative integer (≥ 0), got {text!r}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number > 0, got {text!r}") from None
+    if not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(
+            f"must be a finite number > 0, got {text!r} (a threshold ≤ 0 never doubles "
+            "into a positive one)"
+        )
+    return value
+
+
+def _probability(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number in (0, 1), got {text!r}") from None
+    if not 0.0 < value < 1.0:
+        raise argparse.ArgumentTypeError(f"must be in the open interval (0, 1), got {text!r}")
+    return value
+
+
+def _add_experiment_options(p: argparse.ArgumentParser) -> None:
+    defaults = SolveSettings()
+    abc = AbcSettings()
+    p.add_argument("--env", required=True, choices=envs.names(), help="simulator class")
+    p.add_argument("--ndat", type=_positive_int, required=True, help="observed episodes N_dat")
+    p.add_argument("--seed", type=_seed, default=0, help="job seed (default 0)")
+    p.add_argument("--nsam", type=_positive_int, default=abc.n_sam, help="draws per ε level")
+    p.add_argument("--epsilon", type=_positive_float, default=abc.epsilon, help="initial ε₀")
+    p.add_argument("--max-rounds", type=_positive_int, default=abc.max_rounds, help="ε levels")
+    p.add_argument("--ntrj", type=_positive_int, default=defaults.n_trj, help="episodes per θ")
+    p.add_argument("--nrol", type=_positive_int, default=defaults.n_rol, help="planner rollouts")
+    p.add_argument("--delta", type=_probability, default=defaults.delta, help="Hoeffding δ")
+    p.add_argument(
+        "--statistic", choices=STATISTICS, default=defaults.statistic, help="distance (SPEC §2)"
+    )
+    p.add_argument(
+        "--geometric",
+        action="store_true",
+        help="geometric episode model: stop w.p. 1−γ per step, undiscounted sum",
+    )
+    p.add_argument(
+        "--eval-episodes", type=_positive_int, default=defaults.eval_episodes, help="evaluation"
+    )
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="abcrl", description="Likelihood-free Bayesian reinforcement learning (ABC-RL)."
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    p = sub.add_parser(
+        "solve",
+        help="ABC-LSPI and the LSPI baseline in one process (the sequential reference)",
+        description="Draw N_dat random-policy episodes from the real environment, run ABC-LSPI "
+        "and LSPI on them, evaluate both and the random policy.",
+    )
+    _add_experiment_options(p)
+    sub.add_parser("envs", help="list the registered simulators and their parameters")
+    return parser
+
+
+def settings_from_args(args: argparse.Namespace) -> SolveSettings:
+    return SolveSettings(
+        n_dat=args.ndat,
+        seed=args.seed,
+        abc=AbcSettings(n_sam=args.nsam, epsilon=args.epsilon, max_rounds=args.max_rounds),
+        n_trj=args.ntrj,
+        n_rol=args.nrol,
+        delta=args.delta,
+        statistic=args.statistic,
+        eval_episodes=args.eval_episodes,
+        geometric=args.geometric,
+    )
+
+
+def format_summary(result: dict) -> str:
+    acc = result["accepted"]
+    params = ", ".join(f"{k}={v:.4g}" for k, v in acc["params"].items())
+    star = ", ".join(f"{v:.4g}" for v in result["theta_star"])
+    v, s = result["values"], result["seconds"]
+    return "\n".join(
+        [
+            f"abcrl solve  env={result['env']}  seed={result['seed']}  N_dat={result['n_dat']}",
+            f"  observed mean utility    {result['data_utility']:.3f}",
+            f"  statistic                {result['statistic']} "
+            f"(bound term {result['statistic_bound']:.3f})",
+            f"  accepted ticket          {acc['ticket']} at ε={result['epsilon']:g} "
+            f"after {result['rounds']} round(s), {result['tickets_simulated']} tickets simulated",
+            f"  accepted θ               {params}",
+            f"  θ*                       {star}",
+            f"  distance                 {acc['distance']:.4f}",
+            "  value in the real environment (mean discounted utility):",
+            f"    ABC-LSPI               {v['abc_lspi']:9.3f}",
+            f"    LSPI on the data       {v['lspi']:9.3f}",
+            f"    random policy          {v['random']:9.3f}",
+            f"  seconds: abc {s['abc']:.2f}, planning {s['planning']:.2f}, "
+            f"lspi {s['lspi']:.2f}, evaluation {s['evaluation']:.2f}, total {s['total']:.2f}",
+        ]
+    )
+
+
+def _cmd_solve(args: argparse.Namespace) -> int:
+    sim = envs.make(args.env)
+    try:
+        result = solve(sim, settings_from_args(args))
+    except NoModelAccepted as exc:
+        print(f"abcrl solve: {exc}", file=sys.stderr)
+        return 1
+    if args.json:
+        json.dump(result, sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        print(format_summary(result))
+    return 0
+
+
+def _cmd_envs(args: argparse.Namespace) -> int:
+    for name in envs.names():
+        sim = envs.make(name)
+        prior = sim.default_prior()
+        lo, hi = prior.support()
+        print(f"{name}: {sim.n_actions} actions, state ({', '.join(sim.state_names)})")
+        for p, t, a, b in zip(sim.param_names, sim.theta_star, lo, hi, strict=True):
+            print(f"  {p:8s} θ*={t:<8g} prior U({a:g}, {b:g})")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.command == "solve":
+        return _cmd_solve(args)
+    return _cmd_envs(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,86 @@
+import numpy as np
+import pytest
+
+from abcrl import envs
+from abcrl.basis import RBFBasis
+from abcrl.lspi import LspiSettings, lspi
+from abcrl.policies import LinearGreedyPolicy, RandomPolicy, policy_from_dict
+from abcrl.rollout import Transitions
+from abcrl.solve import evaluate, plan
+
+
+def chain_transitions(repeats=3):
+    """States 0…4 on a line; 0 and 4 are terminal, entered with rewards 0.5 and 1."""
+    rows = []
+    for _ in range(repeats):
+        for s in (1, 2, 3):
+            for a, step in ((0, -1), (1, +1)):
+                s2 = s + step
+                r = {0: 0.5, 4: 1.0}.get(s2, 0.0)
+                rows.append((s, a, r, s2, s2 in (0, 4)))
+    s, a, r, s2, t = map(np.array, zip(*rows, strict=True))
+    return Transitions(s[:, None].astype(float), a, r.astype(float), s2[:, None].astype(float), t, np.zeros(len(a), int))
+
+
+def test_lspi_finds_the_optimal_policy_of_a_small_mdp():
+    # γ = 0.5: from 1, left pays 0.5 now, right pays 1·γ² = 0.25 → left;
+    # from 2, left 0.5·γ = 0.25 < right 1·γ = 0.5; from 3, right pays 1.
+    basis = RBFBasis(np.array([-0.5]), np.array([4.5]), k=5)  # a bump on every state
+    res = lspi(chain_transitions(), basis, 2, LspiSettings(gamma=0.5))
+    assert res.converged and res.iterations >= 2  # w = 0 starts at "always left"
+    states = np.array([[1.0], [2.0], [3.0]])
+    assert res.policy.act(states).tolist() == [0, 1, 1]
+    q = res.policy.q_values(states)
+    np.testing.assert_allclose(q, [[0.5, 0.25], [0.25, 0.5], [0.25, 1.0]], atol=1e-4)
+
+
+def test_lspi_stops_at_the_iteration_budget():
+    basis = RBFBasis(np.array([-0.5]), np.array([4.5]), k=5)
+    res = lspi(chain_transitions(), basis, 2, LspiSettings(gamma=0.5, max_iterations=1))
+    assert res.iterations == 1 and not res.converged
+    # One LSTDQ pass evaluates "always left": Q(s, a) = r + γ Q(s', left).
+    q = res.policy.q_values(np.array([[1.0], [2.0], [3.0]]))
+    np.testing.assert_allclose(q, [[0.5, 0.125], [0.25, 0.0625], [0.125, 1.0]], atol=1e-4)
+
+
+def test_rbf_features_match_their_definition():
+    basis = RBFBasis(np.array([-1.6, -1.5]), np.array([1.6, 1.5]), k=4)
+    rng = np.random.default_rng(0)
+    s = rng.uniform(-2, 2, (50, 2))
+    f = basis.features(s)
+    assert f.shape == (50, 17) and np.all(f[:, 0] == 1.0)
+    width = np.array([3.2, 3.0]) / 4
+    beta = width / 2
+    j = 1
+    for i0 in range(4):
+        for i1 in range(4):
+            c = np.array([-1.6 + (i0 + 0.5) * width[0], -1.5 + (i1 + 0.5) * width[1]])
+            expected = np.exp(-0.5 * np.sum(((s - c) / beta) ** 2, axis=1))
+            np.testing.assert_allclose(f[:, j], expected, rtol=1e-12)
+            j += 1
+
+
+def test_policy_round_trips_as_plain_data():
+    basis = RBFBasis(np.array([0.0, 0.0]), np.array([1.0, 2.0]))
+    pol = LinearGreedyPolicy(basis, np.random.default_rng(1).normal(size=(3, 17)))
+    again = policy_from_dict(pol.to_dict())
+    s = np.random.default_rng(2).random((100, 2))
+    assert np.array_equal(again.act(s), pol.act(s))
+    assert policy_from_dict(RandomPolicy(3).to_dict()) == RandomPolicy(3)
+    with pytest.raises(ValueError, match="weights must have shape"):
+        LinearGreedyPolicy(basis, np.zeros((3, 5)))
+
+
+def test_ties_go_to_the_lowest_action():
+    basis = RBFBasis(np.array([0.0]), np.array([1.0]), k=2)
+    assert LinearGreedyPolicy(basis, np.zeros((3, 3))).act(np.array([[0.3], [0.9]])).tolist() == [0, 0]
+
+
+@pytest.mark.parametrize("name,floor", [("pendulum", 95.0), ("mountain-car", -45.0)])
+def test_planning_in_the_true_model(name, floor):
+    sim = envs.make(name)
+    res = plan(sim, sim.theta_star_array(), n_rol=2000, horizon=459, seed=3)
+    value = evaluate(sim, res.policy, episodes=1000, horizon=1000, gamma=0.99, seed=3)
+    random_value = evaluate(sim, RandomPolicy(3), episodes=1000, horizon=1000, gamma=0.99, seed=3)
+    assert value >= floor, value
+    assert value > random_value + 10

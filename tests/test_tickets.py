@@ -1,0 +1,71 @@
+import numpy as np
+import pytest
+
+from abcrl import envs
+from abcrl.policies import RandomPolicy
+from abcrl.rollout import horizon_for, utility_range
+from abcrl.seeding import Purpose, stream
+from abcrl.statistics import UtilityStatistic
+from abcrl.tickets import TicketJob, TicketResults, compute_tickets
+
+
+def make_job(name, seed=11, n_trj=100, statistic="hoeffding", data_utility=None):
+    sim = envs.make(name)
+    h = horizon_for(0.99)
+    return TicketJob(
+        simulator=sim,
+        prior=sim.default_prior(),
+        policy=RandomPolicy(3),
+        data_utility=data_utility if data_utility is not None else (7.5 if name == "pendulum" else -80.0),
+        statistic=UtilityStatistic(statistic, 100, n_trj, 0.5, utility_range(sim.reward_range, 0.99, h)),
+        n_trj=n_trj,
+        horizon=h,
+        gamma=0.99,
+        seed=seed,
+    )
+
+
+@pytest.mark.parametrize("name", ["mountain-car", "pendulum"])
+def test_results_do_not_depend_on_the_split_into_blocks(name):
+    job = make_job(name)
+    whole = compute_tickets(job, 0, 100)
+    split = TicketResults.concat([compute_tickets(job, 0, 37), compute_tickets(job, 37, 100)])
+    for field in ("ticket", "theta", "utility", "distance"):
+        assert np.array_equal(getattr(whole, field), getattr(split, field)), field
+    single = compute_tickets(job, 63, 64)
+    assert np.array_equal(single.distance, whole.distance[63:64])
+    assert len(np.unique(whole.utility)) == 100
+
+
+def test_theta_k_comes_from_stream_seed_k():
+    job = make_job("pendulum")
+    res = compute_tickets(job, 5, 9)
+    for i, k in enumerate(range(5, 9)):
+        expected = job.prior.sample(stream(job.seed, Purpose.TICKET, k), 1)[0]
+        assert np.array_equal(res.theta[i], expected)
+
+
+def test_another_seed_gives_other_tickets():
+    a = compute_tickets(make_job("pendulum", seed=1), 0, 10)
+    b = compute_tickets(make_job("pendulum", seed=2), 0, 10)
+    assert not np.any(a.theta == b.theta)
+
+
+def test_distance_is_the_statistic_of_the_simulated_mean():
+    job = make_job("pendulum", statistic="utility", data_utility=7.0)
+    res = compute_tickets(job, 0, 20)
+    np.testing.assert_array_equal(res.distance, np.abs(7.0 - res.utility))
+    hoeff = compute_tickets(make_job("pendulum", data_utility=7.0), 0, 20)
+    np.testing.assert_allclose(hoeff.distance, res.distance - job.statistic.__class__("hoeffding", 100, 100, 0.5, job.statistic.u_range).bound)
+
+
+def test_bad_ranges_and_jobs():
+    job = make_job("pendulum")
+    with pytest.raises(ValueError, match="k0 < k1"):
+        compute_tickets(job, 5, 5)
+    with pytest.raises(ValueError, match="the prior has 7 parameters, pendulum needs 6"):
+        TicketJob(
+            simulator=envs.make("pendulum"), prior=envs.make("mountain-car").default_prior(),
+            policy=RandomPolicy(3), data_utility=1.0, statistic=job.statistic, n_trj=5, horizon=5,
+            gamma=0.99, seed=0,
+        )

@@ -85,7 +85,9 @@ def test_epsilon_doubles_until_something_is_accepted():
 
 def test_max_rounds_gives_a_clear_error():
     job = bandit_job(0.0, 200, low=0.9, high=1.0)
-    with pytest.raises(NoModelAccepted, match=r"no model accepted in 3 rounds of 50 draws.*0.01 to 0.04"):
+    with pytest.raises(
+        NoModelAccepted, match=r"no model accepted in 3 rounds of 50 draws.*0.01 to 0.04"
+    ):
         abc_rl(job, AbcSettings(n_sam=50, epsilon=0.01, max_rounds=3))
 
 

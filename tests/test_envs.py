@@ -15,7 +15,9 @@ PEND_STAR = Pendulum.theta_star
 def mc_step(theta, x, v, a, u):
     sim = MountainCar()
     th = columns(1, *[np.array([t]) for t in theta])
-    s, r, term = sim.step(th, columns(1, np.array([x]), np.array([v])), np.array([a]), np.array([[u]]))
+    s, r, term = sim.step(
+        th, columns(1, np.array([x]), np.array([v])), np.array([a]), np.array([[u]])
+    )
     return s[0, 0], s[0, 1], r[0], bool(term[0])
 
 
@@ -97,7 +99,9 @@ class TestPendulumByHand:
         assert n.tolist() == [10, 20, 7, 1, 1]
 
 
-@pytest.mark.parametrize("name,ref", [("mountain-car", mountain_car_step), ("pendulum", pendulum_step)])
+@pytest.mark.parametrize(
+    "name,ref", [("mountain-car", mountain_car_step), ("pendulum", pendulum_step)]
+)
 def test_vectorised_step_equals_scalar_reference(name, ref):
     sim = envs.make(name)
     rng = np.random.default_rng(7)

@@ -19,7 +19,14 @@ def chain_transitions(repeats=3):
                 r = {0: 0.5, 4: 1.0}.get(s2, 0.0)
                 rows.append((s, a, r, s2, s2 in (0, 4)))
     s, a, r, s2, t = map(np.array, zip(*rows, strict=True))
-    return Transitions(s[:, None].astype(float), a, r.astype(float), s2[:, None].astype(float), t, np.zeros(len(a), int))
+    return Transitions(
+        s[:, None].astype(float),
+        a,
+        r.astype(float),
+        s2[:, None].astype(float),
+        t,
+        np.zeros(len(a), int),
+    )
 
 
 def test_lspi_finds_the_optimal_policy_of_a_small_mdp():
@@ -73,7 +80,10 @@ def test_policy_round_trips_as_plain_data():
 
 def test_ties_go_to_the_lowest_action():
     basis = RBFBasis(np.array([0.0]), np.array([1.0]), k=2)
-    assert LinearGreedyPolicy(basis, np.zeros((3, 3))).act(np.array([[0.3], [0.9]])).tolist() == [0, 0]
+    assert LinearGreedyPolicy(basis, np.zeros((3, 3))).act(np.array([[0.3], [0.9]])).tolist() == [
+        0,
+        0,
+    ]
 
 
 @pytest.mark.parametrize("name,floor", [("pendulum", 95.0), ("mountain-car", -45.0)])

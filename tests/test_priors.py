@@ -65,7 +65,9 @@ def test_independent_prior_with_scipy_distributions():
     low, high = prior.support()
     assert low.tolist()[:3] == [-2.0, -1.0, 1e-3] and high[3] == np.inf
     again = prior_from_spec(prior.to_spec())
-    assert np.array_equal(again.sample(np.random.default_rng(5), 3), prior.sample(np.random.default_rng(5), 3))
+    assert np.array_equal(
+        again.sample(np.random.default_rng(5), 3), prior.sample(np.random.default_rng(5), 3)
+    )
 
 
 def test_independent_prior_errors_name_the_problem():

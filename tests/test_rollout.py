@@ -41,7 +41,9 @@ def test_engine_matches_a_plain_python_episode(name):
     prior = sim.default_prior()
     for k in range(6):
         theta = prior.sample(np.random.default_rng(k), 1)[0]
-        ep = episodes_in_model(sim, theta, 1, RandomPolicy(3), stream(9, Purpose.DATA, k), horizon=459, gamma=0.99)
+        ep = episodes_in_model(
+            sim, theta, 1, RandomPolicy(3), stream(9, Purpose.DATA, k), horizon=459, gamma=0.99
+        )
         u, length, term = reference_episode(name, theta, stream(9, Purpose.DATA, k), 459, 0.99)
         assert ep.utility[0] == pytest.approx(u, rel=1e-9, abs=1e-9)
         assert (int(ep.length[0]), bool(ep.terminated[0])) == (length, term)
@@ -53,8 +55,22 @@ def test_a_group_gives_the_same_episodes_alone_or_in_company(name):
     theta = sim.default_prior().sample(np.random.default_rng(0), 3)
     g = 40
     rows = np.repeat(theta, g, axis=0)
-    together = simulate(sim, rows, RandomPolicy(3), [stream(1, Purpose.TICKET, k) for k in range(3)], horizon=459, gamma=0.99)
-    alone = simulate(sim, rows[g : 2 * g], RandomPolicy(3), [stream(1, Purpose.TICKET, 1)], horizon=459, gamma=0.99)
+    together = simulate(
+        sim,
+        rows,
+        RandomPolicy(3),
+        [stream(1, Purpose.TICKET, k) for k in range(3)],
+        horizon=459,
+        gamma=0.99,
+    )
+    alone = simulate(
+        sim,
+        rows[g : 2 * g],
+        RandomPolicy(3),
+        [stream(1, Purpose.TICKET, 1)],
+        horizon=459,
+        gamma=0.99,
+    )
     assert np.array_equal(together.utility[g : 2 * g], alone.utility)
     assert np.array_equal(together.length[g : 2 * g], alone.length)
     assert len(set(together.length.tolist())) > 3  # episodes really did end at different times
@@ -62,7 +78,16 @@ def test_a_group_gives_the_same_episodes_alone_or_in_company(name):
 
 def test_horizon_cuts_are_not_terminal():
     sim = envs.make("mountain-car")
-    ep = episodes_in_model(sim, sim.theta_star_array(), 50, RandomPolicy(3), stream(0, Purpose.DATA), horizon=10, gamma=0.99, record=True)
+    ep = episodes_in_model(
+        sim,
+        sim.theta_star_array(),
+        50,
+        RandomPolicy(3),
+        stream(0, Purpose.DATA),
+        horizon=10,
+        gamma=0.99,
+        record=True,
+    )
     tr = ep.transitions
     assert len(tr) == ep.length.sum()
     cut = ~ep.terminated
@@ -79,7 +104,16 @@ def test_horizon_cuts_are_not_terminal():
 def test_transitions_add_up_to_the_utilities():
     sim = envs.make("pendulum")
     gamma = 0.99
-    ep = episodes_in_model(sim, sim.theta_star_array(), 200, RandomPolicy(3), stream(4, Purpose.DATA), horizon=459, gamma=gamma, record=True)
+    ep = episodes_in_model(
+        sim,
+        sim.theta_star_array(),
+        200,
+        RandomPolicy(3),
+        stream(4, Purpose.DATA),
+        horizon=459,
+        gamma=gamma,
+        record=True,
+    )
     tr = ep.transitions
     for e in range(200):
         rewards = tr.reward[tr.episode == e]
@@ -93,7 +127,17 @@ def test_transitions_add_up_to_the_utilities():
 def test_uniform_starts_cover_the_state_box():
     sim = envs.make("mountain-car")
     theta = sim.default_prior().sample(np.random.default_rng(2), 1)[0]
-    ep = episodes_in_model(sim, theta, 3000, RandomPolicy(3), stream(0, Purpose.PLAN), horizon=1, gamma=0.99, start="uniform", record=True)
+    ep = episodes_in_model(
+        sim,
+        theta,
+        3000,
+        RandomPolicy(3),
+        stream(0, Purpose.PLAN),
+        horizon=1,
+        gamma=0.99,
+        start="uniform",
+        record=True,
+    )
     low, high = sim.state_bounds(theta)
     s = ep.transitions.state
     assert np.all(s >= low) and np.all(s <= high)
@@ -104,7 +148,15 @@ def test_uniform_starts_cover_the_state_box():
 def test_random_policy_value_in_the_real_pendulum():
     """SPEC §5.2 calibration: 7.8 ± 0.2 (paper Fig. 2 reads about 7.4)."""
     sim = envs.make("pendulum")
-    ep = episodes_in_model(sim, sim.theta_star_array(), 20000, RandomPolicy(3), stream(0, Purpose.EVAL), horizon=1000, gamma=0.99)
+    ep = episodes_in_model(
+        sim,
+        sim.theta_star_array(),
+        20000,
+        RandomPolicy(3),
+        stream(0, Purpose.EVAL),
+        horizon=1000,
+        gamma=0.99,
+    )
     assert 7.6 <= ep.utility.mean() <= 8.0
     assert ep.terminated.all()
 
@@ -114,7 +166,9 @@ def test_geometric_mode_estimates_the_discounted_utility():
     theta = sim.theta_star_array()
     kw = dict(horizon=459, gamma=0.99)
     disc = episodes_in_model(sim, theta, 20000, RandomPolicy(3), stream(0, Purpose.EVAL), **kw)
-    geo = episodes_in_model(sim, theta, 20000, RandomPolicy(3), stream(1, Purpose.EVAL), geometric=True, **kw)
+    geo = episodes_in_model(
+        sim, theta, 20000, RandomPolicy(3), stream(1, Purpose.EVAL), geometric=True, **kw
+    )
     se = math.hypot(disc.utility.std(), geo.utility.std()) / math.sqrt(20000)
     assert abs(disc.utility.mean() - geo.utility.mean()) < 4 * se
     # Geometric episodes are undiscounted sums: integer utilities, ended by the coin sometimes.
@@ -125,4 +179,11 @@ def test_geometric_mode_estimates_the_discounted_utility():
 def test_rows_must_split_evenly_over_streams():
     sim = envs.make("pendulum")
     with pytest.raises(ValueError, match="cannot be split evenly"):
-        simulate(sim, np.ones((5, 6)), RandomPolicy(3), [stream(0, Purpose.DATA)] * 2, horizon=5, gamma=0.9)
+        simulate(
+            sim,
+            np.ones((5, 6)),
+            RandomPolicy(3),
+            [stream(0, Purpose.DATA)] * 2,
+            horizon=5,
+            gamma=0.9,
+        )

@@ -30,7 +30,9 @@ def test_distance_by_name():
     plain = UtilityStatistic("utility", 100, 100, 0.5, 99.0079)
     sims = np.array([7.0, 8.5, 20.0])
     assert plain.distance(8.0, sims).tolist() == [1.0, 0.5, 12.0]
-    np.testing.assert_allclose(hoeff.distance(8.0, sims), [1.0 - 11.657, 0.5 - 11.657, 12.0 - 11.657], atol=1e-3)
+    np.testing.assert_allclose(
+        hoeff.distance(8.0, sims), [1.0 - 11.657, 0.5 - 11.657, 12.0 - 11.657], atol=1e-3
+    )
     assert plain.bound == 0.0 and math.isclose(hoeff.bound, 11.657, abs_tol=1e-3)
 
 

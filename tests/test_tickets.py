@@ -16,8 +16,12 @@ def make_job(name, seed=11, n_trj=100, statistic="hoeffding", data_utility=None)
         simulator=sim,
         prior=sim.default_prior(),
         policy=RandomPolicy(3),
-        data_utility=data_utility if data_utility is not None else (7.5 if name == "pendulum" else -80.0),
-        statistic=UtilityStatistic(statistic, 100, n_trj, 0.5, utility_range(sim.reward_range, 0.99, h)),
+        data_utility=data_utility
+        if data_utility is not None
+        else (7.5 if name == "pendulum" else -80.0),
+        statistic=UtilityStatistic(
+            statistic, 100, n_trj, 0.5, utility_range(sim.reward_range, 0.99, h)
+        ),
         n_trj=n_trj,
         horizon=h,
         gamma=0.99,
@@ -56,7 +60,11 @@ def test_distance_is_the_statistic_of_the_simulated_mean():
     res = compute_tickets(job, 0, 20)
     np.testing.assert_array_equal(res.distance, np.abs(7.0 - res.utility))
     hoeff = compute_tickets(make_job("pendulum", data_utility=7.0), 0, 20)
-    np.testing.assert_allclose(hoeff.distance, res.distance - job.statistic.__class__("hoeffding", 100, 100, 0.5, job.statistic.u_range).bound)
+    np.testing.assert_allclose(
+        hoeff.distance,
+        res.distance
+        - job.statistic.__class__("hoeffding", 100, 100, 0.5, job.statistic.u_range).bound,
+    )
 
 
 def test_bad_ranges_and_jobs():
@@ -65,7 +73,13 @@ def test_bad_ranges_and_jobs():
         compute_tickets(job, 5, 5)
     with pytest.raises(ValueError, match="the prior has 7 parameters, pendulum needs 6"):
         TicketJob(
-            simulator=envs.make("pendulum"), prior=envs.make("mountain-car").default_prior(),
-            policy=RandomPolicy(3), data_utility=1.0, statistic=job.statistic, n_trj=5, horizon=5,
-            gamma=0.99, seed=0,
+            simulator=envs.make("pendulum"),
+            prior=envs.make("mountain-car").default_prior(),
+            policy=RandomPolicy(3),
+            data_utility=1.0,
+            statistic=job.statistic,
+            n_trj=5,
+            horizon=5,
+            gamma=0.99,
+            seed=0,
         )

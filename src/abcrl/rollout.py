@@ -24,7 +24,7 @@ from abcrl.policies import Policy
 
 #: Steps of uniforms drawn per stream at a time. Part of the reproducibility
 #: contract: changing it changes every simulated number.
-CHUNK_STEPS = 32
+CHUNK_STEPS = 16
 _COMPACT_BELOW = 0.75
 
 

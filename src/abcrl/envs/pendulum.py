@@ -80,23 +80,31 @@ class Pendulum(Simulator):
         force = _FORCE * (action - 1.0) + noise * (2.0 * u[:, 0] - 1.0)
         alpha = 1.0 / (m + cart)
         aml = alpha * m * length
-        half_aml = 0.5 * aml
-        alpha_force = alpha * force
-        four_thirds_l = (4.0 / 3.0) * length
         n_sub = self.substeps(dt)
-        n_max = int(n_sub.max())
-        phi = state[:, 0].copy()
-        phi_dot = state[:, 1].copy()
-        uniform = bool((n_sub == n_max).all())
-        for i in range(n_max):
-            h = dt if uniform else np.where(i < n_sub, dt, 0.0)
-            sin_phi = np.sin(phi)
-            cos_phi = np.cos(phi)
-            num = g * sin_phi - half_aml * phi_dot * phi_dot * np.sin(2.0 * phi)
-            num -= alpha_force * cos_phi
-            acc = num / (four_thirds_l - aml * cos_phi * cos_phi)
-            phi += h * phi_dot
-            phi_dot += h * acc
-        fallen = np.abs(phi) > 0.5 * np.pi
+        # Rows need different numbers of substeps (dt is a parameter). Sorted by
+        # that number, the rows still integrating at substep i are a prefix, so
+        # each substep works on a slice and no row pays for another's dt.
+        order = np.argsort(-n_sub, kind="stable")
+        # counts[i] = rows with more than i substeps = n − #(n_sub ≤ i)
+        counts = n_sub.size - np.cumsum(np.bincount(n_sub))[:-1]
+        phi = state[order, 0]
+        phi_dot = state[order, 1]
+        g_o, aml_o, dt_o = g[order], aml[order], dt[order]
+        alpha_force = (alpha * force)[order]
+        four_thirds_l = (4.0 / 3.0) * length[order]
+        for k in counts.tolist():
+            p, pd = phi[:k], phi_dot[:k]
+            sin_phi = np.sin(p)
+            cos_phi = np.cos(p)
+            # ½ α m l φ̇² sin 2φ with sin 2φ = 2 sin φ cos φ
+            num = g_o[:k] * sin_phi - aml_o[:k] * pd * pd * sin_phi * cos_phi
+            num -= alpha_force[:k] * cos_phi
+            acc = num / (four_thirds_l[:k] - aml_o[:k] * cos_phi * cos_phi)
+            p += dt_o[:k] * pd
+            pd += dt_o[:k] * acc
+        out = np.empty((theta.shape[0], 2), order="F")
+        out[order, 0] = phi
+        out[order, 1] = phi_dot
+        fallen = np.abs(out[:, 0]) > 0.5 * np.pi
         reward = 1.0 - fallen
-        return columns(theta.shape[0], phi, phi_dot), reward, fallen
+        return out, reward, fallen

@@ -1,0 +1,5 @@
+import sys
+
+from abcrl.cli import main
+
+sys.exit(main())

@@ -1,0 +1,129 @@
+import json
+import subprocess
+import sys
+
+import pytest
+
+SMALL = ["--nsam", "200", "--nrol", "200", "--eval-episodes", "50"]
+
+
+def abcrl(*args, check=True):
+    proc = subprocess.run(
+        [sys.executable, "-m", "abcrl", *args], capture_output=True, text=True, timeout=300
+    )
+    if check and proc.returncode != 0:
+        raise AssertionError(f"exit {proc.returncode}: {proc.stderr}")
+    return proc
+
+
+def without_timings(result):
+    return {k: v for k, v in result.items() if k != "seconds"}
+
+
+@pytest.mark.parametrize("env", ["pendulum", "mountain-car"])
+def test_solve_json_is_complete_and_repeatable(env):
+    args = [
+        "solve",
+        "--env",
+        env,
+        "--ndat",
+        "5",
+        "--seed",
+        "4",
+        "--statistic",
+        "utility",
+        "--json",
+        *SMALL,
+    ]
+    first = json.loads(abcrl(*args).stdout)
+    second = json.loads(abcrl(*args).stdout)
+    assert without_timings(first) == without_timings(second)
+    for key in (
+        "env",
+        "seed",
+        "n_dat",
+        "accepted",
+        "statistic",
+        "epsilon",
+        "rounds",
+        "tickets_simulated",
+        "policy",
+        "values",
+        "seconds",
+    ):
+        assert key in first, key
+    assert first["env"] == env and first["seed"] == 4 and first["n_dat"] == 5
+    assert set(first["accepted"]) >= {"ticket", "theta", "distance"}
+    assert set(first["policy"]) >= {"weights", "basis"}
+    assert set(first["values"]) == {"abc_lspi", "lspi", "random"}
+    assert set(first["seconds"]) >= {"abc", "planning", "lspi", "total"}
+    assert len(first["policy"]["weights"]) == 3 and len(first["policy"]["weights"][0]) == 17
+    assert first["statistic"] == "utility"
+    assert first["accepted"]["distance"] < first["epsilon"]
+    other = json.loads(abcrl(*args[:5], "--seed", "5", *args[7:]).stdout)
+    assert other["accepted"]["theta"] != first["accepted"]["theta"]
+
+
+def test_solve_prints_a_readable_summary():
+    out = abcrl("solve", "--env", "pendulum", "--ndat", "3", *SMALL).stdout
+    assert "accepted ticket" in out and "ABC-LSPI" in out and "random policy" in out
+
+
+@pytest.mark.parametrize(
+    "args,message",
+    [
+        (["--env", "cartpole", "--ndat", "5"], "invalid choice: 'cartpole'"),
+        (["--env", "pendulum", "--ndat", "0"], "--ndat: must be a positive integer (≥ 1), got '0'"),
+        (["--env", "pendulum", "--ndat", "ten"], "--ndat: must be a positive integer, got 'ten'"),
+        (
+            ["--env", "pendulum", "--ndat", "5", "--epsilon", "0"],
+            "--epsilon: must be a finite number > 0, got '0'",
+        ),
+        (
+            ["--env", "pendulum", "--ndat", "5", "--epsilon", "nan"],
+            "--epsilon: must be a finite number > 0, got 'nan'",
+        ),
+        (
+            ["--env", "pendulum", "--ndat", "5", "--delta", "1"],
+            "--delta: must be in the open interval (0, 1), got '1'",
+        ),
+        (
+            ["--env", "pendulum", "--ndat", "5", "--seed", "-3"],
+            "--seed: must be a non-negative integer (≥ 0), got '-3'",
+        ),
+        (["--env", "pendulum", "--ndat", "5", "--statistic", "ks"], "invalid choice: 'ks'"),
+        (["--ndat", "5"], "the following arguments are required: --env"),
+    ],
+)
+def test_bad_arguments_exit_2_with_a_message(args, message):
+    proc = abcrl("solve", *args, check=False)
+    assert proc.returncode == 2
+    assert message in proc.stderr
+    assert proc.stdout == ""
+
+
+def test_no_acceptance_exits_1_with_the_reason():
+    proc = abcrl(
+        "solve",
+        "--env",
+        "pendulum",
+        "--ndat",
+        "5",
+        "--statistic",
+        "utility",
+        "--epsilon",
+        "1e-12",
+        "--max-rounds",
+        "1",
+        "--nsam",
+        "5",
+        check=False,
+    )
+    assert proc.returncode == 1
+    assert "no model accepted in 1 rounds of 5 draws" in proc.stderr
+
+
+def test_envs_lists_parameters():
+    out = abcrl("envs").stdout
+    assert "x_min    θ*=-1.2     prior U(-1.8, -0.6)" in out
+    assert "pendulum" in out

@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import header, pin_to_one_core  # noqa: E402
+from _common import header, pin_to_one_core
 
 pin_to_one_core()
 
@@ -149,7 +149,7 @@ def main() -> None:
     header("env-steps per second on one core, logged random policy, RNG included")
     print(f"{'domain':14s} {'engine steps/s':>15s} {'scalar steps/s':>15s} {'ratio':>7s}")
     for name in ("mountain-car", "pendulum"):
-        fast, steps = engine_rate(name, args.tickets, args.repeats)
+        fast, _ = engine_rate(name, args.tickets, args.repeats)
         slow = scalar_rate(name, args.scalar_episodes * (10 if name == "pendulum" else 1))
         print(f"{name:14s} {fast:15.3g} {slow:15.3g} {fast / slow:6.0f}×")
     print(

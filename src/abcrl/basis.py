@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 from typing import Any
 
@@ -49,31 +50,36 @@ class RBFBasis:
         return self.low[:, None] + (np.arange(self.k) + 0.5) * width[:, None]
 
     def features(self, states: np.ndarray) -> np.ndarray:
-        """Features ``(n, 1 + K^D)`` of states ``(n, D)``; the last dimension varies fastest."""
+        """Features ``(n, 1 + K^D)`` of states ``(n, D)``; the last dimension varies fastest.
+
+        Built column by column on contiguous 1-D arrays (the result is
+        Fortran-ordered): numpy is slow on arrays whose inner dimension is K = 4.
+        """
         s = np.asarray(states, dtype=np.float64)
         n, k = s.shape[0], self.k
         beta = 0.5 * (self.high - self.low) / k
         centres = self.centres()
         factors = []
         for d in range(self.dim):
-            z = (s[:, d : d + 1] - centres[d]) / beta[d]
-            z *= z
-            z *= -0.5
-            factors.append(np.exp(z, out=z))
-        out = np.empty((n, self.n_features))
+            col = np.ascontiguousarray(s[:, d])
+            per_centre = []
+            for c in centres[d]:
+                z = col - c
+                z *= 1.0 / beta[d]
+                z *= z
+                z *= -0.5
+                per_centre.append(np.exp(z, out=z))
+            factors.append(per_centre)
+        out = np.empty((n, self.n_features), order="F")
         out[:, 0] = 1.0
-        grid = out[:, 1:].reshape((n,) + (k,) * self.dim)  # a view: rows are contiguous
-        if self.dim == 1:
-            grid[...] = factors[0]
-        else:
-            partial = factors[0]
-            for f in factors[1:-1]:
-                partial = partial[..., None] * f.reshape((n,) + (1,) * (partial.ndim - 1) + (k,))
-            np.multiply(
-                partial[..., None],
-                factors[-1].reshape((n,) + (1,) * (partial.ndim - 1) + (k,)),
-                out=grid,
-            )
+        for j, idx in enumerate(itertools.product(range(k), repeat=self.dim), start=1):
+            column = out[:, j]
+            if self.dim == 1:
+                column[:] = factors[0][idx[0]]
+                continue
+            np.multiply(factors[0][idx[0]], factors[1][idx[1]], out=column)
+            for d in range(2, self.dim):
+                column *= factors[d][idx[d]]
         return out
 
     def to_dict(self) -> dict[str, Any]:

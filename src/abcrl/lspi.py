@@ -77,22 +77,45 @@ def lspi(
         b[blk] = fa.T @ transitions.reward[rows]
         blocks.append((fa, fn))
 
+    # cross[a][:, block a'] = Σ f(s_i) f(s'_i)ᵀ over the rows of action a whose
+    # successor the current policy answers with a'. w = 0 answers 0 everywhere
+    # (lowest action on ties); after that only rows whose answer changed are
+    # moved between blocks, so late iterations cost little.
+    cross = [np.zeros((f, n_actions * f)) for _ in range(n_actions)]
+    answers = []
+    for a, (fa, fn) in enumerate(blocks):
+        cross[a][:, :f] = fa.T @ fn
+        answers.append(np.zeros(fa.shape[0], dtype=np.int64))
+
     weights = np.zeros((n_actions, f))
     converged = False
     iterations = 0
     for iterations in range(1, settings.max_iterations + 1):  # noqa: B007 (reported below)
         a_mat = a_fixed.copy()
-        for a, (fa, fn) in enumerate(blocks):
-            greedy = np.argmax(fn @ weights.T, axis=1)
-            for a2 in range(n_actions):
-                rows = np.flatnonzero(greedy == a2)
-                if rows.size:
-                    cross = fa.take(rows, axis=0).T @ fn.take(rows, axis=0)
-                    a_mat[a * f : (a + 1) * f, a2 * f : (a2 + 1) * f] -= gamma * cross
+        for a in range(n_actions):
+            a_mat[a * f : (a + 1) * f] -= gamma * cross[a]
         new = np.linalg.solve(a_mat, b).reshape(n_actions, f)
         step = float(np.linalg.norm(new - weights))
         weights = new
         if step < settings.tolerance:
             converged = True
             break
+        for a, (fa, fn) in enumerate(blocks):
+            greedy = np.argmax(fn @ weights.T, axis=1)
+            changed = np.flatnonzero(greedy != answers[a])
+            if changed.size:
+                _move(cross[a], fa[changed], fn[changed], answers[a][changed], greedy[changed], f)
+                answers[a] = greedy
     return LspiResult(LinearGreedyPolicy(basis, weights), iterations, converged)
+
+
+def _move(cross: np.ndarray, fa: np.ndarray, fn: np.ndarray, old: np.ndarray, new: np.ndarray,
+          f: int) -> None:
+    """Move rows' f(s) f(s')ᵀ terms from their old answer's block to their new one."""
+    for a2 in range(cross.shape[1] // f):
+        blk = slice(a2 * f, (a2 + 1) * f)
+        out, into = old == a2, new == a2
+        if out.any():
+            cross[:, blk] -= fa[out].T @ fn[out]
+        if into.any():
+            cross[:, blk] += fa[into].T @ fn[into]

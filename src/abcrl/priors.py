@@ -13,7 +13,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import scipy.stats
 
 #: scipy.stats continuous distributions a job file may name.
 ALLOWED_DISTRIBUTIONS = (
@@ -125,6 +124,8 @@ class ParamDistribution:
                 raise ValueError(
                     f"parameter {self.name!r}: argument {key}={value!r} must be a finite number"
                 )
+        import scipy.stats  # deferred: it costs half a second of start-up
+
         try:
             frozen = getattr(scipy.stats, dist)(**dict(self.args))
             frozen.support()

@@ -94,3 +94,19 @@ def test_planning_in_the_true_model(name, floor):
     random_value = evaluate(sim, RandomPolicy(3), episodes=1000, horizon=1000, gamma=0.99, seed=3)
     assert value >= floor, value
     assert value > random_value + 10
+
+
+def test_greedy_actions_do_not_depend_on_the_batch():
+    basis = RBFBasis(np.array([-1.6, -1.5]), np.array([1.6, 1.5]))
+    pol = LinearGreedyPolicy(basis, np.random.default_rng(3).normal(size=(3, 17)) * 1e3)
+    s = np.random.default_rng(4).uniform(-2, 2, (64, 2))
+    together = pol.q_values(s)
+    for i in range(0, 64, 7):
+        assert np.array_equal(pol.q_values(s[i : i + 1])[0], together[i])
+
+
+def test_lspi_settings_are_checked():
+    with pytest.raises(ValueError, match="ridge must be > 0"):
+        LspiSettings(ridge=0.0)
+    with pytest.raises(ValueError, match="max_iterations must be an integer ≥ 1, got 2.5"):
+        LspiSettings(max_iterations=2.5)

@@ -42,7 +42,7 @@ def test_box_rejects_bad_bounds():
         BoxUniform(np.array([0.0, 2.0]), np.array([1.0, 1.0]))
     with pytest.raises(ValueError, match="finite"):
         BoxUniform(np.array([0.0]), np.array([np.inf]))
-    with pytest.raises(ValueError, match="zero"):
+    with pytest.raises(ValueError, match=r"empty: θ\*\[1\] = 0"):
         BoxUniform.around(np.array([1.0, 0.0]))
 
 

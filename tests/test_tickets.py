@@ -83,3 +83,25 @@ def test_bad_ranges_and_jobs():
             gamma=0.99,
             seed=0,
         )
+
+
+def test_solve_settings_refuse_bad_values_before_any_work():
+    from abcrl.lspi import LspiSettings
+    from abcrl.solve import SolveSettings, ticket_job
+
+    with pytest.raises(ValueError, match=r"lspi.gamma \(0.99\) must equal gamma \(0.95\)"):
+        SolveSettings(gamma=0.95)
+    with pytest.raises(ValueError, match="unknown statistic 'ks'"):
+        SolveSettings(statistic="ks")
+    with pytest.raises(ValueError, match="delta must be in"):
+        SolveSettings(delta=2.0, statistic="utility")
+    ok = SolveSettings(gamma=0.95, lspi=LspiSettings(gamma=0.95))
+    assert ok.horizon == 90  # 0.95^90 ≤ 0.01 < 0.95^89
+    geo = ticket_job(envs.make("pendulum"), 7.0, SolveSettings(geometric=True))
+    assert geo.statistic.u_range == 459.0  # undiscounted sums of up to H rewards
+
+
+def test_pendulum_refuses_non_positive_dt():
+    sim = envs.make("pendulum")
+    with pytest.raises(ValueError, match=r"dt must be > 0; row 1 has dt = 0.0"):
+        sim.substeps(np.array([0.01, 0.0]))

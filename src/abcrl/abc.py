@@ -10,6 +10,7 @@ distributed coordinator must reproduce bit for bit.
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,7 +26,7 @@ class AbcSettings:
     block: int = 125  # tickets per vectorised pass; changes speed, never the answer
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.epsilon, (int, float)) and math.isfinite(self.epsilon)):
+        if not (isinstance(self.epsilon, numbers.Real) and math.isfinite(self.epsilon)):
             raise ValueError(f"epsilon must be a finite number, got {self.epsilon!r}")
         if self.epsilon <= 0:
             raise ValueError(
@@ -34,12 +35,21 @@ class AbcSettings:
             )
         for name in ("n_sam", "max_rounds", "block"):
             value = getattr(self, name)
-            if not isinstance(value, int) or value < 1:
+            if not isinstance(value, numbers.Integral) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
 
 
 class NoModelAccepted(RuntimeError):
     """Raised when max_rounds levels of ε passed without an acceptance."""
+
+    @classmethod
+    def after(cls, n_sam: int, epsilon0: float, max_rounds: int) -> NoModelAccepted:
+        last = round_epsilon(epsilon0, max_rounds - 1)
+        return cls(
+            f"no model accepted in {max_rounds} rounds of {n_sam} draws "
+            f"(ε went from {epsilon0:g} to {last:g}); "
+            "raise max_rounds or epsilon, or check that the prior covers the data"
+        )
 
 
 @dataclass
@@ -118,9 +128,4 @@ def abc_rl(job: TicketJob, settings: AbcSettings = AbcSettings()) -> AbcResult:
                 rounds=r + 1,
                 tickets_simulated=simulated,
             )
-    last = round_epsilon(settings.epsilon, settings.max_rounds - 1)
-    raise NoModelAccepted(
-        f"no model accepted in {settings.max_rounds} rounds of {settings.n_sam} draws "
-        f"(ε went from {settings.epsilon:g} to {last:g}); "
-        "raise max_rounds or epsilon, or check that the prior covers the data"
-    )
+    raise NoModelAccepted.after(settings.n_sam, settings.epsilon, settings.max_rounds)

@@ -14,6 +14,7 @@ w solves A w = b (never an explicit inverse).
 
 from __future__ import annotations
 
+import numbers
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,6 +22,10 @@ import numpy as np
 from abcrl.basis import RBFBasis
 from abcrl.policies import LinearGreedyPolicy
 from abcrl.rollout import Transitions
+
+
+def _is_int(v: object) -> bool:
+    return isinstance(v, numbers.Integral) and not isinstance(v, bool)
 
 
 @dataclass(frozen=True)
@@ -34,10 +39,14 @@ class LspiSettings:
     def __post_init__(self) -> None:
         if not 0.0 < self.gamma < 1.0:
             raise ValueError(f"gamma must be in (0, 1), got {self.gamma!r}")
-        if self.max_iterations < 1:
-            raise ValueError(f"max_iterations must be ≥ 1, got {self.max_iterations!r}")
-        if self.tolerance <= 0 or self.ridge < 0:
-            raise ValueError("tolerance must be > 0 and ridge ≥ 0")
+        if not _is_int(self.max_iterations) or self.max_iterations < 1:
+            raise ValueError(f"max_iterations must be an integer ≥ 1, got {self.max_iterations!r}")
+        if not self.tolerance > 0:
+            raise ValueError(f"tolerance must be > 0, got {self.tolerance!r}")
+        if not self.ridge > 0:
+            raise ValueError(f"ridge must be > 0 (it keeps A invertible), got {self.ridge!r}")
+        if not _is_int(self.rbf_per_dim) or self.rbf_per_dim < 1:
+            raise ValueError(f"rbf_per_dim must be an integer ≥ 1, got {self.rbf_per_dim!r}")
 
 
 @dataclass
@@ -58,7 +67,10 @@ def lspi(
     gamma = settings.gamma
     action = np.asarray(transitions.action)
     if action.size and (action.min() < 0 or action.max() >= n_actions):
-        raise ValueError(f"transition actions must lie in 0 … {n_actions - 1}")
+        raise ValueError(
+            f"transition actions must lie in 0 … {n_actions - 1}, "
+            f"got {action.min()} … {action.max()}"
+        )
     cont = ~np.asarray(transitions.terminal, dtype=bool)
 
     a_fixed = settings.ridge * np.eye(n_actions * f)
@@ -109,8 +121,9 @@ def lspi(
     return LspiResult(LinearGreedyPolicy(basis, weights), iterations, converged)
 
 
-def _move(cross: np.ndarray, fa: np.ndarray, fn: np.ndarray, old: np.ndarray, new: np.ndarray,
-          f: int) -> None:
+def _move(
+    cross: np.ndarray, fa: np.ndarray, fn: np.ndarray, old: np.ndarray, new: np.ndarray, f: int
+) -> None:
     """Move rows' f(s) f(s')ᵀ terms from their old answer's block to their new one."""
     for a2 in range(cross.shape[1] // f):
         blk = slice(a2 * f, (a2 + 1) * f)

@@ -58,7 +58,8 @@ class LinearGreedyPolicy(Policy):
                 f"weights must have shape (n_actions, {self.basis.n_features}), got {w.shape}"
             )
         if not np.all(np.isfinite(w)):
-            raise ValueError("policy weights must be finite")
+            bad = tuple(int(i) for i in np.argwhere(~np.isfinite(w))[0])
+            raise ValueError(f"policy weights must be finite; weights{list(bad)} = {w[bad]}")
         object.__setattr__(self, "weights", w)
 
     @property
@@ -66,7 +67,15 @@ class LinearGreedyPolicy(Policy):
         return self.weights.shape[0]
 
     def q_values(self, states: np.ndarray) -> np.ndarray:
-        return self.basis.features(states) @ self.weights.T
+        # An elementwise sum in a fixed order, not BLAS: gemv and gemm round
+        # differently, and a row's action must not depend on its batch.
+        feats = self.basis.features(states)
+        q = np.zeros((feats.shape[0], self.n_actions))
+        for a in range(self.n_actions):
+            col = q[:, a]
+            for j, w in enumerate(self.weights[a]):
+                col += w * feats[:, j]
+        return q
 
     def act(self, states: np.ndarray, u: np.ndarray | None = None) -> np.ndarray:
         return np.argmax(self.q_values(states), axis=1)

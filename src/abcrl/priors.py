@@ -67,8 +67,12 @@ class BoxUniform(Prior):
         high = np.asarray(self.high, dtype=np.float64).reshape(-1)
         if low.shape != high.shape:
             raise ValueError(f"low has {low.size} entries but high has {high.size}")
-        if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high))):
-            raise ValueError("box prior bounds must be finite")
+        bad = np.flatnonzero(~(np.isfinite(low) & np.isfinite(high)))
+        if bad.size:
+            i = int(bad[0])
+            raise ValueError(
+                f"box prior bounds must be finite; coordinate {i}: [{low[i]}, {high[i]}]"
+            )
         bad = np.flatnonzero(~(low < high))
         if bad.size:
             i = int(bad[0])
@@ -85,7 +89,8 @@ class BoxUniform(Prior):
         """The paper's prior: between θ*/2 and 3θ*/2, the interval ordered for θ* < 0."""
         t = np.asarray(theta_star, dtype=np.float64)
         if np.any(t == 0):
-            raise ValueError("the θ*/2 … 3θ*/2 prior is empty for a zero θ* entry")
+            i = int(np.flatnonzero(t == 0)[0])
+            raise ValueError(f"the θ*/2 … 3θ*/2 prior is empty: θ*[{i}] = 0")
         a, b = 0.5 * t, 1.5 * t
         return cls(np.minimum(a, b), np.maximum(a, b), tuple(names))
 

@@ -7,6 +7,7 @@ policy. Every stage draws from its own stream of the one seed.
 
 from __future__ import annotations
 
+import numbers
 import time
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -21,7 +22,7 @@ from abcrl.policies import Policy, RandomPolicy
 from abcrl.priors import Prior
 from abcrl.rollout import Episodes, episodes_in_model, horizon_for, utility_range
 from abcrl.seeding import Purpose, check_seed, stream
-from abcrl.statistics import UtilityStatistic
+from abcrl.statistics import STATISTICS, UtilityStatistic
 from abcrl.tickets import TicketJob
 
 
@@ -46,10 +47,21 @@ class SolveSettings:
         check_seed(self.seed)
         for name in ("n_dat", "n_trj", "n_rol", "eval_episodes", "eval_horizon"):
             value = getattr(self, name)
-            if not isinstance(value, int) or value < 1:
+            if not isinstance(value, numbers.Integral) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
         if not 0.0 < self.gamma < 1.0:
             raise ValueError(f"gamma must be in (0, 1), got {self.gamma!r}")
+        if self.lspi.gamma != self.gamma:
+            raise ValueError(
+                f"lspi.gamma ({self.lspi.gamma}) must equal gamma ({self.gamma}): "
+                "planning and evaluation share one discount"
+            )
+        if self.statistic not in STATISTICS:
+            raise ValueError(
+                f"unknown statistic {self.statistic!r}; allowed: {', '.join(STATISTICS)}"
+            )
+        if not 0.0 < self.delta < 1.0:
+            raise ValueError(f"delta must be in (0, 1), got {self.delta!r}")
 
     @property
     def horizon(self) -> int:
@@ -127,12 +139,12 @@ def ticket_job(
 ) -> TicketJob:
     """The ABC job for observed data with mean utility ``data_utility``."""
     horizon = settings.horizon
+    if settings.geometric:  # undiscounted sums of up to H rewards
+        u_range = (sim.reward_range[1] - sim.reward_range[0]) * horizon
+    else:
+        u_range = utility_range(sim.reward_range, settings.gamma, horizon)
     statistic = UtilityStatistic(
-        settings.statistic,
-        settings.n_dat,
-        settings.n_trj,
-        settings.delta,
-        utility_range(sim.reward_range, settings.gamma, horizon),
+        settings.statistic, settings.n_dat, settings.n_trj, settings.delta, u_range
     )
     return TicketJob(
         simulator=sim,

@@ -24,8 +24,8 @@ def hoeffding_bound(n_dat: int, n_trj: int, delta: float, u_range: float) -> flo
         raise ValueError(f"n_dat and n_trj must be ≥ 1, got {n_dat} and {n_trj}")
     if not 0.0 < delta < 1.0:
         raise ValueError(f"delta must be in (0, 1), got {delta!r}")
-    if u_range < 0:
-        raise ValueError(f"u_range must be ≥ 0, got {u_range!r}")
+    if not (math.isfinite(u_range) and u_range >= 0):
+        raise ValueError(f"u_range must be a finite number ≥ 0, got {u_range!r}")
     return u_range * math.sqrt(math.log(2.0 / delta) * (n_dat + n_trj) / (2.0 * n_dat * n_trj))
 
 
@@ -42,6 +42,7 @@ class UtilityStatistic:
     def __post_init__(self) -> None:
         if self.name not in STATISTICS:
             raise ValueError(f"unknown statistic {self.name!r}; allowed: {', '.join(STATISTICS)}")
+        hoeffding_bound(self.n_dat, self.n_trj, self.delta, self.u_range)  # validates the inputs
 
     @property
     def bound(self) -> float:

@@ -72,6 +72,9 @@ class Pendulum(Simulator):
     @staticmethod
     def substeps(dt: np.ndarray) -> np.ndarray:
         """Euler substeps per control interval, n = max(1, round(0.1/dt))."""
+        if not np.all(dt > 0):
+            i = int(np.flatnonzero(~(dt > 0))[0])
+            raise ValueError(f"pendulum dt must be > 0; row {i} has dt = {dt[i]}")
         return np.maximum(1, np.rint(_CONTROL_INTERVAL / dt)).astype(np.int64)
 
     def step(self, theta, state, action, u):

@@ -1,0 +1,1 @@
+"""The service processes: samplers, planners, the coordinator (installed as abcrl.services)."""

@@ -1,0 +1,209 @@
+"""The coordinator's ticket ledger: leases out, results in, the decision.
+
+Pure bookkeeping, no transport, so that the rules of DESIGN §2 can be tested
+directly:
+
+- a result is keyed by ticket; a duplicate is ignored (§2.3);
+- a lease whose worker died or whose time ran out goes back to the pool, and
+  the pool hands out the lowest free tickets first;
+- the decision scans tickets in order, ε_k = ε₀·2^(k // N_sam), and accepts
+  the first k with d_k < ε_k once every ticket below it is known: the lowest
+  ticket of the earliest round, exactly as the sequential ABC-RL (§2.2).
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from abcrl.abc import NoModelAccepted, round_epsilon
+
+
+@dataclass
+class Lease:
+    id: int
+    k0: int
+    k1: int
+    worker: str
+    issued: float
+    deadline: float
+
+
+@dataclass
+class Decision:
+    ticket: int
+    theta: np.ndarray
+    utility: float
+    distance: float
+    epsilon: float
+    rounds: int
+
+
+@dataclass
+class WorkerStats:
+    tickets: int = 0
+    blocks: int = 0
+    rate: float = 0.0  # tickets per second, smoothed
+
+
+@dataclass
+class TicketLedger:
+    n_sam: int
+    epsilon: float
+    max_rounds: int
+    n_params: int
+    #: How far beyond the decision scan leases may reach (bounded look-ahead).
+    window: int = 0
+    lease_seconds: float = 60.0
+    target_block_seconds: float = 0.3
+    max_block: int = 2000
+    first_block: int = 4
+
+    scan: int = 0
+    frontier: int = 0
+    decision: Decision | None = None
+    leases: dict[int, Lease] = field(default_factory=dict)
+    issued_ranges: dict[int, tuple[int, int]] = field(default_factory=dict)
+    workers: dict[str, WorkerStats] = field(default_factory=dict)
+    results_in: int = 0
+
+    def __post_init__(self) -> None:
+        self.limit = self.n_sam * self.max_rounds
+        if self.window <= 0:
+            self.window = self.n_sam
+        self._known = np.zeros(self.limit, dtype=bool)
+        self._theta = np.zeros((self.limit, self.n_params))
+        self._utility = np.zeros(self.limit)
+        self._distance = np.zeros(self.limit)
+        self._free: list[tuple[int, int]] = []  # returned ranges, lowest first
+        self._ids = itertools.count(1)
+
+    # -- leases -------------------------------------------------------------
+
+    def epsilon_of(self, k: int) -> float:
+        return round_epsilon(self.epsilon, k // self.n_sam)
+
+    def block_size(self, worker: str) -> int:
+        stats = self.workers.get(worker)
+        if stats is None or stats.rate <= 0:
+            return self.first_block
+        return int(np.clip(round(stats.rate * self.target_block_seconds), 1, self.max_block))
+
+    def issue(self, worker: str, now: float) -> Lease | None:
+        """The next lease for ``worker``, or None when nothing may be handed out now."""
+        if self.decision is not None:
+            return None
+        self.workers.setdefault(worker, WorkerStats())
+        size = self.block_size(worker)
+        while self._free:
+            k0, k1 = heapq.heappop(self._free)
+            k0 = self._first_unknown(k0, k1)
+            if k0 < k1:
+                if k1 - k0 > size:  # give back the rest
+                    heapq.heappush(self._free, (k0 + size, k1))
+                    k1 = k0 + size
+                return self._new_lease(k0, k1, worker, now)
+        ceiling = min(self.limit, self.scan + self.window)
+        if self.frontier >= ceiling:
+            return None
+        k0 = self.frontier
+        k1 = min(k0 + size, ceiling)
+        self.frontier = k1
+        return self._new_lease(k0, k1, worker, now)
+
+    def _first_unknown(self, k0: int, k1: int) -> int:
+        while k0 < k1 and self._known[k0]:
+            k0 += 1
+        return k0
+
+    def _new_lease(self, k0: int, k1: int, worker: str, now: float) -> Lease:
+        lease = Lease(next(self._ids), k0, k1, worker, now, now + self.lease_seconds)
+        self.leases[lease.id] = lease
+        self.issued_ranges[lease.id] = (k0, k1)
+        return lease
+
+    def release(self, lease: Lease) -> None:
+        """Back to the pool: its tickets will be handed out again."""
+        self.leases.pop(lease.id, None)
+        k0 = self._first_unknown(lease.k0, lease.k1)
+        if k0 < lease.k1:
+            heapq.heappush(self._free, (k0, lease.k1))
+
+    def release_worker(self, worker: str) -> int:
+        mine = [lease for lease in self.leases.values() if lease.worker == worker]
+        for lease in mine:
+            self.release(lease)
+        return len(mine)
+
+    def expire(self, now: float) -> list[Lease]:
+        late = [lease for lease in self.leases.values() if lease.deadline < now]
+        for lease in late:
+            self.release(lease)
+        return late
+
+    # -- results ------------------------------------------------------------
+
+    def record(
+        self,
+        lease_id: int,
+        worker: str,
+        k0: int,
+        k1: int,
+        theta: np.ndarray,
+        utility: np.ndarray,
+        distance: np.ndarray,
+        now: float,
+    ) -> tuple[int, int]:
+        """Store a block's results; returns (new tickets, duplicate tickets).
+
+        Raises KeyError("lease") for a range that was never leased as such, and
+        ValueError for a θ of the wrong width.
+        """
+        if self.issued_ranges.get(lease_id) != (k0, k1):
+            raise KeyError("lease")
+        if theta.shape[1] != self.n_params:
+            raise ValueError(f"θ has {theta.shape[1]} columns, the job has {self.n_params}")
+        fresh = ~self._known[k0:k1]
+        idx = np.arange(k0, k1)[fresh]
+        self._theta[idx] = theta[fresh]
+        self._utility[idx] = utility[fresh]
+        self._distance[idx] = distance[fresh]
+        self._known[idx] = True
+        lease = self.leases.pop(lease_id, None)
+        stats = self.workers.setdefault(worker, WorkerStats())
+        stats.tickets += int(fresh.sum())
+        stats.blocks += 1
+        if lease is not None and lease.worker == worker and now > lease.issued:
+            rate = (k1 - k0) / (now - lease.issued)
+            stats.rate = rate if stats.rate == 0 else 0.5 * stats.rate + 0.5 * rate
+        self.results_in += int(fresh.sum())
+        self._advance()
+        return int(fresh.sum()), int((~fresh).sum())
+
+    def _advance(self) -> None:
+        while self.decision is None and self.scan < self.limit and self._known[self.scan]:
+            k = self.scan
+            eps = self.epsilon_of(k)
+            if self._distance[k] < eps:
+                self.decision = Decision(
+                    ticket=k,
+                    theta=self._theta[k].copy(),
+                    utility=float(self._utility[k]),
+                    distance=float(self._distance[k]),
+                    epsilon=eps,
+                    rounds=k // self.n_sam + 1,
+                )
+                return
+            self.scan += 1
+        if self.decision is None and self.scan >= self.limit:
+            raise NoModelAccepted.after(self.n_sam, self.epsilon, self.max_rounds)
+
+    @property
+    def round(self) -> int:
+        return min(self.scan, self.limit - 1) // self.n_sam
+
+    def known(self) -> int:
+        return int(self._known.sum())

@@ -1,0 +1,59 @@
+"""A ticket job to and from its wire form: the job spec samplers fetch.
+
+The spec names a simulator registered on the worker; it never carries code.
+"""
+
+from __future__ import annotations
+
+from abcrl import envs
+from abcrl.net.codec import ProtocolError
+from abcrl.policies import RandomPolicy
+from abcrl.priors import prior_from_spec
+from abcrl.statistics import UtilityStatistic
+from abcrl.tickets import TicketJob
+
+
+def job_to_wire(job_id: str, job: TicketJob) -> dict:
+    st = job.statistic
+    return {
+        "job": job_id,
+        "simulator": job.simulator.name,
+        "prior": job.prior.to_spec(),
+        "policy": {"kind": "random", "n_actions": job.policy.n_actions},
+        "data_utility": float(job.data_utility),
+        "statistic": {
+            "name": st.name,
+            "n_dat": st.n_dat,
+            "n_trj": st.n_trj,
+            "delta": float(st.delta),
+            "u_range": float(st.u_range),
+        },
+        "n_trj": job.n_trj,
+        "horizon": job.horizon,
+        "gamma": float(job.gamma),
+        "seed": job.seed,
+        "geometric": bool(job.geometric),
+    }
+
+
+def job_from_wire(spec: dict) -> TicketJob:
+    """Rebuild a validated spec; an unknown simulator or an inconsistent job is a ProtocolError."""
+    try:
+        sim = envs.make(spec["simulator"])
+        prior = prior_from_spec(spec["prior"])
+        if spec["policy"]["n_actions"] != sim.n_actions:
+            raise ValueError(f"{sim.name} has {sim.n_actions} actions")
+        return TicketJob(
+            simulator=sim,
+            prior=prior,
+            policy=RandomPolicy(spec["policy"]["n_actions"]),
+            data_utility=spec["data_utility"],
+            statistic=UtilityStatistic(**spec["statistic"]),
+            n_trj=spec["n_trj"],
+            horizon=spec["horizon"],
+            gamma=spec["gamma"],
+            seed=spec["seed"],
+            geometric=spec["geometric"],
+        )
+    except ValueError as exc:
+        raise ProtocolError("field", f"job_spec: {exc}") from None

@@ -1,0 +1,224 @@
+"""The message schemas of protocol version 1, and their constructors.
+
+Each message type has a schema (see :mod:`abcrl.net.codec`) and, where fields
+constrain each other, a cross-check. :func:`decode` applies both.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from abcrl.net.codec import (
+    ProtocolError,
+    Validator,
+    _fail,
+    array,
+    boolean,
+    encode_array,
+    integer,
+    listof,
+    mapping,
+    number,
+    one_of,
+    pack,
+    str_to_number,
+    text,
+    unpack,
+)
+from abcrl.priors import ALLOWED_DISTRIBUTIONS
+from abcrl.statistics import STATISTICS
+
+JOB_ID = r"[A-Za-z0-9_-]{1,64}"
+NAME = r"[A-Za-z0-9_.-]{1,128}"
+SIMULATOR = r"[A-Za-z0-9_.:-]{1,128}"
+#: Largest block of tickets one lease may cover, and largest θ.
+MAX_BLOCK = 100_000
+MAX_PARAMS = 256
+
+_job = text(64, JOB_ID)
+_name = text(128, NAME)
+_sim = text(128, SIMULATOR)
+_count = integer(1, 10**9)
+_ticket = integer(0, 2**62)
+_seed = integer(0, 2**63 - 1)
+_gamma = number(0.0, 1.0, open_lo=True, open_hi=True)
+_numbers = listof(number(), MAX_PARAMS)
+
+
+def _prior(v: Any, path: str) -> dict:
+    kind = v.get("kind") if isinstance(v, dict) else None
+    if kind == "box":
+        return mapping(
+            {
+                "kind": one_of("box"),
+                "names": listof(_name, MAX_PARAMS),
+                "low": _numbers,
+                "high": _numbers,
+            }
+        )(v, path)
+    if kind == "independent":
+        param = mapping(
+            {
+                "name": _name,
+                "dist": one_of(*ALLOWED_DISTRIBUTIONS, "normal"),
+                "args": str_to_number(),
+            }
+        )
+        return mapping({"kind": one_of("independent"), "params": listof(param, MAX_PARAMS)})(
+            v, path
+        )
+    raise _fail(path, "prior kind must be box or independent")
+
+
+SCHEMAS: dict[str, Validator] = {
+    "job_spec": mapping(
+        {
+            "job": _job,
+            "simulator": _sim,
+            "prior": _prior,
+            "policy": mapping({"kind": one_of("random"), "n_actions": integer(1, 4096)}),
+            "data_utility": number(),
+            "statistic": mapping(
+                {
+                    "name": one_of(*STATISTICS),
+                    "n_dat": _count,
+                    "n_trj": _count,
+                    "delta": number(0.0, 1.0, open_lo=True, open_hi=True),
+                    "u_range": number(0.0),
+                }
+            ),
+            "n_trj": integer(1, 10**6),
+            "horizon": integer(1, 10**7),
+            "gamma": _gamma,
+            "seed": _seed,
+            "geometric": boolean(),
+        }
+    ),
+    "lease_request": mapping({"job": _job, "worker": _name}),
+    "lease": mapping(
+        {
+            "job": _job,
+            "status": one_of("lease", "wait", "done"),
+            "lease": integer(0, 2**62),
+            "k0": _ticket,
+            "k1": _ticket,
+        }
+    ),
+    "result": mapping(
+        {
+            "job": _job,
+            "lease": integer(0, 2**62),
+            "worker": _name,
+            "k0": _ticket,
+            "k1": _ticket,
+            "theta": array("<f8", 2, MAX_BLOCK * MAX_PARAMS),
+            "utility": array("<f8", 1, MAX_BLOCK),
+            "distance": array("<f8", 1, MAX_BLOCK),
+        }
+    ),
+    "done": mapping({"job": _job, "ticket": integer(-1, 2**62)}),
+    "plan_request": mapping(
+        {
+            "job": _job,
+            "simulator": _sim,
+            "theta": array("<f8", 1, MAX_PARAMS),
+            "n_rol": integer(1, 10**7),
+            "horizon": integer(1, 10**7),
+            "seed": _seed,
+            "lspi": mapping(
+                {
+                    "gamma": _gamma,
+                    "max_iterations": integer(1, 10_000),
+                    "tolerance": number(0.0, open_lo=True),
+                    "ridge": number(0.0),
+                    "rbf_per_dim": integer(1, 64),
+                }
+            ),
+        }
+    ),
+    "plan_reply": mapping(
+        {
+            "job": _job,
+            "basis": mapping(
+                {"kind": one_of("rbf"), "low": _numbers, "high": _numbers, "k": integer(1, 64)}
+            ),
+            "weights": array("<f8", 2, 10**7),
+            "iterations": integer(0, 10**6),
+            "converged": boolean(),
+        }
+    ),
+    "policy": mapping(
+        {
+            "job": _job,
+            "ticket": _ticket,
+            "basis": mapping(
+                {"kind": one_of("rbf"), "low": _numbers, "high": _numbers, "k": integer(1, 64)}
+            ),
+            "weights": array("<f8", 2, 10**7),
+        }
+    ),
+}
+
+
+def _check_result(m: dict) -> None:
+    n = m["k1"] - m["k0"]
+    if n < 1 or n > MAX_BLOCK:
+        raise _fail("result", f"ticket range [{m['k0']}, {m['k1']}) is empty or too long")
+    if m["theta"].shape[0] != n or m["utility"].shape[0] != n or m["distance"].shape[0] != n:
+        raise _fail("result", f"arrays do not have {n} rows")
+
+
+def _check_lease(m: dict) -> None:
+    if m["status"] == "lease" and not m["k0"] < m["k1"]:
+        raise _fail("lease", "empty ticket range")
+
+
+def _check_box(m: dict, key: str) -> None:
+    p = m[key]
+    if p.get("kind") == "box" and not len(p["low"]) == len(p["high"]) == len(p["names"]):
+        raise _fail(key, "low, high and names differ in length")
+
+
+def _check_basis(m: dict) -> None:
+    b = m["basis"]
+    if len(b["low"]) != len(b["high"]) or not all(
+        lo < hi for lo, hi in zip(b["low"], b["high"], strict=True)
+    ):
+        raise _fail("basis", "low and high must have equal length with low < high")
+    if m["weights"].shape[1] != 1 + b["k"] ** len(b["low"]):
+        raise _fail("weights", "column count does not match the basis")
+
+
+_CROSS = {
+    "result": _check_result,
+    "lease": _check_lease,
+    "job_spec": lambda m: _check_box(m, "prior"),
+    "plan_reply": _check_basis,
+    "policy": _check_basis,
+}
+
+
+def decode(data: bytes, *kinds: str, max_bytes: int | None = None) -> tuple[str, dict]:
+    """Decode and validate a message of one of ``kinds``; raises :class:`ProtocolError`."""
+    schemas = {k: SCHEMAS[k] for k in kinds}
+    kind, body = (
+        unpack(data, schemas) if max_bytes is None else unpack(data, schemas, max_bytes=max_bytes)
+    )
+    cross = _CROSS.get(kind)
+    if cross is not None:
+        cross(body)
+    return kind, body
+
+
+def encode(kind: str, body: Mapping[str, Any]) -> bytes:
+    """Encode a message, arrays included; validated on the way out too (cheap, catches bugs)."""
+    wire = {k: (encode_array(v) if isinstance(v, np.ndarray) else v) for k, v in body.items()}
+    data = pack(kind, wire)
+    decode(data, kind)
+    return data
+
+
+__all__ = ["SCHEMAS", "ProtocolError", "decode", "encode"]

@@ -110,3 +110,30 @@ def test_lspi_settings_are_checked():
         LspiSettings(ridge=0.0)
     with pytest.raises(ValueError, match=r"max_iterations must be an integer ≥ 1, got 2\.5"):
         LspiSettings(max_iterations=2.5)
+
+
+def test_planning_is_identical_whatever_the_blas_thread_count():
+    import json
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import json, numpy as np; from abcrl import envs; from abcrl.solve import plan; "
+        "s = envs.make('mountain-car'); "
+        "r = plan(s, s.theta_star_array(), n_rol=300, horizon=459, seed=1); "
+        "print(json.dumps(r.policy.weights.tolist()))"
+    )
+    out = []
+    for threads in ("1", "2"):
+        env = dict(os.environ, OPENBLAS_NUM_THREADS=threads, OMP_NUM_THREADS=threads)
+        proc = subprocess.run(
+            [sys.executable, "-c", code],
+            capture_output=True,
+            text=True,
+            env=env,
+            check=True,
+            timeout=120,
+        )
+        out.append(json.loads(proc.stdout))
+    assert out[0] == out[1]

@@ -61,11 +61,13 @@ def _probability(text: str) -> float:
     return value
 
 
-def _add_experiment_options(p: argparse.ArgumentParser) -> None:
+def _add_experiment_options(p: argparse.ArgumentParser, *, ndat_required: bool = True) -> None:
     defaults = SolveSettings()
     abc = AbcSettings()
     p.add_argument("--env", required=True, choices=envs.names(), help="simulator class")
-    p.add_argument("--ndat", type=_positive_int, required=True, help="observed episodes N_dat")
+    p.add_argument(
+        "--ndat", type=_positive_int, required=ndat_required, help="observed episodes N_dat"
+    )
     p.add_argument("--seed", type=_seed, default=0, help="job seed (default 0)")
     p.add_argument("--nsam", type=_positive_int, default=abc.n_sam, help="draws per ε level")
     p.add_argument("--epsilon", type=_positive_float, default=abc.epsilon, help="initial ε₀")
@@ -99,6 +101,30 @@ def build_parser() -> argparse.ArgumentParser:
         "and LSPI on them, evaluate both and the random policy.",
     )
     _add_experiment_options(p)
+
+    p = sub.add_parser(
+        "run",
+        help="the same experiment on a cluster (a local one by default)",
+        description="Run ABC-LSPI with sampler and planner workers over zenoh. Without "
+        "--connect it starts a router, 2 samplers and 1 planner on loopback and stops them after.",
+    )
+    _add_experiment_options(p, ndat_required=False)
+    from abcrl.services.coordinator.main import add_run_options
+
+    add_run_options(p, _positive_int)
+    p.set_defaults(error=p.error)
+
+    p = sub.add_parser("router", help="a zenoh router for the cluster")
+    p.add_argument(
+        "--listen",
+        action="append",
+        required=True,
+        metavar="ENDPOINT",
+        help="e.g. tcp/127.0.0.1:7447 (repeatable)",
+    )
+    p.add_argument("--config", metavar="FILE", help="zenoh JSON5 config to start from")
+    sub.add_parser("sampler", help="a sampler worker (see abcrl-sampler --help)", add_help=False)
+    sub.add_parser("planner", help="a planner worker (see abcrl-planner --help)", add_help=False)
     sub.add_parser("envs", help="list the registered simulators and their parameters")
     return parser
 
@@ -117,14 +143,14 @@ def settings_from_args(args: argparse.Namespace) -> SolveSettings:
     )
 
 
-def format_summary(result: dict) -> str:
+def format_summary(result: dict, title: str = "abcrl solve") -> str:
     acc = result["accepted"]
     params = ", ".join(f"{k}={v:.4g}" for k, v in acc["params"].items())
     star = ", ".join(f"{v:.4g}" for v in result["theta_star"])
     v, s = result["values"], result["seconds"]
     return "\n".join(
         [
-            f"abcrl solve  env={result['env']}  seed={result['seed']}  N_dat={result['n_dat']}",
+            f"{title}  env={result['env']}  seed={result['seed']}  N_dat={result['n_dat']}",
             f"  observed mean utility    {result['data_utility']:.3f}",
             f"  statistic                {result['statistic']} "
             f"(bound term {result['statistic_bound']:.3f})",
@@ -170,10 +196,32 @@ def _cmd_envs(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    # The workers parse their own options (they are also abcrl-sampler / abcrl-planner).
+    if argv and argv[0] in ("sampler", "planner"):
+        if argv[0] == "sampler":
+            from abcrl.services.sampler.main import main as worker_main
+        else:
+            from abcrl.services.planner.main import main as worker_main
+        return worker_main(argv[1:])
     args = build_parser().parse_args(argv)
     if args.command == "solve":
         return _cmd_solve(args)
+    if args.command == "run":
+        if (args.ndat is None) == (args.data is None):
+            args.error("give exactly one of --ndat N (draw the data) and --data FILE")
+        return _cmd_run(args)
+    if args.command == "router":
+        from abcrl.services.coordinator.main import router_command
+
+        return router_command(args)
     return _cmd_envs(args)
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from abcrl.services.coordinator.main import run_command
+
+    return run_command(args, settings_from_args)
 
 
 if __name__ == "__main__":

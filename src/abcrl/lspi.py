@@ -18,6 +18,7 @@ import numbers
 from dataclasses import dataclass
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from abcrl.basis import RBFBasis
 from abcrl.policies import LinearGreedyPolicy
@@ -62,7 +63,19 @@ def lspi(
     n_actions: int,
     settings: LspiSettings = LspiSettings(),
 ) -> LspiResult:
-    """Policy iteration from w = 0 until the weights stop moving or the budget runs out."""
+    """Policy iteration from w = 0 until the weights stop moving or the budget runs out.
+
+    BLAS runs on one thread here: OpenBLAS's threaded GEMM rounds differently,
+    and the planner must return the same weights whatever the machine's load
+    or thread settings (measured: 6e-11 apart with 1 and 2 threads).
+    """
+    with threadpool_limits(1, user_api="blas"):
+        return _lspi(transitions, basis, n_actions, settings)
+
+
+def _lspi(
+    transitions: Transitions, basis: RBFBasis, n_actions: int, settings: LspiSettings
+) -> LspiResult:
     f = basis.n_features
     gamma = settings.gamma
     action = np.asarray(transitions.action)

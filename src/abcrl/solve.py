@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numbers
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -160,26 +161,54 @@ def ticket_job(
     )
 
 
-def solve(sim: Simulator, settings: SolveSettings, prior: Prior | None = None) -> dict[str, Any]:
-    """Run the whole experiment once; returns the JSON-ready result."""
-    t_start = time.perf_counter()
-    data = observe(
-        sim, settings.n_dat, settings.seed, horizon=settings.horizon, gamma=settings.gamma
-    )
-    data_utility = float(data.utility.mean())
-    job = ticket_job(sim, data_utility, settings, prior)
+#: How ABC-RL is run: in this process (the default) or on a cluster.
+Sampler = Callable[[TicketJob, AbcSettings], AbcResult]
+#: How the accepted model is planned in: (simulator, θ̂, settings) → LSPI result.
+Planner = Callable[[Simulator, np.ndarray, "SolveSettings"], LspiResult]
 
-    t0 = time.perf_counter()
-    accepted: AbcResult = abc_rl(job, settings.abc)
-    t1 = time.perf_counter()
-    planned = plan(
+
+def plan_locally(sim: Simulator, theta: np.ndarray, settings: SolveSettings) -> LspiResult:
+    return plan(
         sim,
-        accepted.theta,
+        theta,
         n_rol=settings.n_rol,
         horizon=settings.horizon,
         seed=settings.seed,
         settings=settings.lspi,
     )
+
+
+def solve(
+    sim: Simulator,
+    settings: SolveSettings,
+    prior: Prior | None = None,
+    *,
+    data: Episodes | None = None,
+    sampler: Sampler = abc_rl,
+    planner: Planner = plan_locally,
+) -> dict[str, Any]:
+    """Run the whole experiment once; returns the JSON-ready result.
+
+    ``data`` replaces the N_dat episodes drawn from the real environment (a
+    logged history); ``sampler`` and ``planner`` let the distributed service
+    run the same experiment with its workers.
+    """
+    t_start = time.perf_counter()
+    if data is None:
+        data = observe(
+            sim, settings.n_dat, settings.seed, horizon=settings.horizon, gamma=settings.gamma
+        )
+    if data.utility.size != settings.n_dat:
+        raise ValueError(
+            f"settings.n_dat is {settings.n_dat} but the data has {data.utility.size} episodes"
+        )
+    data_utility = float(data.utility.mean())
+    job = ticket_job(sim, data_utility, settings, prior)
+
+    t0 = time.perf_counter()
+    accepted = sampler(job, settings.abc)
+    t1 = time.perf_counter()
+    planned = planner(sim, accepted.theta, settings)
     t2 = time.perf_counter()
     base = baseline(sim, data, settings.lspi)
     t3 = time.perf_counter()

@@ -201,9 +201,7 @@ def unpack(
     if len(data) > max_bytes:
         raise ProtocolError("oversize", f"{len(data)} bytes, limit {max_bytes}")
     try:
-        msg = msgpack.unpackb(
-            bytes(data), raw=False, strict_map_key=True, use_list=True, max_buffer_size=max_bytes
-        )
+        msg = msgpack.unpackb(bytes(data), raw=False, strict_map_key=True, use_list=True)
     except Exception as exc:  # msgpack raises a zoo of types on garbage
         raise ProtocolError("malformed", f"not msgpack: {type(exc).__name__}") from None
     if not isinstance(msg, dict):

@@ -1,0 +1,361 @@
+"""One job on the cluster: serve spec and leases, collect results, decide, plan.
+
+The loop runs on one thread; zenoh callbacks only put what arrives on an inbox
+queue (DESIGN §4). Acceptance is decided by :class:`TicketLedger`, so the
+answer is the sequential ABC-RL's whatever the workers do.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import time
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import zenoh
+from abcrl.services.common import DropLog
+from abcrl.services.coordinator.ledger import TicketLedger
+
+from abcrl.abc import AbcResult, AbcSettings
+from abcrl.basis import RBFBasis
+from abcrl.lspi import LspiResult, LspiSettings
+from abcrl.net import keys
+from abcrl.net.codec import ProtocolError
+from abcrl.net.jobspec import job_to_wire
+from abcrl.net.messages import decode, encode
+from abcrl.net.session import payload_bytes, put
+from abcrl.policies import LinearGreedyPolicy
+from abcrl.tickets import TicketJob
+
+
+class JobTimeout(RuntimeError):
+    """No worker of a needed role was alive for longer than the timeout."""
+
+
+def new_job_id() -> str:
+    return f"job-{uuid.uuid4().hex[:12]}"
+
+
+@dataclass
+class Progress:
+    round: int
+    epsilon: float
+    tickets: int
+    rate: float
+    samplers: int
+    scan: int
+
+
+@dataclass
+class ClusterJob:
+    """The coordinator side of one job on one zenoh session."""
+
+    session: zenoh.Session
+    job: TicketJob
+    abc: AbcSettings
+    log: logging.Logger
+    job_id: str = field(default_factory=new_job_id)
+    timeout: float = 60.0  # give up after this long with no sampler (or planner) alive
+    lease_seconds: float = 60.0
+    on_progress: Callable[[Progress], None] | None = None
+
+    def __post_init__(self) -> None:
+        self.drop = DropLog(self.log)
+        self.spec_bytes = encode("job_spec", job_to_wire(self.job_id, self.job))
+        self.ledger = TicketLedger(
+            n_sam=self.abc.n_sam,
+            epsilon=self.abc.epsilon,
+            max_rounds=self.abc.max_rounds,
+            n_params=self.job.prior.dim,
+            lease_seconds=self.lease_seconds,
+        )
+        self.samplers: set[str] = set()
+        self.planners: set[str] = set()
+        self._inbox: queue.SimpleQueue = queue.SimpleQueue()
+
+    # -- ABC ----------------------------------------------------------------
+
+    def sample(self) -> AbcResult:
+        s, inbox, job = self.session, self._inbox, self.job_id
+        decls = [
+            s.declare_queryable(keys.spec(job), lambda q: inbox.put(("spec", q))),
+            s.declare_queryable(keys.lease(job), lambda q: inbox.put(("lease", q))),
+            s.declare_subscriber(keys.results_all(job), lambda x: inbox.put(("result", x))),
+            s.liveliness().declare_subscriber(
+                keys.alive_all("sampler"), lambda x: inbox.put(("sampler", x)), history=True
+            ),
+            s.liveliness().declare_subscriber(
+                keys.alive_all("planner"), lambda x: inbox.put(("planner", x)), history=True
+            ),
+        ]
+        token = s.liveliness().declare_token(keys.alive("job", job))
+        self.log.info("job %s announced", job)
+        started = time.monotonic()
+        alone_since: float | None = started
+        last_progress = 0.0
+        try:
+            while self.ledger.decision is None:
+                try:
+                    kind, obj = inbox.get(timeout=0.1)
+                except queue.Empty:
+                    kind, obj = None, None
+                now = time.monotonic()
+                if kind is not None:
+                    self._handle(kind, obj, now)
+                for lease in self.ledger.expire(now):
+                    self.log.warning(
+                        "lease %d [%d, %d) of %s timed out; handed out again",
+                        lease.id,
+                        lease.k0,
+                        lease.k1,
+                        lease.worker,
+                    )
+                if self.samplers:
+                    alone_since = None
+                elif alone_since is None:
+                    alone_since = now
+                    self.log.warning("no sampler alive; waiting up to %.0f s", self.timeout)
+                elif now - alone_since > self.timeout:
+                    raise JobTimeout(f"no sampler alive for {self.timeout:.0f} s (job {job})")
+                if self.on_progress is not None and now - last_progress > 0.5:
+                    last_progress = now
+                    self.on_progress(self._progress(now - started))
+            decision = self.ledger.decision
+            put(s, keys.done(job), encode("done", {"job": job, "ticket": decision.ticket}))
+        finally:
+            token.undeclare()
+            # Answer what is still queued so that no worker waits for a timeout.
+            self._drain_after_decision()
+            for d in decls[:3]:
+                d.undeclare()
+            self._members = decls[3:]
+        self.log.info("job %s: ticket %d accepted at ε=%g", job, decision.ticket, decision.epsilon)
+        return AbcResult(
+            ticket=decision.ticket,
+            theta=decision.theta,
+            distance=decision.distance,
+            utility=decision.utility,
+            epsilon=decision.epsilon,
+            rounds=decision.rounds,
+            tickets_simulated=self.ledger.results_in,
+        )
+
+    def _progress(self, elapsed: float) -> Progress:
+        led = self.ledger
+        return Progress(
+            round=led.round,
+            epsilon=led.epsilon_of(min(led.scan, led.limit - 1)),
+            tickets=led.known(),
+            rate=led.known() / max(elapsed, 1e-9),
+            samplers=len(self.samplers),
+            scan=led.scan,
+        )
+
+    def _drain_after_decision(self) -> None:
+        while True:
+            try:
+                kind, obj = self._inbox.get_nowait()
+            except queue.Empty:
+                return
+            if kind in ("spec", "lease"):
+                self._handle(kind, obj, time.monotonic())
+            elif kind in ("sampler", "planner"):
+                self._member(kind, obj)
+
+    def _handle(self, kind: str, obj, now: float) -> None:
+        if kind == "spec":
+            obj.reply(obj.key_expr, self.spec_bytes)
+            obj.drop()
+        elif kind == "lease":
+            self._lease(obj, now)
+            obj.drop()
+        elif kind == "result":
+            self._result(obj, now)
+        else:
+            self._member(kind, obj)
+
+    def _member(self, role: str, sample) -> None:
+        name = keys.name_of(sample.key_expr)
+        members = self.samplers if role == "sampler" else self.planners
+        if sample.kind == zenoh.SampleKind.PUT:
+            if name not in members:
+                self.log.info("%s %s joined", role, name)
+            members.add(name)
+        else:
+            members.discard(name)
+            if role == "sampler":
+                n = self.ledger.release_worker(name)
+                self.log.warning("sampler %s left; %d lease(s) back to the pool", name, n)
+            else:
+                self.log.warning("planner %s left", name)
+
+    def _lease(self, query: zenoh.Query, now: float) -> None:
+        try:
+            _, req = decode(payload_bytes(query), "lease_request")
+            if req["job"] != self.job_id:
+                raise ProtocolError("job", f"lease request for {req['job']!r}")
+        except ProtocolError as exc:
+            self.drop(exc.reason, f"lease request: {exc.detail}")
+            query.reply_err(f"refused: {exc}".encode())
+            return
+        body = {"job": self.job_id, "status": "wait", "lease": 0, "k0": 0, "k1": 0}
+        if self.ledger.decision is not None:
+            body["status"] = "done"
+        else:
+            lease = self.ledger.issue(req["worker"], now)
+            if lease is not None:
+                body.update(status="lease", lease=lease.id, k0=lease.k0, k1=lease.k1)
+        query.reply(query.key_expr, encode("lease", body))
+
+    def _result(self, sample, now: float) -> None:
+        try:
+            _, msg = decode(payload_bytes(sample), "result")
+            if msg["job"] != self.job_id:
+                raise ProtocolError("job", f"result for {msg['job']!r}")
+            if keys.name_of(sample.key_expr) != msg["worker"]:
+                raise ProtocolError("field", "worker name in key and payload differ")
+            try:
+                fresh, dup = self.ledger.record(
+                    msg["lease"],
+                    msg["worker"],
+                    msg["k0"],
+                    msg["k1"],
+                    msg["theta"],
+                    msg["utility"],
+                    msg["distance"],
+                    now,
+                )
+            except KeyError:
+                raise ProtocolError(
+                    "lease", f"[{msg['k0']}, {msg['k1']}) was never leased as lease {msg['lease']}"
+                ) from None
+            except ValueError as exc:
+                raise ProtocolError("field", str(exc)) from None
+        except ProtocolError as exc:
+            self.drop(exc.reason, f"result: {exc.detail}")
+            return
+        if dup and not fresh:
+            self.drop("duplicate", f"tickets [{msg['k0']}, {msg['k1']}) were already known")
+
+    # -- planning -----------------------------------------------------------
+
+    def plan(
+        self,
+        theta: np.ndarray,
+        *,
+        n_rol: int,
+        horizon: int,
+        seed: int,
+        settings: LspiSettings,
+        plan_timeout: float = 600.0,
+    ) -> LspiResult:
+        """Ask live planners in turn until one answers; wait (up to ``timeout``) for one."""
+        request = encode(
+            "plan_request",
+            {
+                "job": self.job_id,
+                "simulator": self.job.simulator.name,
+                "theta": np.asarray(theta, dtype=np.float64),
+                "n_rol": n_rol,
+                "horizon": horizon,
+                "seed": seed,
+                "lspi": {
+                    "gamma": settings.gamma,
+                    "max_iterations": settings.max_iterations,
+                    "tolerance": settings.tolerance,
+                    "ridge": settings.ridge,
+                    "rbf_per_dim": settings.rbf_per_dim,
+                },
+            },
+        )
+        failed: set[str] = set()
+        alone_since: float | None = None
+        while True:
+            self._drain_after_decision()
+            candidates = sorted(self.planners - failed)
+            if not candidates:
+                if failed and self.planners:
+                    failed.clear()  # every live planner failed once: try them again
+                    time.sleep(0.5)
+                    continue
+                now = time.monotonic()
+                if alone_since is None:
+                    alone_since = now
+                    self.log.warning("no planner alive; waiting up to %.0f s", self.timeout)
+                elif now - alone_since > self.timeout:
+                    raise JobTimeout(
+                        f"no planner alive for {self.timeout:.0f} s (job {self.job_id})"
+                    )
+                time.sleep(0.1)
+                continue
+            alone_since = None
+            name = candidates[0]
+            result = self._ask_planner(name, request, plan_timeout)
+            if result is not None:
+                return result
+            failed.add(name)
+
+    def _ask_planner(self, name: str, request: bytes, plan_timeout: float) -> LspiResult | None:
+        self.log.info("asking planner %s", name)
+        replies: queue.SimpleQueue = queue.SimpleQueue()
+        self.session.get(
+            keys.plan(name, self.job_id),
+            handler=zenoh.handlers.Callback(replies.put, lambda: replies.put(None)),
+            payload=request,
+            timeout=plan_timeout,
+        )
+        while True:
+            try:  # a short wait keeps this thread responsive to signals
+                reply = replies.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            if reply is None:
+                self.log.warning("planner %s gave no answer (died or timed out)", name)
+                return None
+            if reply.ok is None:
+                self.log.warning(
+                    "planner %s refused: %s",
+                    name,
+                    payload_bytes(reply.err)[:200].decode(errors="replace"),
+                )
+                continue
+            try:
+                _, msg = decode(payload_bytes(reply.ok), "plan_reply")
+                if msg["job"] != self.job_id:
+                    raise ProtocolError("job", f"plan for {msg['job']!r}")
+                basis = RBFBasis(
+                    np.array(msg["basis"]["low"]), np.array(msg["basis"]["high"]), msg["basis"]["k"]
+                )
+                policy = LinearGreedyPolicy(basis, msg["weights"])
+            except (ProtocolError, ValueError) as exc:
+                self.drop(getattr(exc, "reason", "field"), f"plan reply: {exc}")
+                continue
+            return LspiResult(policy, msg["iterations"], msg["converged"])
+
+    def publish_policy(self, ticket: int, policy: LinearGreedyPolicy) -> None:
+        put(
+            self.session,
+            keys.policy(self.job_id),
+            encode(
+                "policy",
+                {
+                    "job": self.job_id,
+                    "ticket": ticket,
+                    "basis": policy.basis.to_dict(),
+                    "weights": np.asarray(policy.weights),
+                },
+            ),
+        )
+
+    def close(self) -> None:
+        for d in getattr(self, "_members", []):
+            d.undeclare()
+
+    def workers(self) -> dict:
+        return {
+            name: {"tickets": st.tickets, "blocks": st.blocks}
+            for name, st in sorted(self.ledger.workers.items())
+        }

@@ -1,0 +1,178 @@
+"""The sampler loop: find jobs, pull leases, compute blocks, publish results.
+
+Jobs are discovered through their liveliness tokens (``alive/job/*``); a job
+whose token goes away or that publishes ``done`` is dropped. Each block is one
+call of the core's :func:`abcrl.tickets.compute_tickets`.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+
+import zenoh
+from abcrl.services.common import DropLog
+
+from abcrl.net import keys
+from abcrl.net.codec import ProtocolError
+from abcrl.net.jobspec import job_from_wire
+from abcrl.net.messages import decode, encode
+from abcrl.net.session import payload_bytes, publisher
+from abcrl.tickets import TicketJob, compute_tickets
+
+QUERY_TIMEOUT = 5.0
+IDLE_SLEEP = 0.02
+
+
+@dataclass
+class JobState:
+    job: TicketJob | None = None
+    refused: bool = False
+    publisher: zenoh.Publisher | None = None
+    wait_until: float = 0.0
+    tickets: int = 0
+    extra: dict = field(default_factory=dict)
+
+
+class Sampler:
+    def __init__(self, session: zenoh.Session, name: str, log: logging.Logger) -> None:
+        self.session, self.name, self.log = session, keys.check_name(name), log
+        self.jobs: dict[str, JobState] = {}
+        self.drop = DropLog(log)
+
+    def run(self, stop: threading.Event) -> None:
+        s = self.session
+        token = s.liveliness().declare_token(keys.alive("sampler", self.name))
+        job_events = s.liveliness().declare_subscriber(keys.alive_all("job"), history=True)
+        done_events = s.declare_subscriber(keys.DONE_ALL)
+        self.log.info("sampler %s ready", self.name)
+        try:
+            while not stop.is_set():
+                self._drain(job_events, done_events)
+                if not self._work_once():
+                    time.sleep(IDLE_SLEEP)
+        finally:
+            for state in self.jobs.values():
+                if state.publisher is not None:
+                    state.publisher.undeclare()
+            done_events.undeclare()
+            job_events.undeclare()
+            token.undeclare()
+
+    def _drain(self, job_events, done_events) -> None:
+        while (sample := job_events.try_recv()) is not None:
+            job = keys.name_of(sample.key_expr)
+            if sample.kind == zenoh.SampleKind.PUT:
+                if job not in self.jobs:
+                    self.log.info("job %s announced", job)
+                    self.jobs[job] = JobState()
+            else:
+                self._forget(job, "its coordinator left")
+        while (sample := done_events.try_recv()) is not None:
+            try:
+                _, msg = decode(payload_bytes(sample), "done")
+            except ProtocolError as exc:
+                self.drop(exc.reason, f"done: {exc.detail}")
+                continue
+            if keys.job_of(sample.key_expr) == msg["job"]:
+                self._forget(msg["job"], "done")
+
+    def _forget(self, job: str, why: str) -> None:
+        state = self.jobs.pop(job, None)
+        if state is not None:
+            if state.publisher is not None:
+                state.publisher.undeclare()
+            self.log.info("dropped job %s (%s) after %d tickets", job, why, state.tickets)
+
+    def _work_once(self) -> bool:
+        """One lease of one job; False when there was nothing to do."""
+        now = time.monotonic()
+        for job_id in list(self.jobs):
+            state = self.jobs.get(job_id)
+            if state is None or state.refused or state.wait_until > now:
+                continue
+            # Round-robin: move this job to the back.
+            self.jobs[job_id] = self.jobs.pop(job_id)
+            if state.job is None and not self._fetch_spec(job_id, state):
+                continue
+            lease = self._lease(job_id)
+            if lease is None:
+                state.wait_until = now + 0.5
+                continue
+            if lease["status"] == "done":
+                self._forget(job_id, "the coordinator said done")
+                continue
+            if lease["status"] == "wait":
+                state.wait_until = now + 0.05
+                continue
+            self._compute(job_id, state, lease)
+            return True
+        return False
+
+    def _reply(self, selector: str, payload: bytes, kind: str) -> dict | None:
+        for reply in self.session.get(selector, payload=payload, timeout=QUERY_TIMEOUT):
+            if reply.ok is None:
+                self.log.warning("%s refused: %s", selector, payload_bytes(reply.err)[:200])
+                return None
+            try:
+                _, msg = decode(payload_bytes(reply.ok), kind)
+                return msg
+            except ProtocolError as exc:
+                self.drop(exc.reason, f"{kind}: {exc.detail}")
+        return None
+
+    def _fetch_spec(self, job_id: str, state: JobState) -> bool:
+        spec = self._reply(keys.spec(job_id), b"", "job_spec")
+        if spec is None:
+            state.wait_until = time.monotonic() + 0.5
+            return False
+        try:
+            if spec["job"] != job_id:
+                raise ProtocolError("job", f"spec for {spec['job']!r} under {job_id!r}")
+            state.job = job_from_wire(spec)
+        except ProtocolError as exc:
+            self.drop(exc.reason, exc.detail)
+            self.log.error("refusing job %s: %s", job_id, exc.detail)
+            state.refused = True
+            return False
+        state.publisher = publisher(self.session, keys.results(job_id, self.name))
+        _wait_for_subscriber(state.publisher)
+        self.log.info("job %s: %s, seed %d", job_id, state.job.simulator.name, state.job.seed)
+        return True
+
+    def _lease(self, job_id: str) -> dict | None:
+        request = encode("lease_request", {"job": job_id, "worker": self.name})
+        lease = self._reply(keys.lease(job_id), request, "lease")
+        if lease is not None and lease["job"] != job_id:
+            self.drop("job", f"lease for {lease['job']!r} under {job_id!r}")
+            return None
+        return lease
+
+    def _compute(self, job_id: str, state: JobState, lease: dict) -> None:
+        k0, k1 = lease["k0"], lease["k1"]
+        res = compute_tickets(state.job, k0, k1)
+        msg = encode(
+            "result",
+            {
+                "job": job_id,
+                "lease": lease["lease"],
+                "worker": self.name,
+                "k0": k0,
+                "k1": k1,
+                "theta": res.theta,
+                "utility": res.utility,
+                "distance": res.distance,
+            },
+        )
+        state.publisher.put(msg)
+        state.tickets += k1 - k0
+        self.log.debug("job %s: tickets [%d, %d) sent", job_id, k0, k1)
+
+
+def _wait_for_subscriber(pub: zenoh.Publisher, timeout: float = 2.0) -> None:
+    """The first put after declaring can be missed until routes are known (DESIGN §4)."""
+    deadline = time.monotonic() + timeout
+    while not pub.matching_status.matching and time.monotonic() < deadline:
+        time.sleep(0.01)

@@ -1,0 +1,198 @@
+"""Logged histories on disk: the observed episodes ``--data FILE`` reads.
+
+Two formats hold the same thing, per episode the visited states, the actions
+taken and the rewards received (see docs/data-format.md):
+
+- JSON Lines (``.jsonl``): one object per episode,
+  ``{"states": [[…], …], "actions": [...], "rewards": [...], "terminal": true}``
+  with one more state than actions (the state after the last action);
+- NumPy (``.npz``): ``states`` (Σ(T_i + 1), D), ``actions`` (Σ T_i),
+  ``rewards`` (Σ T_i), ``lengths`` (N) = T_i, ``terminal`` (N).
+
+``terminal`` says the episode ended inside the environment (its last
+transition does not bootstrap); false means the log was cut.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from abcrl.envs.base import Simulator
+from abcrl.rollout import Episodes, Transitions
+
+MAX_EPISODES = 1_000_000
+
+
+class DataFileError(ValueError):
+    """A data file that cannot be used; the message names the place and the problem."""
+
+
+def load_history(path: str | Path, sim: Simulator, *, gamma: float) -> Episodes:
+    path = Path(path)
+    if not path.is_file():
+        raise DataFileError(f"{path}: no such file")
+    if path.suffix == ".npz":
+        episodes = _read_npz(path)
+    elif path.suffix in (".jsonl", ".ndjson"):
+        episodes = _read_jsonl(path)
+    else:
+        raise DataFileError(f"{path}: unknown format {path.suffix!r}; allowed: .npz, .jsonl")
+    if not episodes:
+        raise DataFileError(f"{path}: no episodes")
+    return _to_episodes(path, episodes, sim, gamma)
+
+
+def _read_jsonl(path: Path) -> list[tuple]:
+    episodes = []
+    with path.open() as f:
+        for lineno, line in enumerate(f, 1):
+            if not line.strip():
+                continue
+            where = f"{path}:{lineno}"
+            try:
+                ep = json.loads(line)
+            except json.JSONDecodeError as exc:
+                raise DataFileError(f"{where}: not JSON ({exc.msg})") from None
+            if not isinstance(ep, dict):
+                raise DataFileError(f"{where}: expected an object per line")
+            missing = {"states", "actions", "rewards"} - set(ep)
+            if missing:
+                raise DataFileError(f"{where}: missing field {sorted(missing)[0]!r}")
+            try:
+                states = np.asarray(ep["states"], dtype=np.float64)
+                actions = np.asarray(ep["actions"])
+                rewards = np.asarray(ep["rewards"], dtype=np.float64)
+            except (TypeError, ValueError) as exc:
+                raise DataFileError(f"{where}: {exc}") from None
+            terminal = ep.get("terminal", False)
+            if not isinstance(terminal, bool):
+                raise DataFileError(f"{where}: terminal must be true or false, got {terminal!r}")
+            episodes.append((where, states, actions, rewards, terminal))
+            if len(episodes) > MAX_EPISODES:
+                raise DataFileError(f"{path}: more than {MAX_EPISODES} episodes")
+    return episodes
+
+
+def _read_npz(path: Path) -> list[tuple]:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in ("states", "actions", "rewards", "lengths", "terminal")}
+    except KeyError as exc:
+        raise DataFileError(f"{path}: missing array {exc.args[0]!r}") from None
+    except (ValueError, OSError) as exc:
+        raise DataFileError(f"{path}: not a readable npz file ({exc})") from None
+    lengths = arrays["lengths"]
+    if lengths.ndim != 1 or lengths.dtype.kind not in "iu" or np.any(lengths < 0):
+        raise DataFileError(f"{path}: lengths must be a 1-D array of non-negative integers")
+    n = lengths.size
+    if arrays["terminal"].shape != (n,) or arrays["terminal"].dtype != bool:
+        raise DataFileError(f"{path}: terminal must be {n} booleans, one per episode")
+    if arrays["actions"].shape[:1] != (lengths.sum(),) or arrays["rewards"].shape != (
+        lengths.sum(),
+    ):
+        raise DataFileError(
+            f"{path}: actions and rewards must have sum(lengths) = {lengths.sum()} rows"
+        )
+    if arrays["states"].ndim != 2 or arrays["states"].shape[0] != lengths.sum() + n:
+        raise DataFileError(
+            f"{path}: states must have sum(lengths) + episodes = {lengths.sum() + n} rows"
+        )
+    episodes = []
+    s0 = a0 = 0
+    for i, t in enumerate(lengths.tolist()):
+        episodes.append(
+            (
+                f"{path} episode {i}",
+                arrays["states"][s0 : s0 + t + 1],
+                arrays["actions"][a0 : a0 + t],
+                arrays["rewards"][a0 : a0 + t],
+                bool(arrays["terminal"][i]),
+            )
+        )
+        s0, a0 = s0 + t + 1, a0 + t
+    return episodes
+
+
+def _to_episodes(path: Path, episodes: list[tuple], sim: Simulator, gamma: float) -> Episodes:
+    parts, utilities, lengths, terminal = [], [], [], []
+    d = sim.state_dim
+    for e, (where, states, actions, rewards, term) in enumerate(episodes):
+        t = rewards.shape[0] if rewards.ndim == 1 else -1
+        if t < 1:
+            raise DataFileError(f"{where}: rewards must be a non-empty list of numbers")
+        if states.shape != (t + 1, d):
+            raise DataFileError(
+                f"{where}: states must be {t + 1} × {d} ({sim.name} has state "
+                f"({', '.join(sim.state_names)})), got {states.shape}"
+            )
+        if actions.shape != (t,) or actions.dtype.kind not in "iu":
+            raise DataFileError(f"{where}: actions must be {t} integers")
+        bad = np.flatnonzero((actions < 0) | (actions >= sim.n_actions))
+        if bad.size:
+            raise DataFileError(
+                f"{where}: action {actions[bad[0]]} at step {bad[0]}; "
+                f"allowed 0 … {sim.n_actions - 1}"
+            )
+        if not (np.all(np.isfinite(states)) and np.all(np.isfinite(rewards))):
+            raise DataFileError(f"{where}: states and rewards must be finite")
+        done = np.zeros(t, dtype=bool)
+        done[-1] = term
+        parts.append(
+            Transitions(
+                states[:-1],
+                actions.astype(np.int64),
+                rewards,
+                states[1:],
+                done,
+                np.full(t, e, dtype=np.int64),
+            )
+        )
+        # Discounts and sum accumulated in step order, as the simulator does.
+        discounts = np.cumprod(np.r_[1.0, np.full(t - 1, gamma)])
+        utilities.append(float(np.cumsum(discounts * rewards)[-1]))
+        lengths.append(t)
+        terminal.append(term)
+    return Episodes(
+        np.array(utilities), np.array(lengths), np.array(terminal), Transitions.concat(parts)
+    )
+
+
+def save_history(path: str | Path, episodes: Episodes) -> None:
+    """Write recorded episodes (``record=True``) in the format the suffix names."""
+    path = Path(path)
+    tr = episodes.transitions
+    if tr is None:
+        raise ValueError("save_history needs episodes simulated with record=True")
+    per = []
+    for e in range(episodes.utility.size):
+        rows = np.flatnonzero(tr.episode == e)
+        states = np.vstack([tr.state[rows], tr.next_state[rows[-1:]]])
+        per.append((states, tr.action[rows], tr.reward[rows], bool(episodes.terminated[e])))
+    if path.suffix == ".npz":
+        np.savez(
+            path,
+            states=np.vstack([p[0] for p in per]),
+            actions=np.concatenate([p[1] for p in per]),
+            rewards=np.concatenate([p[2] for p in per]),
+            lengths=np.array([p[1].size for p in per], dtype=np.int64),
+            terminal=np.array([p[3] for p in per], dtype=bool),
+        )
+    elif path.suffix == ".jsonl":
+        with path.open("w") as f:
+            for states, actions, rewards, term in per:
+                f.write(
+                    json.dumps(
+                        {
+                            "states": states.tolist(),
+                            "actions": actions.tolist(),
+                            "rewards": rewards.tolist(),
+                            "terminal": term,
+                        }
+                    )
+                    + "\n"
+                )
+    else:
+        raise ValueError(f"unknown format {path.suffix!r}; allowed: .npz, .jsonl")

@@ -1,0 +1,158 @@
+"""Helpers for the integration tests: real routers and workers as OS processes on loopback."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+ABCRL = [sys.executable, "-m", "abcrl"]
+SMALL = ["--nrol", "300", "--eval-episodes", "50"]
+# A job that takes a few seconds on two samplers: 12 rounds of ε doubling.
+LONG_JOB = [
+    "--env",
+    "mountain-car",
+    "--ndat",
+    "10",
+    "--statistic",
+    "utility",
+    "--epsilon",
+    "0.00001",
+    "--nsam",
+    "500",
+    *SMALL,
+]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_port(port: int, timeout: float = 15.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.05)
+    raise TimeoutError(f"port {port} never opened")
+
+
+class Proc:
+    """A child process whose stderr is collected line by line on a thread."""
+
+    def __init__(self, args: list[str], log_dir: Path, label: str) -> None:
+        self.label = label
+        self.lines: list[str] = []
+        self.log_path = log_dir / f"{label}.log"
+        env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
+        self.p = subprocess.Popen(
+            args,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+        )
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+        self.stdout = ""
+
+    def _read(self) -> None:
+        with self.log_path.open("w") as log:
+            for line in self.p.stderr:
+                self.lines.append(line)
+                log.write(line)
+                log.flush()
+
+    def wait_for_line(self, text: str, timeout: float = 30.0) -> str:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            for line in list(self.lines):
+                if text in line:
+                    return line
+            if self.p.poll() is not None and not self._reader.is_alive():
+                break
+            time.sleep(0.01)
+        raise TimeoutError(f"{self.label} never printed {text!r}; its log: {self.log_path}")
+
+    def finish(self, timeout: float = 120.0) -> int:
+        # stdout only: stderr belongs to the reader thread.
+        self.stdout = self.p.stdout.read()
+        self.p.wait(timeout=timeout)
+        self._reader.join(timeout=5)
+        return self.p.returncode
+
+    def json(self, timeout: float = 120.0) -> dict:
+        rc = self.finish(timeout)
+        assert rc == 0, f"{self.label} exited {rc}: {''.join(self.lines[-20:])}"
+        return json.loads(self.stdout)
+
+    def signal(self, sig: int) -> None:
+        if self.p.poll() is None:
+            self.p.send_signal(sig)
+
+    def stop(self) -> None:
+        self.signal(signal.SIGTERM)
+        try:
+            self.p.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            self.p.kill()
+            self.p.wait()
+
+
+class Cluster:
+    """A router and workers the test starts and stops itself."""
+
+    def __init__(self, log_dir: Path) -> None:
+        self.log_dir = log_dir
+        self.port = free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.procs: list[Proc] = []
+        self.router = self._start(["router", "--listen", self.endpoint], "router")
+        wait_port(self.port)
+
+    def _start(self, args: list[str], label: str) -> Proc:
+        proc = Proc([*ABCRL, *args], self.log_dir, label)
+        self.procs.append(proc)
+        return proc
+
+    def sampler(self, name: str) -> Proc:
+        proc = self._start(["sampler", "--connect", self.endpoint, "--name", name], name)
+        proc.wait_for_line("ready")
+        return proc
+
+    def planner(self, name: str) -> Proc:
+        proc = self._start(["planner", "--connect", self.endpoint, "--name", name], name)
+        proc.wait_for_line("ready")
+        return proc
+
+    def run(self, args: list[str], label: str = "run") -> Proc:
+        return self._start(["run", "--connect", self.endpoint, "--json", "--verbose", *args], label)
+
+    def stop(self) -> None:
+        for proc in reversed(self.procs):
+            proc.stop()
+
+
+def solve(args: list[str]) -> dict:
+    out = subprocess.run(
+        [*ABCRL, "solve", "--json", *args], capture_output=True, text=True, check=True, timeout=300
+    )
+    return json.loads(out.stdout)
+
+
+def same_answer(a: dict, b: dict) -> None:
+    assert a["accepted"] == b["accepted"]
+    assert a["epsilon"] == b["epsilon"] and a["rounds"] == b["rounds"]
+    assert a["policy"]["weights"] == b["policy"]["weights"]
+    assert a["policy"]["basis"] == b["policy"]["basis"]
+    assert a["values"] == b["values"]

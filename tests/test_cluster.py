@@ -1,0 +1,226 @@
+"""The distributed service against the sequential reference: real router, real processes."""
+
+import os
+import signal
+import subprocess
+import time
+
+import pytest
+from cluster import ABCRL, LONG_JOB, SMALL, Cluster, Proc, same_answer, solve
+
+EQUALITY_JOBS = {
+    "pendulum": [
+        "--env",
+        "pendulum",
+        "--ndat",
+        "20",
+        "--statistic",
+        "utility",
+        "--epsilon",
+        "0.001",
+        "--nsam",
+        "200",
+        "--seed",
+        "2",
+        *SMALL,
+    ],
+    "mountain-car": [
+        "--env",
+        "mountain-car",
+        "--ndat",
+        "10",
+        "--statistic",
+        "utility",
+        "--nsam",
+        "200",
+        "--seed",
+        "2",
+        *SMALL,
+    ],
+}
+
+
+@pytest.fixture(scope="module")
+def reference():
+    return {env: solve(args) for env, args in EQUALITY_JOBS.items()}
+
+
+@pytest.fixture
+def cluster(tmp_path):
+    c = Cluster(tmp_path)
+    yield c
+    c.stop()
+
+
+@pytest.mark.parametrize("samplers", [1, 2, 3])
+@pytest.mark.parametrize("env", ["pendulum", "mountain-car"])
+def test_run_gives_the_answer_of_solve(env, samplers, reference, tmp_path):
+    """The default local cluster (router + N samplers + 1 planner as child processes)."""
+    proc = Proc(
+        [*ABCRL, "run", "--json", "--samplers", str(samplers), *EQUALITY_JOBS[env]], tmp_path, "run"
+    )
+    result = proc.json()
+    same_answer(result, reference[env])
+    assert result["rounds"] > 1  # several ε levels crossed the wire
+    assert sum(w["tickets"] for w in result["workers"].values()) == result["tickets_simulated"]
+    assert len(result["workers"]) <= samplers
+    assert result["dropped"] == {}
+
+
+def test_sigkilled_sampler_changes_nothing(cluster):
+    a, b = cluster.sampler("s-a"), cluster.sampler("s-b")
+    cluster.planner("p-a")
+    run = cluster.run(LONG_JOB)
+    a.wait_for_line("job job-", timeout=60)
+    time.sleep(1.0)  # mid-round: rounds last ~0.3 s here, the job several seconds
+    a.signal(signal.SIGKILL)
+    result = run.json()
+    assert a.p.wait(timeout=5) == -signal.SIGKILL
+    run.wait_for_line("sampler s-a left")
+    same_answer(result, solve(LONG_JOB))
+    assert result["workers"]["s-b"]["tickets"] > 0
+    assert b.p.poll() is None
+
+
+def test_killed_planner_is_replaced(cluster):
+    cluster.sampler("s-a")
+    first, second = cluster.planner("p-1"), cluster.planner("p-2")
+    job = [
+        "--env",
+        "mountain-car",
+        "--ndat",
+        "5",
+        "--nsam",
+        "50",
+        "--nrol",
+        "2000",
+        "--eval-episodes",
+        "50",
+        "--seed",
+        "7",
+    ]
+    run = cluster.run(job)
+    first.wait_for_line("planning job=", timeout=60)
+    first.signal(signal.SIGKILL)
+    result = run.json()
+    second.wait_for_line("planned job=")
+    assert not any("planned job=" in line for line in first.lines)
+    same_answer(result, solve(job))
+
+
+def test_a_sampler_that_joins_late_gets_work(cluster):
+    cluster.sampler("s-early")
+    cluster.planner("p")
+    run = cluster.run(LONG_JOB)
+    run.wait_for_line("sampler s-early joined", timeout=60)
+    time.sleep(0.5)
+    cluster.sampler("s-late")
+    result = run.json()
+    assert result["workers"]["s-late"]["tickets"] > 0
+    assert result["workers"]["s-early"]["tickets"] > 0
+    same_answer(result, solve(LONG_JOB))
+
+
+def test_two_jobs_at_once_keep_their_own_results(cluster):
+    cluster.sampler("s-a")
+    cluster.sampler("s-b")
+    cluster.planner("p")
+    job_a = EQUALITY_JOBS["mountain-car"]
+    job_b = [*EQUALITY_JOBS["pendulum"][: -len(SMALL)], "--seed", "5", *SMALL]
+    ra, rb = cluster.run(job_a, "run-a"), cluster.run(job_b, "run-b")
+    res_a, res_b = ra.json(), rb.json()
+    assert res_a["job"] != res_b["job"]
+    same_answer(res_a, solve(job_a))
+    same_answer(res_b, solve(job_b))
+    assert res_a["dropped"] == {} and res_b["dropped"] == {}
+
+
+def test_an_unreachable_endpoint_fails_fast_and_clearly():
+    t0 = time.monotonic()
+    proc = subprocess.run(
+        [*ABCRL, "run", "--connect", "tcp/127.0.0.1:1", "--env", "pendulum", "--ndat", "5"],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
+    assert time.monotonic() - t0 < 10
+    assert proc.returncode == 1
+    assert "cannot open a zenoh session to tcp/127.0.0.1:1" in proc.stderr
+    for role in ("sampler", "planner"):
+        t0 = time.monotonic()
+        proc = subprocess.run(
+            [*ABCRL, role, "--connect", "tcp/127.0.0.1:1"],
+            capture_output=True,
+            text=True,
+            timeout=30,
+        )
+        assert proc.returncode == 1 and "cannot open a zenoh session" in proc.stderr
+        assert time.monotonic() - t0 < 10
+
+
+@pytest.mark.parametrize(
+    "args,message",
+    [
+        (["--env", "pendulum"], "give exactly one of --ndat N (draw the data) and --data FILE"),
+        (
+            ["--env", "pendulum", "--ndat", "5", "--samplers", "0"],
+            "--samplers: must be a positive integer",
+        ),
+        (["--env", "pendulum", "--ndat", "5", "--timeout", "soon"], "--timeout"),
+        (["--env", "pendulum", "--data", "/nonexistent.npz"], "/nonexistent.npz: no such file"),
+    ],
+)
+def test_bad_run_arguments_exit_2(args, message):
+    proc = subprocess.run([*ABCRL, "run", *args], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2, proc.stderr
+    assert message in proc.stderr
+
+
+def children_of(pid: int) -> set[int]:
+    found = set()
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as f:
+                    fields = f.read().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == pid:
+                found.add(int(entry))
+    return found
+
+
+def alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_run_stops_cleanly_on_a_signal_leaving_no_child(sig, tmp_path):
+    proc = Proc([*ABCRL, "run", "--json", "--verbose", *LONG_JOB], tmp_path, "run")
+    proc.wait_for_line("joined", timeout=60)
+    kids = children_of(proc.p.pid)
+    assert len(kids) == 4  # router, 2 samplers, 1 planner
+    proc.signal(sig)
+    rc = proc.finish(timeout=30)
+    assert rc == 130
+    assert proc.stdout == ""
+    deadline = time.monotonic() + 10
+    while any(alive(k) for k in kids) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not any(alive(k) for k in kids)
+
+
+@pytest.mark.parametrize("role", ["router", "sampler", "planner"])
+def test_every_worker_exits_cleanly_on_sigterm(role, cluster):
+    proc = {
+        "router": lambda: cluster.router,
+        "sampler": lambda: cluster.sampler("s"),
+        "planner": lambda: cluster.planner("p"),
+    }[role]()
+    time.sleep(0.3)
+    proc.signal(signal.SIGTERM)
+    assert proc.p.wait(timeout=10) == 0

@@ -224,3 +224,31 @@ def test_every_worker_exits_cleanly_on_sigterm(role, cluster):
     time.sleep(0.3)
     proc.signal(signal.SIGTERM)
     assert proc.p.wait(timeout=10) == 0
+
+
+@pytest.mark.parametrize("suffix", [".npz", ".jsonl"])
+def test_run_reads_a_logged_history(suffix, tmp_path):
+    from abcrl import envs
+    from abcrl.datafile import save_history
+    from abcrl.solve import observe
+
+    job = EQUALITY_JOBS["pendulum"]
+    path = tmp_path / f"history{suffix}"
+    save_history(path, observe(envs.make("pendulum"), 20, 2, horizon=459, gamma=0.99))
+    args = [a for a in job if a not in ("--ndat", "20")]
+    proc = Proc([*ABCRL, "run", "--json", "--samplers", "1", "--data", str(path), *args],
+                tmp_path, "run")
+    result = proc.json()
+    ref = solve(job)  # the same episodes, drawn in-process
+    assert result["n_dat"] == 20 and result["data_utility"] == ref["data_utility"]
+    assert result["accepted"] == ref["accepted"]
+    assert result["policy"]["weights"] == ref["policy"]["weights"]
+
+
+def test_a_malformed_history_exits_2(tmp_path):
+    path = tmp_path / "bad.jsonl"
+    path.write_text('{"states": [[0, 0], [0.1, 0]], "actions": [7], "rewards": [1]}\n')
+    proc = subprocess.run([*ABCRL, "run", "--env", "pendulum", "--data", str(path)],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert "bad.jsonl:1: action 7 at step 0; allowed 0 … 2" in proc.stderr

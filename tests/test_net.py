@@ -1,0 +1,215 @@
+"""The wire format and the coordinator's ledger, without a network."""
+
+import math
+
+import msgpack
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from abcrl import envs
+from abcrl.abc import AbcSettings, NoModelAccepted, abc_rl
+from abcrl.net import keys
+from abcrl.net.codec import ProtocolError, encode_array
+from abcrl.net.jobspec import job_from_wire, job_to_wire
+from abcrl.net.messages import SCHEMAS, decode, encode
+from abcrl.services.coordinator.ledger import TicketLedger
+from abcrl.solve import SolveSettings, ticket_job
+from abcrl.tickets import compute_tickets
+
+
+def result_msg(k0=0, k1=3, p=2, **over):
+    body = {"job": "job-1", "lease": 1, "worker": "s-1", "k0": k0, "k1": k1,
+            "theta": np.ones((k1 - k0, p)), "utility": np.zeros(k1 - k0),
+            "distance": np.zeros(k1 - k0)}
+    body.update(over)
+    return body
+
+
+def test_round_trip_keeps_arrays_bit_for_bit():
+    body = result_msg(theta=np.random.default_rng(0).normal(size=(3, 2)))
+    kind, back = decode(encode("result", body), "result")
+    assert kind == "result"
+    assert np.array_equal(back["theta"], body["theta"]) and back["theta"].flags.writeable
+
+
+def test_job_spec_round_trip_rebuilds_the_same_job():
+    sim = envs.make("mountain-car")
+    job = ticket_job(sim, -80.0, SolveSettings(n_dat=7, seed=3, statistic="utility"))
+    _, spec = decode(encode("job_spec", job_to_wire("job-x", job)), "job_spec")
+    again = job_from_wire(spec)
+    a, b = compute_tickets(job, 0, 5), compute_tickets(again, 0, 5)
+    assert np.array_equal(a.distance, b.distance) and np.array_equal(a.theta, b.theta)
+
+
+def test_unknown_simulator_in_a_spec_is_a_protocol_error():
+    sim = envs.make("pendulum")
+    wire = job_to_wire("job-x", ticket_job(sim, 7.0, SolveSettings()))
+    _, spec = decode(encode("job_spec", wire), "job_spec")
+    spec["simulator"] = "os.system"  # a name, never imported
+    with pytest.raises(ProtocolError, match="unknown simulator 'os.system'"):
+        job_from_wire(spec)
+
+
+@pytest.mark.parametrize(
+    "data,reason",
+    [
+        (b"\xc1\xff\x00", "malformed"),
+        (msgpack.packb([1, 2, 3]), "malformed"),
+        (msgpack.packb({"v": 2, "type": "result"}), "version"),
+        (msgpack.packb({"v": 1, "type": "pickle"}), "type"),
+        (msgpack.packb({"v": 1, "type": "result", "job": "job-1"}), "field"),
+    ],
+)
+def test_garbage_is_refused_with_a_reason(data, reason):
+    with pytest.raises(ProtocolError) as err:
+        decode(data, "result")
+    assert err.value.reason == reason
+
+
+def test_field_checks():
+    bad = [
+        result_msg(distance=np.array([0.0, math.nan, 0.0])),  # non-finite
+        result_msg(theta=np.ones((2, 2))),  # wrong row count
+        result_msg(job="../etc"),  # not a job id
+        result_msg(worker="s/*"),  # wildcard in a name
+        result_msg(k0=3, k1=3, theta=np.ones((0, 2)), utility=np.zeros(0), distance=np.zeros(0)),
+    ]
+    for body in bad:
+        wire = {k: (encode_array(v) if isinstance(v, np.ndarray) else v) for k, v in body.items()}
+        with pytest.raises(ProtocolError):
+            decode(msgpack.packb({"v": 1, "type": "result", **wire}), "result")
+    wire = {k: (encode_array(v) if isinstance(v, np.ndarray) else v) for k, v in result_msg().items()}
+    wire["theta"]["dtype"] = "|O"
+    with pytest.raises(ProtocolError, match="dtype"):
+        decode(msgpack.packb({"v": 1, "type": "result", **wire}), "result")
+    with pytest.raises(ProtocolError) as err:
+        decode(b"\x00" * 100, "result", max_bytes=10)
+    assert err.value.reason == "oversize"
+
+
+@settings(max_examples=2000, deadline=None)
+@given(st.binary(max_size=300))
+def test_random_bytes_only_ever_raise_protocol_error(data):
+    try:
+        kind, body = decode(data, *SCHEMAS)
+    except ProtocolError:
+        return
+    assert kind in SCHEMAS  # anything accepted is a checked message
+
+
+json_like = st.recursive(
+    st.none() | st.booleans() | st.integers(-(2**63), 2**64 - 1) | st.floats() | st.text(max_size=10)
+    | st.binary(max_size=20),
+    lambda c: st.lists(c, max_size=4) | st.dictionaries(st.text(max_size=8), c, max_size=4),
+    max_leaves=20,
+)
+
+
+@settings(max_examples=2000, deadline=None)
+@given(st.sampled_from(sorted(SCHEMAS)), st.dictionaries(st.sampled_from(
+    ["job", "worker", "lease", "k0", "k1", "theta", "utility", "distance", "status", "ticket",
+     "simulator", "prior", "seed", "basis", "weights"]), json_like, max_size=8))
+def test_structured_garbage_only_ever_raises_protocol_error(kind, body):
+    data = msgpack.packb({"v": 1, "type": kind, **body}, use_bin_type=True)
+    try:
+        decode(data, kind)
+    except ProtocolError:
+        pass
+
+
+def test_keys_carry_the_job_and_refuse_unsafe_names():
+    assert keys.results("job-1", "s-1") == "abcrl/v1/jobs/job-1/results/s-1"
+    assert keys.job_of(keys.results("job-1", "s-1")) == "job-1"
+    for bad in ("a/b", "*", "a b", "", "x" * 200):
+        with pytest.raises(ValueError, match="key chunk"):
+            keys.check_name(bad)
+
+
+# -- the ledger --------------------------------------------------------------
+
+def feed(ledger, distances, worker="w", now=0.0):
+    """Lease and answer everything, in lease order, with the given distances."""
+    while ledger.decision is None:
+        lease = ledger.issue(worker, now)
+        if lease is None:
+            return
+        d = np.asarray(distances[lease.k0 : lease.k1], dtype=float)
+        ledger.record(lease.id, worker, lease.k0, lease.k1, np.zeros((d.size, 1)), d, d, now + 1)
+
+
+def test_ledger_accepts_the_lowest_ticket_of_the_earliest_round():
+    d = np.full(40, 5.0)
+    d[13] = 0.5  # round 1 (ε 2·0.3 = 0.6)… but round 2 (ε 1.2) has lower d at 25: irrelevant
+    d[25] = 0.0
+    led = TicketLedger(n_sam=10, epsilon=0.3, max_rounds=4, n_params=1)
+    feed(led, d)
+    assert led.decision.ticket == 13 and led.decision.epsilon == pytest.approx(0.6)
+    assert led.decision.rounds == 2
+
+
+def test_ledger_waits_for_every_lower_ticket():
+    led = TicketLedger(n_sam=10, epsilon=1.0, max_rounds=2, n_params=1, first_block=2)
+    a, b = led.issue("a", 0), led.issue("b", 0)
+    assert (a.k0, a.k1, b.k0, b.k1) == (0, 2, 2, 4)
+    led.record(b.id, "b", 2, 4, np.zeros((2, 1)), np.zeros(2), np.zeros(2), 1)  # 2 accepts
+    assert led.decision is None  # ticket 0 or 1 might accept too
+    led.record(a.id, "a", 0, 2, np.zeros((2, 1)), np.zeros(2), np.array([5.0, 0.0]), 1)
+    assert led.decision.ticket == 1
+
+
+def test_ledger_reissues_a_dead_workers_leases_and_ignores_duplicates():
+    led = TicketLedger(n_sam=10, epsilon=1.0, max_rounds=2, n_params=1, first_block=3)
+    lost = led.issue("dead", 0)
+    assert led.release_worker("dead") == 1
+    again = led.issue("alive", 0)
+    assert (again.k0, again.k1) == (lost.k0, lost.k1)
+    rows = (np.zeros((3, 1)), np.zeros(3), np.full(3, 9.0))
+    assert led.record(again.id, "alive", 0, 3, *rows, 1) == (3, 0)
+    assert led.record(lost.id, "dead", 0, 3, *rows, 2) == (0, 3)  # late, ignored
+    with pytest.raises(KeyError):
+        led.record(999, "x", 0, 3, *rows, 2)  # never leased
+    with pytest.raises(KeyError):
+        led.record(again.id, "alive", 0, 2, *[r[:2] for r in rows], 2)  # not the leased range
+
+
+def test_ledger_expires_leases_and_bounds_its_lookahead():
+    led = TicketLedger(n_sam=10, epsilon=1.0, max_rounds=3, n_params=1, first_block=4,
+                       lease_seconds=5)
+    issued = [led.issue("w", 0) for _ in range(4)]
+    assert issued[-1] is None  # window = one round past the scan (0): tickets 0…9 only
+    assert [(x.k0, x.k1) for x in issued[:3]] == [(0, 4), (4, 8), (8, 10)]
+    assert len(led.expire(10.0)) == 3
+    assert (led.issue("w", 10).k0) == 0
+
+
+def test_ledger_gives_up_like_abc_rl():
+    led = TicketLedger(n_sam=5, epsilon=0.1, max_rounds=2, n_params=1)
+    with pytest.raises(NoModelAccepted, match="no model accepted in 2 rounds of 5 draws"):
+        feed(led, np.full(10, 9.0))
+
+
+def test_ledger_reproduces_abc_rl_whatever_the_order_of_results():
+    sim = envs.make("pendulum")
+    job = ticket_job(sim, 7.3, SolveSettings(n_dat=10, statistic="utility", seed=4))
+    abc = AbcSettings(n_sam=60, epsilon=0.005)
+    ref = abc_rl(job, abc)
+    everything = compute_tickets(job, 0, 60 * (ref.rounds + 1))
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        led = TicketLedger(n_sam=60, epsilon=0.005, max_rounds=30, n_params=6, first_block=7)
+        leases = []
+        while (lease := led.issue("w", 0)) is not None:
+            leases.append(lease)
+        while led.decision is None:
+            rng.shuffle(leases)
+            lease = leases.pop()
+            sl = slice(lease.k0, lease.k1)
+            led.record(lease.id, "w", lease.k0, lease.k1, everything.theta[sl],
+                       everything.utility[sl], everything.distance[sl], 1.0)
+            while (more := led.issue("w", 1.0)) is not None:
+                leases.append(more)
+        assert led.decision.ticket == ref.ticket
+        assert np.array_equal(led.decision.theta, ref.theta)
+        assert led.decision.epsilon == ref.epsilon

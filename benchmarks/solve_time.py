@@ -22,13 +22,30 @@ from _common import header
 
 
 def run_once(env: str, seed: int, stat: str, ndat: int) -> tuple[float, dict]:
-    cmd = [sys.executable, "-m", "abcrl", "solve", "--env", env, "--ndat", str(ndat),
-           "--seed", str(seed), "--statistic", stat, "--json"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "abcrl",
+        "solve",
+        "--env",
+        env,
+        "--ndat",
+        str(ndat),
+        "--seed",
+        str(seed),
+        "--statistic",
+        stat,
+        "--json",
+    ]
     child_env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
     core = min(os.sched_getaffinity(0))
     t0 = time.perf_counter()
     out = subprocess.run(
-        cmd, capture_output=True, text=True, check=True, env=child_env,
+        cmd,
+        capture_output=True,
+        text=True,
+        check=True,
+        env=child_env,
         preexec_fn=lambda: os.sched_setaffinity(0, {core}),
     )
     return time.perf_counter() - t0, json.loads(out.stdout)
@@ -40,8 +57,10 @@ def main() -> None:
     p.add_argument("--ndat", type=int, default=100)
     args = p.parse_args()
     header(f"abcrl solve wall time, Fig. 3 settings, N_dat = {args.ndat}, one core")
-    print(f"{'env':13s} {'statistic':10s} {'wall s (median)':>16s} {'max':>6s} "
-          f"{'abc':>6s} {'plan':>6s} {'lspi':>6s} {'eval':>6s} {'vs paper 20 s':>14s}")
+    print(
+        f"{'env':13s} {'statistic':10s} {'wall s (median)':>16s} {'max':>6s} "
+        f"{'abc':>6s} {'plan':>6s} {'lspi':>6s} {'eval':>6s} {'vs paper 20 s':>14s}"
+    )
     for env in ("pendulum", "mountain-car"):
         for stat in ("hoeffding", "utility"):
             walls, parts = [], []
@@ -51,9 +70,11 @@ def main() -> None:
                 parts.append(result["seconds"])
             med = {k: statistics.median(s[k] for s in parts) for k in parts[0]}
             w = statistics.median(walls)
-            print(f"{env:13s} {stat:10s} {w:16.2f} {max(walls):6.2f} {med['abc']:6.2f} "
-                  f"{med['planning']:6.2f} {med['lspi']:6.2f} {med['evaluation']:6.2f} "
-                  f"{20.0 / w:13.1f}×")
+            print(
+                f"{env:13s} {stat:10s} {w:16.2f} {max(walls):6.2f} {med['abc']:6.2f} "
+                f"{med['planning']:6.2f} {med['lspi']:6.2f} {med['evaluation']:6.2f} "
+                f"{20.0 / w:13.1f}×"
+            )
     print("(target: ≤ 5 s each on one core)")
 
 

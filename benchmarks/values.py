@@ -21,12 +21,30 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import header
 
 PAPER = {  # paper-results.md: (ABC-LSPI, LSPI) by N_dat
-    "mountain-car": {1: (-70.3, -75.5), 2: (-64.3, -77.3), 5: (-56.3, -70.4), 10: (-57.2, -66.1),
-                     20: (-50.1, -59.4), 50: (-49.9, -45.0), 100: (-50.4, -41.0),
-                     200: (-45.3, -39.4), 500: (-45.5, -38.3), 1000: (-46.6, -38.1)},
-    "pendulum": {1: (8.0, 7.4), 2: (8.5, 7.5), 5: (10.9, 9.4), 10: (26.4, 11.5), 20: (53.8, 15.4),
-                 50: (86.4, 24.7), 100: (97.3, 33.9), 200: (94.4, 37.8), 500: (97.5, 43.3),
-                 1000: (96.4, 35.6)},
+    "mountain-car": {
+        1: (-70.3, -75.5),
+        2: (-64.3, -77.3),
+        5: (-56.3, -70.4),
+        10: (-57.2, -66.1),
+        20: (-50.1, -59.4),
+        50: (-49.9, -45.0),
+        100: (-50.4, -41.0),
+        200: (-45.3, -39.4),
+        500: (-45.5, -38.3),
+        1000: (-46.6, -38.1),
+    },
+    "pendulum": {
+        1: (8.0, 7.4),
+        2: (8.5, 7.5),
+        5: (10.9, 9.4),
+        10: (26.4, 11.5),
+        20: (53.8, 15.4),
+        50: (86.4, 24.7),
+        100: (97.3, 33.9),
+        200: (94.4, 37.8),
+        500: (97.5, 43.3),
+        1000: (96.4, 35.6),
+    },
 }
 
 
@@ -35,10 +53,18 @@ def one_run(env: str, n_dat: int, seed: int, stat: str) -> dict:
     from abcrl.solve import SolveSettings, solve
 
     r = solve(envs.make(env), SolveSettings(n_dat=n_dat, seed=seed, statistic=stat))
-    return {"env": env, "n_dat": n_dat, "seed": seed, "statistic": stat,
-            "abc_lspi": r["values"]["abc_lspi"], "lspi": r["values"]["lspi"],
-            "random": r["values"]["random"], "theta": r["accepted"]["theta"],
-            "rounds": r["rounds"], "seconds": r["seconds"]["total"]}
+    return {
+        "env": env,
+        "n_dat": n_dat,
+        "seed": seed,
+        "statistic": stat,
+        "abc_lspi": r["values"]["abc_lspi"],
+        "lspi": r["values"]["lspi"],
+        "random": r["values"]["random"],
+        "theta": r["accepted"]["theta"],
+        "rounds": r["rounds"],
+        "seconds": r["seconds"]["total"],
+    }
 
 
 def mean_ci(xs: list[float]) -> str:
@@ -56,28 +82,38 @@ def main() -> None:
     p.add_argument("--workers", type=int, default=2)
     args = p.parse_args()
     header(f"ABC-LSPI and LSPI values, {args.seeds} seeds per cell, Fig. 3 settings")
-    grid = [(e, int(n), s, st) for e in args.env.split(",") for st in args.statistic.split(",")
-            for n in args.ndat.split(",") for s in range(args.seeds)]
+    grid = [
+        (e, int(n), s, st)
+        for e in args.env.split(",")
+        for st in args.statistic.split(",")
+        for n in args.ndat.split(",")
+        for s in range(args.seeds)
+    ]
     t0 = time.perf_counter()
     with ProcessPoolExecutor(args.workers, mp_context=get_context("spawn")) as pool:
         rows = list(pool.map(one_run, *zip(*grid, strict=True)))
     print(f"{len(rows)} runs in {time.perf_counter() - t0:.0f} s on {args.workers} processes")
     print("values: mean ± 95 % normal CI half-width over seeds")
-    print(f"{'env':13s} {'statistic':10s} {'N_dat':>5s} {'ABC-LSPI':>14s} {'paper':>7s} "
-          f"{'LSPI':>14s} {'paper':>7s} {'random':>8s} {'rounds':>6s}")
+    print(
+        f"{'env':13s} {'statistic':10s} {'N_dat':>5s} {'ABC-LSPI':>14s} {'paper':>7s} "
+        f"{'LSPI':>14s} {'paper':>7s} {'random':>8s} {'rounds':>6s}"
+    )
     for env in args.env.split(","):
         for stat in args.statistic.split(","):
             for n in map(int, args.ndat.split(",")):
                 cell = [r for r in rows if (r["env"], r["statistic"], r["n_dat"]) == (env, stat, n)]
                 pa, pl = PAPER[env].get(n, (float("nan"),) * 2)
-                print(f"{env:13s} {stat:10s} {n:5d} {mean_ci([r['abc_lspi'] for r in cell]):>14s} "
-                      f"{pa:7.1f} {mean_ci([r['lspi'] for r in cell]):>14s} {pl:7.1f} "
-                      f"{statistics.fmean(r['random'] for r in cell):8.1f} "
-                      f"{statistics.fmean(r['rounds'] for r in cell):6.1f}")
+                print(
+                    f"{env:13s} {stat:10s} {n:5d} {mean_ci([r['abc_lspi'] for r in cell]):>14s} "
+                    f"{pa:7.1f} {mean_ci([r['lspi'] for r in cell]):>14s} {pl:7.1f} "
+                    f"{statistics.fmean(r['random'] for r in cell):8.1f} "
+                    f"{statistics.fmean(r['rounds'] for r in cell):6.1f}"
+                )
                 if env == "mountain-car":
                     gap = statistics.fmean(abs(r["theta"][0] - 0.5) for r in cell)
-                    print(f"{'':30s} mean |x_max − 0.5| of accepted models: {gap:.3f} "
-                          "(prior: 0.125)")
+                    print(
+                        f"{'':30s} mean |x_max − 0.5| of accepted models: {gap:.3f} (prior: 0.125)"
+                    )
 
 
 if __name__ == "__main__":

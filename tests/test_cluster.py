@@ -236,8 +236,9 @@ def test_run_reads_a_logged_history(suffix, tmp_path):
     path = tmp_path / f"history{suffix}"
     save_history(path, observe(envs.make("pendulum"), 20, 2, horizon=459, gamma=0.99))
     args = [a for a in job if a not in ("--ndat", "20")]
-    proc = Proc([*ABCRL, "run", "--json", "--samplers", "1", "--data", str(path), *args],
-                tmp_path, "run")
+    proc = Proc(
+        [*ABCRL, "run", "--json", "--samplers", "1", "--data", str(path), *args], tmp_path, "run"
+    )
     result = proc.json()
     ref = solve(job)  # the same episodes, drawn in-process
     assert result["n_dat"] == 20 and result["data_utility"] == ref["data_utility"]
@@ -248,7 +249,11 @@ def test_run_reads_a_logged_history(suffix, tmp_path):
 def test_a_malformed_history_exits_2(tmp_path):
     path = tmp_path / "bad.jsonl"
     path.write_text('{"states": [[0, 0], [0.1, 0]], "actions": [7], "rewards": [1]}\n')
-    proc = subprocess.run([*ABCRL, "run", "--env", "pendulum", "--data", str(path)],
-                          capture_output=True, text=True, timeout=60)
+    proc = subprocess.run(
+        [*ABCRL, "run", "--env", "pendulum", "--data", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert proc.returncode == 2
     assert "bad.jsonl:1: action 7 at step 0; allowed 0 … 2" in proc.stderr

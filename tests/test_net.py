@@ -5,6 +5,7 @@ import math
 import msgpack
 import numpy as np
 import pytest
+from abcrl.services.coordinator.ledger import TicketLedger
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -14,15 +15,21 @@ from abcrl.net import keys
 from abcrl.net.codec import ProtocolError, encode_array
 from abcrl.net.jobspec import job_from_wire, job_to_wire
 from abcrl.net.messages import SCHEMAS, decode, encode
-from abcrl.services.coordinator.ledger import TicketLedger
 from abcrl.solve import SolveSettings, ticket_job
 from abcrl.tickets import compute_tickets
 
 
 def result_msg(k0=0, k1=3, p=2, **over):
-    body = {"job": "job-1", "lease": 1, "worker": "s-1", "k0": k0, "k1": k1,
-            "theta": np.ones((k1 - k0, p)), "utility": np.zeros(k1 - k0),
-            "distance": np.zeros(k1 - k0)}
+    body = {
+        "job": "job-1",
+        "lease": 1,
+        "worker": "s-1",
+        "k0": k0,
+        "k1": k1,
+        "theta": np.ones((k1 - k0, p)),
+        "utility": np.zeros(k1 - k0),
+        "distance": np.zeros(k1 - k0),
+    }
     body.update(over)
     return body
 
@@ -48,7 +55,7 @@ def test_unknown_simulator_in_a_spec_is_a_protocol_error():
     wire = job_to_wire("job-x", ticket_job(sim, 7.0, SolveSettings()))
     _, spec = decode(encode("job_spec", wire), "job_spec")
     spec["simulator"] = "os.system"  # a name, never imported
-    with pytest.raises(ProtocolError, match="unknown simulator 'os.system'"):
+    with pytest.raises(ProtocolError, match=r"unknown simulator 'os\.system'"):
         job_from_wire(spec)
 
 
@@ -80,7 +87,9 @@ def test_field_checks():
         wire = {k: (encode_array(v) if isinstance(v, np.ndarray) else v) for k, v in body.items()}
         with pytest.raises(ProtocolError):
             decode(msgpack.packb({"v": 1, "type": "result", **wire}), "result")
-    wire = {k: (encode_array(v) if isinstance(v, np.ndarray) else v) for k, v in result_msg().items()}
+    wire = {
+        k: (encode_array(v) if isinstance(v, np.ndarray) else v) for k, v in result_msg().items()
+    }
     wire["theta"]["dtype"] = "|O"
     with pytest.raises(ProtocolError, match="dtype"):
         decode(msgpack.packb({"v": 1, "type": "result", **wire}), "result")
@@ -93,14 +102,18 @@ def test_field_checks():
 @given(st.binary(max_size=300))
 def test_random_bytes_only_ever_raise_protocol_error(data):
     try:
-        kind, body = decode(data, *SCHEMAS)
+        kind, _ = decode(data, *SCHEMAS)
     except ProtocolError:
         return
     assert kind in SCHEMAS  # anything accepted is a checked message
 
 
 json_like = st.recursive(
-    st.none() | st.booleans() | st.integers(-(2**63), 2**64 - 1) | st.floats() | st.text(max_size=10)
+    st.none()
+    | st.booleans()
+    | st.integers(-(2**63), 2**64 - 1)
+    | st.floats()
+    | st.text(max_size=10)
     | st.binary(max_size=20),
     lambda c: st.lists(c, max_size=4) | st.dictionaries(st.text(max_size=8), c, max_size=4),
     max_leaves=20,
@@ -108,9 +121,32 @@ json_like = st.recursive(
 
 
 @settings(max_examples=2000, deadline=None)
-@given(st.sampled_from(sorted(SCHEMAS)), st.dictionaries(st.sampled_from(
-    ["job", "worker", "lease", "k0", "k1", "theta", "utility", "distance", "status", "ticket",
-     "simulator", "prior", "seed", "basis", "weights"]), json_like, max_size=8))
+@given(
+    st.sampled_from(sorted(SCHEMAS)),
+    st.dictionaries(
+        st.sampled_from(
+            [
+                "job",
+                "worker",
+                "lease",
+                "k0",
+                "k1",
+                "theta",
+                "utility",
+                "distance",
+                "status",
+                "ticket",
+                "simulator",
+                "prior",
+                "seed",
+                "basis",
+                "weights",
+            ]
+        ),
+        json_like,
+        max_size=8,
+    ),
+)
 def test_structured_garbage_only_ever_raises_protocol_error(kind, body):
     data = msgpack.packb({"v": 1, "type": kind, **body}, use_bin_type=True)
     try:
@@ -128,6 +164,7 @@ def test_keys_carry_the_job_and_refuse_unsafe_names():
 
 
 # -- the ledger --------------------------------------------------------------
+
 
 def feed(ledger, distances, worker="w", now=0.0):
     """Lease and answer everything, in lease order, with the given distances."""
@@ -175,8 +212,9 @@ def test_ledger_reissues_a_dead_workers_leases_and_ignores_duplicates():
 
 
 def test_ledger_expires_leases_and_bounds_its_lookahead():
-    led = TicketLedger(n_sam=10, epsilon=1.0, max_rounds=3, n_params=1, first_block=4,
-                       lease_seconds=5)
+    led = TicketLedger(
+        n_sam=10, epsilon=1.0, max_rounds=3, n_params=1, first_block=4, lease_seconds=5
+    )
     issued = [led.issue("w", 0) for _ in range(4)]
     assert issued[-1] is None  # window = one round past the scan (0): tickets 0…9 only
     assert [(x.k0, x.k1) for x in issued[:3]] == [(0, 4), (4, 8), (8, 10)]
@@ -206,8 +244,16 @@ def test_ledger_reproduces_abc_rl_whatever_the_order_of_results():
             rng.shuffle(leases)
             lease = leases.pop()
             sl = slice(lease.k0, lease.k1)
-            led.record(lease.id, "w", lease.k0, lease.k1, everything.theta[sl],
-                       everything.utility[sl], everything.distance[sl], 1.0)
+            led.record(
+                lease.id,
+                "w",
+                lease.k0,
+                lease.k1,
+                everything.theta[sl],
+                everything.utility[sl],
+                everything.distance[sl],
+                1.0,
+            )
             while (more := led.issue("w", 1.0)) is not None:
                 leases.append(more)
         assert led.decision.ticket == ref.ticket

@@ -1,0 +1,150 @@
+"""The distributed service on this machine: scaling, overhead, and wall time against solve.
+
+1. Tickets/s with 1 and 2 samplers on a running cluster, at Fig. 3 settings
+   (N_trj 100, H 459, mountain car), for a job forced through many ε levels.
+   This script is the coordinator (``ClusterJob``), so its own CPU time during
+   ABC is the coordinator's; the router's and samplers' come from /proc.
+2. ``abcrl run`` (default local cluster, start-up included) against
+   ``abcrl solve`` for the same job, N_dat = 100, both domains.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import header
+from abcrl.services.coordinator.cluster import free_port, spawn, stop_all, wait_for_port
+from abcrl.services.coordinator.job import ClusterJob
+
+from abcrl import envs
+from abcrl.abc import AbcSettings
+from abcrl.net.session import client_config, open_session
+from abcrl.solve import SolveSettings, observe, ticket_job
+
+TICK = os.sysconf("SC_CLK_TCK")
+
+
+def cpu_seconds(pid: int) -> float:
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / TICK
+
+
+def scaling(n_samplers: int, n_sam: int, epsilon: float, log: logging.Logger) -> dict:
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    router = spawn(["router", "--listen", endpoint])
+    procs = [router]
+    try:
+        wait_for_port("127.0.0.1", port, 15, router)
+        samplers = [
+            spawn(["sampler", "--connect", endpoint, "--name", f"bench-{i}"])
+            for i in range(n_samplers)
+        ]
+        procs += samplers
+        sim = envs.make("mountain-car")
+        settings = SolveSettings(n_dat=10, seed=1, statistic="utility")
+        data = observe(sim, 10, 1, horizon=459, gamma=0.99)
+        job = ticket_job(sim, float(data.utility.mean()), settings)
+        with open_session(client_config([endpoint], lease_ms=None), endpoint) as session:
+            cj = ClusterJob(session, job, AbcSettings(n_sam=n_sam, epsilon=epsilon), log)
+            while _alive_samplers(session) < n_samplers:  # start the clock once all are up
+                time.sleep(0.05)
+            cpu0 = {p.pid: cpu_seconds(p.pid) for p in procs}
+            me0, t0 = time.process_time(), time.perf_counter()
+            res = cj.sample()
+            wall = time.perf_counter() - t0
+            me = time.process_time() - me0
+            cpu = {p.pid: cpu_seconds(p.pid) - cpu0[p.pid] for p in procs}
+            cj.close()
+    finally:
+        stop_all(procs)
+    sampler_cpu = sum(cpu[p.pid] for p in samplers)
+    return {
+        "samplers": n_samplers,
+        "tickets": res.tickets_simulated,
+        "wall": wall,
+        "rate": res.tickets_simulated / wall,
+        "coordinator_cpu": me,
+        "router_cpu": cpu[router.pid],
+        "sampler_cpu": sampler_cpu,
+        "ticket": res.ticket,
+    }
+
+
+def _alive_samplers(session) -> int:
+    return sum(
+        1
+        for r in session.liveliness().get("abcrl/v1/alive/sampler/*", timeout=1.0)
+        if r.ok is not None
+    )
+
+
+def cli_wall(cmd: str, env: str, seeds: int) -> float:
+    walls = []
+    for seed in range(seeds):
+        t0 = time.perf_counter()
+        subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "abcrl",
+                cmd,
+                "--env",
+                env,
+                "--ndat",
+                "100",
+                "--seed",
+                str(seed),
+                "--json",
+            ],
+            check=True,
+            capture_output=True,
+        )
+        walls.append(time.perf_counter() - t0)
+    return statistics.median(walls)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("--nsam", type=int, default=1000)
+    p.add_argument("--epsilon", type=float, default=1e-6, help="small: many ε levels")
+    p.add_argument("--seeds", type=int, default=3)
+    args = p.parse_args()
+    header("abcrl cluster on this machine")
+    log = logging.getLogger("bench")
+    rows = [scaling(n, args.nsam, args.epsilon, log) for n in (1, 2)]
+    print("\n1. tickets/s at Fig. 3 settings (mountain car, N_trj 100, H 459), running cluster")
+    print(
+        f"{'samplers':>8s} {'tickets':>8s} {'wall s':>7s} {'tickets/s':>10s} "
+        f"{'coord CPU %':>11s} {'router CPU %':>12s}  (of the samplers' CPU)"
+    )
+    for r in rows:
+        print(
+            f"{r['samplers']:8d} {r['tickets']:8d} {r['wall']:7.2f} {r['rate']:10.0f} "
+            f"{100 * r['coordinator_cpu'] / r['sampler_cpu']:11.2f} "
+            f"{100 * r['router_cpu'] / r['sampler_cpu']:12.2f}"
+        )
+    assert rows[0]["ticket"] == rows[1]["ticket"]
+    print(
+        f"speed-up 1 → 2 samplers: {rows[1]['rate'] / rows[0]['rate']:.2f}× "
+        f"(target ≥ 1.8×); accepted ticket {rows[0]['ticket']} both times"
+    )
+    print(f"\n2. wall time, N_dat = 100, Fig. 3 settings, median of {args.seeds} seeds")
+    print(f"{'env':13s} {'solve s':>8s} {'run s':>8s} {'run/solve':>9s}")
+    for env in ("pendulum", "mountain-car"):
+        a, b = cli_wall("solve", env, args.seeds), cli_wall("run", env, args.seeds)
+        print(f"{env:13s} {a:8.2f} {b:8.2f} {b / a:9.2f}")
+    print("(run includes starting and stopping its local router, 2 samplers and 1 planner)")
+
+
+if __name__ == "__main__":
+    main()

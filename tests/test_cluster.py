@@ -257,3 +257,10 @@ def test_a_malformed_history_exits_2(tmp_path):
     )
     assert proc.returncode == 2
     assert "bad.jsonl:1: action 7 at step 0; allowed 0 … 2" in proc.stderr
+
+
+def test_a_job_without_samplers_waits_then_gives_up(cluster):
+    run = cluster.run(["--env", "pendulum", "--ndat", "5", "--timeout", "2.5"])
+    assert run.finish(timeout=60) == 1
+    assert any("no sampler alive; waiting up to 2.5 s" in line for line in run.lines)
+    assert any("no sampler alive for 2.5 s" in line for line in run.lines)

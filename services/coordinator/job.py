@@ -30,6 +30,9 @@ from abcrl.net.session import payload_bytes, put
 from abcrl.policies import LinearGreedyPolicy
 from abcrl.tickets import TicketJob
 
+#: Waiting this long for a worker role is normal (processes starting up).
+QUIET_WAIT = 2.0
+
 
 class JobTimeout(RuntimeError):
     """No worker of a needed role was alive for longer than the timeout."""
@@ -47,6 +50,7 @@ class Progress:
     rate: float
     samplers: int
     scan: int
+    accepted: int
 
 
 @dataclass
@@ -95,6 +99,7 @@ class ClusterJob:
         self.log.info("job %s announced", job)
         started = time.monotonic()
         alone_since: float | None = started
+        warned = False
         last_progress = 0.0
         try:
             while self.ledger.decision is None:
@@ -114,12 +119,15 @@ class ClusterJob:
                         lease.worker,
                     )
                 if self.samplers:
-                    alone_since = None
-                elif alone_since is None:
-                    alone_since = now
-                    self.log.warning("no sampler alive; waiting up to %.0f s", self.timeout)
-                elif now - alone_since > self.timeout:
-                    raise JobTimeout(f"no sampler alive for {self.timeout:.0f} s (job {job})")
+                    alone_since, warned = None, False
+                else:
+                    if alone_since is None:
+                        alone_since = now
+                    if not warned and now - alone_since > QUIET_WAIT:
+                        warned = True
+                        self.log.warning("no sampler alive; waiting up to %g s", self.timeout)
+                    if now - alone_since > self.timeout:
+                        raise JobTimeout(f"no sampler alive for {self.timeout:g} s (job {job})")
                 if self.on_progress is not None and now - last_progress > 0.5:
                     last_progress = now
                     self.on_progress(self._progress(now - started))
@@ -152,6 +160,7 @@ class ClusterJob:
             rate=led.known() / max(elapsed, 1e-9),
             samplers=len(self.samplers),
             scan=led.scan,
+            accepted=led.candidates() + (led.decision is not None),
         )
 
     def _drain_after_decision(self) -> None:
@@ -283,12 +292,12 @@ class ClusterJob:
                     continue
                 now = time.monotonic()
                 if alone_since is None:
-                    alone_since = now
-                    self.log.warning("no planner alive; waiting up to %.0f s", self.timeout)
+                    alone_since, warned = now, False
+                elif not warned and now - alone_since > QUIET_WAIT:
+                    warned = True  # planners just starting up are not worth a warning
+                    self.log.warning("no planner alive; waiting up to %g s", self.timeout)
                 elif now - alone_since > self.timeout:
-                    raise JobTimeout(
-                        f"no planner alive for {self.timeout:.0f} s (job {self.job_id})"
-                    )
+                    raise JobTimeout(f"no planner alive for {self.timeout:g} s (job {self.job_id})")
                 time.sleep(0.1)
                 continue
             alone_since = None

@@ -207,3 +207,11 @@ class TicketLedger:
 
     def known(self) -> int:
         return int(self._known.sum())
+
+    def candidates(self) -> int:
+        """Known tickets past the scan that pass their level (not yet decidable)."""
+        k = np.arange(self.scan, self.frontier)
+        if not k.size:
+            return 0
+        eps = self.epsilon * 2.0 ** (k // self.n_sam)
+        return int(np.count_nonzero(self._known[k] & (self._distance[k] < eps)))

@@ -168,7 +168,8 @@ def _progress_printer():
     def show(p) -> None:
         sys.stderr.write(
             f"\r  round {p.round}  ε={p.epsilon:<10.4g} tickets {p.tickets:>7d} "
-            f"({p.rate:7.0f}/s)  scanned {p.scan:>7d}  samplers alive {p.samplers}   "
+            f"({p.rate:7.0f}/s)  scanned {p.scan:>7d}  accepted so far {p.accepted}  "
+            f"samplers alive {p.samplers}   "
         )
         sys.stderr.flush()
 

@@ -47,3 +47,50 @@ class DropLog:
             self.log.warning(
                 "dropped a message (%s): %s [%d so far]", reason, detail, self.counts[reason]
             )
+
+
+def run_worker(role: str, argv, make_worker) -> int:
+    """The whole main of a worker: arguments → config → ``with`` session → loop until a signal.
+
+    ``make_worker(session, name, log)`` returns an object with ``run(stop)``.
+    """
+    import argparse
+
+    from abcrl.net import keys
+    from abcrl.net.session import ConnectError, client_config, open_session
+
+    p = argparse.ArgumentParser(prog=f"abcrl-{role}", description=f"One abcrl {role} process.")
+    p.add_argument(
+        "--connect",
+        action="append",
+        required=True,
+        metavar="ENDPOINT",
+        help="router endpoint, e.g. tcp/127.0.0.1:7447 (repeatable)",
+    )
+    p.add_argument("--config", metavar="FILE", help="zenoh JSON5 config to start from")
+    p.add_argument("--name", type=_name_arg, help=f"{role} name (default {role}-HOST-PID-RANDOM)")
+    p.add_argument("--verbose", action="store_true", help="log every step")
+    args = p.parse_args(argv)
+    name = args.name or keys.default_name(role)
+    log = setup_logging(role, name, args.verbose)
+    stop = stop_on_signals()
+    try:
+        conf = client_config(args.connect, config_file=args.config)
+        with open_session(conf, ", ".join(args.connect)) as session:
+            make_worker(session, name, log).run(stop)
+    except ConnectError as exc:
+        print(f"abcrl-{role}: {exc}", file=sys.stderr)
+        return 1
+    log.info("stopped")
+    return 0
+
+
+def _name_arg(text: str) -> str:
+    import argparse
+
+    from abcrl.net import keys
+
+    try:
+        return keys.check_name(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None

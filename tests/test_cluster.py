@@ -166,7 +166,14 @@ def test_an_unreachable_endpoint_fails_fast_and_clearly():
             ["--env", "pendulum", "--ndat", "5", "--samplers", "0"],
             "--samplers: must be a positive integer",
         ),
-        (["--env", "pendulum", "--ndat", "5", "--timeout", "soon"], "--timeout"),
+        (
+            ["--env", "pendulum", "--ndat", "5", "--timeout", "soon"],
+            "--timeout: must be a number of seconds > 0, got 'soon'",
+        ),
+        (
+            ["--env", "pendulum", "--ndat", "5", "--timeout", "-1"],
+            "--timeout: must be a number of seconds > 0",
+        ),
         (["--env", "pendulum", "--data", "/nonexistent.npz"], "/nonexistent.npz: no such file"),
     ],
 )

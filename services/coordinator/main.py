@@ -21,7 +21,7 @@ from abcrl.abc import AbcSettings, NoModelAccepted
 from abcrl.net.session import ConnectError, client_config, open_session, router_config
 
 
-def add_run_options(p: argparse.ArgumentParser, positive_int) -> None:
+def add_run_options(p: argparse.ArgumentParser, positive_int, seconds) -> None:
     p.add_argument(
         "--samplers",
         type=positive_int,

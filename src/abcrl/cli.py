@@ -18,23 +18,30 @@ from abcrl.solve import SolveSettings, solve
 from abcrl.statistics import STATISTICS
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a positive integer (≥ 1), got {text!r}")
-    return value
+def _integer_at_least(lo: int, what: str):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be {what}, got {text!r}") from None
+        if value < lo:
+            raise argparse.ArgumentTypeError(f"must be {what} (≥ {lo}), got {text!r}")
+        return value
+
+    return parse
 
 
-def _seed(text: str) -> int:
+_positive_int = _integer_at_least(1, "a positive integer")
+_seed = _integer_at_least(0, "a non-negative integer")
+
+
+def _seconds(text: str) -> float:
     try:
-        value = int(text)
+        value = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a non-negative integer, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be a non-negative integer (≥ 0), got {text!r}")
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a number of seconds > 0, got {text!r}")
     return value
 
 
@@ -111,7 +118,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_experiment_options(p, ndat_required=False)
     from abcrl.services.coordinator.main import add_run_options
 
-    add_run_options(p, _positive_int)
+    add_run_options(p, _positive_int, _seconds)
     p.set_defaults(error=p.error)
 
     p = sub.add_parser("router", help="a zenoh router for the cluster")

@@ -48,13 +48,13 @@ def add_run_options(p: argparse.ArgumentParser, positive_int, seconds) -> None:
     )
     p.add_argument(
         "--timeout",
-        type=float,
+        type=seconds,
         default=60.0,
         help="give up after this many seconds with no sampler or planner alive",
     )
     p.add_argument(
         "--plan-timeout",
-        type=float,
+        type=seconds,
         default=600.0,
         help="seconds one planner may take before the next one is asked",
     )

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 from collections.abc import Sequence
 
@@ -33,6 +34,25 @@ def _integer_at_least(lo: int, what: str):
 
 _positive_int = _integer_at_least(1, "a positive integer")
 _seed = _integer_at_least(0, "a non-negative integer")
+
+
+def _int_list(text: str) -> list[int]:
+    parts = [t.strip() for t in text.split(",") if t.strip()]
+    if not parts:
+        raise argparse.ArgumentTypeError(
+            f"must be a comma-separated list of integers, got {text!r}"
+        )
+    return [_positive_int(t) for t in parts]
+
+
+def _statistic_list(text: str) -> list[str]:
+    names = [t.strip() for t in text.split(",") if t.strip()]
+    bad = [n for n in names if n not in STATISTICS]
+    if not names or bad:
+        raise argparse.ArgumentTypeError(
+            f"must be {' or '.join(STATISTICS)} (comma-separated), got {text!r}"
+        )
+    return names
 
 
 def _seconds(text: str) -> float:
@@ -120,6 +140,45 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_run_options(p, _positive_int, _seconds)
     p.set_defaults(error=p.error)
+
+    p = sub.add_parser("experiment", help="the paper's experiments (Fig. 3 offline performance)")
+    exp = p.add_subparsers(dest="experiment", required=True, metavar="EXPERIMENT")
+    p = exp.add_parser(
+        "offline",
+        help="Fig. 3: ABC-LSPI and LSPI against N_dat, many runs, resumable",
+        description="The paper's Fig. 3 protocol (SPEC §7). Each run is seeded from "
+        "(--seed, N_dat, run); rows already in DIR/runs.csv are not redone.",
+    )
+    p.add_argument("--env", required=True, choices=envs.names())
+    p.add_argument(
+        "--ndat",
+        type=_int_list,
+        default=_int_list("1,2,5,10,20,50,100,200,500,1000"),
+        help="comma-separated N_dat values (default: the paper's ten)",
+    )
+    p.add_argument("--runs", type=_positive_int, default=100, help="runs per N_dat (default 100)")
+    p.add_argument("--seed", type=_seed, default=0, help="experiment seed")
+    p.add_argument(
+        "--statistic",
+        type=_statistic_list,
+        default=["hoeffding"],
+        help="hoeffding, utility, or both as hoeffding,utility",
+    )
+    p.add_argument(
+        "--workers",
+        type=_positive_int,
+        default=os.cpu_count() or 1,
+        help="worker processes (default: one per core)",
+    )
+    p.add_argument(
+        "--out", required=True, metavar="DIR", help="runs.csv, summary.json, fig3-ENV.png"
+    )
+    p.add_argument("--nsam", type=_positive_int, default=AbcSettings().n_sam)
+    p.add_argument("--epsilon", type=_positive_float, default=AbcSettings().epsilon)
+    p.add_argument("--ntrj", type=_positive_int, default=SolveSettings().n_trj)
+    p.add_argument("--nrol", type=_positive_int, default=SolveSettings().n_rol)
+    p.add_argument("--eval-episodes", type=_positive_int, default=SolveSettings().eval_episodes)
+    p.add_argument("--no-plot", action="store_true", help="skip fig3-ENV.png")
 
     p = sub.add_parser("router", help="a zenoh router for the cluster")
     p.add_argument(
@@ -218,11 +277,78 @@ def main(argv: Sequence[str] | None = None) -> int:
         if (args.ndat is None) == (args.data is None):
             args.error("give exactly one of --ndat N (draw the data) and --data FILE")
         return _cmd_run(args)
+    if args.command == "experiment":
+        return _cmd_experiment(args)
     if args.command == "router":
         from abcrl.services.coordinator.main import router_command
 
         return router_command(args)
     return _cmd_envs(args)
+
+
+def _cmd_experiment(args: argparse.Namespace) -> int:
+    import time
+    from pathlib import Path
+
+    from abcrl.experiment import run_offline, write_summary
+
+    out = Path(args.out)
+    options = {
+        "abc": {"n_sam": args.nsam, "epsilon": args.epsilon},
+        "n_trj": args.ntrj,
+        "n_rol": args.nrol,
+        "eval_episodes": args.eval_episodes,
+    }
+    t0 = time.monotonic()
+    tty = sys.stderr.isatty()
+
+    def progress(done: int, total: int) -> None:
+        if not tty and done not in (0, total):
+            return
+        frac = done / total if total else 1.0
+        bar = "#" * int(30 * frac) + "." * (30 - int(30 * frac))
+        rate = (time.monotonic() - t0) / max(done - progress.start, 1)
+        eta = rate * (total - done) if done > progress.start else float("nan")
+        sys.stderr.write(f"\r[{bar}] {done}/{total} runs  ETA {eta / 60:5.1f} min ")
+        sys.stderr.flush()
+
+    progress.start = 0
+    try:
+        rows = run_offline(
+            env=args.env,
+            statistics=args.statistic,
+            n_dats=args.ndat,
+            runs=args.runs,
+            seed=args.seed,
+            out=out,
+            workers=args.workers,
+            options=options,
+            progress=progress,
+        )
+    except KeyboardInterrupt:
+        print(
+            f"\nabcrl experiment: interrupted; finished runs are kept in {out / 'runs.csv'}",
+            file=sys.stderr,
+        )
+        return 130
+    sys.stderr.write("\n")
+    summary = write_summary(out, rows)
+    if not args.no_plot:
+        from abcrl.plots import fig3
+
+        fig3(summary, args.env, out / f"fig3-{args.env}.png")
+    for r in summary:
+        paper = "" if r["paper"] is None else f"  (paper {r['paper']:.1f})"
+        print(
+            f"{r['env']:13s} {r['statistic']:10s} N_dat={r['n_dat']:<5d} {r['method']:9s} "
+            f"{r['mean']:8.2f}  [{r['ci_low']:8.2f}, {r['ci_high']:8.2f}]  "
+            f"runs {r['runs']}{paper}"
+        )
+    print(
+        f"wrote {out / 'runs.csv'}, {out / 'summary.json'}"
+        + ("" if args.no_plot else f", {out / f'fig3-{args.env}.png'}")
+    )
+    return 0
 
 
 def _cmd_run(args: argparse.Namespace) -> int:

@@ -1,0 +1,254 @@
+"""The paper's offline experiment (Fig. 3, SPEC §7): many independent runs, summarised.
+
+A run is one :func:`abcrl.solve.solve` with its own seed, derived from
+(experiment seed, N_dat, run) only, so any subset of runs can be redone or
+resumed and gives the same rows. Rows are appended to ``runs.csv`` as they
+finish; a restarted experiment skips the rows already there.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from abcrl.paper import paper_value
+
+METHODS = ("abc_lspi", "lspi", "random")
+COLUMNS = (
+    "env",
+    "statistic",
+    "n_dat",
+    "run",
+    "seed",
+    "abc_lspi",
+    "lspi",
+    "random",
+    "ticket",
+    "epsilon",
+    "rounds",
+    "tickets_simulated",
+    "distance",
+    "theta",
+    "seconds_abc_lspi",
+    "seconds_lspi",
+    "seconds_total",
+)
+
+
+def run_seed(experiment_seed: int, n_dat: int, run: int) -> int:
+    """A 63-bit seed that depends on (experiment seed, N_dat, run) only."""
+    ss = np.random.SeedSequence([experiment_seed, n_dat, run])
+    return int(ss.generate_state(1, np.uint64)[0] >> np.uint64(1))
+
+
+@dataclass(frozen=True)
+class RunKey:
+    env: str
+    statistic: str
+    n_dat: int
+    run: int
+
+
+def row_from_result(key: RunKey, seed: int, result: dict) -> dict:
+    s = result["seconds"]
+    return {
+        "env": key.env,
+        "statistic": key.statistic,
+        "n_dat": key.n_dat,
+        "run": key.run,
+        "seed": seed,
+        **{m: result["values"][m] for m in METHODS},
+        "ticket": result["accepted"]["ticket"],
+        "epsilon": result["epsilon"],
+        "rounds": result["rounds"],
+        "tickets_simulated": result["tickets_simulated"],
+        "distance": result["accepted"]["distance"],
+        "theta": json.dumps(result["accepted"]["theta"]),
+        "seconds_abc_lspi": s["data"] + s["abc"] + s["planning"],
+        "seconds_lspi": s["lspi"],
+        "seconds_total": s["total"],
+    }
+
+
+class RunsFile:
+    """``runs.csv``: one row per finished run, appended and flushed as it comes."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.done: dict[RunKey, dict] = {}
+        if path.exists():
+            with path.open(newline="") as f:
+                for row in csv.DictReader(f):
+                    try:
+                        key = RunKey(
+                            row["env"], row["statistic"], int(row["n_dat"]), int(row["run"])
+                        )
+                        self.done[key] = _typed(row)
+                    except (KeyError, ValueError):
+                        continue  # a torn last line from an interrupted write
+        self._f = path.open("a", newline="")
+        self._w = csv.DictWriter(self._f, fieldnames=COLUMNS)
+        if path.stat().st_size == 0:
+            self._w.writeheader()
+            self._f.flush()
+
+    def add(self, row: dict) -> None:
+        self._w.writerow(row)
+        self._f.flush()
+        os.fsync(self._f.fileno())
+        self.done[RunKey(row["env"], row["statistic"], row["n_dat"], row["run"])] = row
+
+    def close(self) -> None:
+        self._f.close()
+
+
+def _typed(row: dict) -> dict:
+    out = dict(row)
+    for k in ("n_dat", "run", "seed", "ticket", "rounds", "tickets_simulated"):
+        out[k] = int(row[k])
+    for k in (
+        "abc_lspi",
+        "lspi",
+        "random",
+        "epsilon",
+        "distance",
+        "seconds_abc_lspi",
+        "seconds_lspi",
+        "seconds_total",
+    ):
+        out[k] = float(row[k])
+        if not math.isfinite(out[k]):
+            raise ValueError(k)
+    return out
+
+
+def bootstrap_ci(
+    values: Sequence[float], *, resamples: int = 1000, level: float = 0.95, seed: int = 0
+) -> tuple[float, float]:
+    """Percentile bootstrap interval of the mean (the paper: 10³ resamples, 95 %)."""
+    x = np.asarray(values, dtype=np.float64)
+    if x.size == 1:
+        return float(x[0]), float(x[0])
+    rng = np.random.default_rng(seed)
+    means = x[rng.integers(0, x.size, (resamples, x.size))].mean(axis=1)
+    a = (1.0 - level) / 2.0
+    return float(np.quantile(means, a)), float(np.quantile(means, 1.0 - a))
+
+
+def summarise(rows: Iterable[dict]) -> list[dict]:
+    """summary.json: per (env, statistic, N_dat, method) mean and 95 % bootstrap CI."""
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        groups.setdefault((r["env"], r["statistic"], int(r["n_dat"])), []).append(r)
+    out = []
+    for (env, stat, n_dat), rs in sorted(groups.items()):
+        for method in METHODS:
+            vals = [float(r[method]) for r in rs]
+            lo, hi = bootstrap_ci(vals)
+            secs = (
+                [
+                    float(r["seconds_abc_lspi"] if method == "abc_lspi" else r["seconds_lspi"])
+                    for r in rs
+                ]
+                if method != "random"
+                else [0.0]
+            )
+            out.append(
+                {
+                    "env": env,
+                    "statistic": stat,
+                    "n_dat": n_dat,
+                    "method": method,
+                    "mean": float(np.mean(vals)),
+                    "ci_low": lo,
+                    "ci_high": hi,
+                    "runs": len(rs),
+                    "seconds_mean": float(np.mean(secs)),
+                    "paper": paper_value(env, method, n_dat),
+                }
+            )
+    return out
+
+
+# -- running ------------------------------------------------------------------
+
+
+def _one_run(env: str, statistic: str, n_dat: int, run: int, seed: int, options: dict) -> dict:
+    """In a worker process: one whole solve()."""
+    from abcrl import envs
+    from abcrl.abc import AbcSettings
+    from abcrl.solve import SolveSettings, solve
+
+    abc = AbcSettings(**options.get("abc", {}))
+    rest = {k: v for k, v in options.items() if k != "abc"}
+    settings = SolveSettings(n_dat=n_dat, seed=seed, statistic=statistic, abc=abc, **rest)
+    result = solve(envs.make(env), settings)
+    return row_from_result(RunKey(env, statistic, n_dat, run), seed, result)
+
+
+def run_offline(
+    *,
+    env: str,
+    statistics: Sequence[str],
+    n_dats: Sequence[int],
+    runs: int,
+    seed: int,
+    out: Path,
+    workers: int,
+    options: dict,
+    progress=None,
+) -> list[dict]:
+    """Every (statistic, N_dat, run) not yet in ``out/runs.csv``, spread over worker processes."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    out.mkdir(parents=True, exist_ok=True)
+    book = RunsFile(out / "runs.csv")
+    todo = [RunKey(env, st, n, r) for st in statistics for n in n_dats for r in range(runs)]
+    mine = set(todo)
+    pending = [k for k in todo if k not in book.done]
+    total, finished = len(todo), len(todo) - len(pending)
+    if progress:
+        progress(finished, total)
+    try:
+        # Interleave N_dat values so early results cover the whole curve.
+        pending.sort(key=lambda k: (k.run, k.statistic, k.n_dat))
+        ctx = multiprocessing.get_context("spawn")
+        env_vars = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+        os.environ.update({k: os.environ.get(k, v) for k, v in env_vars.items()})
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            futures = [
+                pool.submit(
+                    _one_run,
+                    k.env,
+                    k.statistic,
+                    k.n_dat,
+                    k.run,
+                    run_seed(seed, k.n_dat, k.run),
+                    options,
+                )
+                for k in pending
+            ]
+            for fut in as_completed(futures):
+                book.add(fut.result())
+                finished += 1
+                if progress:
+                    progress(finished, total)
+    finally:
+        book.close()
+    return [row for key, row in book.done.items() if key in mine]
+
+
+def write_summary(out: Path, rows: list[dict]) -> list[dict]:
+    summary = summarise(rows)
+    tmp = out / "summary.json.tmp"
+    tmp.write_text(json.dumps(summary, indent=1))
+    tmp.replace(out / "summary.json")
+    return summary

@@ -1,0 +1,76 @@
+"""Figures (matplotlib, an optional extra: ``pip install abcrl[plot]``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from abcrl.paper import FIG3, N_DAT
+
+_LABEL = {"abc_lspi": "ABC-LSPI", "lspi": "LSPI", "random": "random policy"}
+_COLOUR = {"abc_lspi": "tab:blue", "lspi": "tab:red", "random": "0.5"}
+_TITLE = {"mountain-car": "Mountain car", "pendulum": "Pendulum"}
+
+
+def _pyplot():
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        raise RuntimeError(
+            "plots need matplotlib: pip install 'abcrl[plot]' (or pip install matplotlib)"
+        ) from None
+    return plt
+
+
+def fig3(summary: list[dict], env: str, path: Path) -> None:
+    """Our curves with 95 % bootstrap bands, the paper's digitised curves beside them."""
+    plt = _pyplot()
+    rows = [r for r in summary if r["env"] == env]
+    stats = sorted({r["statistic"] for r in rows})
+    fig, axes = plt.subplots(
+        1, len(stats), figsize=(6 * len(stats), 4.2), squeeze=False, sharey=True
+    )
+    for ax, stat in zip(axes[0], stats, strict=True):
+        for method in ("abc_lspi", "lspi", "random"):
+            pts = sorted(
+                (r["n_dat"], r["mean"], r["ci_low"], r["ci_high"])
+                for r in rows
+                if r["statistic"] == stat and r["method"] == method
+            )
+            if not pts:
+                continue
+            x, m, lo, hi = zip(*pts, strict=True)
+            style = ":" if method == "random" else "-"
+            ax.plot(
+                x,
+                m,
+                style,
+                color=_COLOUR[method],
+                marker="o" if method != "random" else None,
+                ms=3,
+                label=f"{_LABEL[method]} (ours)",
+            )
+            ax.fill_between(x, lo, hi, color=_COLOUR[method], alpha=0.2, lw=0)
+        for method, curve in FIG3.get(env, {}).items():
+            ax.plot(
+                N_DAT,
+                curve,
+                "--",
+                color=_COLOUR[method],
+                marker="x",
+                ms=4,
+                alpha=0.7,
+                label=f"{_LABEL[method]} (paper)",
+            )
+        runs = max((r["runs"] for r in rows if r["statistic"] == stat), default=0)
+        ax.set_xscale("log")
+        ax.set_xlabel("observed episodes N_dat")
+        ax.set_title(f"{_TITLE.get(env, env)} — statistic: {stat} ({runs} runs)")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("expected utility in the real environment (γ = 0.99)")
+    axes[0][-1].legend(fontsize=8, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

@@ -1,0 +1,121 @@
+import csv
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+
+from abcrl.experiment import bootstrap_ci, run_seed, summarise
+
+SMOKE = [
+    "experiment",
+    "offline",
+    "--env",
+    "pendulum",
+    "--ndat",
+    "2,20",
+    "--runs",
+    "2",
+    "--statistic",
+    "hoeffding,utility",
+    "--workers",
+    "2",
+    "--nsam",
+    "100",
+    "--nrol",
+    "200",
+    "--eval-episodes",
+    "50",
+]
+
+
+def abcrl(*args):
+    return subprocess.run(
+        [sys.executable, "-m", "abcrl", *args],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=True,
+    )
+
+
+def read_rows(path):
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_offline_smoke_writes_every_file_and_resumes(tmp_path):
+    out = tmp_path / "exp"
+    abcrl(*SMOKE, "--out", str(out))
+    rows = read_rows(out / "runs.csv")
+    assert len(rows) == 2 * 2 * 2
+    summary = json.loads((out / "summary.json").read_text())
+    assert len(summary) == 2 * 2 * 3  # statistics × N_dat × methods
+    for r in summary:
+        assert set(r) >= {
+            "env",
+            "statistic",
+            "n_dat",
+            "method",
+            "mean",
+            "ci_low",
+            "ci_high",
+            "runs",
+            "seconds_mean",
+        }
+        assert r["method"] in ("abc_lspi", "lspi", "random") and r["runs"] == 2
+        for k in ("mean", "ci_low", "ci_high", "seconds_mean"):
+            assert math.isfinite(r[k])
+        assert r["ci_low"] <= r["mean"] <= r["ci_high"]
+    png = out / "fig3-pendulum.png"
+    assert png.stat().st_size > 10_000 and png.read_bytes()[:4] == b"\x89PNG"
+
+    # Resume: nothing is redone; a lost row is redone and comes back identical.
+    lost = rows[3]
+    with (out / "runs.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(r for r in rows if r is not lost)
+    abcrl(*SMOKE, "--out", str(out), "--no-plot")
+    again = read_rows(out / "runs.csv")
+    assert len(again) == len(rows)
+    redone = again[-1]
+    drop = ("seconds_abc_lspi", "seconds_lspi", "seconds_total")
+    assert {k: v for k, v in redone.items() if k not in drop} == {
+        k: v for k, v in lost.items() if k not in drop
+    }
+
+
+def test_run_seeds_depend_on_their_coordinates_only():
+    assert run_seed(0, 10, 3) == run_seed(0, 10, 3)
+    seeds = {run_seed(s, n, r) for s in range(3) for n in (1, 10, 100) for r in range(20)}
+    assert len(seeds) == 3 * 3 * 20 and all(0 <= x < 2**63 for x in seeds)
+
+
+def test_bootstrap_interval_covers_the_mean_at_the_right_width():
+    x = np.random.default_rng(0).normal(10.0, 2.0, 400)
+    lo, hi = bootstrap_ci(x)
+    se = x.std(ddof=1) / math.sqrt(x.size)
+    assert lo < x.mean() < hi
+    assert abs((hi - lo) - 2 * 1.96 * se) < 0.25 * (2 * 1.96 * se)
+
+
+def test_summary_groups_by_statistic_and_n_dat():
+    rows = [
+        {
+            "env": "pendulum",
+            "statistic": "utility",
+            "n_dat": n,
+            "abc_lspi": v,
+            "lspi": 1.0,
+            "random": 0.5,
+            "seconds_abc_lspi": 2.0,
+            "seconds_lspi": 0.1,
+        }
+        for n, v in ((10, 50.0), (10, 70.0), (100, 97.0))
+    ]
+    s = {(r["n_dat"], r["method"]): r for r in summarise(rows)}
+    assert s[(10, "abc_lspi")]["mean"] == 60.0 and s[(10, "abc_lspi")]["runs"] == 2
+    assert s[(100, "abc_lspi")]["paper"] == 97.3
+    assert s[(10, "lspi")]["seconds_mean"] == 0.1

@@ -119,3 +119,29 @@ def test_summary_groups_by_statistic_and_n_dat():
     assert s[(10, "abc_lspi")]["mean"] == 60.0 and s[(10, "abc_lspi")]["runs"] == 2
     assert s[(100, "abc_lspi")]["paper"] == 97.3
     assert s[(10, "lspi")]["seconds_mean"] == 0.1
+
+
+def test_value_distribution_smoke(tmp_path):
+    out = tmp_path / "fig2"
+    abcrl(
+        "experiment",
+        "value-distribution",
+        "--ndat",
+        "50",
+        "--nsam",
+        "300",
+        "--true-episodes",
+        "200",
+        "--out",
+        str(out),
+    )
+    summary = json.loads((out / "fig2-summary.json").read_text())
+    eps1, eps01 = summary["levels"]
+    assert eps1["epsilon"] == 1.0 and eps01["epsilon"] == 0.1
+    assert 0 < eps01["accepted"] <= eps1["accepted"] < 300  # a tighter ε accepts fewer
+    rows = read_rows(out / "fig2.csv")
+    assert len(rows) == eps1["accepted"] + eps01["accepted"]
+    assert all(
+        abs(float(r["value_run"]) - summary["data_utility"]) < float(r["epsilon"]) for r in rows
+    )
+    assert (out / "fig2-value-distribution.png").read_bytes()[:4] == b"\x89PNG"

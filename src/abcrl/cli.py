@@ -45,6 +45,13 @@ def _int_list(text: str) -> list[int]:
     return [_positive_int(t) for t in parts]
 
 
+def _float_list(text: str) -> list[float]:
+    parts = [t.strip() for t in text.split(",") if t.strip()]
+    if not parts:
+        raise argparse.ArgumentTypeError(f"must be comma-separated numbers > 0, got {text!r}")
+    return [_positive_float(t) for t in parts]
+
+
 def _statistic_list(text: str) -> list[str]:
     names = [t.strip() for t in text.split(",") if t.strip()]
     bad = [n for n in names if n not in STATISTICS]
@@ -180,6 +187,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--eval-episodes", type=_positive_int, default=SolveSettings().eval_episodes)
     p.add_argument("--no-plot", action="store_true", help="skip fig3-ENV.png")
 
+    p = exp.add_parser(
+        "value-distribution",
+        help="Fig. 2: the logged policy's value in accepted pendulum models",
+    )
+    p.add_argument("--env", choices=envs.names(), default="pendulum")
+    p.add_argument("--ndat", type=_positive_int, default=1000)
+    p.add_argument("--nsam", type=_positive_int, default=10_000)
+    p.add_argument(
+        "--epsilon",
+        type=_float_list,
+        default=[1.0, 0.1],
+        help="comma-separated thresholds (default 1,0.1)",
+    )
+    p.add_argument("--statistic", choices=STATISTICS, default="utility")
+    p.add_argument(
+        "--true-episodes",
+        type=_positive_int,
+        default=10_000,
+        help="episodes for each accepted model's value (default 10⁴)",
+    )
+    p.add_argument("--seed", type=_seed, default=0)
+    p.add_argument("--out", required=True, metavar="DIR")
+
     p = sub.add_parser("router", help="a zenoh router for the cluster")
     p.add_argument(
         "--listen",
@@ -289,6 +319,26 @@ def main(argv: Sequence[str] | None = None) -> int:
 def _cmd_experiment(args: argparse.Namespace) -> int:
     import time
     from pathlib import Path
+
+    if args.experiment == "value-distribution":
+        from abcrl.value_distribution import plot_fig2, value_distribution
+
+        out = Path(args.out)
+        summary = value_distribution(
+            env=args.env,
+            n_dat=args.ndat,
+            n_sam=args.nsam,
+            epsilons=args.epsilon,
+            statistic=args.statistic,
+            true_episodes=args.true_episodes,
+            seed=args.seed,
+            out=out,
+        )
+        summary["true_episodes"] = args.true_episodes
+        (out / "fig2-summary.json").write_text(json.dumps(summary, indent=1))
+        plot_fig2(out, summary)
+        print(json.dumps(summary, indent=1))
+        return 0
 
     from abcrl.experiment import run_offline, write_summary
 

@@ -27,13 +27,13 @@ from _common import header
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from abcrl import envs  # noqa: E402
-from abcrl.policies import RandomPolicy  # noqa: E402
-from abcrl.rollout import episodes_in_model  # noqa: E402
-from abcrl.solve import SolveSettings, observe, ticket_job  # noqa: E402
-from abcrl.tickets import compute_tickets  # noqa: E402
+from abcrl import envs
+from abcrl.policies import RandomPolicy
+from abcrl.rollout import episodes_in_model
+from abcrl.solve import SolveSettings, observe, ticket_job
+from abcrl.tickets import compute_tickets
 
 SIM = envs.make("mountain-car")
 DATA_U = float(observe(SIM, 100, 0, horizon=459, gamma=0.99).utility.mean())
@@ -41,8 +41,9 @@ DATA_U = float(observe(SIM, 100, 0, horizon=459, gamma=0.99).utility.mean())
 
 def model(par: dict) -> dict:
     theta = np.array([par[n] for n in SIM.param_names])
-    ep = episodes_in_model(SIM, theta, 100, RandomPolicy(3), np.random.default_rng(),
-                           horizon=459, gamma=0.99)
+    ep = episodes_in_model(
+        SIM, theta, 100, RandomPolicy(3), np.random.default_rng(), horizon=459, gamma=0.99
+    )
     return {"u": float(ep.utility.mean())}
 
 
@@ -54,11 +55,16 @@ def pyabc_rate(n: int, procs: int) -> float:
     import pyabc
 
     low, high = SIM.default_prior().support()
-    prior = pyabc.Distribution(**{name: pyabc.RV("uniform", lo, hi - lo)
-                                  for name, lo, hi in zip(SIM.param_names, low, high, strict=True)})
+    prior = pyabc.Distribution(
+        **{
+            name: pyabc.RV("uniform", lo, hi - lo)
+            for name, lo, hi in zip(SIM.param_names, low, high, strict=True)
+        }
+    )
     sampler = pyabc.sampler.MulticoreEvalParallelSampler(n_procs=procs)
-    abc = pyabc.ABCSMC(model, prior, distance, population_size=n, sampler=sampler,
-                       eps=pyabc.ListEpsilon([1e12]))
+    abc = pyabc.ABCSMC(
+        model, prior, distance, population_size=n, sampler=sampler, eps=pyabc.ListEpsilon([1e12])
+    )
     db = Path(tempfile.mkdtemp()) / "pyabc.db"
     abc.new(f"sqlite:///{db}", {"u": DATA_U})
     t0 = time.perf_counter()
@@ -89,8 +95,10 @@ def main() -> None:
     p.add_argument("--n", type=int, default=2000, help="simulations (prior draws) per side")
     p.add_argument("--procs", type=int, default=2)
     args = p.parse_args()
-    header(f"rejection ABC throughput, mountain car, {args.n} draws × 100 episodes, "
-           f"{args.procs} processes")
+    header(
+        f"rejection ABC throughput, mountain car, {args.n} draws × 100 episodes, "
+        f"{args.procs} processes"
+    )
     ours = abcrl_rate(args.n, args.procs)
     theirs = pyabc_rate(args.n, args.procs)
     import pyabc

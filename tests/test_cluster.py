@@ -271,3 +271,9 @@ def test_a_job_without_samplers_waits_then_gives_up(cluster):
     assert run.finish(timeout=60) == 1
     assert any("no sampler alive; waiting up to 2.5 s" in line for line in run.lines)
     assert any("no sampler alive for 2.5 s" in line for line in run.lines)
+
+
+def test_run_passes_planner_options_through(tmp_path):
+    job = [*EQUALITY_JOBS["pendulum"], "--lspi-select", "50"]
+    proc = Proc([*ABCRL, "run", "--json", "--samplers", "1", *job], tmp_path, "run")
+    same_answer(proc.json(), solve(job))

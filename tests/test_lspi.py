@@ -137,3 +137,30 @@ def test_planning_is_identical_whatever_the_blas_thread_count():
         )
         out.append(json.loads(proc.stdout))
     assert out[0] == out[1]
+
+
+def test_select_keeps_the_better_member_of_an_lspi_two_cycle():
+    """A model where SPEC §6 LSPI alternates 6 / 100 / 6 … and stops on a bad iterate."""
+    sim = envs.make("pendulum")
+    theta = np.array([1.141, 5.038, 0.724, 10.994, 0.009, 0.010])
+
+    def own_value(settings):
+        res = plan(sim, theta, n_rol=2000, horizon=459, seed=0, settings=settings)
+        ep = evaluate_in(sim, theta, res.policy)
+        return res, ep
+
+    spec, v_spec = own_value(LspiSettings())
+    picked, v_pick = own_value(LspiSettings(select_episodes=100))
+    assert not spec.converged and spec.iterations == 25
+    assert v_spec < 20 and v_pick > 90
+    assert np.array_equal(picked.policy.weights, spec.previous.weights)
+
+
+def evaluate_in(sim, theta, policy):
+    from abcrl.rollout import episodes_in_model
+    from abcrl.seeding import Purpose, stream
+
+    ep = episodes_in_model(
+        sim, theta, 200, policy, stream(5, Purpose.EVAL), horizon=1000, gamma=0.99
+    )
+    return float(ep.utility.mean())

@@ -277,6 +277,7 @@ class ClusterJob:
                     "tolerance": settings.tolerance,
                     "ridge": settings.ridge,
                     "rbf_per_dim": settings.rbf_per_dim,
+                    "select_episodes": settings.select_episodes,
                 },
             },
         )

@@ -15,6 +15,7 @@ from collections.abc import Sequence
 
 from abcrl import envs
 from abcrl.abc import AbcSettings, NoModelAccepted
+from abcrl.lspi import LspiSettings
 from abcrl.solve import SolveSettings, solve
 from abcrl.statistics import STATISTICS
 
@@ -120,6 +121,14 @@ def _add_experiment_options(p: argparse.ArgumentParser, *, ndat_required: bool =
     p.add_argument(
         "--eval-episodes", type=_positive_int, default=defaults.eval_episodes, help="evaluation"
     )
+    p.add_argument(
+        "--lspi-select",
+        type=_seed,
+        default=0,
+        metavar="EPISODES",
+        help="not in the paper: when LSPI does not converge, keep the better of its last two "
+        "policies, judged on this many episodes in the planning model (default 0: off)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
 
 
@@ -185,6 +194,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ntrj", type=_positive_int, default=SolveSettings().n_trj)
     p.add_argument("--nrol", type=_positive_int, default=SolveSettings().n_rol)
     p.add_argument("--eval-episodes", type=_positive_int, default=SolveSettings().eval_episodes)
+    p.add_argument(
+        "--lspi-select",
+        type=_seed,
+        default=0,
+        metavar="EPISODES",
+        help="see abcrl solve --help (default 0: SPEC §6 LSPI)",
+    )
     p.add_argument("--no-plot", action="store_true", help="skip fig3-ENV.png")
 
     p = exp.add_parser(
@@ -236,6 +252,7 @@ def settings_from_args(args: argparse.Namespace) -> SolveSettings:
         statistic=args.statistic,
         eval_episodes=args.eval_episodes,
         geometric=args.geometric,
+        lspi=LspiSettings(select_episodes=args.lspi_select),
     )
 
 
@@ -348,6 +365,7 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
         "n_trj": args.ntrj,
         "n_rol": args.nrol,
         "eval_episodes": args.eval_episodes,
+        "lspi": {"select_episodes": args.lspi_select},
     }
     t0 = time.monotonic()
     tty = sys.stderr.isatty()

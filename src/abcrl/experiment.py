@@ -184,11 +184,15 @@ def _one_run(env: str, statistic: str, n_dat: int, run: int, seed: int, options:
     """In a worker process: one whole solve()."""
     from abcrl import envs
     from abcrl.abc import AbcSettings
+    from abcrl.lspi import LspiSettings
     from abcrl.solve import SolveSettings, solve
 
     abc = AbcSettings(**options.get("abc", {}))
-    rest = {k: v for k, v in options.items() if k != "abc"}
-    settings = SolveSettings(n_dat=n_dat, seed=seed, statistic=statistic, abc=abc, **rest)
+    lspi = LspiSettings(**options.get("lspi", {}))
+    rest = {k: v for k, v in options.items() if k not in ("abc", "lspi")}
+    settings = SolveSettings(
+        n_dat=n_dat, seed=seed, statistic=statistic, abc=abc, lspi=lspi, **rest
+    )
     result = solve(envs.make(env), settings)
     return row_from_result(RunKey(env, statistic, n_dat, run), seed, result)
 

@@ -36,6 +36,10 @@ class LspiSettings:
     tolerance: float = 1e-6  # on ‖w_new − w_old‖₂
     ridge: float = 1e-6
     rbf_per_dim: int = 4
+    #: Not in SPEC §6 (0 keeps it): when LSPI ends without converging (it can
+    #: settle in a 2-cycle), the planner judges the last two policies on this
+    #: many episodes in the planning model and keeps the better one.
+    select_episodes: int = 0
 
     def __post_init__(self) -> None:
         if not 0.0 < self.gamma < 1.0:
@@ -46,6 +50,10 @@ class LspiSettings:
             raise ValueError(f"tolerance must be > 0, got {self.tolerance!r}")
         if not self.ridge > 0:
             raise ValueError(f"ridge must be > 0 (it keeps A invertible), got {self.ridge!r}")
+        if not _is_int(self.select_episodes) or self.select_episodes < 0:
+            raise ValueError(
+                f"select_episodes must be an integer ≥ 0, got {self.select_episodes!r}"
+            )
         if not _is_int(self.rbf_per_dim) or self.rbf_per_dim < 1:
             raise ValueError(f"rbf_per_dim must be an integer ≥ 1, got {self.rbf_per_dim!r}")
 
@@ -55,6 +63,8 @@ class LspiResult:
     policy: LinearGreedyPolicy
     iterations: int
     converged: bool
+    #: The iterate before the last one (when there was one): a 2-cycle's other member.
+    previous: LinearGreedyPolicy | None = None
 
 
 def lspi(
@@ -112,7 +122,7 @@ def _lspi(
         cross[a][:, :f] = fa.T @ fn
         answers.append(np.zeros(fa.shape[0], dtype=np.int64))
 
-    weights = np.zeros((n_actions, f))
+    weights = previous = np.zeros((n_actions, f))
     converged = False
     iterations = 0
     for iterations in range(1, settings.max_iterations + 1):  # noqa: B007 (reported below)
@@ -121,7 +131,7 @@ def _lspi(
             a_mat[a * f : (a + 1) * f] -= gamma * cross[a]
         new = np.linalg.solve(a_mat, b).reshape(n_actions, f)
         step = float(np.linalg.norm(new - weights))
-        weights = new
+        previous, weights = weights, new
         if step < settings.tolerance:
             converged = True
             break
@@ -131,7 +141,8 @@ def _lspi(
             if changed.size:
                 _move(cross[a], fa[changed], fn[changed], answers[a][changed], greedy[changed], f)
                 answers[a] = greedy
-    return LspiResult(LinearGreedyPolicy(basis, weights), iterations, converged)
+    before = LinearGreedyPolicy(basis, previous) if iterations > 1 else None
+    return LspiResult(LinearGreedyPolicy(basis, weights), iterations, converged, before)
 
 
 def _move(

@@ -108,7 +108,37 @@ def plan(
     )
     low, high = sim.state_bounds(theta)
     basis = RBFBasis(low, high, settings.rbf_per_dim)
-    return lspi(rollouts.transitions, basis, sim.n_actions, settings)
+    res = lspi(rollouts.transitions, basis, sim.n_actions, settings)
+    if settings.select_episodes and not res.converged and res.previous is not None:
+        res = _better_of_last_two(sim, theta, res, horizon=horizon, seed=seed, settings=settings)
+    return res
+
+
+def _better_of_last_two(
+    sim: Simulator,
+    theta: np.ndarray,
+    res: LspiResult,
+    *,
+    horizon: int,
+    seed: int,
+    settings: LspiSettings,
+) -> LspiResult:
+    """Judge both members of a non-converged LSPI's last step in μ_θ (common random numbers)."""
+    values = [
+        episodes_in_model(
+            sim,
+            theta,
+            settings.select_episodes,
+            pol,
+            stream(seed, Purpose.PLAN, 1),
+            horizon=horizon,
+            gamma=settings.gamma,
+        ).utility.mean()
+        for pol in (res.policy, res.previous)
+    ]
+    if values[1] > values[0]:
+        return LspiResult(res.previous, res.iterations, res.converged, res.policy)
+    return res
 
 
 def baseline(sim: Simulator, data: Episodes, settings: LspiSettings = LspiSettings()) -> LspiResult:

@@ -135,6 +135,7 @@ SCHEMAS: dict[str, Validator] = {
                     "tolerance": number(0.0, open_lo=True),
                     "ridge": number(0.0),
                     "rbf_per_dim": integer(1, 64),
+                    "select_episodes": integer(0, 10**7),
                 }
             ),
         }

@@ -10,7 +10,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import zenoh
 from abcrl.services.common import DropLog
@@ -33,7 +33,6 @@ class JobState:
     publisher: zenoh.Publisher | None = None
     wait_until: float = 0.0
     tickets: int = 0
-    extra: dict = field(default_factory=dict)
 
 
 class Sampler:

@@ -370,17 +370,20 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     tty = sys.stderr.isatty()
 
+    first: list[int] = []  # runs already done when this invocation started (resume)
+
     def progress(done: int, total: int) -> None:
-        if not tty and done not in (0, total):
+        if not first:
+            first.append(done)
+        if not tty and done not in (first[0], total):
             return
         frac = done / total if total else 1.0
         bar = "#" * int(30 * frac) + "." * (30 - int(30 * frac))
-        rate = (time.monotonic() - t0) / max(done - progress.start, 1)
-        eta = rate * (total - done) if done > progress.start else float("nan")
+        rate = (time.monotonic() - t0) / max(done - first[0], 1)
+        eta = rate * (total - done) if done > first[0] else float("nan")
         sys.stderr.write(f"\r[{bar}] {done}/{total} runs  ETA {eta / 60:5.1f} min ")
         sys.stderr.flush()
 
-    progress.start = 0
     try:
         rows = run_offline(
             env=args.env,

@@ -145,3 +145,40 @@ def test_value_distribution_smoke(tmp_path):
         abs(float(r["value_run"]) - summary["data_utility"]) < float(r["epsilon"]) for r in rows
     )
     assert (out / "fig2-value-distribution.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_offline_on_a_local_cluster_gives_the_same_rows(tmp_path):
+    base = [
+        "experiment",
+        "offline",
+        "--env",
+        "mountain-car",
+        "--ndat",
+        "3,30",
+        "--runs",
+        "2",
+        "--statistic",
+        "utility",
+        "--workers",
+        "2",
+        "--nsam",
+        "100",
+        "--nrol",
+        "200",
+        "--eval-episodes",
+        "30",
+        "--no-plot",
+    ]
+    abcrl(*base, "--out", str(tmp_path / "local"))
+    abcrl(*base, "--samplers", "2", "--out", str(tmp_path / "cluster"))
+    drop = {"seconds_abc_lspi", "seconds_lspi", "seconds_total", "tickets_simulated"}
+
+    def rows(name):
+        got = read_rows(tmp_path / name / "runs.csv")
+        return sorted(
+            ({k: v for k, v in r.items() if k not in drop} for r in got),
+            key=lambda r: (int(r["n_dat"]), int(r["run"])),
+        )
+
+    assert len(rows("cluster")) == 4
+    assert rows("local") == rows("cluster")

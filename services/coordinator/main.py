@@ -69,7 +69,7 @@ def _interrupt(signum, frame):
 
 def run_command(args: argparse.Namespace, settings_from_args) -> int:
     from abcrl.services.coordinator.cluster import LocalCluster
-    from abcrl.services.coordinator.job import ClusterJob, JobTimeout
+    from abcrl.services.coordinator.job import JobTimeout
 
     signal.signal(signal.SIGTERM, _interrupt)
     log = setup_logging("coordinator", "run", args.verbose)
@@ -91,39 +91,20 @@ def run_command(args: argparse.Namespace, settings_from_args) -> int:
     extra: dict = {}
 
     def run_on(endpoints: list[str]) -> dict:
-        from abcrl.solve import solve
-
         conf = client_config(endpoints, config_file=args.config, lease_ms=None)
         with open_session(conf, ", ".join(endpoints)) as session:
-            jobs: list[ClusterJob] = []
-
-            def sampler(job, abc: AbcSettings):
-                jobs.append(
-                    ClusterJob(session, job, abc, log, timeout=args.timeout, on_progress=progress)
-                )
-                return jobs[-1].sample()
-
-            def planner(sim_, theta, st):
-                cj = jobs[-1]
-                res = cj.plan(
-                    theta,
-                    n_rol=st.n_rol,
-                    horizon=st.horizon,
-                    seed=st.seed,
-                    settings=st.lspi,
-                    plan_timeout=args.plan_timeout,
-                )
-                cj.publish_policy(cj.ledger.decision.ticket, res.policy)
-                return res
-
-            try:
-                result = solve(sim, settings, data=data, sampler=sampler, planner=planner)
-            finally:
-                for cj in jobs:
-                    cj.close()
-            cj = jobs[-1]
-            extra.update(job=cj.job_id, workers=cj.workers(), dropped=dict(cj.drop.counts))
-            return result
+            result = solve_on_cluster(
+                session,
+                sim,
+                settings,
+                log,
+                data=data,
+                timeout=args.timeout,
+                plan_timeout=args.plan_timeout,
+                on_progress=progress,
+            )
+        extra.update({k: result.pop(k) for k in ("job", "workers", "dropped")})
+        return result
 
     t0 = time.perf_counter()
     try:
@@ -162,6 +143,54 @@ def run_command(args: argparse.Namespace, settings_from_args) -> int:
         if result["dropped"]:
             print(f"  messages dropped         {result['dropped']}")
     return 0
+
+
+def solve_on_cluster(
+    session,
+    sim,
+    settings,
+    log,
+    *,
+    data=None,
+    timeout: float = 60.0,
+    plan_timeout: float = 600.0,
+    on_progress=None,
+) -> dict:
+    """:func:`abcrl.solve.solve` with ABC on the cluster's samplers and planning on its planners.
+
+    The result has solve's fields plus ``job``, ``workers`` and ``dropped``.
+    """
+    from abcrl.services.coordinator.job import ClusterJob
+
+    from abcrl.solve import solve
+
+    jobs: list[ClusterJob] = []
+
+    def sampler(job, abc: AbcSettings):
+        jobs.append(ClusterJob(session, job, abc, log, timeout=timeout, on_progress=on_progress))
+        return jobs[-1].sample()
+
+    def planner(sim_, theta, st):
+        cj = jobs[-1]
+        res = cj.plan(
+            theta,
+            n_rol=st.n_rol,
+            horizon=st.horizon,
+            seed=st.seed,
+            settings=st.lspi,
+            plan_timeout=plan_timeout,
+        )
+        cj.publish_policy(cj.ledger.decision.ticket, res.policy)
+        return res
+
+    try:
+        result = solve(sim, settings, data=data, sampler=sampler, planner=planner)
+    finally:
+        for cj in jobs:
+            cj.close()
+    cj = jobs[-1]
+    result.update(job=cj.job_id, workers=cj.workers(), dropped=dict(cj.drop.counts))
+    return result
 
 
 def _progress_printer():

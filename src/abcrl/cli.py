@@ -201,6 +201,25 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="EPISODES",
         help="see abcrl solve --help (default 0: SPEC §6 LSPI)",
     )
+    where = p.add_mutually_exclusive_group()
+    where.add_argument(
+        "--samplers",
+        type=_positive_int,
+        metavar="N",
+        help="run ABC and planning on a local cluster of N samplers (and "
+        "--planners planners) instead of in the worker processes",
+    )
+    where.add_argument(
+        "--connect",
+        metavar="ENDPOINT",
+        help="run ABC and planning on the cluster behind this router",
+    )
+    p.add_argument(
+        "--planners",
+        type=_positive_int,
+        default=1,
+        help="planners of the local cluster with --samplers (default 1)",
+    )
     p.add_argument("--no-plot", action="store_true", help="skip fig3-ENV.png")
 
     p = exp.add_parser(
@@ -384,8 +403,8 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
         sys.stderr.write(f"\r[{bar}] {done}/{total} runs  ETA {eta / 60:5.1f} min ")
         sys.stderr.flush()
 
-    try:
-        rows = run_offline(
+    def go(connect: str | None) -> list[dict]:
+        return run_offline(
             env=args.env,
             statistics=args.statistic,
             n_dats=args.ndat,
@@ -395,7 +414,17 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
             workers=args.workers,
             options=options,
             progress=progress,
+            connect=connect,
         )
+
+    try:
+        if args.samplers:
+            from abcrl.services.coordinator.cluster import LocalCluster
+
+            with LocalCluster(args.samplers, args.planners) as endpoint:
+                rows = go(endpoint)
+        else:
+            rows = go(args.connect)
     except KeyboardInterrupt:
         print(
             f"\nabcrl experiment: interrupted; finished runs are kept in {out / 'runs.csv'}",

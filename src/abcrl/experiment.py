@@ -180,8 +180,16 @@ def summarise(rows: Iterable[dict]) -> list[dict]:
 # -- running ------------------------------------------------------------------
 
 
-def _one_run(env: str, statistic: str, n_dat: int, run: int, seed: int, options: dict) -> dict:
-    """In a worker process: one whole solve()."""
+def _one_run(
+    env: str,
+    statistic: str,
+    n_dat: int,
+    run: int,
+    seed: int,
+    options: dict,
+    connect: str | None = None,
+) -> dict:
+    """In a worker process: one whole solve(), or with ``connect`` one job on that cluster."""
     from abcrl import envs
     from abcrl.abc import AbcSettings
     from abcrl.lspi import LspiSettings
@@ -193,8 +201,31 @@ def _one_run(env: str, statistic: str, n_dat: int, run: int, seed: int, options:
     settings = SolveSettings(
         n_dat=n_dat, seed=seed, statistic=statistic, abc=abc, lspi=lspi, **rest
     )
-    result = solve(envs.make(env), settings)
+    if connect is None:
+        result = solve(envs.make(env), settings)
+    else:
+        result = _solve_on(connect, envs.make(env), settings)
     return row_from_result(RunKey(env, statistic, n_dat, run), seed, result)
+
+
+_SESSION = None
+
+
+def _solve_on(endpoint: str, sim, settings) -> dict:
+    """One job on the cluster at ``endpoint``; the worker process keeps one session open."""
+    import atexit
+    import logging
+
+    from abcrl.net.session import client_config, open_session
+    from abcrl.services.coordinator.main import solve_on_cluster
+
+    global _SESSION
+    if _SESSION is None:
+        _SESSION = open_session(client_config([endpoint], lease_ms=None), endpoint)
+        atexit.register(_SESSION.close)
+    log = logging.getLogger("abcrl.experiment")
+    log.setLevel(logging.WARNING)
+    return solve_on_cluster(_SESSION, sim, settings, log)
 
 
 def run_offline(
@@ -208,8 +239,14 @@ def run_offline(
     workers: int,
     options: dict,
     progress=None,
+    connect: str | None = None,
 ) -> list[dict]:
-    """Every (statistic, N_dat, run) not yet in ``out/runs.csv``, spread over worker processes."""
+    """Every (statistic, N_dat, run) not yet in ``out/runs.csv``, spread over worker processes.
+
+    With ``connect`` each worker process is a coordinator: its runs' ABC goes to
+    the cluster's samplers and their planning to its planners (the answers are
+    the same either way; the ledger makes them so).
+    """
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
@@ -237,6 +274,7 @@ def run_offline(
                     k.run,
                     run_seed(seed, k.n_dat, k.run),
                     options,
+                    connect,
                 )
                 for k in pending
             ]

@@ -136,7 +136,7 @@ class ClusterJob:
         finally:
             token.undeclare()
             # Answer what is still queued so that no worker waits for a timeout.
-            self._drain_after_decision()
+            self._answer_pending()
             for d in decls[:3]:
                 d.undeclare()
             self._members = decls[3:]
@@ -163,7 +163,7 @@ class ClusterJob:
             accepted=led.candidates() + (led.decision is not None),
         )
 
-    def _drain_after_decision(self) -> None:
+    def _answer_pending(self) -> None:
         while True:
             try:
                 kind, obj = self._inbox.get_nowait()
@@ -284,7 +284,7 @@ class ClusterJob:
         failed: set[str] = set()
         alone_since: float | None = None
         while True:
-            self._drain_after_decision()
+            self._answer_pending()
             candidates = sorted(self.planners - failed)
             if not candidates:
                 if failed and self.planners:

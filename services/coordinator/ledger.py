@@ -213,5 +213,5 @@ class TicketLedger:
         k = np.arange(self.scan, self.frontier)
         if not k.size:
             return 0
-        eps = self.epsilon * 2.0 ** (k // self.n_sam)
+        eps = round_epsilon(self.epsilon, k // self.n_sam)
         return int(np.count_nonzero(self._known[k] & (self._distance[k] < eps)))

@@ -63,37 +63,26 @@ def _statistic_list(text: str) -> list[str]:
     return names
 
 
-def _seconds(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"must be a number of seconds > 0, got {text!r}")
-    return value
+def _number_where(ok, what: str, note: str = ""):
+    """A float parser: anything that is not a finite number satisfying ``ok`` is refused."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            value = math.nan
+        if not (math.isfinite(value) and ok(value)):
+            raise argparse.ArgumentTypeError(f"must be {what}, got {text!r}{note}")
+        return value
+
+    return parse
 
 
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number > 0, got {text!r}") from None
-    if not math.isfinite(value) or value <= 0:
-        raise argparse.ArgumentTypeError(
-            f"must be a finite number > 0, got {text!r} (a threshold ≤ 0 never doubles "
-            "into a positive one)"
-        )
-    return value
-
-
-def _probability(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number in (0, 1), got {text!r}") from None
-    if not 0.0 < value < 1.0:
-        raise argparse.ArgumentTypeError(f"must be in the open interval (0, 1), got {text!r}")
-    return value
+_seconds = _number_where(lambda v: v > 0, "a number of seconds > 0")
+_positive_float = _number_where(
+    lambda v: v > 0, "a finite number > 0", " (a threshold ≤ 0 never doubles into a positive one)"
+)
+_probability = _number_where(lambda v: 0.0 < v < 1.0, "in the open interval (0, 1)")
 
 
 def _add_experiment_options(p: argparse.ArgumentParser, *, ndat_required: bool = True) -> None:

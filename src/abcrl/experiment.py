@@ -262,8 +262,8 @@ def run_offline(
         # Interleave N_dat values so early results cover the whole curve.
         pending.sort(key=lambda k: (k.run, k.statistic, k.n_dat))
         ctx = multiprocessing.get_context("spawn")
-        env_vars = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
-        os.environ.update({k: os.environ.get(k, v) for k, v in env_vars.items()})
+        for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):  # inherited by the workers
+            os.environ.setdefault(var, "1")
         with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
             futures = [
                 pool.submit(

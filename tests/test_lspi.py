@@ -149,8 +149,8 @@ def test_select_keeps_the_better_member_of_an_lspi_two_cycle():
         ep = evaluate_in(sim, theta, res.policy)
         return res, ep
 
-    spec, v_spec = own_value(LspiSettings())
-    picked, v_pick = own_value(LspiSettings(select_episodes=100))
+    spec, v_spec = own_value(LspiSettings(select_episodes=0))
+    picked, v_pick = own_value(LspiSettings())  # the default judges the cycle
     assert not spec.converged and spec.iterations == 25
     assert v_spec < 20 and v_pick > 90
     assert np.array_equal(picked.policy.weights, spec.previous.weights)

@@ -113,10 +113,11 @@ def _add_experiment_options(p: argparse.ArgumentParser, *, ndat_required: bool =
     p.add_argument(
         "--lspi-select",
         type=_seed,
-        default=0,
+        default=LspiSettings().select_episodes,
         metavar="EPISODES",
-        help="not in the paper: when LSPI does not converge, keep the better of its last two "
-        "policies, judged on this many episodes in the planning model (default 0: off)",
+        help="when LSPI ends without converging, keep the better of its last two policies, "
+        "judged on this many episodes in the planning model (default %(default)s; "
+        "0 returns the last iterate, as in the paper)",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
 
@@ -186,9 +187,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--lspi-select",
         type=_seed,
-        default=0,
+        default=LspiSettings().select_episodes,
         metavar="EPISODES",
-        help="see abcrl solve --help (default 0: SPEC §6 LSPI)",
+        help="see abcrl solve --help (default %(default)s; 0: the paper's last iterate)",
     )
     where = p.add_mutually_exclusive_group()
     where.add_argument(

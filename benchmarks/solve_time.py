@@ -3,7 +3,11 @@
 N_sam 10³, ε 10⁻², N_trj 10², N_rol 2·10³, evaluation 10³ episodes × H 1000,
 N_dat 100. Each run is a fresh ``abcrl solve --json`` process pinned to one
 core with one BLAS thread; the wall time includes interpreter start-up. The
-paper reports 20–40 s CPU per ABC-LSPI run (C++, 2013 hardware).
+paper reports 20–40 s CPU per ABC-LSPI run (C++, 2013 hardware): ABC and
+planning in the accepted model, beside 0.05–30 s for the LSPI baseline, so
+the like-for-like figure is our ABC + planning time (``abc+plan``). The
+ratios use the paper's lower end, 20 s; the whole ``solve`` (baseline, three
+1000-episode evaluations and start-up included) is shown against it too.
 """
 
 from __future__ import annotations
@@ -59,7 +63,8 @@ def main() -> None:
     header(f"abcrl solve wall time, Fig. 3 settings, N_dat = {args.ndat}, one core")
     print(
         f"{'env':13s} {'statistic':10s} {'wall s (median)':>16s} {'max':>6s} "
-        f"{'abc':>6s} {'plan':>6s} {'lspi':>6s} {'eval':>6s} {'vs paper 20 s':>14s}"
+        f"{'abc':>6s} {'plan':>6s} {'lspi':>6s} {'eval':>6s} {'abc+plan':>9s} "
+        f"{'abc+plan vs 20 s':>17s} {'wall vs 20 s':>13s}"
     )
     for env in ("pendulum", "mountain-car"):
         for stat in ("hoeffding", "utility"):
@@ -69,11 +74,12 @@ def main() -> None:
                 walls.append(wall)
                 parts.append(result["seconds"])
             med = {k: statistics.median(s[k] for s in parts) for k in parts[0]}
+            run = statistics.median(s["abc"] + s["planning"] for s in parts)
             w = statistics.median(walls)
             print(
                 f"{env:13s} {stat:10s} {w:16.2f} {max(walls):6.2f} {med['abc']:6.2f} "
                 f"{med['planning']:6.2f} {med['lspi']:6.2f} {med['evaluation']:6.2f} "
-                f"{20.0 / w:13.1f}×"
+                f"{run:9.2f} {20.0 / run:16.1f}× {20.0 / w:12.1f}×"
             )
     print("(target: ≤ 5 s each on one core)")
 

@@ -100,3 +100,38 @@ def test_non_positive_or_non_finite_epsilon_is_refused(eps):
 def test_other_settings_are_validated():
     with pytest.raises(ValueError, match="n_sam must be a positive integer, got 0"):
         AbcSettings(n_sam=0)
+
+
+@pytest.mark.parametrize("env", ["mountain-car", "pendulum"])
+def test_early_rejection_never_changes_the_answer(env):
+    from abcrl import envs
+    from abcrl.solve import SolveSettings, observe, ticket_job
+
+    sim = envs.make(env)
+    answers, steps = [], []
+    for early in (False, True):
+        abc = AbcSettings(n_sam=100, epsilon=0.005, early_rejection=early)
+        s = SolveSettings(n_dat=20, seed=3, statistic="utility", abc=abc)
+        data = observe(sim, 20, 3, horizon=s.horizon, gamma=s.gamma)
+        job = ticket_job(sim, float(data.utility.mean()), s)
+        assert (job.early_rejection is not None) == early
+        r = abc_rl(job, abc)
+        answers.append((r.ticket, r.theta.tobytes(), r.distance, r.utility, r.rounds, r.epsilon))
+        steps.append(r.tickets_simulated)
+    assert answers[0] == answers[1]
+    assert steps[0] == steps[1]
+    assert answers[0][4] > 1  # several ε levels, so later rounds' thresholds were used
+
+
+def test_a_job_whose_early_rejection_disagrees_with_abc_is_refused():
+    from dataclasses import replace
+
+    from abcrl.tickets import EarlyRejection
+
+    job = replace(bandit_job(0.3, 20), early_rejection=EarlyRejection(0.01, 100))
+    with pytest.raises(ValueError, match=r"early rejection uses ε₀ 0\.01, N_sam 100"):
+        abc_rl(job, AbcSettings(n_sam=200, epsilon=0.01))
+    with pytest.raises(ValueError, match="would reject tickets this round accepts"):
+        abc_rl_sample(job, 0.05, 0, 100)
+    with pytest.raises(ValueError, match=r"epsilon0 must be a finite number > 0"):
+        EarlyRejection(0.0, 10)

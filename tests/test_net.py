@@ -29,6 +29,7 @@ def result_msg(k0=0, k1=3, p=2, **over):
         "theta": np.ones((k1 - k0, p)),
         "utility": np.zeros(k1 - k0),
         "distance": np.zeros(k1 - k0),
+        "complete": np.ones(k1 - k0, dtype=bool),
     }
     body.update(over)
     return body
@@ -134,6 +135,7 @@ json_like = st.recursive(
                 "theta",
                 "utility",
                 "distance",
+                "complete",
                 "status",
                 "ticket",
                 "simulator",
@@ -230,8 +232,8 @@ def test_ledger_gives_up_like_abc_rl():
 
 def test_ledger_reproduces_abc_rl_whatever_the_order_of_results():
     sim = envs.make("pendulum")
-    job = ticket_job(sim, 7.3, SolveSettings(n_dat=10, statistic="utility", seed=4))
     abc = AbcSettings(n_sam=60, epsilon=0.005)
+    job = ticket_job(sim, 7.3, SolveSettings(n_dat=10, statistic="utility", seed=4, abc=abc))
     ref = abc_rl(job, abc)
     everything = compute_tickets(job, 0, 60 * (ref.rounds + 1))
     rng = np.random.default_rng(0)

@@ -105,3 +105,45 @@ def test_pendulum_refuses_non_positive_dt():
     sim = envs.make("pendulum")
     with pytest.raises(ValueError, match=r"dt must be > 0; row 1 has dt = 0.0"):
         sim.substeps(np.array([0.01, 0.0]))
+
+
+def early_job(name, epsilon0=0.5, n_sam=40, **kw):
+    from dataclasses import replace
+
+    from abcrl.tickets import EarlyRejection
+
+    return replace(
+        make_job(name, statistic="utility", **kw), early_rejection=EarlyRejection(epsilon0, n_sam)
+    )
+
+
+@pytest.mark.parametrize(
+    ("name", "geometric"), [("mountain-car", False), ("pendulum", False), ("pendulum", True)]
+)
+def test_early_rejection_only_stops_tickets_it_can_prove_rejected(name, geometric):
+    from dataclasses import replace
+
+    exact_job = replace(make_job(name, statistic="utility"), geometric=geometric)
+    early = replace(early_job(name), geometric=geometric)
+    exact, cut = compute_tickets(exact_job, 0, 120), compute_tickets(early, 0, 120)
+    eps = early.early_rejection.threshold(exact.ticket)
+    assert np.array_equal(eps[[0, 39, 40, 80]], [0.5, 0.5, 1.0, 2.0])  # ε doubles per round
+    done = cut.complete
+    # finished tickets are bit-identical to the exact ones, stopped ones provably rejected
+    assert np.array_equal(cut.distance[done], exact.distance[done])
+    assert np.array_equal(cut.theta, exact.theta)
+    assert np.all(exact.distance[~done] >= eps[~done])
+    assert np.all(cut.distance[~done] >= eps[~done])
+    assert np.all(cut.distance[~done] <= exact.distance[~done] + 1e-9)
+    assert np.array_equal(exact.distance < eps, cut.distance < eps)  # the same verdicts
+    if name == "mountain-car":
+        assert (~done).sum() > 60  # most mountain-car tickets are far from Û_dat
+
+
+def test_early_rejection_does_not_depend_on_the_split_into_blocks():
+    job = early_job("mountain-car")
+    whole = compute_tickets(job, 0, 100)
+    split = TicketResults.concat([compute_tickets(job, 0, 37), compute_tickets(job, 37, 100)])
+    assert not whole.complete.all()
+    for field in ("ticket", "theta", "utility", "distance", "complete"):
+        assert np.array_equal(getattr(whole, field), getattr(split, field)), field

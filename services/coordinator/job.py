@@ -19,7 +19,7 @@ import zenoh
 from abcrl.services.common import DropLog
 from abcrl.services.coordinator.ledger import TicketLedger
 
-from abcrl.abc import AbcResult, AbcSettings
+from abcrl.abc import AbcResult, AbcSettings, check_early_rejection
 from abcrl.basis import RBFBasis
 from abcrl.lspi import LspiResult, LspiSettings
 from abcrl.net import keys
@@ -67,6 +67,7 @@ class ClusterJob:
     on_progress: Callable[[Progress], None] | None = None
 
     def __post_init__(self) -> None:
+        check_early_rejection(self.job, self.abc)
         self.drop = DropLog(self.log)
         self.spec_bytes = encode("job_spec", job_to_wire(self.job_id, self.job))
         self.ledger = TicketLedger(
@@ -236,6 +237,7 @@ class ClusterJob:
                     msg["utility"],
                     msg["distance"],
                     now,
+                    complete=msg["complete"],
                 )
             except KeyError:
                 raise ProtocolError(

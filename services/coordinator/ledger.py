@@ -78,6 +78,7 @@ class TicketLedger:
         self._theta = np.zeros((self.limit, self.n_params))
         self._utility = np.zeros(self.limit)
         self._distance = np.zeros(self.limit)
+        self._complete = np.zeros(self.limit, dtype=bool)
         self._free: list[tuple[int, int]] = []  # returned ranges, lowest first
         self._ids = itertools.count(1)
 
@@ -156,6 +157,7 @@ class TicketLedger:
         utility: np.ndarray,
         distance: np.ndarray,
         now: float,
+        complete: np.ndarray | None = None,
     ) -> tuple[int, int]:
         """Store a block's results; returns (new tickets, duplicate tickets).
 
@@ -171,6 +173,7 @@ class TicketLedger:
         self._theta[idx] = theta[fresh]
         self._utility[idx] = utility[fresh]
         self._distance[idx] = distance[fresh]
+        self._complete[idx] = True if complete is None else complete[fresh]
         self._known[idx] = True
         lease = self.leases.pop(lease_id, None)
         stats = self.workers.setdefault(worker, WorkerStats())

@@ -163,6 +163,7 @@ class Sampler:
                 "theta": res.theta,
                 "utility": res.utility,
                 "distance": res.distance,
+                "complete": res.complete,
             },
         )
         state.publisher.put(msg)

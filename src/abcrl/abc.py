@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from abcrl.tickets import TicketJob, TicketResults, compute_tickets
+from abcrl.tickets import TicketJob, TicketResults, compute_tickets, round_epsilon
 
 
 @dataclass(frozen=True)
@@ -24,6 +24,9 @@ class AbcSettings:
     epsilon: float = 1e-2  # ε₀
     max_rounds: int = 30  # ε doublings allowed before giving up (ε₀·2^29 ≈ 5·10⁸ ε₀)
     block: int = 125  # tickets per vectorised pass; changes speed, never the answer
+    #: Stop simulating a ticket once its rejection is certain (abcrl.tickets).
+    #: Changes speed and rejected tickets' reported distances, never the answer.
+    early_rejection: bool = True
 
     def __post_init__(self) -> None:
         if not (isinstance(self.epsilon, numbers.Real) and math.isfinite(self.epsilon)):
@@ -68,10 +71,6 @@ def round_range(r: int, n_sam: int) -> tuple[int, int]:
     return r * n_sam, (r + 1) * n_sam
 
 
-def round_epsilon(epsilon0: float, r: int) -> float:
-    return epsilon0 * 2.0**r
-
-
 def abc_rl_sample(
     job: TicketJob,
     epsilon: float,
@@ -87,6 +86,12 @@ def abc_rl_sample(
     accepted ticket and returns that one ticket; otherwise it returns every
     accepted ticket of the round.
     """
+    early = job.early_rejection
+    if early is not None and early.threshold(np.array([k0, k0 + n_sam - 1])).min() < epsilon:
+        raise ValueError(
+            f"the job stops tickets at thresholds below ε = {epsilon:g} for tickets "
+            f"[{k0}, {k0 + n_sam}): it would reject tickets this round accepts"
+        )
     accepted: list[TicketResults] = []
     simulated = 0
     for b0 in range(k0, k0 + n_sam, block):
@@ -96,13 +101,8 @@ def abc_rl_sample(
         hit = np.flatnonzero(res.distance < epsilon)
         if hit.size:
             if first_only:
-                i = hit[:1]
-                return TicketResults(
-                    res.ticket[i], res.theta[i], res.utility[i], res.distance[i]
-                ), simulated
-            accepted.append(
-                TicketResults(res.ticket[hit], res.theta[hit], res.utility[hit], res.distance[hit])
-            )
+                return res.take(hit[:1]), simulated
+            accepted.append(res.take(hit))
     if not accepted:
         p = job.prior.dim
         empty = TicketResults(np.empty(0, np.int64), np.empty((0, p)), np.empty(0), np.empty(0))
@@ -110,8 +110,19 @@ def abc_rl_sample(
     return TicketResults.concat(accepted), simulated
 
 
+def check_early_rejection(job: TicketJob, settings: AbcSettings) -> None:
+    """A job must stop tickets at exactly the ε levels its ABC judges them at."""
+    early = job.early_rejection
+    if early is not None and (early.epsilon0, early.n_sam) != (settings.epsilon, settings.n_sam):
+        raise ValueError(
+            f"the job's early rejection uses ε₀ {early.epsilon0:g}, N_sam {early.n_sam}; "
+            f"ABC runs with ε₀ {settings.epsilon:g}, N_sam {settings.n_sam}"
+        )
+
+
 def abc_rl(job: TicketJob, settings: AbcSettings = AbcSettings()) -> AbcResult:
     """Algorithm 2: the lowest accepted ticket, doubling ε after each empty round."""
+    check_early_rejection(job, settings)
     simulated = 0
     for r in range(settings.max_rounds):
         eps = round_epsilon(settings.epsilon, r)

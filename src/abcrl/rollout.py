@@ -14,7 +14,7 @@ ones (pendulum) stop paying for dead rows.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -76,6 +76,15 @@ class Episodes:
     length: np.ndarray  # steps taken
     terminated: np.ndarray  # ended inside the model, not cut by the horizon
     transitions: Transitions | None = None
+    #: Per group, when ``stop_groups`` was given: the bounds [lo, hi] on the
+    #: group's mean utility at the moment it was stopped (NaN for groups that
+    #: ran to the end; their rows' utilities are then exact).
+    stopped: np.ndarray | None = None
+
+
+#: Decides, from each group's bounds (lo, hi) on its mean utility, which groups
+#: need not be simulated further. Called every CHUNK_STEPS steps.
+StopGroups = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
 def simulate(
@@ -89,6 +98,7 @@ def simulate(
     start: str = "reset",
     geometric: bool = False,
     record: bool = False,
+    stop_groups: StopGroups | None = None,
 ) -> Episodes:
     """Run one episode per row of ``theta`` (shape ``(n, P)``).
 
@@ -96,6 +106,12 @@ def simulate(
     the start state uniformly over the model's state bounds (planner rollouts).
     ``geometric=True`` is SPEC §2's optional episode model: stop after each step
     with probability 1 − γ and sum rewards undiscounted.
+
+    ``stop_groups`` lets ABC skip the rest of a ticket whose verdict is already
+    certain: every CHUNK_STEPS steps each group's mean utility is bounded using
+    the simulator's reward range for the steps still to come, and the groups it
+    returns are stopped. The bounds of a group depend on its own rows only and
+    are summed in a fixed order, so the decision is the same in any batch.
     """
     theta = np.asfortranarray(theta, dtype=np.float64)
     n = theta.shape[0]
@@ -132,11 +148,31 @@ def simulate(
     stop_p = 1.0 - gamma
     disc = 1.0
     recorded: list[tuple[np.ndarray, ...]] = []
+    stopped = np.full((n_groups, 2), np.nan) if stop_groups is not None else None
 
     def flush(mask: np.ndarray) -> None:
         utility[rows[mask]] = acc[mask]
         length[rows[mask]] = steps[mask]
         terminated[rows[mask]] = ended_inside[mask]
+
+    # An episode that ends early adds nothing more, so 0 is always in reach.
+    r_min, r_max = min(0.0, sim.reward_range[0]), max(0.0, sim.reward_range[1])
+
+    def stop_now() -> np.ndarray:
+        """Rows of the groups ``stop_groups`` stops now (their bounds go into ``stopped``)."""
+        partial = utility.copy()  # rows already flushed hold their final utility
+        partial[rows] = acc
+        total = partial.reshape(n_groups, g).sum(axis=1)
+        running = np.bincount(rows[live] // g, minlength=n_groups)
+        if geometric:  # undiscounted, at most horizon − t more rewards
+            left = float(horizon - t)
+        else:  # Σ_{τ=t}^{H−1} γ^τ
+            left = disc * (1.0 - gamma ** (horizon - t)) / (1.0 - gamma)
+        lo = (total + running * (r_min * left)) / g
+        hi = (total + running * (r_max * left)) / g
+        now = np.asarray(stop_groups(lo, hi), dtype=bool) & (running > 0)
+        stopped[now, 0], stopped[now, 1] = lo[now], hi[now]
+        return now[rows // g]
 
     draws = _UniformChunks(streams, g, n_u)
     n_live = n
@@ -144,6 +180,14 @@ def simulate(
     # Finished rows keep stepping until compaction and may overflow: harmless, masked.
     with np.errstate(all="ignore"):
         while t < horizon and rows.size:
+            if stopped is not None and t:
+                cut = stop_now()
+                if cut.any():
+                    steps[cut & live] = t
+                    live &= ~cut
+                    n_live = int(np.count_nonzero(live))
+                    if not n_live:
+                        break
             uniforms = draws.next(rows if compacted else None)
             for tc in range(min(CHUNK_STEPS, horizon - t)):
                 u = uniforms[tc].T
@@ -198,7 +242,7 @@ def simulate(
                 np.empty(0, bool),
                 np.empty(0, np.int64),
             )
-    return Episodes(utility, length, terminated, transitions)
+    return Episodes(utility, length, terminated, transitions, stopped)
 
 
 class _UniformChunks:

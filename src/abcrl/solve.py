@@ -24,7 +24,7 @@ from abcrl.priors import Prior
 from abcrl.rollout import Episodes, episodes_in_model, horizon_for, utility_range
 from abcrl.seeding import Purpose, check_seed, stream
 from abcrl.statistics import STATISTICS, UtilityStatistic
-from abcrl.tickets import TicketJob
+from abcrl.tickets import EarlyRejection, TicketJob
 
 
 @dataclass(frozen=True)
@@ -188,6 +188,11 @@ def ticket_job(
         gamma=settings.gamma,
         seed=settings.seed,
         geometric=settings.geometric,
+        early_rejection=(
+            EarlyRejection(settings.abc.epsilon, settings.abc.n_sam)
+            if settings.abc.early_rejection
+            else None
+        ),
     )
 
 

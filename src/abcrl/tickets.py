@@ -4,10 +4,18 @@ Ticket k draws θ_k from the prior and simulates N_trj episodes of the logged
 policy in μ_θk, all from the stream (seed, TICKET, k). :func:`compute_tickets`
 does a whole range of tickets in one lockstep pass and returns the same numbers
 whatever the split into blocks (DESIGN §2.1).
+
+Early rejection: ticket k is judged against its round's threshold
+ε_r = ε₀·2^r, r = k // N_sam, only. Once the reward range proves that d_k ≥ ε_r
+whatever the remaining steps bring, the ticket is stopped and reported with
+the proven lower bound as its distance (``complete`` False). The accepted
+ticket is never stopped, so ABC's answer does not change; rejected tickets of
+mountain car need about a third of their steps.
 """
 
 from __future__ import annotations
 
+import numbers
 from dataclasses import dataclass
 
 import numpy as np
@@ -15,9 +23,31 @@ import numpy as np
 from abcrl.envs.base import Simulator
 from abcrl.policies import Policy
 from abcrl.priors import Prior
-from abcrl.rollout import simulate
+from abcrl.rollout import StopGroups, simulate
 from abcrl.seeding import Purpose, check_seed, stream
 from abcrl.statistics import UtilityStatistic
+
+
+def round_epsilon(epsilon0: float, r: int) -> float:
+    """ε of round r: ε₀ doubled r times."""
+    return epsilon0 * 2.0**r
+
+
+@dataclass(frozen=True)
+class EarlyRejection:
+    """The thresholds tickets are judged against: ABC's ε₀ and N_sam (SPEC §3–4)."""
+
+    epsilon0: float
+    n_sam: int
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.epsilon0) and self.epsilon0 > 0):
+            raise ValueError(f"epsilon0 must be a finite number > 0, got {self.epsilon0!r}")
+        if not isinstance(self.n_sam, numbers.Integral) or self.n_sam < 1:
+            raise ValueError(f"n_sam must be a positive integer, got {self.n_sam!r}")
+
+    def threshold(self, tickets: np.ndarray) -> np.ndarray:
+        return self.epsilon0 * 2.0 ** (np.asarray(tickets) // self.n_sam)
 
 
 @dataclass(frozen=True)
@@ -34,6 +64,7 @@ class TicketJob:
     gamma: float
     seed: int
     geometric: bool = False
+    early_rejection: EarlyRejection | None = None
 
     def __post_init__(self) -> None:
         check_seed(self.seed)
@@ -54,18 +85,32 @@ class TicketResults:
     theta: np.ndarray  # (n, P)
     utility: np.ndarray  # (n,) simulated mean utility Û_k
     distance: np.ndarray  # (n,) d_k
+    #: (n,) bool: False for a ticket stopped early, whose distance is then a
+    #: proven lower bound (≥ its round's ε) and utility the bound's end nearest Û_dat.
+    complete: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.complete is None:
+            self.complete = np.ones(self.ticket.size, dtype=bool)
 
     def __len__(self) -> int:
         return int(self.ticket.size)
 
+    def take(self, index: np.ndarray) -> TicketResults:
+        return TicketResults(
+            self.ticket[index],
+            self.theta[index],
+            self.utility[index],
+            self.distance[index],
+            self.complete[index],
+        )
+
     @classmethod
     def concat(cls, parts: list[TicketResults]) -> TicketResults:
-        return cls(
-            np.concatenate([p.ticket for p in parts]),
-            np.concatenate([p.theta for p in parts]),
-            np.concatenate([p.utility for p in parts]),
-            np.concatenate([p.distance for p in parts]),
-        )
+        return cls(*(np.concatenate([getattr(p, f) for p in parts]) for f in _RESULT_FIELDS))
+
+
+_RESULT_FIELDS = ("ticket", "theta", "utility", "distance", "complete")
 
 
 def compute_tickets(job: TicketJob, k0: int, k1: int) -> TicketResults:
@@ -77,6 +122,9 @@ def compute_tickets(job: TicketJob, k0: int, k1: int) -> TicketResults:
     streams = [stream(job.seed, Purpose.TICKET, int(k)) for k in tickets]
     theta = np.vstack([job.prior.sample(rng, 1) for rng in streams])
     rows = np.repeat(theta, job.n_trj, axis=0)
+    stop = None
+    if job.early_rejection is not None:
+        stop = _certainly_rejected(job, job.early_rejection.threshold(tickets))
     episodes = simulate(
         sim,
         rows,
@@ -85,6 +133,29 @@ def compute_tickets(job: TicketJob, k0: int, k1: int) -> TicketResults:
         horizon=job.horizon,
         gamma=job.gamma,
         geometric=job.geometric,
+        stop_groups=stop,
     )
     utility = episodes.utility.reshape(tickets.size, job.n_trj).mean(axis=1)
-    return TicketResults(tickets, theta, utility, job.statistic.distance(job.data_utility, utility))
+    complete = np.ones(tickets.size, dtype=bool)
+    if episodes.stopped is not None:
+        complete = np.isnan(episodes.stopped[:, 0])
+        lo, hi = episodes.stopped[~complete].T
+        utility[~complete] = np.clip(job.data_utility, lo, hi)  # nearest Û_dat in [lo, hi]
+    distance = job.statistic.distance(job.data_utility, utility)
+    return TicketResults(tickets, theta, utility, distance, complete)
+
+
+def _certainly_rejected(job: TicketJob, threshold: np.ndarray) -> StopGroups:
+    """Groups whose distance is ≥ their threshold for any Û_k in [lo, hi].
+
+    The margin covers the rounding between these partial sums and the final
+    mean; it is far below any ε a user would set.
+    """
+    u_dat = job.data_utility
+    margin = 1e-9 * max(1.0, abs(u_dat), job.statistic.u_range)
+
+    def stop(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        nearest = np.clip(u_dat, lo, hi)
+        return job.statistic.distance(u_dat, nearest) >= threshold + margin
+
+    return stop

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from abcrl import envs
-from abcrl.abc import abc_rl_sample
+from abcrl.abc import AbcSettings, abc_rl_sample
 from abcrl.policies import RandomPolicy
 from abcrl.rollout import episodes_in_model, simulate
 from abcrl.seeding import Purpose, stream
@@ -33,7 +33,10 @@ def value_distribution(
     out: Path,
 ) -> dict:
     sim = envs.make(env)
-    settings = SolveSettings(n_dat=n_dat, seed=seed, statistic=statistic)
+    # One round of N_sam draws judged at the largest ε: early rejection at that ε
+    # keeps every draw a smaller ε would accept.
+    abc = AbcSettings(n_sam=n_sam, epsilon=max(epsilons))
+    settings = SolveSettings(n_dat=n_dat, seed=seed, statistic=statistic, abc=abc)
     data = observe(sim, n_dat, seed, horizon=settings.horizon, gamma=settings.gamma)
     job = ticket_job(sim, float(data.utility.mean()), settings)
     real = episodes_in_model(

@@ -183,7 +183,10 @@ def array(
     return check
 
 
-def encode_array(a: np.ndarray, dtype: str = "<f8") -> dict:
+def encode_array(a: np.ndarray, dtype: str | None = None) -> dict:
+    """The wire map of an array; by default booleans stay booleans and the rest is float64."""
+    if dtype is None:
+        dtype = "|b1" if np.asarray(a).dtype == np.bool_ else "<f8"
     arr = np.ascontiguousarray(a, dtype=_ALLOWED_DTYPES[dtype])
     return {"dtype": dtype, "shape": list(arr.shape), "data": arr.tobytes()}
 

@@ -10,12 +10,12 @@ from abcrl.net.codec import ProtocolError
 from abcrl.policies import RandomPolicy
 from abcrl.priors import prior_from_spec
 from abcrl.statistics import UtilityStatistic
-from abcrl.tickets import TicketJob
+from abcrl.tickets import EarlyRejection, TicketJob
 
 
 def job_to_wire(job_id: str, job: TicketJob) -> dict:
     st = job.statistic
-    return {
+    wire = {
         "job": job_id,
         "simulator": job.simulator.name,
         "prior": job.prior.to_spec(),
@@ -34,6 +34,10 @@ def job_to_wire(job_id: str, job: TicketJob) -> dict:
         "seed": job.seed,
         "geometric": bool(job.geometric),
     }
+    if job.early_rejection is not None:
+        er = job.early_rejection
+        wire["early_rejection"] = {"epsilon0": float(er.epsilon0), "n_sam": er.n_sam}
+    return wire
 
 
 def job_from_wire(spec: dict) -> TicketJob:
@@ -54,6 +58,9 @@ def job_from_wire(spec: dict) -> TicketJob:
             gamma=spec["gamma"],
             seed=spec["seed"],
             geometric=spec["geometric"],
+            early_rejection=(
+                EarlyRejection(**spec["early_rejection"]) if "early_rejection" in spec else None
+            ),
         )
     except ValueError as exc:
         raise ProtocolError("field", f"job_spec: {exc}") from None

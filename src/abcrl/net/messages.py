@@ -95,7 +95,12 @@ SCHEMAS: dict[str, Validator] = {
             "gamma": _gamma,
             "seed": _seed,
             "geometric": boolean(),
-        }
+        },
+        optional={
+            "early_rejection": mapping(
+                {"epsilon0": number(0.0, open_lo=True), "n_sam": _count},
+            ),
+        },
     ),
     "lease_request": mapping({"job": _job, "worker": _name}),
     "lease": mapping(
@@ -117,6 +122,8 @@ SCHEMAS: dict[str, Validator] = {
             "theta": array("<f8", 2, MAX_BLOCK * MAX_PARAMS),
             "utility": array("<f8", 1, MAX_BLOCK),
             "distance": array("<f8", 1, MAX_BLOCK),
+            # False: stopped early, the distance is a proven lower bound ≥ its ε
+            "complete": array("|b1", 1, MAX_BLOCK),
         }
     ),
     "done": mapping({"job": _job, "ticket": integer(-1, 2**62)}),
@@ -168,7 +175,7 @@ def _check_result(m: dict) -> None:
     n = m["k1"] - m["k0"]
     if n < 1 or n > MAX_BLOCK:
         raise _fail("result", f"ticket range [{m['k0']}, {m['k1']}) is empty or too long")
-    if m["theta"].shape[0] != n or m["utility"].shape[0] != n or m["distance"].shape[0] != n:
+    if any(m[f].shape[0] != n for f in ("theta", "utility", "distance", "complete")):
         raise _fail("result", f"arrays do not have {n} rows")
 
 

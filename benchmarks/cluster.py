@@ -38,7 +38,7 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / TICK
 
 
-def scaling(n_samplers: int, n_sam: int, epsilon: float, log: logging.Logger) -> dict:
+def scaling(n_samplers: int, abc: AbcSettings, log: logging.Logger) -> dict:
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     router = spawn(["router", "--listen", endpoint])
@@ -51,11 +51,11 @@ def scaling(n_samplers: int, n_sam: int, epsilon: float, log: logging.Logger) ->
         ]
         procs += samplers
         sim = envs.make("mountain-car")
-        settings = SolveSettings(n_dat=10, seed=1, statistic="utility")
+        settings = SolveSettings(n_dat=10, seed=1, statistic="utility", abc=abc)
         data = observe(sim, 10, 1, horizon=459, gamma=0.99)
         job = ticket_job(sim, float(data.utility.mean()), settings)
         with open_session(client_config([endpoint], lease_ms=None), endpoint) as session:
-            cj = ClusterJob(session, job, AbcSettings(n_sam=n_sam, epsilon=epsilon), log)
+            cj = ClusterJob(session, job, abc, log)
             while _alive_samplers(session) < n_samplers:  # start the clock once all are up
                 time.sleep(0.05)
             cpu0 = {p.pid: cpu_seconds(p.pid) for p in procs}
@@ -118,10 +118,19 @@ def main() -> None:
     p.add_argument("--nsam", type=int, default=1000)
     p.add_argument("--epsilon", type=float, default=1e-6, help="small: many ε levels")
     p.add_argument("--seeds", type=int, default=3)
+    p.add_argument(
+        "--no-early-rejection",
+        action="store_true",
+        help="simulate every ticket to the end (the full per-ticket cost)",
+    )
     args = p.parse_args()
     header("abcrl cluster on this machine")
     log = logging.getLogger("bench")
-    rows = [scaling(n, args.nsam, args.epsilon, log) for n in (1, 2)]
+    abc = AbcSettings(
+        n_sam=args.nsam, epsilon=args.epsilon, early_rejection=not args.no_early_rejection
+    )
+    print(f"early rejection: {'off' if args.no_early_rejection else 'on'}")
+    rows = [scaling(n, abc, log) for n in (1, 2)]
     print("\n1. tickets/s at Fig. 3 settings (mountain car, N_trj 100, H 459), running cluster")
     print(
         f"{'samplers':>8s} {'tickets':>8s} {'wall s':>7s} {'tickets/s':>10s} "

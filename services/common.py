@@ -49,6 +49,47 @@ class DropLog:
             )
 
 
+#: How often a worker says it is not hung, and how long a coordinator waits for
+#: that before handing the worker's leases to others. Liveliness cannot see a
+#: stopped process (its TCP connection stays up), a missing heartbeat can.
+HEARTBEAT_SECONDS = 0.25
+SILENT_AFTER_SECONDS = 1.0
+
+
+class Heartbeat:
+    """A daemon thread that puts a heartbeat every HEARTBEAT_SECONDS until stopped.
+
+    On its own thread so that a long block of tickets does not delay it; a
+    SIGSTOP stops it with the rest of the process, which is the point.
+    """
+
+    def __init__(self, session, role: str, name: str) -> None:
+        from abcrl.net import keys
+
+        self._session, self._name = session, name
+        self._key = keys.heartbeat(role, name)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._beat, name="heartbeat", daemon=True)
+
+    def __enter__(self) -> Heartbeat:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+
+    def _beat(self) -> None:
+        from abcrl.net.messages import encode
+        from abcrl.net.session import put
+
+        seq = 0
+        while not self._stop.is_set():
+            put(self._session, self._key, encode("heartbeat", {"worker": self._name, "seq": seq}))
+            seq += 1
+            self._stop.wait(HEARTBEAT_SECONDS)
+
+
 def run_worker(role: str, argv, make_worker) -> int:
     """The whole main of a worker: arguments → config → ``with`` session → loop until a signal.
 

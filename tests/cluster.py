@@ -14,7 +14,8 @@ from pathlib import Path
 
 ABCRL = [sys.executable, "-m", "abcrl"]
 SMALL = ["--nrol", "300", "--eval-episodes", "50"]
-# A job that takes a few seconds on two samplers: 12 rounds of ε doubling.
+# A job that takes a few seconds on two samplers: 12 rounds of ε doubling, every
+# ticket simulated to the end.
 LONG_JOB = [
     "--env",
     "mountain-car",
@@ -26,6 +27,7 @@ LONG_JOB = [
     "0.00001",
     "--nsam",
     "500",
+    "--no-early-rejection",
     *SMALL,
 ]
 

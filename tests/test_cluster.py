@@ -4,6 +4,7 @@ import os
 import signal
 import subprocess
 import time
+from datetime import datetime
 
 import pytest
 from cluster import ABCRL, LONG_JOB, SMALL, Cluster, Proc, same_answer, solve
@@ -80,6 +81,42 @@ def test_sigkilled_sampler_changes_nothing(cluster):
     same_answer(result, solve(LONG_JOB))
     assert result["workers"]["s-b"]["tickets"] > 0
     assert b.p.poll() is None
+
+
+def logged_at(line: str) -> float:
+    """The time.time() of a service log line ("2026-12-14 18:24:11,913 role[name] ...")."""
+    stamp = " ".join(line.split(" ", 2)[:2])
+    return datetime.strptime(stamp, "%Y-%m-%d %H:%M:%S,%f").timestamp()
+
+
+def test_a_stopped_sampler_is_noticed_by_heartbeat_and_its_late_results_ignored(cluster):
+    job = [
+        *LONG_JOB[: LONG_JOB.index("--nsam")],
+        "--nsam",
+        "1000",
+        *LONG_JOB[LONG_JOB.index("--nsam") + 2 :],
+    ]
+    a = cluster.sampler("s-a")
+    cluster.sampler("s-b")
+    cluster.planner("p")
+    run = cluster.run(job)
+    a.wait_for_line("job job-", timeout=60)
+    time.sleep(1.0)  # both samplers busy: each always holds a lease here
+    stopped_at = time.time()
+    a.signal(signal.SIGSTOP)
+    try:
+        line = run.wait_for_line("sampler s-a silent", timeout=10)
+        time.sleep(1.0)  # s-b redoes the stopped block meanwhile
+    finally:
+        a.signal(signal.SIGCONT)
+    assert "lease(s) back to the pool" in line and "; 0 lease(s)" not in line
+    assert logged_at(line) - stopped_at < 3.0  # DESIGN: re-issued within 3 s
+    run.wait_for_line("sampler s-a is beating again", timeout=10)
+    result = run.json()
+    same_answer(result, solve(job))
+    assert result["dropped"].get("duplicate", 0) >= 1  # s-a's late block, ignored
+    assert not any("sampler s-a left" in x for x in run.lines)  # it never lost its session
+    assert result["workers"]["s-a"]["tickets"] > 0
 
 
 def test_killed_planner_is_replaced(cluster):

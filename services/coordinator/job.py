@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import zenoh
-from abcrl.services.common import DropLog
+from abcrl.services.common import SILENT_AFTER_SECONDS, DropLog
 from abcrl.services.coordinator.ledger import TicketLedger
 
 from abcrl.abc import AbcResult, AbcSettings, check_early_rejection
@@ -79,6 +79,9 @@ class ClusterJob:
         )
         self.samplers: set[str] = set()
         self.planners: set[str] = set()
+        #: Samplers alive by liveliness but without a heartbeat for SILENT_AFTER_SECONDS.
+        self.silent: set[str] = set()
+        self._last_beat: dict[str, float] = {}
         self._inbox: queue.SimpleQueue = queue.SimpleQueue()
 
     # -- ABC ----------------------------------------------------------------
@@ -89,6 +92,7 @@ class ClusterJob:
             s.declare_queryable(keys.spec(job), lambda q: inbox.put(("spec", q))),
             s.declare_queryable(keys.lease(job), lambda q: inbox.put(("lease", q))),
             s.declare_subscriber(keys.results_all(job), lambda x: inbox.put(("result", x))),
+            s.declare_subscriber(keys.heartbeat_all("sampler"), lambda x: inbox.put(("beat", x))),
             s.liveliness().declare_subscriber(
                 keys.alive_all("sampler"), lambda x: inbox.put(("sampler", x)), history=True
             ),
@@ -119,7 +123,8 @@ class ClusterJob:
                         lease.k1,
                         lease.worker,
                     )
-                if self.samplers:
+                self._check_heartbeats(now)
+                if self.samplers - self.silent:
                     alone_since, warned = None, False
                 else:
                     if alone_since is None:
@@ -138,9 +143,9 @@ class ClusterJob:
             token.undeclare()
             # Answer what is still queued so that no worker waits for a timeout.
             self._answer_pending()
-            for d in decls[:3]:
+            for d in decls[:4]:
                 d.undeclare()
-            self._members = decls[3:]
+            self._members = decls[4:]
         self.log.info("job %s: ticket %d accepted at ε=%g", job, decision.ticket, decision.epsilon)
         return AbcResult(
             ticket=decision.ticket,
@@ -184,8 +189,39 @@ class ClusterJob:
             obj.drop()
         elif kind == "result":
             self._result(obj, now)
+        elif kind == "beat":
+            self._beat(obj, now)
         else:
             self._member(kind, obj)
+
+    def _beat(self, sample, now: float) -> None:
+        try:
+            _, msg = decode(payload_bytes(sample), "heartbeat")
+        except ProtocolError as exc:
+            self.drop(exc.reason, f"heartbeat: {exc.detail}")
+            return
+        name = msg["worker"]
+        if keys.name_of(sample.key_expr) != name:
+            self.drop("field", "worker name in heartbeat key and payload differ")
+            return
+        self._last_beat[name] = now
+        if name in self.silent:
+            self.silent.discard(name)
+            self.log.warning("sampler %s is beating again", name)
+
+    def _check_heartbeats(self, now: float) -> None:
+        """Hand a hung sampler's leases to the others (its late results become duplicates)."""
+        for name in self.samplers - self.silent:
+            quiet = now - self._last_beat.setdefault(name, now)
+            if quiet > SILENT_AFTER_SECONDS:
+                self.silent.add(name)
+                n = self.ledger.release_worker(name)
+                self.log.warning(
+                    "sampler %s silent for %.1f s (hung?); %d lease(s) back to the pool",
+                    name,
+                    quiet,
+                    n,
+                )
 
     def _member(self, role: str, sample) -> None:
         name = keys.name_of(sample.key_expr)
@@ -196,6 +232,8 @@ class ClusterJob:
             members.add(name)
         else:
             members.discard(name)
+            self.silent.discard(name)
+            self._last_beat.pop(name, None)
             if role == "sampler":
                 n = self.ledger.release_worker(name)
                 self.log.warning("sampler %s left; %d lease(s) back to the pool", name, n)

@@ -13,7 +13,7 @@ import time
 from dataclasses import dataclass
 
 import zenoh
-from abcrl.services.common import DropLog
+from abcrl.services.common import DropLog, Heartbeat
 
 from abcrl.net import keys
 from abcrl.net.codec import ProtocolError
@@ -48,10 +48,11 @@ class Sampler:
         done_events = s.declare_subscriber(keys.DONE_ALL)
         self.log.info("sampler %s ready", self.name)
         try:
-            while not stop.is_set():
-                self._drain(job_events, done_events)
-                if not self._work_once():
-                    time.sleep(IDLE_SLEEP)
+            with Heartbeat(s, "sampler", self.name):
+                while not stop.is_set():
+                    self._drain(job_events, done_events)
+                    if not self._work_once():
+                        time.sleep(IDLE_SLEEP)
         finally:
             for state in self.jobs.values():
                 if state.publisher is not None:

@@ -96,6 +96,11 @@ def _add_experiment_options(p: argparse.ArgumentParser, *, ndat_required: bool =
     p.add_argument("--nsam", type=_positive_int, default=abc.n_sam, help="draws per ε level")
     p.add_argument("--epsilon", type=_positive_float, default=abc.epsilon, help="initial ε₀")
     p.add_argument("--max-rounds", type=_positive_int, default=abc.max_rounds, help="ε levels")
+    p.add_argument(
+        "--no-early-rejection",
+        action="store_true",
+        help="simulate every ticket to the end (same answer, slower; exact distances for all)",
+    )
     p.add_argument("--ntrj", type=_positive_int, default=defaults.n_trj, help="episodes per θ")
     p.add_argument("--nrol", type=_positive_int, default=defaults.n_rol, help="planner rollouts")
     p.add_argument("--delta", type=_probability, default=defaults.delta, help="Hoeffding δ")
@@ -254,7 +259,12 @@ def settings_from_args(args: argparse.Namespace) -> SolveSettings:
     return SolveSettings(
         n_dat=args.ndat,
         seed=args.seed,
-        abc=AbcSettings(n_sam=args.nsam, epsilon=args.epsilon, max_rounds=args.max_rounds),
+        abc=AbcSettings(
+            n_sam=args.nsam,
+            epsilon=args.epsilon,
+            max_rounds=args.max_rounds,
+            early_rejection=not args.no_early_rejection,
+        ),
         n_trj=args.ntrj,
         n_rol=args.nrol,
         delta=args.delta,

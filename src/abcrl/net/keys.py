@@ -1,6 +1,7 @@
 """The key-expression layout. Every job key carries the job id.
 
 abcrl/v1/alive/{role}/{name}            liveliness tokens (role: job, sampler, planner)
+abcrl/v1/heartbeat/{role}/{name}        put (worker), every HEARTBEAT_SECONDS: "not hung"
 abcrl/v1/jobs/{job}/spec                queryable (coordinator): the job spec
 abcrl/v1/jobs/{job}/lease               queryable (coordinator): a block of tickets
 abcrl/v1/jobs/{job}/results/{worker}    put (sampler): one message per block
@@ -41,6 +42,14 @@ def alive(role: str, name: str) -> str:
 
 def alive_all(role: str) -> str:
     return f"{PREFIX}/alive/{role}/*"
+
+
+def heartbeat(role: str, name: str) -> str:
+    return f"{PREFIX}/heartbeat/{role}/{check_name(name)}"
+
+
+def heartbeat_all(role: str) -> str:
+    return f"{PREFIX}/heartbeat/{role}/*"
 
 
 def name_of(key: str) -> str:

@@ -127,6 +127,7 @@ SCHEMAS: dict[str, Validator] = {
         }
     ),
     "done": mapping({"job": _job, "ticket": integer(-1, 2**62)}),
+    "heartbeat": mapping({"worker": _name, "seq": integer(0, 2**62)}),
     "plan_request": mapping(
         {
             "job": _job,

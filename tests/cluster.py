@@ -55,7 +55,12 @@ class Proc:
         self.label = label
         self.lines: list[str] = []
         self.log_path = log_dir / f"{label}.log"
-        env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
+        env = dict(
+            os.environ,
+            OPENBLAS_NUM_THREADS="1",
+            OMP_NUM_THREADS="1",
+            ABCRL_JOURNAL=str(log_dir / "journal.sqlite"),
+        )
         self.p = subprocess.Popen(
             args,
             stdin=subprocess.DEVNULL,

@@ -1,5 +1,21 @@
+import os
 import sys
 from pathlib import Path
 
+import pytest
+
 # The test helpers (scalar references, toy simulators) live beside the tests.
 sys.path.insert(0, str(Path(__file__).parent))
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _journal_in_a_temporary_directory(tmp_path_factory):
+    """`abcrl run` journals by default; the tests' runs go to a throwaway file."""
+    path = tmp_path_factory.mktemp("journal") / "journal.sqlite"
+    old = os.environ.get("ABCRL_JOURNAL")
+    os.environ["ABCRL_JOURNAL"] = str(path)
+    yield
+    if old is None:
+        os.environ.pop("ABCRL_JOURNAL", None)
+    else:
+        os.environ["ABCRL_JOURNAL"] = old

@@ -1,7 +1,9 @@
 """The distributed service against the sequential reference: real router, real processes."""
 
 import os
+import re
 import signal
+import sqlite3
 import subprocess
 import time
 from datetime import datetime
@@ -117,6 +119,47 @@ def test_a_stopped_sampler_is_noticed_by_heartbeat_and_its_late_results_ignored(
     assert result["dropped"].get("duplicate", 0) >= 1  # s-a's late block, ignored
     assert not any("sampler s-a left" in x for x in run.lines)  # it never lost its session
     assert result["workers"]["s-a"]["tickets"] > 0
+
+
+def test_a_crashed_coordinator_resumes_without_simulating_journaled_tickets(cluster, tmp_path):
+    journal = tmp_path / "journal.sqlite"
+    cluster.sampler("s-a")
+    cluster.sampler("s-b")
+    cluster.planner("p")
+    first = cluster.run([*LONG_JOB, "--journal", str(journal)], "run-1")
+    line = first.wait_for_line("journaled in", timeout=60)
+    job_id = re.search(r"job (job-[0-9a-f]+) journaled", line).group(1)
+    time.sleep(2.0)  # several ε levels recorded
+    first.signal(signal.SIGKILL)
+    assert first.p.wait(timeout=10) == -signal.SIGKILL
+    with sqlite3.connect(journal) as db:
+        (journaled,) = db.execute(
+            "SELECT COUNT(*) FROM tickets WHERE job = ?", (job_id,)
+        ).fetchone()
+    assert journaled > 500
+
+    second = cluster.run(["--resume", job_id, "--journal", str(journal)], "run-2")
+    result = second.json()
+    same_answer(result, solve(LONG_JOB))
+    assert result["job"] == job_id
+    assert result["journal"]["resumed_tickets"] == journaled
+    assert result["journal"]["resimulated_tickets"] == 0  # no journaled ticket leased again
+    fresh = sum(w["tickets"] for w in result["workers"].values())
+    assert fresh + journaled == result["tickets_simulated"]
+
+    again = cluster.run(["--resume", job_id, "--journal", str(journal)], "run-3").json()
+    assert again["accepted"] == result["accepted"]  # a finished job answers from the journal
+
+
+def test_resume_of_an_unknown_job_exits_2(tmp_path):
+    proc = subprocess.run(
+        [*ABCRL, "run", "--resume", "job-000000000000", "--journal", str(tmp_path / "j.sqlite")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 2
+    assert "no job 'job-000000000000' in the journal" in proc.stderr
 
 
 def test_killed_planner_is_replaced(cluster):

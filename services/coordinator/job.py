@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import zenoh
 from abcrl.services.common import SILENT_AFTER_SECONDS, DropLog
+from abcrl.services.coordinator.journal import Journal, JournaledJob
 from abcrl.services.coordinator.ledger import TicketLedger
 
 from abcrl.abc import AbcResult, AbcSettings, check_early_rejection
@@ -65,10 +66,18 @@ class ClusterJob:
     timeout: float = 60.0  # give up after this long with no sampler (or planner) alive
     lease_seconds: float = 60.0
     on_progress: Callable[[Progress], None] | None = None
+    #: Where every ticket result is recorded as it arrives (None: nowhere).
+    journal: Journal | None = None
+    #: What a journal holds of this job when it is being resumed.
+    resume: JournaledJob | None = None
+    #: What the journal needs to start the whole run again (env, settings, data).
+    run_record: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         check_early_rejection(self.job, self.abc)
         self.drop = DropLog(self.log)
+        if self.resume is not None:
+            self.job_id = self.resume.id
         self.spec_bytes = encode("job_spec", job_to_wire(self.job_id, self.job))
         self.ledger = TicketLedger(
             n_sam=self.abc.n_sam,
@@ -77,6 +86,19 @@ class ClusterJob:
             n_params=self.job.prior.dim,
             lease_seconds=self.lease_seconds,
         )
+        if self.resume is not None:
+            if self.resume.spec != self.spec_bytes:
+                raise ValueError(
+                    f"job {self.job_id}: the journaled job spec differs from the one rebuilt "
+                    "from its settings (another abcrl version?); it cannot be resumed"
+                )
+            r = self.resume
+            self.ledger.preload(r.ticket, r.theta, r.utility, r.distance, r.complete)
+            self.log.warning(
+                "job %s resumed: %d journaled tickets loaded", self.job_id, self.ledger.preloaded
+            )
+        elif self.journal is not None:
+            self.journal.start(self.job_id, self.spec_bytes, self.run_record, self.job.prior.dim)
         self.samplers: set[str] = set()
         self.planners: set[str] = set()
         #: Samplers alive by liveliness but without a heartbeat for SILENT_AFTER_SECONDS.
@@ -154,7 +176,7 @@ class ClusterJob:
             utility=decision.utility,
             epsilon=decision.epsilon,
             rounds=decision.rounds,
-            tickets_simulated=self.ledger.results_in,
+            tickets_simulated=self.ledger.results_in + self.ledger.preloaded,
         )
 
     def _progress(self, elapsed: float) -> Progress:
@@ -286,6 +308,9 @@ class ClusterJob:
         except ProtocolError as exc:
             self.drop(exc.reason, f"result: {exc.detail}")
             return
+        if fresh and self.journal is not None:
+            idx = self.ledger.last_fresh
+            self.journal.add(self.job_id, idx, *self.ledger.results(idx))
         if dup and not fresh:
             self.drop("duplicate", f"tickets [{msg['k0']}, {msg['k1']}) were already known")
 

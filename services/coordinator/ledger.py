@@ -69,6 +69,9 @@ class TicketLedger:
     issued_ranges: dict[int, tuple[int, int]] = field(default_factory=dict)
     workers: dict[str, WorkerStats] = field(default_factory=dict)
     results_in: int = 0
+    #: Tickets loaded from a journal, and how many of them were leased out again (0).
+    preloaded: int = 0
+    released_preloaded: int = 0
 
     def __post_init__(self) -> None:
         self.limit = self.n_sam * self.max_rounds
@@ -81,6 +84,41 @@ class TicketLedger:
         self._complete = np.zeros(self.limit, dtype=bool)
         self._free: list[tuple[int, int]] = []  # returned ranges, lowest first
         self._ids = itertools.count(1)
+        self._from_journal = np.zeros(self.limit, dtype=bool)
+        #: The tickets the last :meth:`record` stored (for the journal).
+        self.last_fresh = np.empty(0, dtype=np.int64)
+
+    def preload(
+        self,
+        ticket: np.ndarray,
+        theta: np.ndarray,
+        utility: np.ndarray,
+        distance: np.ndarray,
+        complete: np.ndarray,
+    ) -> None:
+        """Journaled results of an interrupted job: known, never leased again."""
+        if ticket.size == 0:
+            return
+        if ticket.min() < 0 or ticket.max() >= self.limit:
+            raise ValueError(f"journaled tickets outside 0 … {self.limit - 1}")
+        self._theta[ticket] = theta
+        self._utility[ticket] = utility
+        self._distance[ticket] = distance
+        self._complete[ticket] = complete
+        self._known[ticket] = True
+        self._from_journal[ticket] = True
+        self.preloaded = int(self._known.sum())
+        # Everything below the highest journaled ticket that is missing goes to the pool.
+        top = int(ticket.max()) + 1
+        gaps = np.flatnonzero(~self._known[:top])
+        if gaps.size:
+            breaks = np.flatnonzero(np.diff(gaps) > 1)
+            starts = np.concatenate(([gaps[0]], gaps[breaks + 1]))
+            ends = np.concatenate((gaps[breaks], [gaps[-1]])) + 1
+            for a, b in zip(starts, ends, strict=True):
+                heapq.heappush(self._free, (int(a), int(b)))
+        self.frontier = max(self.frontier, top)
+        self._advance()
 
     # -- leases -------------------------------------------------------------
 
@@ -121,6 +159,7 @@ class TicketLedger:
         return k0
 
     def _new_lease(self, k0: int, k1: int, worker: str, now: float) -> Lease:
+        self.released_preloaded += int(self._from_journal[k0:k1].sum())
         lease = Lease(next(self._ids), k0, k1, worker, now, now + self.lease_seconds)
         self.leases[lease.id] = lease
         self.issued_ranges[lease.id] = (k0, k1)
@@ -170,6 +209,7 @@ class TicketLedger:
             raise ValueError(f"θ has {theta.shape[1]} columns, the job has {self.n_params}")
         fresh = ~self._known[k0:k1]
         idx = np.arange(k0, k1)[fresh]
+        self.last_fresh = idx
         self._theta[idx] = theta[fresh]
         self._utility[idx] = utility[fresh]
         self._distance[idx] = distance[fresh]
@@ -210,6 +250,10 @@ class TicketLedger:
 
     def known(self) -> int:
         return int(self._known.sum())
+
+    def results(self, idx: np.ndarray) -> tuple[np.ndarray, ...]:
+        """(θ, utility, distance, complete) of known tickets ``idx``."""
+        return self._theta[idx], self._utility[idx], self._distance[idx], self._complete[idx]
 
     def candidates(self) -> int:
         """Known tickets past the scan that pass their level (not yet decidable)."""

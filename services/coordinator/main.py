@@ -8,13 +8,17 @@ planner as child processes), or a running one with ``--connect``.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
+import os
 import signal
 import sys
 import threading
 import time
+from dataclasses import dataclass
 
 from abcrl.services.common import setup_logging
+from abcrl.services.coordinator.journal import Journal, JournaledJob, JournalError, default_path
 
 from abcrl import envs
 from abcrl.abc import AbcSettings, NoModelAccepted
@@ -61,6 +65,19 @@ def add_run_options(p: argparse.ArgumentParser, positive_int, seconds) -> None:
     p.add_argument(
         "--verbose", action="store_true", help="log the coordinator's and workers' steps"
     )
+    p.add_argument(
+        "--journal",
+        metavar="FILE",
+        help="SQLite journal of job specs and ticket results "
+        "(default $ABCRL_JOURNAL or ~/.local/state/abcrl/journal.sqlite)",
+    )
+    p.add_argument("--no-journal", action="store_true", help="keep no journal (no --resume)")
+    p.add_argument(
+        "--resume",
+        metavar="JOB_ID",
+        help="finish an interrupted job from the journal (its own settings; no journaled "
+        "ticket is simulated again)",
+    )
 
 
 def _interrupt(signum, frame):
@@ -75,18 +92,16 @@ def run_command(args: argparse.Namespace, settings_from_args) -> int:
     log = setup_logging("coordinator", "run", args.verbose)
     if not args.verbose:
         log.setLevel("WARNING")
-    sim = envs.make(args.env)
-    data = None
-    if args.data:
-        from abcrl.datafile import DataFileError, load_history
-
-        try:
-            data = load_history(args.data, sim, gamma=0.99)
-        except DataFileError as exc:
-            print(f"abcrl run: {exc}", file=sys.stderr)
-            return 2
-        args.ndat = int(data.utility.size)
-    settings = settings_from_args(args)
+    try:
+        journal = None if args.no_journal else Journal(args.journal or default_path())
+        job = _job_to_run(args, journal, settings_from_args)
+    except (JournalError, UsageError) as exc:
+        print(f"abcrl run: {exc}", file=sys.stderr)
+        return 2
+    if job.finished is not None:  # resuming a job that had already finished
+        print(f"abcrl run: job {args.resume} had already finished", file=sys.stderr)
+        print(json.dumps(job.finished) if args.json else json.dumps(job.finished, indent=1))
+        return 0
     progress = _progress_printer() if (sys.stderr.isatty() and not args.json) else None
     extra: dict = {}
 
@@ -95,15 +110,20 @@ def run_command(args: argparse.Namespace, settings_from_args) -> int:
         with open_session(conf, ", ".join(endpoints)) as session:
             result = solve_on_cluster(
                 session,
-                sim,
-                settings,
+                job.sim,
+                job.settings,
                 log,
-                data=data,
+                data=job.data,
                 timeout=args.timeout,
                 plan_timeout=args.plan_timeout,
                 on_progress=progress,
+                journal=journal,
+                resume=job.resume,
+                run_record=job.record,
             )
-        extra.update({k: result.pop(k) for k in ("job", "workers", "dropped")})
+        extra.update({k: result.pop(k) for k in ("job", "workers", "dropped", "journal")})
+        if journal is not None:
+            journal.finish(extra["job"], {**result, **extra})
         return result
 
     t0 = time.perf_counter()
@@ -155,10 +175,14 @@ def solve_on_cluster(
     timeout: float = 60.0,
     plan_timeout: float = 600.0,
     on_progress=None,
+    journal: Journal | None = None,
+    resume: JournaledJob | None = None,
+    run_record: dict | None = None,
 ) -> dict:
     """:func:`abcrl.solve.solve` with ABC on the cluster's samplers and planning on its planners.
 
-    The result has solve's fields plus ``job``, ``workers`` and ``dropped``.
+    The result has solve's fields plus ``job``, ``workers``, ``dropped`` and
+    ``journal`` (its path, and the tickets resumed from it and simulated again).
     """
     from abcrl.services.coordinator.job import ClusterJob
 
@@ -167,8 +191,26 @@ def solve_on_cluster(
     jobs: list[ClusterJob] = []
 
     def sampler(job, abc: AbcSettings):
-        jobs.append(ClusterJob(session, job, abc, log, timeout=timeout, on_progress=on_progress))
-        return jobs[-1].sample()
+        cj = ClusterJob(
+            session,
+            job,
+            abc,
+            log,
+            timeout=timeout,
+            on_progress=on_progress,
+            journal=journal,
+            resume=resume,
+            run_record=run_record or {},
+        )
+        jobs.append(cj)
+        if journal is not None:
+            log.warning(
+                "job %s journaled in %s (after a crash: abcrl run --resume %s)",
+                cj.job_id,
+                journal.path,
+                cj.job_id,
+            )
+        return cj.sample()
 
     def planner(sim_, theta, st):
         cj = jobs[-1]
@@ -190,7 +232,79 @@ def solve_on_cluster(
             cj.close()
     cj = jobs[-1]
     result.update(job=cj.job_id, workers=cj.workers(), dropped=dict(cj.drop.counts))
+    result["journal"] = {
+        "path": None if journal is None else str(journal.path),
+        "resumed_tickets": cj.ledger.preloaded,
+        "resimulated_tickets": cj.ledger.released_preloaded,
+    }
     return result
+
+
+class UsageError(ValueError):
+    """A run that cannot start as asked (exit code 2)."""
+
+
+@dataclass
+class JobToRun:
+    sim: object
+    settings: object
+    data: object
+    record: dict  # what the journal keeps to start it again
+    resume: JournaledJob | None = None
+    finished: dict | None = None  # the result, when a resumed job had already finished
+
+
+def _job_to_run(args: argparse.Namespace, journal: Journal | None, settings_from_args) -> JobToRun:
+    """The job from the command line, or from the journal with --resume."""
+    from abcrl.solve import SolveSettings
+
+    if args.resume:
+        if journal is None:
+            raise UsageError("--resume needs the journal; drop --no-journal")
+        jj = journal.load(args.resume)
+        if jj.finished:
+            return JobToRun(None, None, None, jj.run, jj, finished=jj.result)
+        try:
+            sim = envs.make(jj.run["env"])
+            settings = SolveSettings.from_dict(jj.run["settings"])
+        except (KeyError, ValueError) as exc:
+            raise JournalError(f"job {args.resume}: its journaled run is unusable: {exc}") from None
+        data_file = jj.run.get("data")
+        data = None
+        if data_file:
+            data = _load_data(data_file["path"], sim)
+            if _sha256(data_file["path"]) != data_file["sha256"]:
+                raise UsageError(
+                    f"job {args.resume}: the data file {data_file['path']!r} changed since the "
+                    "job started; it cannot be resumed"
+                )
+        return JobToRun(sim, settings, data, jj.run, jj)
+    sim = envs.make(args.env)
+    data, data_file = None, None
+    if args.data:
+        data = _load_data(args.data, sim)
+        args.ndat = int(data.utility.size)
+        data_file = {"path": os.path.abspath(args.data), "sha256": _sha256(args.data)}
+    settings = settings_from_args(args)
+    record = {"env": args.env, "settings": settings.to_dict(), "data": data_file}
+    return JobToRun(sim, settings, data, record)
+
+
+def _load_data(path: str, sim):
+    from abcrl.datafile import DataFileError, load_history
+
+    try:
+        return load_history(path, sim, gamma=0.99)
+    except DataFileError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _sha256(path: str) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
 
 
 def _progress_printer():

@@ -88,7 +88,7 @@ _probability = _number_where(lambda v: 0.0 < v < 1.0, "in the open interval (0, 
 def _add_experiment_options(p: argparse.ArgumentParser, *, ndat_required: bool = True) -> None:
     defaults = SolveSettings()
     abc = AbcSettings()
-    p.add_argument("--env", required=True, choices=envs.names(), help="simulator class")
+    p.add_argument("--env", required=ndat_required, choices=envs.names(), help="simulator class")
     p.add_argument(
         "--ndat", type=_positive_int, required=ndat_required, help="observed episodes N_dat"
     )
@@ -340,7 +340,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command == "solve":
         return _cmd_solve(args)
     if args.command == "run":
-        if (args.ndat is None) == (args.data is None):
+        if args.resume:
+            if args.env or args.ndat or args.data:
+                args.error("--resume JOB_ID takes the job's own settings: drop --env/--ndat/--data")
+        elif args.env is None:
+            args.error("the following arguments are required: --env (or --resume JOB_ID)")
+        elif (args.ndat is None) == (args.data is None):
             args.error("give exactly one of --ndat N (draw the data) and --data FILE")
         return _cmd_run(args)
     if args.command == "experiment":

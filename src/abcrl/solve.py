@@ -69,6 +69,21 @@ class SolveSettings:
         """H_sim for data and ABC episodes."""
         return horizon_for(self.gamma)
 
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> SolveSettings:
+        """The inverse of :meth:`to_dict` (a journaled run's settings); bad fields: ValueError."""
+        d = dict(d)
+        d.pop("horizon", None)
+        try:
+            abc = AbcSettings(**d.pop("abc"))
+            lspi = LspiSettings(**d.pop("lspi"))
+            return cls(abc=abc, lspi=lspi, **d)
+        except (KeyError, TypeError) as exc:
+            raise ValueError(f"not a SolveSettings dict: {exc}") from None
+
 
 def observe(sim: Simulator, n_dat: int, seed: int, *, horizon: int, gamma: float) -> Episodes:
     """N_dat episodes of the uniformly random policy in the real environment θ*."""

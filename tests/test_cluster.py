@@ -79,7 +79,7 @@ def test_sigkilled_sampler_changes_nothing(cluster):
     a.signal(signal.SIGKILL)
     result = run.json()
     assert a.p.wait(timeout=5) == -signal.SIGKILL
-    run.wait_for_line("sampler s-a left")
+    run.wait_for_line("sampler s-a gone")
     same_answer(result, solve(LONG_JOB))
     assert result["workers"]["s-b"]["tickets"] > 0
     assert b.p.poll() is None
@@ -117,7 +117,7 @@ def test_a_stopped_sampler_is_noticed_by_heartbeat_and_its_late_results_ignored(
     result = run.json()
     same_answer(result, solve(job))
     assert result["dropped"].get("duplicate", 0) >= 1  # s-a's late block, ignored
-    assert not any("sampler s-a left" in x for x in run.lines)  # it never lost its session
+    assert not any("sampler s-a gone" in x for x in run.lines)  # it never lost its session
     assert result["workers"]["s-a"]["tickets"] > 0
 
 
@@ -160,6 +160,27 @@ def test_resume_of_an_unknown_job_exits_2(tmp_path):
     )
     assert proc.returncode == 2
     assert "no job 'job-000000000000' in the journal" in proc.stderr
+
+
+def test_a_router_restart_mid_job_changes_nothing(cluster):
+    cluster.sampler("s-a")
+    cluster.sampler("s-b")
+    cluster.planner("p")
+    run = cluster.run(LONG_JOB)
+    run.wait_for_line("sampler s-b joined", timeout=60)
+    time.sleep(1.0)
+    cluster.router.signal(signal.SIGKILL)
+    cluster.router.p.wait(timeout=10)
+    run.wait_for_line("sampler s-a gone", timeout=10)
+    time.sleep(1.0)
+    cluster.router = cluster._start(["router", "--listen", cluster.endpoint], "router-2")
+    result = run.json()
+    same_answer(result, solve(LONG_JOB))
+    log = "".join(run.lines)
+    for name in ("s-a", "s-b", "p"):
+        assert re.search(rf"(sampler|planner) {name} is back after \d", log), name
+    assert " left" not in log  # the restart was debounced: nobody left the job
+    assert all(w["tickets"] > 0 for w in result["workers"].values())
 
 
 def test_killed_planner_is_replaced(cluster):

@@ -33,6 +33,10 @@ from abcrl.tickets import TicketJob
 
 #: Waiting this long for a worker role is normal (processes starting up).
 QUIET_WAIT = 2.0
+#: A worker whose liveliness token comes back within this long never left: a
+#: router restart drops and re-declares every token, and clients take a few
+#: seconds to reconnect. Its leases are handed out again at once regardless.
+MEMBERSHIP_DEBOUNCE = 6.0
 
 
 class JobTimeout(RuntimeError):
@@ -104,6 +108,8 @@ class ClusterJob:
         #: Samplers alive by liveliness but without a heartbeat for SILENT_AFTER_SECONDS.
         self.silent: set[str] = set()
         self._last_beat: dict[str, float] = {}
+        #: (role, name) → when its liveliness token went away (debounced).
+        self._leaving: dict[tuple[str, str], float] = {}
         self._inbox: queue.SimpleQueue = queue.SimpleQueue()
 
     # -- ABC ----------------------------------------------------------------
@@ -146,6 +152,7 @@ class ClusterJob:
                         lease.worker,
                     )
                 self._check_heartbeats(now)
+                self._settle_members(now)
                 if self.samplers - self.silent:
                     alone_since, warned = None, False
                 else:
@@ -201,6 +208,7 @@ class ClusterJob:
                 self._handle(kind, obj, time.monotonic())
             elif kind in ("sampler", "planner"):
                 self._member(kind, obj)
+        self._settle_members(time.monotonic())
 
     def _handle(self, kind: str, obj, now: float) -> None:
         if kind == "spec":
@@ -248,19 +256,34 @@ class ClusterJob:
     def _member(self, role: str, sample) -> None:
         name = keys.name_of(sample.key_expr)
         members = self.samplers if role == "sampler" else self.planners
+        now = time.monotonic()
         if sample.kind == zenoh.SampleKind.PUT:
-            if name not in members:
+            gone_at = self._leaving.pop((role, name), None)
+            if gone_at is not None:
+                self.log.warning("%s %s is back after %.1f s", role, name, now - gone_at)
+            elif name not in members:
                 self.log.info("%s %s joined", role, name)
             members.add(name)
+            return
+        if name not in members or (role, name) in self._leaving:
+            return
+        self._leaving[(role, name)] = now
+        if role == "sampler":
+            n = self.ledger.release_worker(name)
+            self.log.warning("sampler %s gone; %d lease(s) back to the pool", name, n)
         else:
-            members.discard(name)
-            self.silent.discard(name)
-            self._last_beat.pop(name, None)
-            if role == "sampler":
-                n = self.ledger.release_worker(name)
-                self.log.warning("sampler %s left; %d lease(s) back to the pool", name, n)
-            else:
-                self.log.warning("planner %s left", name)
+            self.log.warning("planner %s gone", name)
+
+    def _settle_members(self, now: float) -> None:
+        """Workers gone for longer than MEMBERSHIP_DEBOUNCE have left."""
+        for (role, name), gone_at in list(self._leaving.items()):
+            if now - gone_at > MEMBERSHIP_DEBOUNCE:
+                del self._leaving[(role, name)]
+                (self.samplers if role == "sampler" else self.planners).discard(name)
+                if role == "sampler":
+                    self.silent.discard(name)
+                    self._last_beat.pop(name, None)
+                self.log.warning("%s %s left", role, name)
 
     def _lease(self, query: zenoh.Query, now: float) -> None:
         try:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import queue
 import signal
 import sys
 import threading
@@ -47,6 +48,36 @@ class DropLog:
             self.log.warning(
                 "dropped a message (%s): %s [%d so far]", reason, detail, self.counts[reason]
             )
+
+
+class Inbox:
+    """A bounded queue between zenoh callbacks and a service's one working thread.
+
+    A flood must not grow a process without bound: when full, a new item is
+    refused at once (``refuse(item)``, e.g. an error reply) and counted.
+    """
+
+    def __init__(self, drop: DropLog, refuse=None, maxsize: int | None = None) -> None:
+        from abcrl.limits import MAX_INBOX
+
+        self.maxsize = maxsize or MAX_INBOX
+        self._q: queue.SimpleQueue = queue.SimpleQueue()
+        self._drop, self._refuse = drop, refuse
+
+    def put(self, item, *, always: bool = False) -> None:
+        """``always``: membership events, which are few and must never be lost."""
+        if not always and self._q.qsize() >= self.maxsize:
+            self._drop("overload", f"inbox full ({self.maxsize} waiting)")
+            if self._refuse is not None:
+                self._refuse(item)
+            return
+        self._q.put(item)
+
+    def get(self, timeout: float | None = None):
+        return self._q.get(timeout=timeout)
+
+    def get_nowait(self):
+        return self._q.get_nowait()
 
 
 #: How often a worker says it is not hung, and how long a coordinator waits for

@@ -276,6 +276,16 @@ def test_an_unreachable_endpoint_fails_fast_and_clearly():
             "--timeout: must be a number of seconds > 0",
         ),
         (["--env", "pendulum", "--data", "/nonexistent.npz"], "/nonexistent.npz: no such file"),
+        (
+            ["--env", "pendulum", "--ndat", "5", "--ntrj", "1000000"],
+            "N_trj × H (steps per ticket) = 459,000,000 exceeds the limit of 10,000,000",
+        ),
+        (
+            ["--env", "pendulum", "--ndat", "5", "--nsam", "10000000"],
+            "N_sam × max_rounds (tickets per job) = 300,000,000 exceeds the limit",
+        ),
+        (["--ndat", "5"], "the following arguments are required: --env (or --resume JOB_ID)"),
+        (["--resume", "job-1", "--env", "pendulum"], "--resume JOB_ID takes the job's own"),
     ],
 )
 def test_bad_run_arguments_exit_2(args, message):

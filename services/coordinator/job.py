@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import zenoh
-from abcrl.services.common import SILENT_AFTER_SECONDS, DropLog
+from abcrl.services.common import SILENT_AFTER_SECONDS, DropLog, Inbox
 from abcrl.services.coordinator.journal import Journal, JournaledJob
 from abcrl.services.coordinator.ledger import TicketLedger
 
@@ -37,6 +37,14 @@ QUIET_WAIT = 2.0
 #: router restart drops and re-declares every token, and clients take a few
 #: seconds to reconnect. Its leases are handed out again at once regardless.
 MEMBERSHIP_DEBOUNCE = 6.0
+
+
+def _refuse(item: tuple) -> None:
+    """Answer a query the full inbox cannot take, so that its sender does not wait."""
+    kind, obj = item
+    if kind in ("spec", "lease"):
+        obj.reply_err(b"busy: coordinator inbox full")
+        obj.drop()
 
 
 class JobTimeout(RuntimeError):
@@ -110,7 +118,7 @@ class ClusterJob:
         self._last_beat: dict[str, float] = {}
         #: (role, name) → when its liveliness token went away (debounced).
         self._leaving: dict[tuple[str, str], float] = {}
-        self._inbox: queue.SimpleQueue = queue.SimpleQueue()
+        self._inbox = Inbox(self.drop, refuse=_refuse)
 
     # -- ABC ----------------------------------------------------------------
 
@@ -122,10 +130,14 @@ class ClusterJob:
             s.declare_subscriber(keys.results_all(job), lambda x: inbox.put(("result", x))),
             s.declare_subscriber(keys.heartbeat_all("sampler"), lambda x: inbox.put(("beat", x))),
             s.liveliness().declare_subscriber(
-                keys.alive_all("sampler"), lambda x: inbox.put(("sampler", x)), history=True
+                keys.alive_all("sampler"),
+                lambda x: inbox.put(("sampler", x), always=True),
+                history=True,
             ),
             s.liveliness().declare_subscriber(
-                keys.alive_all("planner"), lambda x: inbox.put(("planner", x)), history=True
+                keys.alive_all("planner"),
+                lambda x: inbox.put(("planner", x), always=True),
+                history=True,
             ),
         ]
         token = s.liveliness().declare_token(keys.alive("job", job))

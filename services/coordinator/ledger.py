@@ -66,7 +66,8 @@ class TicketLedger:
     frontier: int = 0
     decision: Decision | None = None
     leases: dict[int, Lease] = field(default_factory=dict)
-    issued_ranges: dict[int, tuple[int, int]] = field(default_factory=dict)
+    #: lease id → (k0, k1, worker) of every lease ever issued: a result must match one.
+    issued_ranges: dict[int, tuple[int, int, str]] = field(default_factory=dict)
     workers: dict[str, WorkerStats] = field(default_factory=dict)
     results_in: int = 0
     #: Tickets loaded from a journal, and how many of them were leased out again (0).
@@ -162,7 +163,7 @@ class TicketLedger:
         self.released_preloaded += int(self._from_journal[k0:k1].sum())
         lease = Lease(next(self._ids), k0, k1, worker, now, now + self.lease_seconds)
         self.leases[lease.id] = lease
-        self.issued_ranges[lease.id] = (k0, k1)
+        self.issued_ranges[lease.id] = (k0, k1, worker)
         return lease
 
     def release(self, lease: Lease) -> None:
@@ -200,10 +201,11 @@ class TicketLedger:
     ) -> tuple[int, int]:
         """Store a block's results; returns (new tickets, duplicate tickets).
 
-        Raises KeyError("lease") for a range that was never leased as such, and
+        Raises KeyError("lease") for a range that was never leased as such to
+        ``worker``, and
         ValueError for a θ of the wrong width.
         """
-        if self.issued_ranges.get(lease_id) != (k0, k1):
+        if self.issued_ranges.get(lease_id) != (k0, k1, worker):
             raise KeyError("lease")
         if theta.shape[1] != self.n_params:
             raise ValueError(f"θ has {theta.shape[1]} columns, the job has {self.n_params}")

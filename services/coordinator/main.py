@@ -285,7 +285,10 @@ def _job_to_run(args: argparse.Namespace, journal: Journal | None, settings_from
         data = _load_data(args.data, sim)
         args.ndat = int(data.utility.size)
         data_file = {"path": os.path.abspath(args.data), "sha256": _sha256(args.data)}
-    settings = settings_from_args(args)
+    try:
+        settings = settings_from_args(args)
+    except ValueError as exc:  # a combination no single flag can check (limits)
+        raise UsageError(str(exc)) from None
     record = {"env": args.env, "settings": settings.to_dict(), "data": data_file}
     return JobToRun(sim, settings, data, record)
 

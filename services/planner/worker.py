@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 import zenoh
-from abcrl.services.common import DropLog
+from abcrl.services.common import DropLog, Inbox
 
 from abcrl import envs
 from abcrl.lspi import LspiSettings
@@ -24,6 +24,15 @@ from abcrl.net.messages import decode, encode
 from abcrl.net.session import payload_bytes
 from abcrl.solve import plan
 
+#: Plan requests waiting beyond this are answered "busy" (the coordinator tries
+#: the next planner); each one can take seconds.
+MAX_WAITING_PLANS = 64
+
+
+def _busy(query: zenoh.Query) -> None:
+    query.reply_err(b"busy: planner queue full")
+    query.drop()
+
 
 class Planner:
     def __init__(self, session: zenoh.Session, name: str, log: logging.Logger) -> None:
@@ -31,7 +40,7 @@ class Planner:
         self.drop = DropLog(log)
 
     def run(self, stop: threading.Event) -> None:
-        inbox: queue.SimpleQueue = queue.SimpleQueue()
+        inbox = Inbox(self.drop, refuse=_busy, maxsize=MAX_WAITING_PLANS)
         # The callback only hands the query off; planning happens on this thread.
         qa = self.session.declare_queryable(keys.plan_all(self.name), inbox.put)
         token = self.session.liveliness().declare_token(keys.alive("planner", self.name))

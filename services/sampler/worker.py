@@ -15,12 +15,13 @@ from dataclasses import dataclass
 import zenoh
 from abcrl.services.common import DropLog, Heartbeat
 
+from abcrl.limits import MAX_ROWS_PER_PASS
 from abcrl.net import keys
 from abcrl.net.codec import ProtocolError
 from abcrl.net.jobspec import job_from_wire
 from abcrl.net.messages import decode, encode
 from abcrl.net.session import payload_bytes, publisher
-from abcrl.tickets import TicketJob, compute_tickets
+from abcrl.tickets import TicketJob, TicketResults, compute_tickets
 
 QUERY_TIMEOUT = 5.0
 IDLE_SLEEP = 0.02
@@ -152,7 +153,7 @@ class Sampler:
 
     def _compute(self, job_id: str, state: JobState, lease: dict) -> None:
         k0, k1 = lease["k0"], lease["k1"]
-        res = compute_tickets(state.job, k0, k1)
+        res = compute_in_passes(state.job, k0, k1)
         msg = encode(
             "result",
             {
@@ -170,6 +171,18 @@ class Sampler:
         state.publisher.put(msg)
         state.tickets += k1 - k0
         self.log.debug("job %s: tickets [%d, %d) sent", job_id, k0, k1)
+
+
+def compute_in_passes(
+    job: TicketJob, k0: int, k1: int, max_rows: int = MAX_ROWS_PER_PASS
+) -> TicketResults:
+    """A lease's tickets in passes of at most ``max_rows`` episodes (bounded memory)."""
+    per_pass = max(1, max_rows // job.n_trj)
+    if k1 - k0 <= per_pass:
+        return compute_tickets(job, k0, k1)
+    return TicketResults.concat(
+        [compute_tickets(job, a, min(a + per_pass, k1)) for a in range(k0, k1, per_pass)]
+    )
 
 
 def _wait_for_subscriber(pub: zenoh.Publisher, timeout: float = 2.0) -> None:

@@ -304,7 +304,12 @@ def format_summary(result: dict, title: str = "abcrl solve") -> str:
 def _cmd_solve(args: argparse.Namespace) -> int:
     sim = envs.make(args.env)
     try:
-        result = solve(sim, settings_from_args(args))
+        settings = settings_from_args(args)
+    except ValueError as exc:  # a combination no single flag can check (limits)
+        print(f"abcrl solve: {exc}", file=sys.stderr)
+        return 2
+    try:
+        result = solve(sim, settings)
     except NoModelAccepted as exc:
         print(f"abcrl solve: {exc}", file=sys.stderr)
         return 1

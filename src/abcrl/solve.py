@@ -18,6 +18,7 @@ import numpy as np
 from abcrl.abc import AbcResult, AbcSettings, abc_rl
 from abcrl.basis import RBFBasis
 from abcrl.envs.base import Simulator
+from abcrl.limits import check_job_size
 from abcrl.lspi import LspiResult, LspiSettings, lspi
 from abcrl.policies import Policy, RandomPolicy
 from abcrl.priors import Prior
@@ -63,6 +64,13 @@ class SolveSettings:
             )
         if not 0.0 < self.delta < 1.0:
             raise ValueError(f"delta must be in (0, 1), got {self.delta!r}")
+        check_job_size(
+            n_trj=self.n_trj,
+            horizon=self.horizon,
+            n_sam=self.abc.n_sam,
+            max_rounds=self.abc.max_rounds,
+            n_rol=self.n_rol,
+        )
 
     @property
     def horizon(self) -> int:

@@ -17,9 +17,10 @@ from typing import Any
 import msgpack
 import numpy as np
 
+from abcrl.limits import MAX_MESSAGE_BYTES
+
 VERSION = 1
 #: Refuse anything larger before parsing it.
-MAX_MESSAGE_BYTES = 64 * 1024 * 1024
 _ALLOWED_DTYPES = {"<f8": np.float64, "<i8": np.int64, "|b1": np.bool_}
 
 

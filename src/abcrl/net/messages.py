@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from abcrl.limits import MAX_BLOCK, MAX_PLAN_TRANSITIONS, MAX_TICKET_STEPS
 from abcrl.net.codec import (
     ProtocolError,
     Validator,
@@ -34,8 +35,7 @@ from abcrl.statistics import STATISTICS
 JOB_ID = r"[A-Za-z0-9_-]{1,64}"
 NAME = r"[A-Za-z0-9_.-]{1,128}"
 SIMULATOR = r"[A-Za-z0-9_.:-]{1,128}"
-#: Largest block of tickets one lease may cover, and largest θ.
-MAX_BLOCK = 100_000
+#: Largest θ.
 MAX_PARAMS = 256
 
 _job = text(64, JOB_ID)
@@ -181,8 +181,26 @@ def _check_result(m: dict) -> None:
 
 
 def _check_lease(m: dict) -> None:
-    if m["status"] == "lease" and not m["k0"] < m["k1"]:
-        raise _fail("lease", "empty ticket range")
+    if m["status"] == "lease" and not 0 < m["k1"] - m["k0"] <= MAX_BLOCK:
+        raise _fail("lease", f"ticket range [{m['k0']}, {m['k1']}) is empty or too long")
+
+
+def _check_job_spec(m: dict) -> None:
+    _check_box(m, "prior")
+    if m["n_trj"] * m["horizon"] > MAX_TICKET_STEPS:
+        raise _fail(
+            "job_spec",
+            f"N_trj × H = {m['n_trj'] * m['horizon']:,} exceeds the limit of {MAX_TICKET_STEPS:,}",
+        )
+
+
+def _check_plan_request(m: dict) -> None:
+    if m["n_rol"] * m["horizon"] > MAX_PLAN_TRANSITIONS:
+        raise _fail(
+            "plan_request",
+            f"N_rol × H = {m['n_rol'] * m['horizon']:,} exceeds the limit of "
+            f"{MAX_PLAN_TRANSITIONS:,}",
+        )
 
 
 def _check_box(m: dict, key: str) -> None:
@@ -204,7 +222,8 @@ def _check_basis(m: dict) -> None:
 _CROSS = {
     "result": _check_result,
     "lease": _check_lease,
-    "job_spec": lambda m: _check_box(m, "prior"),
+    "job_spec": _check_job_spec,
+    "plan_request": _check_plan_request,
     "plan_reply": _check_basis,
     "policy": _check_basis,
 }

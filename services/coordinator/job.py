@@ -246,6 +246,8 @@ class ClusterJob:
         if keys.name_of(sample.key_expr) != name:
             self.drop("field", "worker name in heartbeat key and payload differ")
             return
+        if name not in self.samplers:  # only members are tracked: names cost memory
+            return
         self._last_beat[name] = now
         if name in self.silent:
             self.silent.discard(name)

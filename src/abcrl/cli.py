@@ -381,7 +381,9 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
             out=out,
         )
         summary["true_episodes"] = args.true_episodes
-        (out / "fig2-summary.json").write_text(json.dumps(summary, indent=1))
+        from abcrl import atomic
+
+        atomic.write_text(out / "fig2-summary.json", json.dumps(summary, indent=1))
         plot_fig2(out, summary)
         print(json.dumps(summary, indent=1))
         return 0

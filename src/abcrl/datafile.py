@@ -16,10 +16,12 @@ transition does not bootstrap); false means the log was cut.
 from __future__ import annotations
 
 import json
+import zipfile
 from pathlib import Path
 
 import numpy as np
 
+from abcrl.atomic import atomic_path
 from abcrl.envs.base import Simulator
 from abcrl.rollout import Episodes, Transitions
 
@@ -32,14 +34,18 @@ class DataFileError(ValueError):
 
 def load_history(path: str | Path, sim: Simulator, *, gamma: float) -> Episodes:
     path = Path(path)
+    if path.is_dir():
+        raise DataFileError(f"{path}: is a directory, not a data file")
     if not path.is_file():
         raise DataFileError(f"{path}: no such file")
-    if path.suffix == ".npz":
-        episodes = _read_npz(path)
-    elif path.suffix in (".jsonl", ".ndjson"):
-        episodes = _read_jsonl(path)
-    else:
+    if path.suffix not in (".npz", ".jsonl", ".ndjson"):
         raise DataFileError(f"{path}: unknown format {path.suffix!r}; allowed: .npz, .jsonl")
+    try:
+        episodes = _read_npz(path) if path.suffix == ".npz" else _read_jsonl(path)
+    except PermissionError:
+        raise DataFileError(f"{path}: cannot read it (permission denied)") from None
+    except UnicodeDecodeError as exc:
+        raise DataFileError(f"{path}: not UTF-8 text (byte {exc.start})") from None
     if not episodes:
         raise DataFileError(f"{path}: no episodes")
     return _to_episodes(path, episodes, sim, gamma)
@@ -77,12 +83,15 @@ def _read_jsonl(path: Path) -> list[tuple]:
 
 
 def _read_npz(path: Path) -> list[tuple]:
+    with path.open("rb") as f:
+        if f.read(4) != b"PK\x03\x04":  # np.load would try it as a pickle
+            raise DataFileError(f"{path}: not an npz file (an npz is a zip archive)")
     try:
         with np.load(path, allow_pickle=False) as z:
             arrays = {k: z[k] for k in ("states", "actions", "rewards", "lengths", "terminal")}
     except KeyError as exc:
         raise DataFileError(f"{path}: missing array {exc.args[0]!r}") from None
-    except (ValueError, OSError) as exc:
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
         raise DataFileError(f"{path}: not a readable npz file ({exc})") from None
     lengths = arrays["lengths"]
     if lengths.ndim != 1 or lengths.dtype.kind not in "iu" or np.any(lengths < 0):
@@ -171,28 +180,30 @@ def save_history(path: str | Path, episodes: Episodes) -> None:
         rows = np.flatnonzero(tr.episode == e)
         states = np.vstack([tr.state[rows], tr.next_state[rows[-1:]]])
         per.append((states, tr.action[rows], tr.reward[rows], bool(episodes.terminated[e])))
-    if path.suffix == ".npz":
-        np.savez(
-            path,
-            states=np.vstack([p[0] for p in per]),
-            actions=np.concatenate([p[1] for p in per]),
-            rewards=np.concatenate([p[2] for p in per]),
-            lengths=np.array([p[1].size for p in per], dtype=np.int64),
-            terminal=np.array([p[3] for p in per], dtype=bool),
-        )
-    elif path.suffix == ".jsonl":
-        with path.open("w") as f:
-            for states, actions, rewards, term in per:
-                f.write(
-                    json.dumps(
-                        {
-                            "states": states.tolist(),
-                            "actions": actions.tolist(),
-                            "rewards": rewards.tolist(),
-                            "terminal": term,
-                        }
-                    )
-                    + "\n"
-                )
-    else:
-        raise ValueError(f"unknown format {path.suffix!r}; allowed: .npz, .jsonl")
+    if path.suffix not in (".npz", ".jsonl"):
+        raise ValueError(f"{path}: unknown suffix {path.suffix!r}; allowed: .npz, .jsonl")
+    with atomic_path(path) as tmp:
+        _write_history(tmp, path.suffix, per)
+
+
+def _write_history(path: Path, suffix: str, per: list) -> None:
+    if suffix == ".npz":
+        with path.open("wb") as f:  # a file object: savez would append ".npz" to a name
+            np.savez(
+                f,
+                states=np.vstack([p[0] for p in per]),
+                actions=np.concatenate([p[1] for p in per]),
+                rewards=np.concatenate([p[2] for p in per]),
+                lengths=np.array([p[1].size for p in per], dtype=np.int64),
+                terminal=np.array([p[3] for p in per], dtype=bool),
+            )
+        return
+    with path.open("w") as f:
+        for states, actions, rewards, term in per:
+            record = {
+                "states": states.tolist(),
+                "actions": actions.tolist(),
+                "rewards": rewards.tolist(),
+                "terminal": term,
+            }
+            f.write(json.dumps(record) + "\n")

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from abcrl import atomic
 from abcrl.paper import paper_value
 
 METHODS = ("abc_lspi", "lspi", "random")
@@ -84,6 +85,7 @@ class RunsFile:
         self.path = path
         self.done: dict[RunKey, dict] = {}
         if path.exists():
+            _cut_torn_line(path)
             with path.open(newline="") as f:
                 for row in csv.DictReader(f):
                     try:
@@ -107,6 +109,17 @@ class RunsFile:
 
     def close(self) -> None:
         self._f.close()
+
+
+def _cut_torn_line(path: Path) -> None:
+    """Drop a last line an interrupted append left without its newline.
+
+    Otherwise the next row would be glued onto it and lost with it.
+    """
+    data = path.read_bytes()
+    if data and not data.endswith(b"\n"):
+        with path.open("r+b") as f:
+            f.truncate(data.rfind(b"\n") + 1)
 
 
 def _typed(row: dict) -> dict:
@@ -290,7 +303,5 @@ def run_offline(
 
 def write_summary(out: Path, rows: list[dict]) -> list[dict]:
     summary = summarise(rows)
-    tmp = out / "summary.json.tmp"
-    tmp.write_text(json.dumps(summary, indent=1))
-    tmp.replace(out / "summary.json")
+    atomic.write_text(out / "summary.json", json.dumps(summary, indent=1))
     return summary

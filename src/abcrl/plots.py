@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from abcrl.atomic import atomic_path
 from abcrl.paper import FIG3, N_DAT
 
 _LABEL = {"abc_lspi": "ABC-LSPI", "lspi": "LSPI", "random": "random policy"}
@@ -72,5 +73,6 @@ def fig3(summary: list[dict], env: str, path: Path) -> None:
     axes[0][0].set_ylabel("expected utility in the real environment (γ = 0.99)")
     axes[0][-1].legend(fontsize=8, loc="lower right")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=120, format="png")
     plt.close(fig)

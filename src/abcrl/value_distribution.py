@@ -15,6 +15,7 @@ import numpy as np
 
 from abcrl import envs
 from abcrl.abc import AbcSettings, abc_rl_sample
+from abcrl.atomic import atomic_path
 from abcrl.policies import RandomPolicy
 from abcrl.rollout import episodes_in_model, simulate
 from abcrl.seeding import Purpose, stream
@@ -90,7 +91,7 @@ def value_distribution(
                 "mean_value_run": float(accepted.utility[keep].mean()) if keep.any() else None,
             }
         )
-    with (out / "fig2.csv").open("w", newline="") as f:
+    with atomic_path(out / "fig2.csv") as tmp, tmp.open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]) if rows else ["epsilon"])
         w.writeheader()
         w.writerows(rows)
@@ -156,5 +157,6 @@ def plot_fig2(out: Path, summary: dict) -> None:
         fontsize=10,
     )
     fig.tight_layout()
-    fig.savefig(out / "fig2-value-distribution.png", dpi=120)
+    with atomic_path(out / "fig2-value-distribution.png") as tmp:
+        fig.savefig(tmp, dpi=120, format="png")
     plt.close(fig)

@@ -1,0 +1,89 @@
+"""Bad files and names: one clear line and exit 2. Results: written whole or not at all."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from abcrl import atomic
+from abcrl.experiment import COLUMNS, RunsFile
+
+ABCRL = [sys.executable, "-m", "abcrl"]
+
+
+def one_line_exit_2(args: list[str]) -> str:
+    proc = subprocess.run([*ABCRL, *args], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2, proc.stderr
+    assert "Traceback" not in proc.stderr
+    # One line names the problem (argparse puts its usage summary above it).
+    lines = [x for x in proc.stderr.splitlines() if "error:" in x or x.startswith("abcrl ")]
+    assert len(lines) == 1, proc.stderr
+    return lines[0]
+
+
+@pytest.mark.parametrize(
+    ("name", "content", "message"),
+    [
+        ("dir", None, "is a directory, not a data file"),
+        ("empty.npz", b"", "not an npz file (an npz is a zip archive)"),
+        ("pickle.npz", b"\x80\x04K\x01.", "not an npz file"),
+        ("zip.npz", b"PK\x03\x04 but no archive", "not a readable npz file"),
+        ("binary.jsonl", b"\xff\xfe\x00garbage", "not UTF-8 text"),
+        ("torn.jsonl", b'{"states": [[0, 0]]', "torn.jsonl:1: not JSON"),
+        (
+            "list.jsonl",
+            b"[1, 2]\n",
+            "torn" if False else "list.jsonl:1: expected an object per line",
+        ),
+        ("data.csv", b"a,b\n", "unknown format '.csv'; allowed: .npz, .jsonl"),
+    ],
+)
+def test_a_bad_data_file_is_one_clear_line_and_exit_2(tmp_path, name, content, message):
+    path = tmp_path / name
+    if content is None:
+        path.mkdir()
+    else:
+        path.write_bytes(content)
+    line = one_line_exit_2(["run", "--env", "pendulum", "--data", str(path), "--no-journal"])
+    assert message in line and line.startswith("abcrl run: ")
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["solve", "--env", "cartpole", "--ndat", "5"],
+        ["run", "--env", "cartpole", "--ndat", "5"],
+        ["experiment", "offline", "--env", "cartpole", "--out", "x"],
+    ],
+)
+def test_an_unknown_environment_is_named_with_the_allowed_ones(args):
+    line = one_line_exit_2(args)
+    assert "invalid choice: 'cartpole'" in line and "mountain-car" in line and "pendulum" in line
+
+
+def test_an_interrupted_write_leaves_the_old_file_whole(tmp_path):
+    path = tmp_path / "summary.json"
+    atomic.write_text(path, json.dumps({"old": True}))
+    with pytest.raises(RuntimeError), atomic.atomic_path(path) as tmp:
+        tmp.write_text('{"new": tr')  # half written when the "crash" comes
+        raise RuntimeError("crash")
+    assert json.loads(path.read_text()) == {"old": True}
+    assert [p.name for p in tmp_path.iterdir()] == ["summary.json"]  # no temporary left
+
+
+def test_a_torn_last_row_is_cut_so_the_next_row_is_not_lost(tmp_path):
+    path = tmp_path / "runs.csv"
+    row = {c: 0 for c in COLUMNS} | {"env": "pendulum", "statistic": "utility", "theta": "[]"}
+    book = RunsFile(path)
+    book.add(row | {"run": 0})
+    book.close()
+    with path.open("a") as f:
+        f.write("pendulum,utility,1,1,12")  # a kill in the middle of an append
+    book = RunsFile(path)
+    assert len(book.done) == 1
+    book.add(row | {"run": 2})
+    book.close()
+    assert sorted(k.run for k in RunsFile(path).done) == [0, 2]

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import queue
+import threading
 import time
 import uuid
 from collections.abc import Callable
@@ -49,6 +50,10 @@ def _refuse(item: tuple) -> None:
 
 class JobTimeout(RuntimeError):
     """No worker of a needed role was alive for longer than the timeout."""
+
+
+class JobCancelled(RuntimeError):
+    """:meth:`ClusterJob.cancel` was called while the job ran."""
 
 
 def new_job_id() -> str:
@@ -119,6 +124,11 @@ class ClusterJob:
         #: (role, name) → when its liveliness token went away (debounced).
         self._leaving: dict[tuple[str, str], float] = {}
         self._inbox = Inbox(self.drop, refuse=_refuse)
+        self._cancelled = threading.Event()
+
+    def cancel(self) -> None:
+        """Make :meth:`sample` stop (from another thread) with JobCancelled."""
+        self._cancelled.set()
 
     # -- ABC ----------------------------------------------------------------
 
@@ -148,6 +158,8 @@ class ClusterJob:
         last_progress = 0.0
         try:
             while self.ledger.decision is None:
+                if self._cancelled.is_set():
+                    raise JobCancelled(f"job {job} cancelled")
                 try:
                     kind, obj = inbox.get(timeout=0.1)
                 except queue.Empty:

@@ -261,3 +261,25 @@ def test_ledger_reproduces_abc_rl_whatever_the_order_of_results():
         assert led.decision.ticket == ref.ticket
         assert np.array_equal(led.decision.theta, ref.theta)
         assert led.decision.epsilon == ref.epsilon
+
+
+def test_a_preloaded_ledger_leases_only_the_missing_tickets_and_decides_the_same():
+    from abcrl.tickets import TicketResults
+
+    d = np.array([5.0, 5.0, 5.0, 5.0, 5.0, 5.0, 0.0, 5.0, 0.0, 5.0])  # ticket 6 accepts
+    ref = TicketLedger(n_sam=10, epsilon=0.1, max_rounds=1, n_params=1)
+    feed(ref, d)
+    led = TicketLedger(n_sam=10, epsilon=0.1, max_rounds=1, n_params=1, first_block=2)
+    have = np.array([0, 1, 5, 7])  # journaled before the crash (6 was not)
+    led.preload(TicketResults(have, np.zeros((4, 1)), np.zeros(4), d[have], np.ones(4, bool)))
+    assert led.preloaded == 4 and led.decision is None
+    leased = []
+    while led.decision is None:
+        lease = led.issue("w", 0.0)
+        leased += range(lease.k0, lease.k1)
+        n = lease.k1 - lease.k0
+        led.record(lease.id, "w", lease.k0, lease.k1, np.zeros((n, 1)), d[lease.k0 : lease.k1],
+                   d[lease.k0 : lease.k1], 1.0)  # fmt: skip
+    assert not set(leased) & set(have.tolist())
+    assert led.released_preloaded == 0
+    assert led.decision.ticket == ref.decision.ticket == 6

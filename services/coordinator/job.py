@@ -110,7 +110,7 @@ class ClusterJob:
                     "from its settings (another abcrl version?); it cannot be resumed"
                 )
             r = self.resume
-            self.ledger.preload(r.ticket, r.theta, r.utility, r.distance, r.complete)
+            self.ledger.preload(r.results)
             self.log.warning(
                 "job %s resumed: %d journaled tickets loaded", self.job_id, self.ledger.preloaded
             )
@@ -359,7 +359,7 @@ class ClusterJob:
             return
         if fresh and self.journal is not None:
             idx = self.ledger.last_fresh
-            self.journal.add(self.job_id, idx, *self.ledger.results(idx))
+            self.journal.add(self.job_id, self.ledger.results(idx))
         if dup and not fresh:
             self.drop("duplicate", f"tickets [{msg['k0']}, {msg['k1']}) were already known")
 

@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from abcrl.tickets import TicketResults
+
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS jobs (
     id TEXT PRIMARY KEY,
@@ -59,11 +61,7 @@ class JournaledJob:
     run: dict
     finished: bool
     result: dict | None
-    ticket: np.ndarray
-    theta: np.ndarray
-    utility: np.ndarray
-    distance: np.ndarray
-    complete: np.ndarray
+    results: TicketResults  # the journaled tickets, in order
 
 
 class Journal:
@@ -93,19 +91,13 @@ class Journal:
             (job_id, time.time(), spec, json.dumps(run), n_params),
         )
 
-    def add(
-        self,
-        job_id: str,
-        ticket: np.ndarray,
-        theta: np.ndarray,
-        utility: np.ndarray,
-        distance: np.ndarray,
-        complete: np.ndarray,
-    ) -> None:
+    def add(self, job_id: str, res: TicketResults) -> None:
         """One block's new results, in one transaction."""
         rows = [
             (job_id, int(k), np.asarray(th, "<f8").tobytes(), float(u), float(d), int(c))
-            for k, th, u, d, c in zip(ticket, theta, utility, distance, complete, strict=True)
+            for k, th, u, d, c in zip(
+                res.ticket, res.theta, res.utility, res.distance, res.complete, strict=True
+            )
         ]
         with self._db:
             self._db.execute("BEGIN")
@@ -150,9 +142,11 @@ class Journal:
             run=json.loads(run),
             finished=finished is not None,
             result=json.loads(result) if result else None,
-            ticket=np.array([r[0] for r in rows], dtype=np.int64),
-            theta=theta,
-            utility=np.array([r[2] for r in rows], dtype=np.float64),
-            distance=np.array([r[3] for r in rows], dtype=np.float64),
-            complete=np.array([bool(r[4]) for r in rows], dtype=bool),
+            results=TicketResults(
+                np.array([r[0] for r in rows], dtype=np.int64),
+                theta,
+                np.array([r[2] for r in rows], dtype=np.float64),
+                np.array([r[3] for r in rows], dtype=np.float64),
+                np.array([bool(r[4]) for r in rows], dtype=bool),
+            ),
         )

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from abcrl.abc import NoModelAccepted, round_epsilon
+from abcrl.tickets import TicketResults
 
 
 @dataclass
@@ -89,23 +90,17 @@ class TicketLedger:
         #: The tickets the last :meth:`record` stored (for the journal).
         self.last_fresh = np.empty(0, dtype=np.int64)
 
-    def preload(
-        self,
-        ticket: np.ndarray,
-        theta: np.ndarray,
-        utility: np.ndarray,
-        distance: np.ndarray,
-        complete: np.ndarray,
-    ) -> None:
+    def preload(self, res: TicketResults) -> None:
         """Journaled results of an interrupted job: known, never leased again."""
+        ticket = res.ticket
         if ticket.size == 0:
             return
         if ticket.min() < 0 or ticket.max() >= self.limit:
             raise ValueError(f"journaled tickets outside 0 … {self.limit - 1}")
-        self._theta[ticket] = theta
-        self._utility[ticket] = utility
-        self._distance[ticket] = distance
-        self._complete[ticket] = complete
+        self._theta[ticket] = res.theta
+        self._utility[ticket] = res.utility
+        self._distance[ticket] = res.distance
+        self._complete[ticket] = res.complete
         self._known[ticket] = True
         self._from_journal[ticket] = True
         self.preloaded = int(self._known.sum())
@@ -253,9 +248,11 @@ class TicketLedger:
     def known(self) -> int:
         return int(self._known.sum())
 
-    def results(self, idx: np.ndarray) -> tuple[np.ndarray, ...]:
-        """(θ, utility, distance, complete) of known tickets ``idx``."""
-        return self._theta[idx], self._utility[idx], self._distance[idx], self._complete[idx]
+    def results(self, idx: np.ndarray) -> TicketResults:
+        """The stored results of known tickets ``idx``."""
+        return TicketResults(
+            idx, self._theta[idx], self._utility[idx], self._distance[idx], self._complete[idx]
+        )
 
     def candidates(self) -> int:
         """Known tickets past the scan that pass their level (not yet decidable)."""

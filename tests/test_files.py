@@ -87,3 +87,43 @@ def test_a_torn_last_row_is_cut_so_the_next_row_is_not_lost(tmp_path):
     book.add(row | {"run": 2})
     book.close()
     assert sorted(k.run for k in RunsFile(path).done) == [0, 2]
+
+
+@pytest.mark.parametrize("suffix", [".npz", ".jsonl"])
+def test_data_generate_writes_what_solve_draws_and_check_reports_it(tmp_path, suffix):
+    from abcrl import envs
+    from abcrl.solve import SolveSettings, observe
+
+    path = tmp_path / f"history{suffix}"
+    generate = ["data", "generate", "--env", "mountain-car", "--ndat", "7", "--seed", "4"]
+    subprocess.run(
+        [*ABCRL, *generate, "--out", str(path)],
+        check=True,
+        capture_output=True,
+        timeout=60,
+    )
+    out = subprocess.run(
+        [*ABCRL, "data", "check", str(path), "--env", "mountain-car", "--json"],
+        check=True,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    report = json.loads(out.stdout)
+    s = SolveSettings()
+    drawn = observe(envs.make("mountain-car"), 7, 4, horizon=s.horizon, gamma=s.gamma)
+    assert report["episodes"] == 7
+    assert report["steps"] == int(drawn.length.sum())
+    assert report["mean_utility"] == pytest.approx(float(drawn.utility.mean()), abs=1e-12)
+
+
+def test_data_check_names_a_history_of_another_simulator(tmp_path):
+    path = tmp_path / "pendulum.jsonl"
+    subprocess.run(
+        [*ABCRL, "data", "generate", "--env", "pendulum", "--ndat", "3", "--out", str(path)],
+        check=True,
+        capture_output=True,
+        timeout=60,
+    )
+    line = one_line_exit_2(["data", "check", str(path), "--env", "mountain-car"])
+    assert "reward 1 at step 0 is outside mountain-car's range [-1, 0]" in line

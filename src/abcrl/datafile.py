@@ -147,6 +147,13 @@ def _to_episodes(path: Path, episodes: list[tuple], sim: Simulator, gamma: float
             )
         if not (np.all(np.isfinite(states)) and np.all(np.isfinite(rewards))):
             raise DataFileError(f"{where}: states and rewards must be finite")
+        r_min, r_max = sim.reward_range
+        out = np.flatnonzero((rewards < r_min) | (rewards > r_max))
+        if out.size:  # a history of another simulator, most likely
+            raise DataFileError(
+                f"{where}: reward {rewards[out[0]]:g} at step {out[0]} is outside "
+                f"{sim.name}'s range [{r_min:g}, {r_max:g}]"
+            )
         done = np.zeros(t, dtype=bool)
         done[-1] = term
         parts.append(

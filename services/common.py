@@ -124,10 +124,11 @@ class Heartbeat:
 def run_worker(role: str, argv, make_worker) -> int:
     """The whole main of a worker: arguments → config → ``with`` session → loop until a signal.
 
-    ``make_worker(session, name, log)`` returns an object with ``run(stop)``.
+    ``make_worker(session, name, log, allow)`` returns an object with ``run(stop)``.
     """
     import argparse
 
+    from abcrl.envs import Allow
     from abcrl.net import keys
     from abcrl.net.session import ConnectError, client_config, open_session
 
@@ -142,6 +143,14 @@ def run_worker(role: str, argv, make_worker) -> int:
     p.add_argument("--config", metavar="FILE", help="zenoh JSON5 config to start from")
     p.add_argument("--name", type=_name_arg, help=f"{role} name (default {role}-HOST-PID-RANDOM)")
     p.add_argument("--verbose", action="store_true", help="log every step")
+    p.add_argument(
+        "--allow",
+        action="append",
+        default=[],
+        metavar="MODULE",
+        help="also run simulators from this module or package (repeatable); "
+        "by default only the built-ins",
+    )
     args = p.parse_args(argv)
     name = args.name or keys.default_name(role)
     log = setup_logging(role, name, args.verbose)
@@ -149,7 +158,7 @@ def run_worker(role: str, argv, make_worker) -> int:
     try:
         conf = client_config(args.connect, config_file=args.config)
         with open_session(conf, ", ".join(args.connect)) as session:
-            make_worker(session, name, log).run(stop)
+            make_worker(session, name, log, Allow(tuple(args.allow))).run(stop)
     except ConnectError as exc:
         print(f"abcrl-{role}: {exc}", file=sys.stderr)
         return 1

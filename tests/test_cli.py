@@ -72,7 +72,10 @@ def test_solve_prints_a_readable_summary():
 @pytest.mark.parametrize(
     "args,message",
     [
-        (["--env", "cartpole", "--ndat", "5"], "invalid choice: 'cartpole'"),
+        (
+            ["--env", "cartpole", "--ndat", "5"],
+            "unknown simulator 'cartpole'; registered: mountain-car",
+        ),
         (["--env", "pendulum", "--ndat", "0"], "--ndat: must be a positive integer (≥ 1), got '0'"),
         (["--env", "pendulum", "--ndat", "ten"], "--ndat: must be a positive integer, got 'ten'"),
         (

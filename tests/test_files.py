@@ -61,7 +61,7 @@ def test_a_bad_data_file_is_one_clear_line_and_exit_2(tmp_path, name, content, m
 )
 def test_an_unknown_environment_is_named_with_the_allowed_ones(args):
     line = one_line_exit_2(args)
-    assert "invalid choice: 'cartpole'" in line and "mountain-car" in line and "pendulum" in line
+    assert "'cartpole'" in line and "mountain-car" in line and "pendulum" in line
 
 
 def test_an_interrupted_write_leaves_the_old_file_whole(tmp_path):

@@ -38,6 +38,7 @@ def valid_messages() -> dict[str, dict]:
         "result": result_msg(),
         "done": {"job": "job-1", "ticket": 5},
         "heartbeat": {"worker": "s-1", "seq": 3},
+        "refusal": {"job": "job-1", "worker": "s-1", "reason": "simulator 'x:Y' is not allowed"},
         "plan_request": {
             "job": "job-1",
             "simulator": "pendulum",

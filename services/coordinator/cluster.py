@@ -84,8 +84,10 @@ class LocalCluster(AbstractContextManager):
         *,
         verbose: bool = False,
         name_prefix: str = "local",
+        allow: list[str] | None = None,
     ) -> None:
         self.n_samplers, self.n_planners, self.verbose = samplers, planners, verbose
+        self.allow = [a for m in allow or [] for a in ("--allow", m)]
         self.prefix = name_prefix
         self.procs: list[subprocess.Popen] = []
         self.endpoint = ""
@@ -101,14 +103,20 @@ class LocalCluster(AbstractContextManager):
             for i in range(self.n_samplers):
                 self.procs.append(
                     spawn(
-                        ["sampler", "--connect", self.endpoint, "--name", f"{tag}-sampler-{i}"],
+                        [
+                            *("sampler", "--connect", self.endpoint),
+                            *("--name", f"{tag}-sampler-{i}", *self.allow),
+                        ],
                         verbose=self.verbose,
                     )
                 )
             for i in range(self.n_planners):
                 self.procs.append(
                     spawn(
-                        ["planner", "--connect", self.endpoint, "--name", f"{tag}-planner-{i}"],
+                        [
+                            *("planner", "--connect", self.endpoint),
+                            *("--name", f"{tag}-planner-{i}", *self.allow),
+                        ],
                         verbose=self.verbose,
                     )
                 )

@@ -21,6 +21,7 @@ from abcrl.services.common import SILENT_AFTER_SECONDS, DropLog, Inbox
 from abcrl.services.coordinator.journal import Journal, JournaledJob
 from abcrl.services.coordinator.ledger import TicketLedger
 
+from abcrl import envs
 from abcrl.abc import AbcResult, AbcSettings, check_early_rejection
 from abcrl.basis import RBFBasis
 from abcrl.lspi import LspiResult, LspiSettings
@@ -50,6 +51,14 @@ def _refuse(item: tuple) -> None:
 
 class JobTimeout(RuntimeError):
     """No worker of a needed role was alive for longer than the timeout."""
+
+
+#: How a planner's error reply starts when the job's simulator is not allowed there.
+NOT_ALLOWED = "not allowed:"
+
+
+class JobRefused(RuntimeError):
+    """Every worker of a needed role refused the job (e.g. its simulator is not allowed)."""
 
 
 class JobCancelled(RuntimeError):
@@ -123,6 +132,8 @@ class ClusterJob:
         self._last_beat: dict[str, float] = {}
         #: (role, name) → when its liveliness token went away (debounced).
         self._leaving: dict[tuple[str, str], float] = {}
+        #: worker → why it will not run this job (samplers' refusals, planners' errors)
+        self.refused: dict[str, str] = {}
         self._inbox = Inbox(self.drop, refuse=_refuse)
         self._cancelled = threading.Event()
 
@@ -139,6 +150,7 @@ class ClusterJob:
             s.declare_queryable(keys.lease(job), lambda q: inbox.put(("lease", q))),
             s.declare_subscriber(keys.results_all(job), lambda x: inbox.put(("result", x))),
             s.declare_subscriber(keys.heartbeat_all("sampler"), lambda x: inbox.put(("beat", x))),
+            s.declare_subscriber(keys.refused_all(job), lambda x: inbox.put(("refused", x))),
             s.liveliness().declare_subscriber(
                 keys.alive_all("sampler"),
                 lambda x: inbox.put(("sampler", x), always=True),
@@ -177,7 +189,11 @@ class ClusterJob:
                     )
                 self._check_heartbeats(now)
                 self._settle_members(now)
-                if self.samplers - self.silent:
+                able = self.samplers - self.silent - set(self.refused)
+                if not able and self.samplers and self.samplers <= set(self.refused):
+                    reasons = "; ".join(f"{n}: {r}" for n, r in sorted(self.refused.items()))
+                    raise JobRefused(f"every sampler refused job {job}: {reasons}")
+                if able:
                     alone_since, warned = None, False
                 else:
                     if alone_since is None:
@@ -196,9 +212,9 @@ class ClusterJob:
             token.undeclare()
             # Answer what is still queued so that no worker waits for a timeout.
             self._answer_pending()
-            for d in decls[:4]:
+            for d in decls[:5]:
                 d.undeclare()
-            self._members = decls[4:]
+            self._members = decls[5:]
         self.log.info("job %s: ticket %d accepted at ε=%g", job, decision.ticket, decision.epsilon)
         return AbcResult(
             ticket=decision.ticket,
@@ -245,6 +261,8 @@ class ClusterJob:
             self._result(obj, now)
         elif kind == "beat":
             self._beat(obj, now)
+        elif kind == "refused":
+            self._refusal(obj)
         else:
             self._member(kind, obj)
 
@@ -264,6 +282,19 @@ class ClusterJob:
         if name in self.silent:
             self.silent.discard(name)
             self.log.warning("sampler %s is beating again", name)
+
+    def _refusal(self, sample) -> None:
+        try:
+            _, msg = decode(payload_bytes(sample), "refusal")
+            if msg["job"] != self.job_id or keys.name_of(sample.key_expr) != msg["worker"]:
+                raise ProtocolError("field", "refusal for another job or under another name")
+        except ProtocolError as exc:
+            self.drop(exc.reason, f"refusal: {exc.detail}")
+            return
+        if msg["worker"] not in self.refused:
+            self.refused[msg["worker"]] = msg["reason"]
+            self.log.error("sampler %s refused the job: %s", msg["worker"], msg["reason"])
+            self.ledger.release_worker(msg["worker"])
 
     def _check_heartbeats(self, now: float) -> None:
         """Hand a hung sampler's leases to the others (its late results become duplicates)."""
@@ -380,7 +411,7 @@ class ClusterJob:
             "plan_request",
             {
                 "job": self.job_id,
-                "simulator": self.job.simulator.name,
+                "simulator": envs.spec_of(self.job.simulator),
                 "theta": np.asarray(theta, dtype=np.float64),
                 "n_rol": n_rol,
                 "horizon": horizon,
@@ -399,7 +430,10 @@ class ClusterJob:
         alone_since: float | None = None
         while True:
             self._answer_pending()
-            candidates = sorted(self.planners - failed)
+            candidates = sorted(self.planners - failed - set(self.refused))
+            if not candidates and self.planners and self.planners <= set(self.refused):
+                reasons = "; ".join(f"{n}: {self.refused[n]}" for n in sorted(self.planners))
+                raise JobRefused(f"every planner refused job {self.job_id}: {reasons}")
             if not candidates:
                 if failed and self.planners:
                     failed.clear()  # every live planner failed once: try them again
@@ -440,11 +474,10 @@ class ClusterJob:
                 self.log.warning("planner %s gave no answer (died or timed out)", name)
                 return None
             if reply.ok is None:
-                self.log.warning(
-                    "planner %s refused: %s",
-                    name,
-                    payload_bytes(reply.err)[:200].decode(errors="replace"),
-                )
+                why = payload_bytes(reply.err)[:1000].decode(errors="replace")
+                self.log.warning("planner %s refused: %s", name, why[:200])
+                if why.startswith(NOT_ALLOWED):  # it never will: do not ask it again
+                    self.refused[name] = why[len(NOT_ALLOWED) :].strip()
                 continue
             try:
                 _, msg = decode(payload_bytes(reply.ok), "plan_reply")

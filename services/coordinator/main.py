@@ -86,7 +86,7 @@ def _interrupt(signum, frame):
 
 def run_command(args: argparse.Namespace, settings_from_args) -> int:
     from abcrl.services.coordinator.cluster import LocalCluster
-    from abcrl.services.coordinator.job import JobTimeout
+    from abcrl.services.coordinator.job import JobRefused, JobTimeout
 
     signal.signal(signal.SIGTERM, _interrupt)
     log = setup_logging("coordinator", "run", args.verbose)
@@ -131,12 +131,16 @@ def run_command(args: argparse.Namespace, settings_from_args) -> int:
         if args.connect:
             result = run_on(args.connect)
         else:
-            with LocalCluster(args.samplers, args.planners, verbose=args.verbose) as endpoint:
+            path = envs.resolve(envs.spec_of(job.sim))  # a user's simulator: its workers allow it
+            allow = [path.split(":")[0]] if path else []
+            with LocalCluster(
+                args.samplers, args.planners, verbose=args.verbose, allow=allow
+            ) as endpoint:
                 result = run_on([endpoint])
     except ConnectError as exc:
         print(f"abcrl run: {exc}", file=sys.stderr)
         return 1
-    except (NoModelAccepted, JobTimeout) as exc:
+    except (NoModelAccepted, JobTimeout, JobRefused) as exc:
         print(f"abcrl run: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:

@@ -35,8 +35,15 @@ def _busy(query: zenoh.Query) -> None:
 
 
 class Planner:
-    def __init__(self, session: zenoh.Session, name: str, log: logging.Logger) -> None:
+    def __init__(
+        self,
+        session: zenoh.Session,
+        name: str,
+        log: logging.Logger,
+        allow: envs.Allow = envs.BUILT_INS,
+    ) -> None:
         self.session, self.name, self.log = session, keys.check_name(name), log
+        self.allow = allow
         self.drop = DropLog(log)
 
     def run(self, stop: threading.Event) -> None:
@@ -64,7 +71,7 @@ class Planner:
             _, req = decode(payload_bytes(query), "plan_request")
             if keys.name_of(query.key_expr) != req["job"]:
                 raise ProtocolError("job", "job id in key and payload differ")
-            sim = envs.make(req["simulator"])
+            sim = envs.make(req["simulator"], self.allow)
             if req["theta"].shape != (sim.n_params,):
                 raise ProtocolError(
                     "field", f"θ has {req['theta'].size} entries, {sim.name} needs {sim.n_params}"
@@ -73,6 +80,10 @@ class Planner:
         except ProtocolError as exc:
             self.drop(exc.reason, exc.detail)
             query.reply_err(f"refused: {exc}".encode())
+            return
+        except envs.SimulatorNotAllowed as exc:
+            self.log.error("refusing job %s: %s", req["job"], exc)
+            query.reply_err(f"not allowed: {exc}".encode())
             return
         except ValueError as exc:
             self.drop("field", str(exc))

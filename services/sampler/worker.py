@@ -15,12 +15,13 @@ from dataclasses import dataclass
 import zenoh
 from abcrl.services.common import DropLog, Heartbeat
 
+from abcrl import envs
 from abcrl.limits import MAX_ROWS_PER_PASS
 from abcrl.net import keys
 from abcrl.net.codec import ProtocolError
 from abcrl.net.jobspec import job_from_wire
 from abcrl.net.messages import decode, encode
-from abcrl.net.session import payload_bytes, publisher
+from abcrl.net.session import payload_bytes, publisher, put
 from abcrl.tickets import TicketJob, TicketResults, compute_tickets
 
 QUERY_TIMEOUT = 5.0
@@ -37,8 +38,15 @@ class JobState:
 
 
 class Sampler:
-    def __init__(self, session: zenoh.Session, name: str, log: logging.Logger) -> None:
+    def __init__(
+        self,
+        session: zenoh.Session,
+        name: str,
+        log: logging.Logger,
+        allow: envs.Allow = envs.BUILT_INS,
+    ) -> None:
         self.session, self.name, self.log = session, keys.check_name(name), log
+        self.allow = allow
         self.jobs: dict[str, JobState] = {}
         self.drop = DropLog(log)
 
@@ -132,11 +140,15 @@ class Sampler:
         try:
             if spec["job"] != job_id:
                 raise ProtocolError("job", f"spec for {spec['job']!r} under {job_id!r}")
-            state.job = job_from_wire(spec)
-        except ProtocolError as exc:
-            self.drop(exc.reason, exc.detail)
-            self.log.error("refusing job %s: %s", job_id, exc.detail)
+            state.job = job_from_wire(spec, self.allow)
+        except (ProtocolError, envs.SimulatorNotAllowed) as exc:
+            reason = exc.detail if isinstance(exc, ProtocolError) else str(exc)
+            if isinstance(exc, ProtocolError):
+                self.drop(exc.reason, exc.detail)
+            self.log.error("refusing job %s: %s", job_id, reason)
             state.refused = True
+            body = {"job": job_id, "worker": self.name, "reason": reason[:1000]}
+            put(self.session, keys.refused(job_id, self.name), encode("refusal", body))
             return False
         state.publisher = publisher(self.session, keys.results(job_id, self.name))
         _wait_for_subscriber(state.publisher)

@@ -87,10 +87,26 @@ _positive_float = _number_where(
 _probability = _number_where(lambda v: 0.0 < v < 1.0, "in the open interval (0, 1)")
 
 
+def _simulator(text: str) -> str:
+    """A registered name, an entry point or ``package.module:Class`` (checked, not imported)."""
+    try:
+        envs.resolve(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
 def _add_experiment_options(p: argparse.ArgumentParser, *, ndat_required: bool = True) -> None:
     defaults = SolveSettings()
     abc = AbcSettings()
-    p.add_argument("--env", required=ndat_required, choices=envs.names(), help="simulator class")
+    p.add_argument(
+        "--env",
+        required=ndat_required,
+        type=_simulator,
+        metavar="SIMULATOR",
+        help=f"{', '.join(envs.names())}, package.module:Class, or an abcrl.simulators "
+        "entry point",
+    )
     p.add_argument(
         "--ndat", type=_positive_int, required=ndat_required, help="observed episodes N_dat"
     )

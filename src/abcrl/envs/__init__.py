@@ -1,12 +1,59 @@
-"""Parametrised simulators and the registry that names them."""
+"""Parametrised simulators: the built-ins, a registry, and users' classes by import path.
+
+A simulator is named in one of three ways:
+
+- a registered name: ``mountain-car``, ``pendulum`` (and anything ``register``-ed);
+- an import path ``package.module:Class``;
+- the name of an entry point in the group ``abcrl.simulators`` (a package's
+  ``[project.entry-points."abcrl.simulators"]`` table), which points to such a path.
+
+Workers run what a job names, so :func:`make` takes an allow-list: a module
+that is not on it is refused *before* it is imported. The command line of
+your own process allows what you name; workers allow the built-ins only,
+plus what their ``--allow`` options add.
+"""
 
 from __future__ import annotations
+
+import importlib
+import re
+from dataclasses import dataclass
 
 from abcrl.envs.base import Simulator
 from abcrl.envs.mountain_car import MountainCar
 from abcrl.envs.pendulum import Pendulum
 
+ENTRY_POINT_GROUP = "abcrl.simulators"
 _REGISTRY: dict[str, type[Simulator]] = {}
+_PATH = re.compile(r"(?P<module>[A-Za-z_]\w*(\.[A-Za-z_]\w*)*):(?P<cls>[A-Za-z_]\w*)")
+
+
+class SimulatorNotAllowed(ValueError):
+    """A job named a simulator module that this process does not allow."""
+
+
+@dataclass(frozen=True)
+class Allow:
+    """Which simulator modules may be imported: ``modules`` and their submodules."""
+
+    modules: tuple[str, ...] = ()
+    everything: bool = False
+
+    def permits(self, module: str) -> bool:
+        return self.everything or any(
+            module == m or module.startswith(m + ".") for m in self.modules
+        )
+
+    def describe(self) -> str:
+        if self.everything:
+            return "any module"
+        return "built-ins" + "".join(f", {m}" for m in self.modules)
+
+
+#: What a local command line allows: the user names the module themselves.
+ANY = Allow(everything=True)
+#: What a worker allows unless told otherwise.
+BUILT_INS = Allow()
 
 
 def register(cls: type[Simulator]) -> type[Simulator]:
@@ -18,18 +65,73 @@ def register(cls: type[Simulator]) -> type[Simulator]:
 
 
 def names() -> list[str]:
+    """The registered names (built-ins and ``register``-ed classes)."""
     return sorted(_REGISTRY)
 
 
-def make(name: str) -> Simulator:
-    """Instantiate a registered simulator by name."""
-    try:
+def _entry_points() -> dict[str, str]:
+    from importlib.metadata import entry_points
+
+    return {ep.name: ep.value for ep in entry_points(group=ENTRY_POINT_GROUP)}
+
+
+def resolve(name: str) -> str | None:
+    """The ``module:Class`` path a name stands for; None for a registered name."""
+    if name in _REGISTRY:
+        return None
+    if _PATH.fullmatch(name):
+        return name
+    path = _entry_points().get(name)
+    if path is not None and _PATH.fullmatch(path):
+        return path
+    raise ValueError(
+        f"unknown simulator {name!r}; registered: {', '.join(names())}; "
+        "or give package.module:Class, or an entry point of group abcrl.simulators"
+    )
+
+
+def make(name: str, allow: Allow = ANY) -> Simulator:
+    """Instantiate a simulator by name; a module ``allow`` does not permit is never imported."""
+    path = resolve(name)
+    if path is None:
         return _REGISTRY[name]()
-    except KeyError:
-        raise ValueError(f"unknown simulator {name!r}; registered: {', '.join(names())}") from None
+    module, cls_name = path.split(":")
+    if not allow.permits(module):
+        raise SimulatorNotAllowed(
+            f"simulator {name!r} (module {module}) is not allowed here "
+            f"(allowed: {allow.describe()}); start the worker with --allow {module}"
+        )
+    try:
+        cls = getattr(importlib.import_module(module), cls_name)
+    except (ImportError, AttributeError) as exc:
+        raise ValueError(f"cannot load simulator {path!r}: {exc}") from None
+    if not (isinstance(cls, type) and issubclass(cls, Simulator)):
+        raise ValueError(f"{path} is not a subclass of abcrl.envs.Simulator")
+    return cls()
+
+
+def spec_of(sim: Simulator) -> str:
+    """The name that makes ``sim`` again in another process."""
+    cls = type(sim)
+    if _REGISTRY.get(getattr(cls, "name", None)) is cls:
+        return cls.name
+    return f"{cls.__module__}:{cls.__qualname__}"
 
 
 register(MountainCar)
 register(Pendulum)
 
-__all__ = ["MountainCar", "Pendulum", "Simulator", "make", "names", "register"]
+__all__ = [
+    "ANY",
+    "BUILT_INS",
+    "Allow",
+    "MountainCar",
+    "Pendulum",
+    "Simulator",
+    "SimulatorNotAllowed",
+    "make",
+    "names",
+    "register",
+    "resolve",
+    "spec_of",
+]

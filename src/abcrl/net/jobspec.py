@@ -17,7 +17,7 @@ def job_to_wire(job_id: str, job: TicketJob) -> dict:
     st = job.statistic
     wire = {
         "job": job_id,
-        "simulator": job.simulator.name,
+        "simulator": envs.spec_of(job.simulator),
         "prior": job.prior.to_spec(),
         "policy": {"kind": "random", "n_actions": job.policy.n_actions},
         "data_utility": float(job.data_utility),
@@ -40,10 +40,13 @@ def job_to_wire(job_id: str, job: TicketJob) -> dict:
     return wire
 
 
-def job_from_wire(spec: dict) -> TicketJob:
-    """Rebuild a validated spec; an unknown simulator or an inconsistent job is a ProtocolError."""
+def job_from_wire(spec: dict, allow: envs.Allow = envs.BUILT_INS) -> TicketJob:
+    """Rebuild a validated spec; an unknown simulator or an inconsistent job is a ProtocolError.
+
+    A simulator module ``allow`` does not permit raises SimulatorNotAllowed, unimported.
+    """
     try:
-        sim = envs.make(spec["simulator"])
+        sim = envs.make(spec["simulator"], allow)
         prior = prior_from_spec(spec["prior"])
         if spec["policy"]["n_actions"] != sim.n_actions:
             raise ValueError(f"{sim.name} has {sim.n_actions} actions")
@@ -62,5 +65,7 @@ def job_from_wire(spec: dict) -> TicketJob:
                 EarlyRejection(**spec["early_rejection"]) if "early_rejection" in spec else None
             ),
         )
+    except envs.SimulatorNotAllowed:
+        raise
     except ValueError as exc:
         raise ProtocolError("field", f"job_spec: {exc}") from None

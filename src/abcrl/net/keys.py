@@ -5,6 +5,7 @@ abcrl/v1/heartbeat/{role}/{name}        put (worker), every HEARTBEAT_SECONDS: "
 abcrl/v1/jobs/{job}/spec                queryable (coordinator): the job spec
 abcrl/v1/jobs/{job}/lease               queryable (coordinator): a block of tickets
 abcrl/v1/jobs/{job}/results/{worker}    put (sampler): one message per block
+abcrl/v1/jobs/{job}/refused/{worker}    put (sampler): it will not run this job, and why
 abcrl/v1/jobs/{job}/done                put (coordinator): drop this job
 abcrl/v1/jobs/{job}/policy              put (coordinator): the returned policy
 abcrl/v1/planner/{name}/plan/{job}      queryable (planner): plan in θ̂
@@ -71,6 +72,14 @@ def results(job: str, worker: str) -> str:
 
 def results_all(job: str) -> str:
     return f"{PREFIX}/jobs/{job}/results/*"
+
+
+def refused(job: str, worker: str) -> str:
+    return f"{PREFIX}/jobs/{job}/refused/{check_name(worker)}"
+
+
+def refused_all(job: str) -> str:
+    return f"{PREFIX}/jobs/{job}/refused/*"
 
 
 def done(job: str) -> str:

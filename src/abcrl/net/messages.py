@@ -128,6 +128,7 @@ SCHEMAS: dict[str, Validator] = {
     ),
     "done": mapping({"job": _job, "ticket": integer(-1, 2**62)}),
     "heartbeat": mapping({"worker": _name, "seq": integer(0, 2**62)}),
+    "refusal": mapping({"job": _job, "worker": _name, "reason": text(1000)}),
     "plan_request": mapping(
         {
             "job": _job,

@@ -1,0 +1,1 @@
+"""Simulators defined outside the abcrl package, as a user's would be."""

@@ -1,0 +1,48 @@
+"""A user's simulator, outside the package: a walk to an exit, with drift and noise.
+
+Importing this module touches the file named by ``$ABCRL_TEST_IMPORT_MARKER``
+(when set), so that a test can tell whether a worker imported it.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from abcrl.envs.base import Simulator, columns
+
+if os.environ.get("ABCRL_TEST_IMPORT_MARKER"):
+    Path(os.environ["ABCRL_TEST_IMPORT_MARKER"]).touch()
+
+
+class DriftWalk(Simulator):
+    """x ∈ [−1, 1] starts in [−0.5, 0.5]; actions push −0.25, 0, +0.25; the exit is x ≥ 1.
+
+    x' = clip(x + push + drift + noise·(2u − 1), −1, 1); reward −1 a step, 0 on
+    the step that exits (terminal).
+    """
+
+    name = "drift-walk"
+    param_names = ("drift", "noise")
+    theta_star = (0.02, 0.05)
+    state_names = ("x",)
+    n_actions = 3
+    reward_range = (-1.0, 0.0)
+    reset_uniforms = 1
+    step_uniforms = 1
+
+    def state_bounds(self, theta):
+        shape = (*np.shape(theta)[:-1], 1)
+        return np.full(shape, -1.0), np.ones(shape)
+
+    def reset(self, theta, u):
+        return columns(theta.shape[0], u[:, 0] - 0.5)
+
+    def step(self, theta, state, action, u):
+        push = 0.25 * (np.asarray(action, dtype=np.float64) - 1.0)
+        x = state[:, 0] + push + theta[:, 0] + theta[:, 1] * (2.0 * u[:, 0] - 1.0)
+        out = x >= 1.0
+        x = np.clip(x, -1.0, 1.0)
+        return columns(x.size, x), np.where(out, 0.0, -1.0), out

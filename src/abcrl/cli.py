@@ -267,7 +267,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--seed S draws its data, written in the format the suffix names (.npz or .jsonl; "
         "docs/data-format.md).",
     )
-    p.add_argument("--env", required=True, choices=envs.names())
+    p.add_argument("--env", required=True, type=_simulator, metavar="SIMULATOR")
     p.add_argument("--ndat", type=_positive_int, required=True, help="episodes")
     p.add_argument("--seed", type=_seed, default=0)
     p.add_argument("--out", required=True, metavar="FILE", help="FILE.npz or FILE.jsonl")
@@ -278,7 +278,7 @@ def build_parser() -> argparse.ArgumentParser:
         "its episodes, lengths and mean discounted utility. A malformed file exits 2.",
     )
     p.add_argument("file", metavar="FILE")
-    p.add_argument("--env", required=True, choices=envs.names())
+    p.add_argument("--env", required=True, type=_simulator, metavar="SIMULATOR")
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
     p = sub.add_parser("router", help="a zenoh router for the cluster")

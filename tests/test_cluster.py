@@ -284,7 +284,10 @@ def test_an_unreachable_endpoint_fails_fast_and_clearly():
             ["--env", "pendulum", "--ndat", "5", "--nsam", "10000000"],
             "N_sam × max_rounds (tickets per job) = 300,000,000 exceeds the limit",
         ),
-        (["--ndat", "5"], "the following arguments are required: --env (or --resume JOB_ID)"),
+        (
+            ["--ndat", "5"],
+            "the following arguments are required: --env (or a job file, or --resume)",
+        ),
         (["--resume", "job-1", "--env", "pendulum"], "--resume JOB_ID takes the job's own"),
     ],
 )

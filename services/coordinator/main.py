@@ -15,7 +15,7 @@ import signal
 import sys
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from abcrl.services.common import setup_logging
 from abcrl.services.coordinator.journal import Journal, JournaledJob, JournalError, default_path
@@ -84,7 +84,7 @@ def _interrupt(signum, frame):
     raise KeyboardInterrupt
 
 
-def run_command(args: argparse.Namespace, settings_from_args) -> int:
+def run_command(args: argparse.Namespace, job_from_args) -> int:
     from abcrl.services.coordinator.cluster import LocalCluster
     from abcrl.services.coordinator.job import JobRefused, JobTimeout
 
@@ -94,7 +94,7 @@ def run_command(args: argparse.Namespace, settings_from_args) -> int:
         log.setLevel("WARNING")
     try:
         journal = None if args.no_journal else Journal(args.journal or default_path())
-        job = _job_to_run(args, journal, settings_from_args)
+        job = _job_to_run(args, journal, job_from_args)
     except (JournalError, UsageError) as exc:
         print(f"abcrl run: {exc}", file=sys.stderr)
         return 2
@@ -120,6 +120,7 @@ def run_command(args: argparse.Namespace, settings_from_args) -> int:
                 journal=journal,
                 resume=job.resume,
                 run_record=job.record,
+                prior=job.prior,
             )
         extra.update({k: result.pop(k) for k in ("job", "workers", "dropped", "journal")})
         if journal is not None:
@@ -182,6 +183,7 @@ def solve_on_cluster(
     journal: Journal | None = None,
     resume: JournaledJob | None = None,
     run_record: dict | None = None,
+    prior=None,
 ) -> dict:
     """:func:`abcrl.solve.solve` with ABC on the cluster's samplers and planning on its planners.
 
@@ -230,7 +232,7 @@ def solve_on_cluster(
         return res
 
     try:
-        result = solve(sim, settings, data=data, sampler=sampler, planner=planner)
+        result = solve(sim, settings, prior, data=data, sampler=sampler, planner=planner)
     finally:
         for cj in jobs:
             cj.close()
@@ -256,10 +258,13 @@ class JobToRun:
     record: dict  # what the journal keeps to start it again
     resume: JournaledJob | None = None
     finished: dict | None = None  # the result, when a resumed job had already finished
+    prior: object = None  # None: the simulator's default
 
 
-def _job_to_run(args: argparse.Namespace, journal: Journal | None, settings_from_args) -> JobToRun:
-    """The job from the command line, or from the journal with --resume."""
+def _job_to_run(args: argparse.Namespace, journal: Journal | None, job_from_args) -> JobToRun:
+    """The job from the command line (flags, or a job file and flags), or the journal (--resume)."""
+    from abcrl.jobfile import check_prior
+    from abcrl.priors import prior_from_spec
     from abcrl.solve import SolveSettings
 
     if args.resume:
@@ -271,6 +276,7 @@ def _job_to_run(args: argparse.Namespace, journal: Journal | None, settings_from
         try:
             sim = envs.make(jj.run["env"])
             settings = SolveSettings.from_dict(jj.run["settings"])
+            prior = prior_from_spec(jj.run["prior"]) if jj.run.get("prior") else None
         except (KeyError, ValueError) as exc:
             raise JournalError(f"job {args.resume}: its journaled run is unusable: {exc}") from None
         data_file = jj.run.get("data")
@@ -282,19 +288,30 @@ def _job_to_run(args: argparse.Namespace, journal: Journal | None, settings_from
                     f"job {args.resume}: the data file {data_file['path']!r} changed since the "
                     "job started; it cannot be resumed"
                 )
-        return JobToRun(sim, settings, data, jj.run, jj)
-    sim = envs.make(args.env)
-    data, data_file = None, None
-    if args.data:
-        data = _load_data(args.data, sim)
-        args.ndat = int(data.utility.size)
-        data_file = {"path": os.path.abspath(args.data), "sha256": _sha256(args.data)}
+        return JobToRun(sim, settings, data, jj.run, jj, prior=prior)
+    data = None
     try:
-        settings = settings_from_args(args)
-    except ValueError as exc:  # a combination no single flag can check (limits)
+        if args.data and not args.job:  # flags only: the file gives N_dat
+            data = _load_data(args.data, envs.make(args.env))
+            args.ndat = int(data.utility.size)
+        env, settings, prior, data_path = job_from_args(args)
+        sim = envs.make(env)
+        check_prior(prior, sim)
+    except ValueError as exc:  # job-file fields, limits, names
         raise UsageError(str(exc)) from None
-    record = {"env": args.env, "settings": settings.to_dict(), "data": data_file}
-    return JobToRun(sim, settings, data, record)
+    data_file = None
+    if data_path:
+        if data is None:
+            data = _load_data(data_path, sim)
+        settings = replace(settings, n_dat=int(data.utility.size))
+        data_file = {"path": os.path.abspath(data_path), "sha256": _sha256(data_path)}
+    record = {
+        "env": env,
+        "settings": settings.to_dict(),
+        "data": data_file,
+        "prior": None if prior is None else prior.to_spec(),
+    }
+    return JobToRun(sim, settings, data, record, prior=prior)
 
 
 def _load_data(path: str, sim):

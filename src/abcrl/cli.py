@@ -12,6 +12,7 @@ import math
 import os
 import sys
 from collections.abc import Sequence
+from dataclasses import replace
 
 import numpy as np
 
@@ -99,13 +100,13 @@ def _simulator(text: str) -> str:
 def _add_experiment_options(p: argparse.ArgumentParser, *, ndat_required: bool = True) -> None:
     defaults = SolveSettings()
     abc = AbcSettings()
+    p.add_argument("job", nargs="?", metavar="JOB.toml", help="a job file (docs/job-files.md)")
     p.add_argument(
         "--env",
         required=ndat_required,
         type=_simulator,
         metavar="SIMULATOR",
-        help=f"{', '.join(envs.names())}, package.module:Class, or an abcrl.simulators "
-        "entry point",
+        help=f"{', '.join(envs.names())}, package.module:Class, or an abcrl.simulators entry point",
     )
     p.add_argument(
         "--ndat", type=_positive_int, required=ndat_required, help="observed episodes N_dat"
@@ -154,15 +155,20 @@ def build_parser() -> argparse.ArgumentParser:
         "solve",
         help="ABC-LSPI and the LSPI baseline in one process (the sequential reference)",
         description="Draw N_dat random-policy episodes from the real environment, run ABC-LSPI "
-        "and LSPI on them, evaluate both and the random policy.",
+        "and LSPI on them, evaluate both and the random policy. A job file (TOML, "
+        "docs/job-files.md) may give the job; flags override its values.",
+        allow_abbrev=False,
     )
-    _add_experiment_options(p)
+    _add_experiment_options(p, ndat_required=False)
+    p.set_defaults(error=p.error)
 
     p = sub.add_parser(
         "run",
         help="the same experiment on a cluster (a local one by default)",
         description="Run ABC-LSPI with sampler and planner workers over zenoh. Without "
-        "--connect it starts a router, 2 samplers and 1 planner on loopback and stops them after.",
+        "--connect it starts a router, 2 samplers and 1 planner on loopback and stops them after. "
+        "A job file (TOML, docs/job-files.md) may give the job; flags override its values.",
+        allow_abbrev=False,
     )
     _add_experiment_options(p, ndat_required=False)
     from abcrl.services.coordinator.main import add_run_options
@@ -296,6 +302,52 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _given(argv: Sequence[str], option: str) -> bool:
+    return any(a == option or a.startswith(option + "=") for a in argv)
+
+
+#: How each flag overrides a job file's settings.
+_OVERRIDES = {
+    "--seed": lambda s, a: replace(s, seed=a.seed),
+    "--ndat": lambda s, a: replace(s, n_dat=a.ndat),
+    "--nsam": lambda s, a: replace(s, abc=replace(s.abc, n_sam=a.nsam)),
+    "--epsilon": lambda s, a: replace(s, abc=replace(s.abc, epsilon=a.epsilon)),
+    "--max-rounds": lambda s, a: replace(s, abc=replace(s.abc, max_rounds=a.max_rounds)),
+    "--no-early-rejection": lambda s, a: replace(s, abc=replace(s.abc, early_rejection=False)),
+    "--ntrj": lambda s, a: replace(s, n_trj=a.ntrj),
+    "--nrol": lambda s, a: replace(s, n_rol=a.nrol),
+    "--delta": lambda s, a: replace(s, delta=a.delta),
+    "--statistic": lambda s, a: replace(s, statistic=a.statistic),
+    "--geometric": lambda s, a: replace(s, geometric=True),
+    "--eval-episodes": lambda s, a: replace(s, eval_episodes=a.eval_episodes),
+    "--lspi-select": lambda s, a: replace(s, lspi=replace(s.lspi, select_episodes=a.lspi_select)),
+}
+
+
+def job_from_args(args: argparse.Namespace):
+    """(simulator, settings, prior, data file) from the flags, or a job file and the flags.
+
+    Raises ValueError (a JobFileError or a limit) with the problem in one line.
+    """
+    if not args.job:
+        return args.env, settings_from_args(args), None, getattr(args, "data", None)
+    from abcrl.jobfile import load_job
+
+    job = load_job(args.job)
+    argv = args.argv
+    settings = job.settings
+    for option, apply in _OVERRIDES.items():
+        if _given(argv, option):
+            settings = apply(settings, args)
+    env = args.env if _given(argv, "--env") else job.simulator
+    data = job.data
+    if _given(argv, "--data"):
+        data = args.data
+    elif _given(argv, "--ndat"):
+        data = None
+    return env, settings, job.prior, (str(data) if data else None)
+
+
 def settings_from_args(args: argparse.Namespace) -> SolveSettings:
     return SolveSettings(
         n_dat=args.ndat,
@@ -343,14 +395,22 @@ def format_summary(result: dict, title: str = "abcrl solve") -> str:
 
 
 def _cmd_solve(args: argparse.Namespace) -> int:
-    sim = envs.make(args.env)
+    from abcrl.datafile import DataFileError, load_history
+    from abcrl.jobfile import check_prior
+
     try:
-        settings = settings_from_args(args)
-    except ValueError as exc:  # a combination no single flag can check (limits)
+        env, settings, prior, data_file = job_from_args(args)
+        sim = envs.make(env)
+        check_prior(prior, sim)
+        data = None
+        if data_file:
+            data = load_history(data_file, sim, gamma=settings.gamma)
+            settings = replace(settings, n_dat=int(data.utility.size))
+    except (ValueError, DataFileError) as exc:  # job-file fields, limits, data files
         print(f"abcrl solve: {exc}", file=sys.stderr)
         return 2
     try:
-        result = solve(sim, settings)
+        result = solve(sim, settings, prior, data=data)
     except NoModelAccepted as exc:
         print(f"abcrl solve: {exc}", file=sys.stderr)
         return 1
@@ -383,14 +443,23 @@ def main(argv: Sequence[str] | None = None) -> int:
             from abcrl.services.planner.main import main as worker_main
         return worker_main(argv[1:])
     args = build_parser().parse_args(argv)
+    args.argv = argv
     if args.command == "solve":
+        if not args.job and (args.env is None or args.ndat is None):
+            args.error("give --env and --ndat, or a job file")
         return _cmd_solve(args)
     if args.command == "run":
         if args.resume:
-            if args.env or args.ndat or args.data:
-                args.error("--resume JOB_ID takes the job's own settings: drop --env/--ndat/--data")
+            if args.env or args.ndat or args.data or args.job:
+                args.error(
+                    "--resume JOB_ID takes the job's own settings: drop --env, --ndat, --data "
+                    "and the job file"
+                )
+        elif args.job:
+            if args.ndat is not None and args.data is not None:
+                args.error("give at most one of --ndat N and --data FILE")
         elif args.env is None:
-            args.error("the following arguments are required: --env (or --resume JOB_ID)")
+            args.error("the following arguments are required: --env (or a job file, or --resume)")
         elif (args.ndat is None) == (args.data is None):
             args.error("give exactly one of --ndat N (draw the data) and --data FILE")
         return _cmd_run(args)
@@ -558,7 +627,7 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
 def _cmd_run(args: argparse.Namespace) -> int:
     from abcrl.services.coordinator.main import run_command
 
-    return run_command(args, settings_from_args)
+    return run_command(args, job_from_args)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,88 @@
+"""Job files: every error example in docs/job-files.md, and jobs that run the same from a file."""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ABCRL = [sys.executable, "-m", "abcrl"]
+DOC = Path(__file__).resolve().parents[1] / "docs" / "job-files.md"
+EXAMPLES = re.findall(r"```toml\n# error: (.*?)\n(.*?)```", DOC.read_text(), re.S)
+
+JOB = """simulator = "pendulum"
+seed = 3
+n_dat = 20
+[statistic]
+name = "utility"
+[abc]
+n_sam = 300
+[lspi]
+n_rol = 300
+[evaluation]
+episodes = 50
+"""
+FLAGS = ["--env", "pendulum", "--seed", "3", "--ndat", "20", "--statistic", "utility"]
+FLAGS += ["--nsam", "300", "--nrol", "300", "--eval-episodes", "50"]
+
+
+def abcrl(*args: str, cwd=None) -> subprocess.CompletedProcess:
+    return subprocess.run([*ABCRL, *args], capture_output=True, text=True, timeout=300, cwd=cwd)
+
+
+def test_the_docs_have_error_examples():
+    assert len(EXAMPLES) >= 15
+
+
+@pytest.mark.parametrize(("message", "toml"), EXAMPLES, ids=[m[:40] for m, _ in EXAMPLES])
+def test_every_documented_job_file_error(tmp_path, message, toml):
+    path = tmp_path / "job.toml"
+    path.write_text(toml)
+    proc = abcrl("solve", str(path), cwd=tmp_path)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
+    assert message in lines[0], lines[0]
+    assert lines[0].startswith("abcrl solve: ")
+
+
+def test_a_job_file_gives_the_answer_of_the_same_flags(tmp_path):
+    (tmp_path / "job.toml").write_text(JOB)
+    from_file = json.loads(abcrl("solve", str(tmp_path / "job.toml"), "--json").stdout)
+    from_flags = json.loads(abcrl("solve", *FLAGS, "--json").stdout)
+    for key in ("accepted", "values", "epsilon", "policy", "seed", "n_dat"):
+        assert from_file[key] == from_flags[key], key
+
+
+def test_flags_override_the_file(tmp_path):
+    (tmp_path / "job.toml").write_text(JOB)
+    out = json.loads(abcrl("solve", str(tmp_path / "job.toml"), "--seed", "5", "--json").stdout)
+    ref = json.loads(abcrl("solve", *FLAGS[:2], "--seed", "5", *FLAGS[4:], "--json").stdout)
+    assert out["seed"] == 5 and out["accepted"] == ref["accepted"]
+
+
+def test_a_job_files_prior_and_data_reach_the_cluster(tmp_path):
+    names = ["m", "M", "l", "g", "noise", "dt"]
+    star = [2.0, 8.0, 0.5, 9.8, 0.01, 0.01]
+    prior = "".join(
+        f'[prior.{n}]\ndist = "uniform"\nargs = {{ loc = {0.9 * t}, scale = {0.2 * t} }}\n'
+        for n, t in zip(names, star, strict=True)
+    )
+    abcrl("data", "generate", "--env", "pendulum", "--ndat", "20", "--out",
+          str(tmp_path / "h.jsonl"))  # fmt: skip
+    job = JOB.replace("n_dat = 20", 'data = "h.jsonl"') + prior
+    (tmp_path / "job.toml").write_text(job)
+    solved = abcrl("solve", str(tmp_path / "job.toml"), "--json")
+    ran = abcrl("run", str(tmp_path / "job.toml"), "--json", "--no-journal")
+    assert solved.returncode == 0 and ran.returncode == 0, solved.stderr + ran.stderr
+    a, b = json.loads(solved.stdout), json.loads(ran.stdout)
+    assert a["accepted"] == b["accepted"] and a["values"] == b["values"]
+    theta = np.array(a["accepted"]["theta"])
+    assert np.all(theta >= 0.9 * np.array(star) - 1e-12)  # drawn from the file's prior
+    assert np.all(theta <= 1.1 * np.array(star) + 1e-12)
+    assert a["n_dat"] == 20

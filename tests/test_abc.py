@@ -135,3 +135,19 @@ def test_a_job_whose_early_rejection_disagrees_with_abc_is_refused():
         abc_rl_sample(job, 0.05, 0, 100)
     with pytest.raises(ValueError, match=r"epsilon0 must be a finite number > 0"):
         EarlyRejection(0.0, 10)
+
+
+@pytest.mark.parametrize("k", [1, 4, 1000])
+def test_accept_k_keeps_the_lowest_accepted_tickets_of_the_deciding_round(k):
+    job = bandit_job(0.3, 20)
+    settings = AbcSettings(n_sam=400, epsilon=0.01, block=64, accept=k)
+    res = abc_rl(job, settings)
+    one = abc_rl(job, AbcSettings(n_sam=400, epsilon=0.01, block=64))
+    k0, k1 = round_range(res.rounds - 1, settings.n_sam)
+    everything = compute_tickets(job, k0, k1)
+    hits = everything.ticket[everything.distance < res.epsilon]
+    assert res.posterior.ticket.tolist() == hits[:k].tolist()
+    assert (res.ticket, res.rounds, res.epsilon) == (one.ticket, one.rounds, one.epsilon)
+    assert np.all(res.posterior.distance < res.epsilon)
+    if k == 1000:
+        assert len(res.posterior) == hits.size < k  # the whole round's acceptances

@@ -391,3 +391,16 @@ def test_run_passes_planner_options_through(tmp_path):
     job = [*EQUALITY_JOBS["pendulum"], "--lspi-select", "50"]
     proc = Proc([*ABCRL, "run", "--json", "--samplers", "1", *job], tmp_path, "run")
     same_answer(proc.json(), solve(job))
+
+
+def test_run_keeps_the_same_posterior_sample_as_solve(cluster):
+    cluster.sampler("s-a")
+    cluster.sampler("s-b")
+    cluster.planner("p")
+    job = [*EQUALITY_JOBS["pendulum"], "--accept", "5", "--epsilon", "0.1"]
+    result = cluster.run(job).json()
+    ref = solve(job)
+    same_answer(result, ref)
+    assert result["posterior"] == ref["posterior"]
+    assert len(ref["posterior"]["ticket"]) == 5
+    assert ref["posterior"]["ticket"][0] == ref["accepted"]["ticket"]

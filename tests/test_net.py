@@ -283,3 +283,25 @@ def test_a_preloaded_ledger_leases_only_the_missing_tickets_and_decides_the_same
     assert not set(leased) & set(have.tolist())
     assert led.released_preloaded == 0
     assert led.decision.ticket == ref.decision.ticket == 6
+
+
+@pytest.mark.parametrize("k", [1, 3])
+def test_the_ledger_keeps_the_same_posterior_sample_as_abc_rl(k):
+    sim = envs.make("pendulum")
+    abc = AbcSettings(n_sam=60, epsilon=0.2, accept=k)
+    job = ticket_job(sim, 7.3, SolveSettings(n_dat=10, statistic="utility", seed=4, abc=abc))
+    ref = abc_rl(job, abc)
+    everything = compute_tickets(job, 0, 60 * (ref.rounds + 1))
+    led = TicketLedger(n_sam=60, epsilon=0.2, max_rounds=30, n_params=6, first_block=7, accept=k)
+    rng = np.random.default_rng(1)
+    leases = []
+    while led.decision is None:
+        while (more := led.issue("w", 1.0)) is not None:
+            leases.append(more)
+        rng.shuffle(leases)
+        lease = leases.pop()
+        sl = slice(lease.k0, lease.k1)
+        led.record(lease.id, "w", lease.k0, lease.k1, everything.theta[sl],
+                   everything.utility[sl], everything.distance[sl], 1.0)  # fmt: skip
+    assert led.decision.samples == ref.posterior.ticket.tolist()
+    assert len(ref.posterior) == k

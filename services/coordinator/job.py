@@ -111,6 +111,7 @@ class ClusterJob:
             max_rounds=self.abc.max_rounds,
             n_params=self.job.prior.dim,
             lease_seconds=self.lease_seconds,
+            accept=self.abc.accept,
         )
         if self.resume is not None:
             if self.resume.spec != self.spec_bytes:
@@ -224,6 +225,7 @@ class ClusterJob:
             epsilon=decision.epsilon,
             rounds=decision.rounds,
             tickets_simulated=self.ledger.results_in + self.ledger.preloaded,
+            posterior=self.ledger.results(np.array(decision.samples, dtype=np.int64)),
         )
 
     def _progress(self, elapsed: float) -> Progress:

@@ -41,6 +41,8 @@ class Decision:
     distance: float
     epsilon: float
     rounds: int
+    #: The accepted tickets kept (``accept`` at most), the decision's first.
+    samples: list[int] = field(default_factory=list)
 
 
 @dataclass
@@ -59,6 +61,8 @@ class TicketLedger:
     #: How far beyond the decision scan leases may reach (bounded look-ahead).
     window: int = 0
     lease_seconds: float = 60.0
+    #: How many accepted tickets of the deciding round to keep (AbcSettings.accept).
+    accept: int = 1
     target_block_seconds: float = 0.3
     max_block: int = 2000
     first_block: int = 4
@@ -87,6 +91,7 @@ class TicketLedger:
         self._free: list[tuple[int, int]] = []  # returned ranges, lowest first
         self._ids = itertools.count(1)
         self._from_journal = np.zeros(self.limit, dtype=bool)
+        self._hits: list[int] = []  # accepted tickets of the round being decided
         #: The tickets the last :meth:`record` stored (for the journal).
         self.last_fresh = np.empty(0, dtype=np.int64)
 
@@ -228,16 +233,21 @@ class TicketLedger:
             k = self.scan
             eps = self.epsilon_of(k)
             if self._distance[k] < eps:
+                self._hits.append(k)
+            self.scan += 1
+            round_over = self.scan % self.n_sam == 0
+            if self._hits and (len(self._hits) >= self.accept or round_over):
+                first = self._hits[0]
                 self.decision = Decision(
-                    ticket=k,
-                    theta=self._theta[k].copy(),
-                    utility=float(self._utility[k]),
-                    distance=float(self._distance[k]),
+                    ticket=first,
+                    theta=self._theta[first].copy(),
+                    utility=float(self._utility[first]),
+                    distance=float(self._distance[first]),
                     epsilon=eps,
-                    rounds=k // self.n_sam + 1,
+                    rounds=first // self.n_sam + 1,
+                    samples=list(self._hits),
                 )
                 return
-            self.scan += 1
         if self.decision is None and self.scan >= self.limit:
             raise NoModelAccepted.after(self.n_sam, self.epsilon, self.max_rounds)
 

@@ -27,6 +27,9 @@ class AbcSettings:
     #: Stop simulating a ticket once its rejection is certain (abcrl.tickets).
     #: Changes speed and rejected tickets' reported distances, never the answer.
     early_rejection: bool = True
+    #: Keep the K lowest accepted tickets of the deciding round: a posterior
+    #: sample of size ≤ K (K = 1 is Algorithm 2). The model planned in is the first.
+    accept: int = 1
 
     def __post_init__(self) -> None:
         if not (isinstance(self.epsilon, numbers.Real) and math.isfinite(self.epsilon)):
@@ -36,7 +39,7 @@ class AbcSettings:
                 f"epsilon must be > 0, got {self.epsilon!r}: a threshold ≤ 0 never doubles "
                 "into a positive one"
             )
-        for name in ("n_sam", "max_rounds", "block"):
+        for name in ("n_sam", "max_rounds", "block", "accept"):
             value = getattr(self, name)
             if not isinstance(value, numbers.Integral) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
@@ -64,6 +67,8 @@ class AbcResult:
     epsilon: float  # the level that accepted it
     rounds: int  # levels tried, the accepting one included
     tickets_simulated: int
+    #: The accepted tickets kept (AbcSettings.accept of them at most), lowest first.
+    posterior: TicketResults | None = None
 
 
 def round_range(r: int, n_sam: int) -> tuple[int, int]:
@@ -79,12 +84,13 @@ def abc_rl_sample(
     *,
     block: int = 125,
     first_only: bool = True,
+    want: int = 1,
 ) -> tuple[TicketResults, int]:
     """Algorithm 1 over tickets [k0, k0 + n_sam): the accepted results and tickets simulated.
 
-    With ``first_only`` (τ = {|M̂| = 1}) it stops at the block holding the lowest
-    accepted ticket and returns that one ticket; otherwise it returns every
-    accepted ticket of the round.
+    With ``first_only`` (τ = {|M̂| = want}) it stops at the block holding the
+    ``want``-th lowest accepted ticket and returns those; otherwise it returns
+    every accepted ticket of the round.
     """
     early = job.early_rejection
     if early is not None and early.threshold(np.array([k0, k0 + n_sam - 1])).min() < epsilon:
@@ -100,9 +106,10 @@ def abc_rl_sample(
         simulated += b1 - b0
         hit = np.flatnonzero(res.distance < epsilon)
         if hit.size:
-            if first_only:
-                return res.take(hit[:1]), simulated
             accepted.append(res.take(hit))
+            if first_only and sum(len(a) for a in accepted) >= want:
+                got = TicketResults.concat(accepted)
+                return got.take(np.arange(want)), simulated
     if not accepted:
         p = job.prior.dim
         empty = TicketResults(np.empty(0, np.int64), np.empty((0, p)), np.empty(0), np.empty(0))
@@ -127,7 +134,9 @@ def abc_rl(job: TicketJob, settings: AbcSettings = AbcSettings()) -> AbcResult:
     for r in range(settings.max_rounds):
         eps = round_epsilon(settings.epsilon, r)
         k0, _ = round_range(r, settings.n_sam)
-        acc, n = abc_rl_sample(job, eps, k0, settings.n_sam, block=settings.block)
+        acc, n = abc_rl_sample(
+            job, eps, k0, settings.n_sam, block=settings.block, want=settings.accept
+        )
         simulated += n
         if len(acc):
             return AbcResult(
@@ -138,5 +147,6 @@ def abc_rl(job: TicketJob, settings: AbcSettings = AbcSettings()) -> AbcResult:
                 epsilon=eps,
                 rounds=r + 1,
                 tickets_simulated=simulated,
+                posterior=acc,
             )
     raise NoModelAccepted.after(settings.n_sam, settings.epsilon, settings.max_rounds)

@@ -116,6 +116,14 @@ def _add_experiment_options(p: argparse.ArgumentParser, *, ndat_required: bool =
     p.add_argument("--epsilon", type=_positive_float, default=abc.epsilon, help="initial ε₀")
     p.add_argument("--max-rounds", type=_positive_int, default=abc.max_rounds, help="ε levels")
     p.add_argument(
+        "--accept",
+        type=_positive_int,
+        default=abc.accept,
+        metavar="K",
+        help="keep the K lowest accepted tickets of the deciding round (a posterior sample; "
+        "default 1, the paper's Algorithm 2)",
+    )
+    p.add_argument(
         "--no-early-rejection",
         action="store_true",
         help="simulate every ticket to the end (same answer, slower; exact distances for all)",
@@ -314,6 +322,7 @@ _OVERRIDES = {
     "--epsilon": lambda s, a: replace(s, abc=replace(s.abc, epsilon=a.epsilon)),
     "--max-rounds": lambda s, a: replace(s, abc=replace(s.abc, max_rounds=a.max_rounds)),
     "--no-early-rejection": lambda s, a: replace(s, abc=replace(s.abc, early_rejection=False)),
+    "--accept": lambda s, a: replace(s, abc=replace(s.abc, accept=a.accept)),
     "--ntrj": lambda s, a: replace(s, n_trj=a.ntrj),
     "--nrol": lambda s, a: replace(s, n_rol=a.nrol),
     "--delta": lambda s, a: replace(s, delta=a.delta),
@@ -357,6 +366,7 @@ def settings_from_args(args: argparse.Namespace) -> SolveSettings:
             epsilon=args.epsilon,
             max_rounds=args.max_rounds,
             early_rejection=not args.no_early_rejection,
+            accept=args.accept,
         ),
         n_trj=args.ntrj,
         n_rol=args.nrol,

@@ -74,6 +74,7 @@ _CHECKS: dict[str, dict[str, tuple[Any, str]]] = {
         "epsilon": (lambda v: _num(v) and v > 0, "a number > 0"),
         "max_rounds": (_int, "an integer ≥ 1"),
         "early_rejection": (lambda v: isinstance(v, bool), "true or false"),
+        "accept": (_int, "an integer ≥ 1"),
     },
     "lspi": {
         "n_rol": (_int, "an integer ≥ 1"),

@@ -299,6 +299,8 @@ def solve(
             "distance": accepted.distance,
             "utility": accepted.utility,
         },
+        # The deciding round's lowest accepted tickets (abc.accept of them at most).
+        "posterior": _posterior(accepted),
         "theta_star": list(sim.theta_star),
         "policy": {
             "basis": planned.policy.basis.to_dict(),
@@ -316,6 +318,19 @@ def solve(
             "evaluation": t4 - t3,
             "total": t4 - t_start,
         },
+    }
+
+
+def _posterior(accepted: AbcResult) -> dict[str, list]:
+    post = accepted.posterior
+    if post is None:  # a sampler that keeps only the answer
+        return {"ticket": [accepted.ticket], "theta": [accepted.theta.tolist()],
+                "distance": [accepted.distance], "utility": [accepted.utility]}  # fmt: skip
+    return {
+        "ticket": post.ticket.tolist(),
+        "theta": post.theta.tolist(),
+        "distance": post.distance.tolist(),
+        "utility": post.utility.tolist(),
     }
 
 

@@ -226,6 +226,7 @@ class ClusterJob:
             rounds=decision.rounds,
             tickets_simulated=self.ledger.results_in + self.ledger.preloaded,
             posterior=self.ledger.results(np.array(decision.samples, dtype=np.int64)),
+            tickets=self.ledger.results(self.ledger.known_tickets()),
         )
 
     def _progress(self, elapsed: float) -> Progress:

@@ -258,6 +258,9 @@ class TicketLedger:
     def known(self) -> int:
         return int(self._known.sum())
 
+    def known_tickets(self) -> np.ndarray:
+        return np.flatnonzero(self._known)
+
     def results(self, idx: np.ndarray) -> TicketResults:
         """The stored results of known tickets ``idx``."""
         return TicketResults(

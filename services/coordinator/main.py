@@ -104,6 +104,9 @@ def run_command(args: argparse.Namespace, job_from_args) -> int:
         return 0
     progress = _progress_printer() if (sys.stderr.isatty() and not args.json) else None
     extra: dict = {}
+    from abcrl.cli import keep_for_out
+
+    on_abc, write_out = keep_for_out(args, job.sim, job.prior)
 
     def run_on(endpoints: list[str]) -> dict:
         conf = client_config(endpoints, config_file=args.config, lease_ms=None)
@@ -121,6 +124,7 @@ def run_command(args: argparse.Namespace, job_from_args) -> int:
                 resume=job.resume,
                 run_record=job.record,
                 prior=job.prior,
+                on_abc=on_abc,
             )
         extra.update({k: result.pop(k) for k in ("job", "workers", "dropped", "journal")})
         if journal is not None:
@@ -156,6 +160,7 @@ def run_command(args: argparse.Namespace, job_from_args) -> int:
         "samplers": None if args.connect else args.samplers,
         "planners": None if args.connect else args.planners,
     }
+    write_out(result)
     if args.json:
         json.dump(result, sys.stdout)
         sys.stdout.write("\n")
@@ -184,6 +189,7 @@ def solve_on_cluster(
     resume: JournaledJob | None = None,
     run_record: dict | None = None,
     prior=None,
+    on_abc=None,
 ) -> dict:
     """:func:`abcrl.solve.solve` with ABC on the cluster's samplers and planning on its planners.
 
@@ -232,7 +238,9 @@ def solve_on_cluster(
         return res
 
     try:
-        result = solve(sim, settings, prior, data=data, sampler=sampler, planner=planner)
+        result = solve(
+            sim, settings, prior, data=data, sampler=sampler, planner=planner, on_abc=on_abc
+        )
     finally:
         for cj in jobs:
             cj.close()

@@ -69,6 +69,8 @@ class AbcResult:
     tickets_simulated: int
     #: The accepted tickets kept (AbcSettings.accept of them at most), lowest first.
     posterior: TicketResults | None = None
+    #: Every ticket simulated, in ticket order (for reports: ε levels, distances).
+    tickets: TicketResults | None = None
 
 
 def round_range(r: int, n_sam: int) -> tuple[int, int]:
@@ -85,6 +87,7 @@ def abc_rl_sample(
     block: int = 125,
     first_only: bool = True,
     want: int = 1,
+    record: list[TicketResults] | None = None,
 ) -> tuple[TicketResults, int]:
     """Algorithm 1 over tickets [k0, k0 + n_sam): the accepted results and tickets simulated.
 
@@ -103,6 +106,8 @@ def abc_rl_sample(
     for b0 in range(k0, k0 + n_sam, block):
         b1 = min(b0 + block, k0 + n_sam)
         res = compute_tickets(job, b0, b1)
+        if record is not None:
+            record.append(res)
         simulated += b1 - b0
         hit = np.flatnonzero(res.distance < epsilon)
         if hit.size:
@@ -131,11 +136,12 @@ def abc_rl(job: TicketJob, settings: AbcSettings = AbcSettings()) -> AbcResult:
     """Algorithm 2: the lowest accepted ticket, doubling ε after each empty round."""
     check_early_rejection(job, settings)
     simulated = 0
+    seen: list[TicketResults] = []
     for r in range(settings.max_rounds):
         eps = round_epsilon(settings.epsilon, r)
         k0, _ = round_range(r, settings.n_sam)
         acc, n = abc_rl_sample(
-            job, eps, k0, settings.n_sam, block=settings.block, want=settings.accept
+            job, eps, k0, settings.n_sam, block=settings.block, want=settings.accept, record=seen
         )
         simulated += n
         if len(acc):
@@ -148,5 +154,6 @@ def abc_rl(job: TicketJob, settings: AbcSettings = AbcSettings()) -> AbcResult:
                 rounds=r + 1,
                 tickets_simulated=simulated,
                 posterior=acc,
+                tickets=TicketResults.concat(seen),
             )
     raise NoModelAccepted.after(settings.n_sam, settings.epsilon, settings.max_rounds)

@@ -152,6 +152,12 @@ def _add_experiment_options(p: argparse.ArgumentParser, *, ndat_required: bool =
         "0 returns the last iterate, as in the paper)",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.add_argument(
+        "--out",
+        metavar="DIR",
+        help="also write result.json, tickets, posterior and policy (npz) into DIR, "
+        "for abcrl report DIR",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -295,6 +301,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--env", required=True, type=_simulator, metavar="SIMULATOR")
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
+    p = sub.add_parser(
+        "report",
+        help="summarise a job written with --out DIR, and draw its pictures",
+        description="Print a text summary of DIR and write PNGs into it: the posterior "
+        "sample against the prior and θ*, ε and acceptances per round, the distance "
+        "distribution, and the returned policy's greedy actions (needs matplotlib).",
+    )
+    p.add_argument("dir", metavar="DIR")
+    p.add_argument("--no-plots", action="store_true", help="the text summary only")
+
     p = sub.add_parser("router", help="a zenoh router for the cluster")
     p.add_argument(
         "--listen",
@@ -419,11 +435,13 @@ def _cmd_solve(args: argparse.Namespace) -> int:
     except (ValueError, DataFileError) as exc:  # job-file fields, limits, data files
         print(f"abcrl solve: {exc}", file=sys.stderr)
         return 2
+    on_abc, write_out = keep_for_out(args, sim, prior)
     try:
-        result = solve(sim, settings, prior, data=data)
+        result = solve(sim, settings, prior, data=data, on_abc=on_abc)
     except NoModelAccepted as exc:
         print(f"abcrl solve: {exc}", file=sys.stderr)
         return 1
+    write_out(result)
     if args.json:
         json.dump(result, sys.stdout)
         sys.stdout.write("\n")
@@ -481,7 +499,41 @@ def main(argv: Sequence[str] | None = None) -> int:
         return router_command(args)
     if args.command == "data":
         return _cmd_data(args)
+    if args.command == "report":
+        return _cmd_report(args)
     return _cmd_envs(args)
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from abcrl.report import ReportError, plots, summary
+
+    try:
+        print(summary(args.dir))
+        if not args.no_plots:
+            for path in plots(args.dir):
+                print(f"  wrote {path}")
+    except ReportError as exc:
+        print(f"abcrl report: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def keep_for_out(args: argparse.Namespace, sim, prior):
+    """An ``on_abc`` hook for solve and the result writer for ``--out DIR`` (or Nones)."""
+    if not getattr(args, "out", None):
+        return None, lambda result: None
+    kept: dict = {}
+
+    def on_abc(abc, planned) -> None:
+        kept.update(abc=abc, planned=planned)
+
+    def write(result: dict) -> None:
+        from abcrl.outdir import write_out
+
+        write_out(args.out, result, kept["abc"], kept["planned"], sim,
+                  prior or sim.default_prior())  # fmt: skip
+
+    return on_abc, write
 
 
 def _cmd_data(args: argparse.Namespace) -> int:

@@ -244,6 +244,7 @@ def solve(
     data: Episodes | None = None,
     sampler: Sampler = abc_rl,
     planner: Planner = plan_locally,
+    on_abc: Callable[[AbcResult, LspiResult], None] | None = None,
 ) -> dict[str, Any]:
     """Run the whole experiment once; returns the JSON-ready result.
 
@@ -267,6 +268,8 @@ def solve(
     accepted = sampler(job, settings.abc)
     t1 = time.perf_counter()
     planned = planner(sim, accepted.theta, settings)
+    if on_abc is not None:  # e.g. abcrl.outdir keeps every ticket and the policy
+        on_abc(accepted, planned)
     t2 = time.perf_counter()
     base = baseline(sim, data, settings.lspi)
     t3 = time.perf_counter()

@@ -1,0 +1,88 @@
+"""``--out DIR``: a job's results on disk, for ``abcrl report DIR`` and for you.
+
+DIR/result.json   the JSON result (as ``--json`` prints it)
+DIR/run.json      the simulator, its parameters, θ* and the prior (plain data)
+DIR/tickets.npz   every simulated ticket: ticket, theta, utility, distance,
+                  complete (False: stopped early, distance a lower bound),
+                  epsilon (its round's threshold)
+DIR/posterior.npz the accepted tickets kept (``--accept K``), same arrays
+DIR/policy.npz    the returned policy: basis low/high/k and weights
+
+Every file is written whole or not at all (abcrl.atomic); nothing is pickled.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from abcrl import atomic
+from abcrl.abc import AbcResult, round_epsilon
+from abcrl.envs import Simulator, spec_of
+from abcrl.lspi import LspiResult
+from abcrl.priors import Prior
+from abcrl.tickets import TicketResults
+
+
+def _save_npz(path: Path, **arrays: np.ndarray) -> None:
+    with atomic.atomic_path(path) as tmp, tmp.open("wb") as f:
+        np.savez(f, **arrays)
+
+
+def _tickets(res: TicketResults, epsilon0: float, n_sam: int) -> dict[str, np.ndarray]:
+    return {
+        "ticket": res.ticket,
+        "theta": res.theta,
+        "utility": res.utility,
+        "distance": res.distance,
+        "complete": res.complete,
+        "epsilon": np.array([round_epsilon(epsilon0, int(k) // n_sam) for k in res.ticket]),
+    }
+
+
+def write_out(
+    out: str | Path,
+    result: dict,
+    abc: AbcResult,
+    planned: LspiResult,
+    sim: Simulator,
+    prior: Prior,
+) -> None:
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    s = result["settings"]["abc"]
+    e0, n_sam = s["epsilon"], s["n_sam"]
+    run = {
+        "simulator": spec_of(sim),
+        "name": sim.name,
+        "param_names": list(sim.param_names),
+        "theta_star": list(sim.theta_star),
+        "state_names": list(sim.state_names),
+        "n_actions": sim.n_actions,
+        "prior": prior.to_spec(),
+        "n_sam": n_sam,
+        "epsilon0": e0,
+    }
+    atomic.write_text(out / "run.json", json.dumps(run, indent=1))
+    if abc.tickets is not None:
+        _save_npz(out / "tickets.npz", **_tickets(abc.tickets, e0, n_sam))
+    post = abc.posterior
+    if post is None:
+        post = TicketResults(
+            np.array([abc.ticket]),
+            abc.theta[None, :],
+            np.array([abc.utility]),
+            np.array([abc.distance]),
+        )
+    _save_npz(out / "posterior.npz", **_tickets(post, e0, n_sam))
+    basis = planned.policy.basis
+    _save_npz(
+        out / "policy.npz",
+        low=basis.low,
+        high=basis.high,
+        k=np.array(basis.k),
+        weights=np.asarray(planned.policy.weights),
+    )
+    atomic.write_text(out / "result.json", json.dumps(result, indent=1))

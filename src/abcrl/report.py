@@ -1,0 +1,198 @@
+"""``abcrl report DIR``: a text summary and pictures of a job written with ``--out DIR``.
+
+posterior-marginals.png  each parameter: accepted θ against the prior's range and θ*
+posterior-pairs.png      every pair of parameters: accepted θ
+rounds.png               ε per round and the tickets it accepted
+distances.png            the distance of every simulated ticket (lower bounds apart)
+policy.png               the returned policy's greedy action over the state bounds
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from abcrl.atomic import atomic_path
+from abcrl.basis import RBFBasis
+from abcrl.policies import LinearGreedyPolicy
+from abcrl.priors import prior_from_spec
+
+
+class ReportError(ValueError):
+    """DIR is not a job written with --out."""
+
+
+def _load(out: Path) -> tuple[dict, dict, dict, dict | None, dict]:
+    try:
+        result = json.loads((out / "result.json").read_text())
+        run = json.loads((out / "run.json").read_text())
+        with np.load(out / "posterior.npz", allow_pickle=False) as z:
+            post = {k: z[k] for k in z.files}
+        with np.load(out / "policy.npz", allow_pickle=False) as z:
+            policy = {k: z[k] for k in z.files}
+        tickets = None
+        if (out / "tickets.npz").exists():
+            with np.load(out / "tickets.npz", allow_pickle=False) as z:
+                tickets = {k: z[k] for k in z.files}
+    except FileNotFoundError as exc:
+        raise ReportError(f"{out}: no {Path(exc.filename).name}; write one with --out") from None
+    except (OSError, ValueError) as exc:
+        raise ReportError(f"{out}: unreadable ({exc})") from None
+    return result, run, post, tickets, policy
+
+
+def summary(out: str | Path) -> str:
+    result, run, post, tickets, _ = _load(Path(out))
+    names, star = run["param_names"], run["theta_star"]
+    theta = post["theta"]
+    lines = [
+        f"{out}: {run['name']} ({run['simulator']}), seed {result['seed']}, "
+        f"N_dat {result['n_dat']}, statistic {result['statistic']}",
+        f"  accepted ticket {result['accepted']['ticket']} at ε = {result['epsilon']:g} "
+        f"after {result['rounds']} round(s), {result['tickets_simulated']} tickets simulated",
+        f"  posterior sample: {theta.shape[0]} accepted θ",
+    ]
+    for j, n in enumerate(names):
+        col = theta[:, j]
+        lines.append(f"    {n:10s} mean {col.mean():<10.4g} sd {col.std():<10.3g} θ* {star[j]:g}")
+    if tickets is not None:
+        done = tickets["complete"]
+        lines.append(
+            f"  tickets: {tickets['ticket'].size} ({int((~done).sum())} stopped early, "
+            "rejected for certain)"
+        )
+    v = result["values"]
+    lines.append(
+        f"  values: ABC-LSPI {v['abc_lspi']:.3f}, LSPI {v['lspi']:.3f}, random {v['random']:.3f}"
+    )
+    return "\n".join(lines)
+
+
+def _plt():
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        raise ReportError("plots need matplotlib: pip install 'abcrl[plot]'") from None
+    return plt
+
+
+def _save(fig, path: Path) -> None:
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+
+
+def plots(out: str | Path) -> list[Path]:
+    out = Path(out)
+    result, run, post, tickets, policy = _load(out)
+    plt = _plt()
+    names, star = run["param_names"], np.array(run["theta_star"])
+    theta = post["theta"]
+    prior = prior_from_spec(run["prior"])
+    draws = prior.sample(np.random.default_rng(0), 4000)
+    written = []
+
+    p = len(names)
+    cols = min(p, 3)
+    rows = -(-p // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 3 * rows), squeeze=False)
+    for j, name in enumerate(names):
+        ax = axes[j // cols][j % cols]
+        ax.hist(draws[:, j], bins=40, density=True, color="0.85", label="prior")
+        ax.hist(theta[:, j], bins=max(5, min(20, int(theta.shape[0] ** 0.5) + 1)), density=True,
+                alpha=0.7, label="accepted")  # fmt: skip
+        ax.axvline(star[j], color="k", ls="--", label="θ*")
+        ax.set_title(name)
+    for j in range(p, rows * cols):
+        axes[j // cols][j % cols].axis("off")
+    axes[0][0].legend(fontsize=8)
+    fig.suptitle(f"{run['name']}: posterior sample ({theta.shape[0]}) against the prior")
+    fig.tight_layout()
+    _save(fig, out / "posterior-marginals.png")
+    plt.close(fig)
+    written.append(out / "posterior-marginals.png")
+
+    if p >= 2:
+        fig, axes = plt.subplots(p, p, figsize=(2.2 * p, 2.2 * p), squeeze=False)
+        for i in range(p):
+            for j in range(p):
+                ax = axes[i][j]
+                if i == j:
+                    ax.hist(theta[:, i], bins=20, color="C0")
+                else:
+                    ax.scatter(theta[:, j], theta[:, i], s=6, color="C0")
+                    ax.scatter([star[j]], [star[i]], marker="x", color="k")
+                if i == p - 1:
+                    ax.set_xlabel(names[j])
+                if j == 0:
+                    ax.set_ylabel(names[i])
+        fig.tight_layout()
+        _save(fig, out / "posterior-pairs.png")
+        plt.close(fig)
+        written.append(out / "posterior-pairs.png")
+
+    if tickets is not None:
+        n_sam = run["n_sam"]
+        r = tickets["ticket"] // n_sam
+        rounds = np.arange(r.max() + 1)
+        eps = run["epsilon0"] * 2.0**rounds
+        accepted = [int(np.sum((r == k) & (tickets["distance"] < eps[k]))) for k in rounds]
+        fig, ax = plt.subplots(figsize=(6, 3.5))
+        ax.bar(rounds, accepted, color="C0", label="accepted tickets")
+        ax.set_xlabel("round")
+        ax.set_ylabel("accepted tickets")
+        ax2 = ax.twinx()
+        ax2.plot(rounds, eps, "k.-", label="ε")
+        ax2.set_yscale("log")
+        ax2.set_ylabel("ε")
+        fig.tight_layout()
+        _save(fig, out / "rounds.png")
+        plt.close(fig)
+        written.append(out / "rounds.png")
+
+        fig, ax = plt.subplots(figsize=(6, 3.5))
+        done = tickets["complete"]
+        d = tickets["distance"]
+        ax.hist(d[done], bins=50, color="C0", label="simulated to the end")
+        if (~done).any():
+            ax.hist(d[~done], bins=50, color="0.7", alpha=0.7,
+                    label="stopped early (lower bounds)")  # fmt: skip
+        ax.axvline(result["epsilon"], color="k", ls="--", label="accepting ε")
+        ax.set_xlabel("distance")
+        ax.set_ylabel("tickets")
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        _save(fig, out / "distances.png")
+        plt.close(fig)
+        written.append(out / "distances.png")
+
+    basis = RBFBasis(policy["low"], policy["high"], int(policy["k"]))
+    pol = LinearGreedyPolicy(basis, policy["weights"])
+    low, high = policy["low"], policy["high"]
+    fig, ax = plt.subplots(figsize=(5, 4))
+    if low.size == 1:
+        xs = np.linspace(low[0], high[0], 400)[:, None]
+        ax.plot(xs[:, 0], pol.act(xs, np.zeros((400, 0))), drawstyle="steps-mid")
+        ax.set_xlabel(run["state_names"][0])
+        ax.set_ylabel("greedy action")
+    else:
+        g = 200
+        a, b = np.meshgrid(np.linspace(low[0], high[0], g), np.linspace(low[1], high[1], g))
+        states = np.column_stack([a.ravel(), b.ravel(), *(np.full(g * g, (lo + hi) / 2)
+                                  for lo, hi in zip(low[2:], high[2:], strict=True))])  # fmt: skip
+        acts = pol.act(states, np.zeros((states.shape[0], 0))).reshape(g, g)
+        im = ax.imshow(acts, origin="lower", aspect="auto",
+                       extent=(low[0], high[0], low[1], high[1]), cmap="viridis")  # fmt: skip
+        fig.colorbar(im, ax=ax, label="greedy action")
+        ax.set_xlabel(run["state_names"][0])
+        ax.set_ylabel(run["state_names"][1])
+    ax.set_title("returned policy")
+    fig.tight_layout()
+    _save(fig, out / "policy.png")
+    plt.close(fig)
+    written.append(out / "policy.png")
+    return written

@@ -1,0 +1,57 @@
+"""--out DIR and abcrl report DIR: what a job leaves on disk, and its pictures."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+ABCRL = [sys.executable, "-m", "abcrl"]
+JOB = ["--env", "pendulum", "--ndat", "30", "--statistic", "utility", "--accept", "20"]
+JOB += ["--epsilon", "0.2", "--nrol", "300", "--eval-episodes", "50"]
+
+
+def abcrl(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([*ABCRL, *args], capture_output=True, text=True, timeout=300)
+
+
+@pytest.mark.parametrize("command", ["solve", "run"])
+def test_out_writes_the_result_the_tickets_the_posterior_and_the_policy(tmp_path, command):
+    out = tmp_path / "job"
+    extra = ["--no-journal"] if command == "run" else []
+    proc = abcrl(command, *JOB, "--json", "--out", str(out), *extra)
+    assert proc.returncode == 0, proc.stderr
+    printed = json.loads(proc.stdout)
+    on_disk = json.loads((out / "result.json").read_text())
+    assert on_disk["accepted"] == printed["accepted"]
+    with np.load(out / "posterior.npz") as post, np.load(out / "tickets.npz") as t:
+        assert post["ticket"].tolist() == printed["posterior"]["ticket"]
+        assert post["ticket"][0] == printed["accepted"]["ticket"]
+        assert np.all(post["distance"] < post["epsilon"])
+        assert set(post["ticket"].tolist()) <= set(t["ticket"].tolist())
+        assert t["ticket"].size == printed["tickets_simulated"]  # every ticket simulated
+        # every ticket below the decision is known and was rejected, except those kept
+        below = t["ticket"] < post["ticket"][-1]
+        hits = t["ticket"][below & (t["distance"] < t["epsilon"])]
+        assert hits.tolist() == post["ticket"][:-1].tolist()
+
+
+def test_report_prints_a_summary_and_draws_the_pictures(tmp_path):
+    out = tmp_path / "job"
+    assert abcrl("solve", *JOB, "--out", str(out)).returncode == 0
+    proc = abcrl("report", str(out))
+    assert proc.returncode == 0, proc.stderr
+    assert "posterior sample: 20 accepted θ" in proc.stdout
+    assert "θ* 9.8" in proc.stdout  # g, beside its posterior mean and sd
+    for name in ("posterior-marginals", "posterior-pairs", "rounds", "distances", "policy"):
+        png = out / f"{name}.png"
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+
+
+def test_report_of_a_directory_without_a_job_exits_2(tmp_path):
+    proc = abcrl("report", str(tmp_path))
+    assert proc.returncode == 2
+    assert "no result.json; write one with --out" in proc.stderr

@@ -115,6 +115,10 @@ def holds_the_schema(kind: str, m: dict) -> None:
         assert m["weights"].shape[1] == 1 + b["k"] ** len(b["low"])
 
 
+def _whole_doubles(data) -> bool:
+    return isinstance(data, bytes) and len(data) >= 8 and len(data) % 8 == 0
+
+
 mutation = st.one_of(
     st.tuples(st.just("replace"), json_like),
     st.tuples(st.just("delete"), st.none()),
@@ -148,7 +152,7 @@ def test_a_mutated_message_is_refused_with_the_typed_error_or_holds_the_schema(k
             arr = target[key]
             if op == "array":
                 arr["data"] = arg
-            elif op == "poison" and arr["dtype"] == "<f8" and len(arr["data"]) >= 8:
+            elif op == "poison" and arr["dtype"] == "<f8" and _whole_doubles(arr["data"]):
                 values = np.frombuffer(arr["data"], "<f8").copy()
                 values[data.draw(st.integers(0, values.size - 1))] = arg
                 arr["data"] = values.tobytes()

@@ -410,25 +410,26 @@ class ClusterJob:
         plan_timeout: float = 600.0,
     ) -> LspiResult:
         """Ask live planners in turn until one answers; wait (up to ``timeout``) for one."""
-        request = encode(
-            "plan_request",
-            {
-                "job": self.job_id,
-                "simulator": envs.spec_of(self.job.simulator),
-                "theta": np.asarray(theta, dtype=np.float64),
-                "n_rol": n_rol,
-                "horizon": horizon,
-                "seed": seed,
-                "lspi": {
-                    "gamma": settings.gamma,
-                    "max_iterations": settings.max_iterations,
-                    "tolerance": settings.tolerance,
-                    "ridge": settings.ridge,
-                    "rbf_per_dim": settings.rbf_per_dim,
-                    "select_episodes": settings.select_episodes,
-                },
+        body = {
+            "job": self.job_id,
+            "simulator": envs.spec_of(self.job.simulator),
+            "theta": np.asarray(theta, dtype=np.float64),
+            "n_rol": n_rol,
+            "horizon": horizon,
+            "seed": seed,
+            "lspi": {
+                "gamma": settings.gamma,
+                "max_iterations": settings.max_iterations,
+                "tolerance": settings.tolerance,
+                "ridge": settings.ridge,
+                "rbf_per_dim": settings.rbf_per_dim,
+                "select_episodes": settings.select_episodes,
             },
-        )
+        }
+        config = envs.config_of(self.job.simulator)
+        if config is not None:
+            body["simulator_config"] = config
+        request = encode("plan_request", body)
         failed: set[str] = set()
         alone_since: float | None = None
         while True:

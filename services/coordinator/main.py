@@ -138,6 +138,8 @@ def run_command(args: argparse.Namespace, job_from_args) -> int:
         else:
             path = envs.resolve(envs.spec_of(job.sim))  # a user's simulator: its workers allow it
             allow = [path.split(":")[0]] if path else []
+            if envs.config_of(job.sim) is not None:
+                allow = ["gymnasium"]
             with LocalCluster(
                 args.samplers, args.planners, verbose=args.verbose, allow=allow
             ) as endpoint:
@@ -282,7 +284,7 @@ def _job_to_run(args: argparse.Namespace, journal: Journal | None, job_from_args
         if jj.finished:
             return JobToRun(None, None, None, jj.run, jj, finished=jj.result)
         try:
-            sim = envs.make(jj.run["env"])
+            sim = envs.make(jj.run["env"], config=jj.run.get("simulator_config"))
             settings = SolveSettings.from_dict(jj.run["settings"])
             prior = prior_from_spec(jj.run["prior"]) if jj.run.get("prior") else None
         except (KeyError, ValueError) as exc:
@@ -302,8 +304,8 @@ def _job_to_run(args: argparse.Namespace, journal: Journal | None, job_from_args
         if args.data and not args.job:  # flags only: the file gives N_dat
             data = _load_data(args.data, envs.make(args.env))
             args.ndat = int(data.utility.size)
-        env, settings, prior, data_path = job_from_args(args)
-        sim = envs.make(env)
+        env, settings, prior, data_path, config = job_from_args(args)
+        sim = envs.make(env, config=config)
         check_prior(prior, sim)
     except ValueError as exc:  # job-file fields, limits, names
         raise UsageError(str(exc)) from None
@@ -318,6 +320,7 @@ def _job_to_run(args: argparse.Namespace, journal: Journal | None, job_from_args
         "settings": settings.to_dict(),
         "data": data_file,
         "prior": None if prior is None else prior.to_spec(),
+        "simulator_config": envs.config_of(sim),
     }
     return JobToRun(sim, settings, data, record, prior=prior)
 

@@ -71,7 +71,7 @@ class Planner:
             _, req = decode(payload_bytes(query), "plan_request")
             if keys.name_of(query.key_expr) != req["job"]:
                 raise ProtocolError("job", "job id in key and payload differ")
-            sim = envs.make(req["simulator"], self.allow)
+            sim = envs.make(req["simulator"], self.allow, req.get("simulator_config"))
             if req["theta"].shape != (sim.n_params,):
                 raise ProtocolError(
                     "field", f"θ has {req['theta'].size} entries, {sim.name} needs {sim.n_params}"

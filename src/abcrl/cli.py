@@ -350,12 +350,12 @@ _OVERRIDES = {
 
 
 def job_from_args(args: argparse.Namespace):
-    """(simulator, settings, prior, data file) from the flags, or a job file and the flags.
+    """(simulator, settings, prior, data file, simulator config) from flags, or a job file + flags.
 
     Raises ValueError (a JobFileError or a limit) with the problem in one line.
     """
     if not args.job:
-        return args.env, settings_from_args(args), None, getattr(args, "data", None)
+        return args.env, settings_from_args(args), None, getattr(args, "data", None), None
     from abcrl.jobfile import load_job
 
     job = load_job(args.job)
@@ -370,7 +370,7 @@ def job_from_args(args: argparse.Namespace):
         data = args.data
     elif _given(argv, "--ndat"):
         data = None
-    return env, settings, job.prior, (str(data) if data else None)
+    return env, settings, job.prior, (str(data) if data else None), job.simulator_config
 
 
 def settings_from_args(args: argparse.Namespace) -> SolveSettings:
@@ -425,8 +425,8 @@ def _cmd_solve(args: argparse.Namespace) -> int:
     from abcrl.jobfile import check_prior
 
     try:
-        env, settings, prior, data_file = job_from_args(args)
-        sim = envs.make(env)
+        env, settings, prior, data_file, config = job_from_args(args)
+        sim = envs.make(env, config=config)
         check_prior(prior, sim)
         data = None
         if data_file:

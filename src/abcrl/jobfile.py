@@ -45,6 +45,7 @@ class JobFile:
     settings: SolveSettings
     prior: Prior | None  # None: the simulator's default
     data: Path | None  # a logged history, resolved against the file's directory
+    simulator_config: dict | None = None  # [gymnasium]: θ attributes, bounds, rewards
 
 
 def _int(v: Any, lo: int = 1) -> bool:
@@ -53,6 +54,14 @@ def _int(v: Any, lo: int = 1) -> bool:
 
 def _num(v: Any) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _numbers(v: Any) -> bool:
+    return isinstance(v, list) and all(_num(x) for x in v)
+
+
+def _names(v: Any) -> bool:
+    return isinstance(v, list) and v and all(isinstance(x, str) and x.isidentifier() for x in v)
 
 
 # field → (check, what is allowed); top level and per table
@@ -85,6 +94,13 @@ _CHECKS: dict[str, dict[str, tuple[Any, str]]] = {
     "evaluation": {
         "episodes": (_int, "an integer ≥ 1"),
         "horizon": (_int, "an integer ≥ 1"),
+    },
+    "gymnasium": {
+        "params": (_names, "a non-empty list of attribute names"),
+        "theta_star": (_numbers, "a list of numbers"),
+        "low": (_numbers, "a list of numbers"),
+        "high": (_numbers, "a list of numbers"),
+        "reward_range": (lambda v: _numbers(v) and len(v) == 2 and v[0] < v[1], "[r_min, r_max]"),
     },
 }
 _TABLES = ("prior", *(t for t in _CHECKS if t))
@@ -158,7 +174,13 @@ def load_job(path: str | Path) -> JobFile:
         raise JobFileError(f"{where}: {exc}") from None
     data = (path.parent / top["data"]).resolve() if "data" in top else None
     prior = _prior(where, tables.get("prior"))
-    return JobFile(top["simulator"], settings, prior, data)
+    gym = values["gymnasium"] or None
+    if top["simulator"].startswith(envs.GYM_PREFIX) and not gym:
+        raise JobFileError(
+            f"{where}: simulator = {top['simulator']!r} needs a [gymnasium] table with "
+            'params = ["attribute", …] (the θ it samples)'
+        )
+    return JobFile(top["simulator"], settings, prior, data, gym)
 
 
 def _prior(where: str, table: dict | None) -> Prior | None:

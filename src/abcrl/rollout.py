@@ -266,7 +266,7 @@ class _UniformChunks:
         for i, j in enumerate(groups):
             self.streams[j].random(out=drawn[i])
         np.copyto(chunk, drawn.transpose(1, 2, 0, 3))
-        flat = chunk.reshape(CHUNK_STEPS, self.n_u, -1)
+        flat = chunk.reshape(CHUNK_STEPS, self.n_u, groups.size * g)
         if rows is None:
             return flat
         pos = np.searchsorted(groups, rows // g) * g + rows % g

@@ -75,9 +75,12 @@ def _entry_points() -> dict[str, str]:
     return {ep.name: ep.value for ep in entry_points(group=ENTRY_POINT_GROUP)}
 
 
+GYM_PREFIX = "gymnasium:"
+
+
 def resolve(name: str) -> str | None:
-    """The ``module:Class`` path a name stands for; None for a registered name."""
-    if name in _REGISTRY:
+    """The ``module:Class`` path a name stands for; None for a registered name or a gymnasium id."""
+    if name in _REGISTRY or (name.startswith(GYM_PREFIX) and len(name) > len(GYM_PREFIX)):
         return None
     if _PATH.fullmatch(name):
         return name
@@ -90,9 +93,26 @@ def resolve(name: str) -> str | None:
     )
 
 
-def make(name: str, allow: Allow = ANY) -> Simulator:
-    """Instantiate a simulator by name; a module ``allow`` does not permit is never imported."""
+def make(name: str, allow: Allow = ANY, config: dict | None = None) -> Simulator:
+    """Instantiate a simulator by name; a module ``allow`` does not permit is never imported.
+
+    ``config`` configures a ``gymnasium:ID`` simulator (abcrl.envs.gym_adapter).
+    """
     path = resolve(name)
+    if path is None and name.startswith(GYM_PREFIX):
+        if not allow.permits("gymnasium"):
+            raise SimulatorNotAllowed(
+                f"simulator {name!r} (module gymnasium) is not allowed here "
+                f"(allowed: {allow.describe()}); start the worker with --allow gymnasium"
+            )
+        if not config or not config.get("params"):
+            raise ValueError(
+                f"{name}: a gymnasium simulator needs its θ attributes: a job file with "
+                '[gymnasium] params = ["gravity", …] (docs/job-files.md)'
+            )
+        from abcrl.envs.gym_adapter import GymSimulator
+
+        return GymSimulator(name[len(GYM_PREFIX) :], **config)
     if path is None:
         return _REGISTRY[name]()
     module, cls_name = path.split(":")
@@ -110,8 +130,15 @@ def make(name: str, allow: Allow = ANY) -> Simulator:
     return cls()
 
 
+def config_of(sim: Simulator) -> dict | None:
+    """The ``config`` that, with :func:`spec_of`, makes ``sim`` again (gymnasium only)."""
+    return sim.config() if hasattr(sim, "config") and sim.name.startswith(GYM_PREFIX) else None
+
+
 def spec_of(sim: Simulator) -> str:
     """The name that makes ``sim`` again in another process."""
+    if sim.name.startswith(GYM_PREFIX):
+        return sim.name
     cls = type(sim)
     if _REGISTRY.get(getattr(cls, "name", None)) is cls:
         return cls.name
@@ -129,6 +156,7 @@ __all__ = [
     "Pendulum",
     "Simulator",
     "SimulatorNotAllowed",
+    "config_of",
     "make",
     "names",
     "register",

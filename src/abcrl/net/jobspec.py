@@ -34,6 +34,9 @@ def job_to_wire(job_id: str, job: TicketJob) -> dict:
         "seed": job.seed,
         "geometric": bool(job.geometric),
     }
+    config = envs.config_of(job.simulator)
+    if config is not None:
+        wire["simulator_config"] = config
     if job.early_rejection is not None:
         er = job.early_rejection
         wire["early_rejection"] = {"epsilon0": float(er.epsilon0), "n_sam": er.n_sam}
@@ -46,7 +49,7 @@ def job_from_wire(spec: dict, allow: envs.Allow = envs.BUILT_INS) -> TicketJob:
     A simulator module ``allow`` does not permit raises SimulatorNotAllowed, unimported.
     """
     try:
-        sim = envs.make(spec["simulator"], allow)
+        sim = envs.make(spec["simulator"], allow, spec.get("simulator_config"))
         prior = prior_from_spec(spec["prior"])
         if spec["policy"]["n_actions"] != sim.n_actions:
             raise ValueError(f"{sim.name} has {sim.n_actions} actions")

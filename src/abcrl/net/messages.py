@@ -39,6 +39,16 @@ SIMULATOR = r"[A-Za-z0-9_.:-]{1,128}"
 MAX_PARAMS = 256
 
 _job = text(64, JOB_ID)
+#: A gymnasium simulator's configuration: attribute names and plain numbers only.
+_sim_config = mapping(
+    {
+        "params": listof(text(128, r"[A-Za-z_][A-Za-z0-9_]{0,127}"), 256),
+        "theta_star": listof(number(), 256),
+        "low": listof(number(), 256),
+        "high": listof(number(), 256),
+        "reward_range": listof(number(), 2),
+    }
+)
 _name = text(128, NAME)
 _sim = text(128, SIMULATOR)
 _count = integer(1, 10**9)
@@ -100,6 +110,7 @@ SCHEMAS: dict[str, Validator] = {
             "early_rejection": mapping(
                 {"epsilon0": number(0.0, open_lo=True), "n_sam": _count},
             ),
+            "simulator_config": _sim_config,
         },
     ),
     "lease_request": mapping({"job": _job, "worker": _name}),
@@ -130,7 +141,8 @@ SCHEMAS: dict[str, Validator] = {
     "heartbeat": mapping({"worker": _name, "seq": integer(0, 2**62)}),
     "refusal": mapping({"job": _job, "worker": _name, "reason": text(1000)}),
     "plan_request": mapping(
-        {
+        optional={"simulator_config": _sim_config},
+        schema={
             "job": _job,
             "simulator": _sim,
             "theta": array("<f8", 1, MAX_PARAMS),
@@ -147,7 +159,7 @@ SCHEMAS: dict[str, Validator] = {
                     "select_episodes": integer(0, 10**7),
                 }
             ),
-        }
+        },
     ),
     "plan_reply": mapping(
         {

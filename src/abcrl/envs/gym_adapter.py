@@ -12,9 +12,10 @@ deterministic after that.
 
 This is a Python loop over rows: CartPole runs at 7·10⁴ env-steps/s on one
 core, against 2.6·10⁶ (pendulum) and 2.6·10⁷ (mountain car) for the built-in
-vectorised domains (``python benchmarks/gym_steps.py``). Attributes that others derive from at construction (CartPole's
-``masspole`` → ``total_mass``, ``polemass_length``) are not recomputed: name
-the derived ones in θ as well, or only ones ``step`` reads directly.
+vectorised domains (``python benchmarks/gym_steps.py``). Attributes that others
+derive from at construction (CartPole's ``masspole`` → ``total_mass``,
+``polemass_length``) are not recomputed: name the derived ones in θ as well,
+or only ones ``step`` reads directly.
 """
 
 from __future__ import annotations

@@ -37,6 +37,14 @@ def test_out_writes_the_result_the_tickets_the_posterior_and_the_policy(tmp_path
         below = t["ticket"] < post["ticket"][-1]
         hits = t["ticket"][below & (t["distance"] < t["epsilon"])]
         assert hits.tolist() == post["ticket"][:-1].tolist()
+        tickets = t["ticket"].tolist()
+    from abcrl.journal import Journal
+
+    with Journal(out / "journal.sqlite") as journal:
+        (job,) = journal.jobs()
+        kept = journal.load(job["id"])
+    assert kept.finished and kept.result["accepted"] == printed["accepted"]
+    assert kept.results.ticket.tolist() == tickets
 
 
 def test_report_prints_a_summary_and_draws_the_pictures(tmp_path):

@@ -18,12 +18,12 @@ from dataclasses import dataclass, field
 import numpy as np
 import zenoh
 from abcrl.services.common import SILENT_AFTER_SECONDS, DropLog, Inbox
-from abcrl.services.coordinator.journal import Journal, JournaledJob
 from abcrl.services.coordinator.ledger import TicketLedger
 
 from abcrl import envs
 from abcrl.abc import AbcResult, AbcSettings, check_early_rejection
 from abcrl.basis import RBFBasis
+from abcrl.journal import Journal, JournaledJob
 from abcrl.lspi import LspiResult, LspiSettings
 from abcrl.net import keys
 from abcrl.net.codec import ProtocolError

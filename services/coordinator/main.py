@@ -18,10 +18,10 @@ import time
 from dataclasses import dataclass, replace
 
 from abcrl.services.common import setup_logging
-from abcrl.services.coordinator.journal import Journal, JournaledJob, JournalError, default_path
 
 from abcrl import envs
 from abcrl.abc import AbcSettings, NoModelAccepted
+from abcrl.journal import Journal, JournaledJob, JournalError, default_path
 from abcrl.net.session import ConnectError, client_config, open_session, router_config
 
 

@@ -7,6 +7,8 @@ DIR/tickets.npz   every simulated ticket: ticket, theta, utility, distance,
                   epsilon (its round's threshold)
 DIR/posterior.npz the accepted tickets kept (``--accept K``), same arrays
 DIR/policy.npz    the returned policy: basis low/high/k and weights
+DIR/journal.sqlite the job spec and every ticket result (abcrl.journal), as a
+                  coordinator's journal holds them
 
 Every file is written whole or not at all (abcrl.atomic); nothing is pickled.
 """
@@ -85,4 +87,25 @@ def write_out(
         k=np.array(basis.k),
         weights=np.asarray(planned.policy.weights),
     )
+    _journal(out / "journal.sqlite", result, abc, sim, prior)
     atomic.write_text(out / "result.json", json.dumps(result, indent=1))
+
+
+def _journal(path: Path, result: dict, abc: AbcResult, sim: Simulator, prior: Prior) -> None:
+    """The job as a journal: its spec (rebuilt from the result's settings) and its tickets."""
+    from abcrl.journal import Journal
+    from abcrl.net.jobspec import job_to_wire
+    from abcrl.net.messages import encode
+    from abcrl.solve import SolveSettings, ticket_job
+
+    settings = SolveSettings.from_dict(result["settings"])
+    job_id = result.get("job") or "job-local"
+    spec = encode("job_spec", job_to_wire(job_id, ticket_job(sim, result["data_utility"],
+                                                              settings, prior)))  # fmt: skip
+    path.unlink(missing_ok=True)
+    with Journal(path) as journal:
+        journal.start(job_id, spec, {"env": spec_of(sim), "settings": settings.to_dict()},
+                      sim.n_params)  # fmt: skip
+        if abc.tickets is not None:
+            journal.add(job_id, abc.tickets)
+        journal.finish(job_id, result)

@@ -217,12 +217,12 @@ def solve_on_cluster(
             run_record=run_record or {},
         )
         jobs.append(cj)
-        if journal is not None:
-            log.warning(
-                "job %s journaled in %s (after a crash: abcrl run --resume %s)",
-                cj.job_id,
-                journal.path,
-                cj.job_id,
+        if journal is not None:  # not a warning: where to resume from, should it come to that
+            print(
+                f"abcrl run: job {cj.job_id} journaled in {journal.path} "
+                f"(after a crash: abcrl run --resume {cj.job_id})",
+                file=sys.stderr,
+                flush=True,
             )
         return cj.sample()
 

@@ -28,7 +28,7 @@ from abcrl.lspi import LspiResult, LspiSettings
 from abcrl.net import keys
 from abcrl.net.codec import ProtocolError
 from abcrl.net.jobspec import job_to_wire
-from abcrl.net.messages import decode, encode
+from abcrl.net.messages import PLAN_NOT_ALLOWED, decode, encode
 from abcrl.net.session import payload_bytes, put
 from abcrl.policies import LinearGreedyPolicy
 from abcrl.tickets import TicketJob
@@ -51,10 +51,6 @@ def _refuse(item: tuple) -> None:
 
 class JobTimeout(RuntimeError):
     """No worker of a needed role was alive for longer than the timeout."""
-
-
-#: How a planner's error reply starts when the job's simulator is not allowed there.
-NOT_ALLOWED = "not allowed:"
 
 
 class JobRefused(RuntimeError):
@@ -480,8 +476,8 @@ class ClusterJob:
             if reply.ok is None:
                 why = payload_bytes(reply.err)[:1000].decode(errors="replace")
                 self.log.warning("planner %s refused: %s", name, why[:200])
-                if why.startswith(NOT_ALLOWED):  # it never will: do not ask it again
-                    self.refused[name] = why[len(NOT_ALLOWED) :].strip()
+                if why.startswith(PLAN_NOT_ALLOWED):  # it never will: do not ask it again
+                    self.refused[name] = why[len(PLAN_NOT_ALLOWED) :].strip()
                 continue
             try:
                 _, msg = decode(payload_bytes(reply.ok), "plan_reply")

@@ -20,7 +20,7 @@ from abcrl import envs
 from abcrl.lspi import LspiSettings
 from abcrl.net import keys
 from abcrl.net.codec import ProtocolError
-from abcrl.net.messages import decode, encode
+from abcrl.net.messages import PLAN_NOT_ALLOWED, decode, encode
 from abcrl.net.session import payload_bytes
 from abcrl.solve import plan
 
@@ -83,7 +83,7 @@ class Planner:
             return
         except envs.SimulatorNotAllowed as exc:
             self.log.error("refusing job %s: %s", req["job"], exc)
-            query.reply_err(f"not allowed: {exc}".encode())
+            query.reply_err(f"{PLAN_NOT_ALLOWED} {exc}".encode())
             return
         except ValueError as exc:
             self.drop("field", str(exc))

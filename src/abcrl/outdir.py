@@ -40,7 +40,7 @@ def _tickets(res: TicketResults, epsilon0: float, n_sam: int) -> dict[str, np.nd
         "utility": res.utility,
         "distance": res.distance,
         "complete": res.complete,
-        "epsilon": np.array([round_epsilon(epsilon0, int(k) // n_sam) for k in res.ticket]),
+        "epsilon": round_epsilon(epsilon0, res.ticket // n_sam),
     }
 
 

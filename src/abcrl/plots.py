@@ -12,7 +12,13 @@ _COLOUR = {"abc_lspi": "tab:blue", "lspi": "tab:red", "random": "0.5"}
 _TITLE = {"mountain-car": "Mountain car", "pendulum": "Pendulum"}
 
 
-def _pyplot():
+def save_png(fig, path: Path, dpi: int = 120) -> None:
+    """A figure as a PNG, written whole or not at all."""
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=dpi, format="png")
+
+
+def pyplot():
     try:
         import matplotlib
 
@@ -27,7 +33,7 @@ def _pyplot():
 
 def fig3(summary: list[dict], env: str, path: Path) -> None:
     """Our curves with 95 % bootstrap bands, the paper's digitised curves beside them."""
-    plt = _pyplot()
+    plt = pyplot()
     rows = [r for r in summary if r["env"] == env]
     stats = sorted({r["statistic"] for r in rows})
     fig, axes = plt.subplots(
@@ -73,6 +79,5 @@ def fig3(summary: list[dict], env: str, path: Path) -> None:
     axes[0][0].set_ylabel("expected utility in the real environment (γ = 0.99)")
     axes[0][-1].legend(fontsize=8, loc="lower right")
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=120, format="png")
+    save_png(fig, path)
     plt.close(fig)

@@ -14,10 +14,11 @@ from pathlib import Path
 
 import numpy as np
 
-from abcrl.atomic import atomic_path
 from abcrl.basis import RBFBasis
+from abcrl.plots import pyplot, save_png
 from abcrl.policies import LinearGreedyPolicy
 from abcrl.priors import prior_from_spec
+from abcrl.tickets import round_epsilon
 
 
 class ReportError(ValueError):
@@ -72,18 +73,13 @@ def summary(out: str | Path) -> str:
 
 def _plt():
     try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        raise ReportError("plots need matplotlib: pip install 'abcrl[plot]'") from None
-    return plt
+        return pyplot()
+    except RuntimeError as exc:  # matplotlib missing: a usage problem, exit 2
+        raise ReportError(str(exc)) from None
 
 
 def _save(fig, path: Path) -> None:
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
+    save_png(fig, path, dpi=110)
 
 
 def plots(out: str | Path) -> list[Path]:
@@ -139,7 +135,7 @@ def plots(out: str | Path) -> list[Path]:
         n_sam = run["n_sam"]
         r = tickets["ticket"] // n_sam
         rounds = np.arange(r.max() + 1)
-        eps = run["epsilon0"] * 2.0**rounds
+        eps = round_epsilon(run["epsilon0"], rounds)
         accepted = [int(np.sum((r == k) & (tickets["distance"] < eps[k]))) for k in rounds]
         fig, ax = plt.subplots(figsize=(6, 3.5))
         ax.bar(rounds, accepted, color="C0", label="accepted tickets")

@@ -28,8 +28,8 @@ from abcrl.seeding import Purpose, check_seed, stream
 from abcrl.statistics import UtilityStatistic
 
 
-def round_epsilon(epsilon0: float, r: int) -> float:
-    """ε of round r: ε₀ doubled r times."""
+def round_epsilon(epsilon0: float, r):
+    """ε of round r: ε₀ doubled r times (r may be an array of rounds)."""
     return epsilon0 * 2.0**r
 
 
@@ -47,7 +47,7 @@ class EarlyRejection:
             raise ValueError(f"n_sam must be a positive integer, got {self.n_sam!r}")
 
     def threshold(self, tickets: np.ndarray) -> np.ndarray:
-        return self.epsilon0 * 2.0 ** (np.asarray(tickets) // self.n_sam)
+        return round_epsilon(self.epsilon0, np.asarray(tickets) // self.n_sam)
 
 
 @dataclass(frozen=True)

@@ -113,9 +113,9 @@ def _true_values(sim, thetas, tickets, n: int, seed: int, settings, batch: int =
 
 
 def plot_fig2(out: Path, summary: dict) -> None:
-    from abcrl.plots import _pyplot
+    from abcrl.plots import pyplot, save_png
 
-    plt = _pyplot()
+    plt = pyplot()
     with (out / "fig2.csv").open(newline="") as f:
         rows = list(csv.DictReader(f))
     levels = summary["levels"]
@@ -157,6 +157,5 @@ def plot_fig2(out: Path, summary: dict) -> None:
         fontsize=10,
     )
     fig.tight_layout()
-    with atomic_path(out / "fig2-value-distribution.png") as tmp:
-        fig.savefig(tmp, dpi=120, format="png")
+    save_png(fig, out / "fig2-value-distribution.png")
     plt.close(fig)

@@ -35,6 +35,9 @@ from abcrl.statistics import STATISTICS
 JOB_ID = r"[A-Za-z0-9_-]{1,64}"
 NAME = r"[A-Za-z0-9_.-]{1,128}"
 SIMULATOR = r"[A-Za-z0-9_.:-]{1,128}"
+#: How a planner's error reply starts when the job's simulator is not allowed there
+#: (the coordinator then stops asking it).
+PLAN_NOT_ALLOWED = "not allowed:"
 #: Largest θ.
 MAX_PARAMS = 256
 

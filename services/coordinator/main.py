@@ -15,7 +15,7 @@ import signal
 import sys
 import threading
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 from abcrl.services.common import setup_logging
 
@@ -84,7 +84,7 @@ def _interrupt(signum, frame):
     raise KeyboardInterrupt
 
 
-def run_command(args: argparse.Namespace, job_from_args) -> int:
+def run_command(args: argparse.Namespace, resolve_job) -> int:
     from abcrl.services.coordinator.cluster import LocalCluster
     from abcrl.services.coordinator.job import JobRefused, JobTimeout
 
@@ -94,7 +94,7 @@ def run_command(args: argparse.Namespace, job_from_args) -> int:
         log.setLevel("WARNING")
     try:
         journal = None if args.no_journal else Journal(args.journal or default_path())
-        job = _job_to_run(args, journal, job_from_args)
+        job = _job_to_run(args, journal, resolve_job)
     except (JournalError, UsageError) as exc:
         print(f"abcrl run: {exc}", file=sys.stderr)
         return 2
@@ -271,9 +271,8 @@ class JobToRun:
     prior: object = None  # None: the simulator's default
 
 
-def _job_to_run(args: argparse.Namespace, journal: Journal | None, job_from_args) -> JobToRun:
+def _job_to_run(args: argparse.Namespace, journal: Journal | None, resolve_job) -> JobToRun:
     """The job from the command line (flags, or a job file and flags), or the journal (--resume)."""
-    from abcrl.jobfile import check_prior
     from abcrl.priors import prior_from_spec
     from abcrl.solve import SolveSettings
 
@@ -299,24 +298,15 @@ def _job_to_run(args: argparse.Namespace, journal: Journal | None, job_from_args
                     "job started; it cannot be resumed"
                 )
         return JobToRun(sim, settings, data, jj.run, jj, prior=prior)
-    data = None
     try:
-        if args.data and not args.job:  # flags only: the file gives N_dat
-            data = _load_data(args.data, envs.make(args.env))
-            args.ndat = int(data.utility.size)
-        env, settings, prior, data_path, config = job_from_args(args)
-        sim = envs.make(env, config=config)
-        check_prior(prior, sim)
-    except ValueError as exc:  # job-file fields, limits, names
+        sim, settings, prior, data, data_path = resolve_job(args)
+    except ValueError as exc:  # job-file fields, limits, names, data files
         raise UsageError(str(exc)) from None
     data_file = None
     if data_path:
-        if data is None:
-            data = _load_data(data_path, sim)
-        settings = replace(settings, n_dat=int(data.utility.size))
         data_file = {"path": os.path.abspath(data_path), "sha256": _sha256(data_path)}
     record = {
-        "env": env,
+        "env": envs.spec_of(sim),
         "settings": settings.to_dict(),
         "data": data_file,
         "prior": None if prior is None else prior.to_spec(),

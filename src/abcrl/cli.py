@@ -373,9 +373,28 @@ def job_from_args(args: argparse.Namespace):
     return env, settings, job.prior, (str(data) if data else None), job.simulator_config
 
 
+def resolve_job(args: argparse.Namespace):
+    """(simulator, settings, prior, data, data file) ready to run; N_dat from the data file.
+
+    Raises ValueError (a job-file field, a limit, a name, a data file) with one line.
+    """
+    from abcrl.datafile import load_history
+    from abcrl.jobfile import check_prior
+
+    env, settings, prior, data_file, config = job_from_args(args)
+    sim = envs.make(env, config=config)
+    check_prior(prior, sim)
+    data = None
+    if data_file:
+        data = load_history(data_file, sim, gamma=settings.gamma)
+        settings = replace(settings, n_dat=int(data.utility.size))
+    return sim, settings, prior, data, data_file
+
+
 def settings_from_args(args: argparse.Namespace) -> SolveSettings:
     return SolveSettings(
-        n_dat=args.ndat,
+        # With --data the file's episode count replaces this (resolve_job).
+        n_dat=args.ndat if args.ndat is not None else 1,
         seed=args.seed,
         abc=AbcSettings(
             n_sam=args.nsam,
@@ -421,18 +440,9 @@ def format_summary(result: dict, title: str = "abcrl solve") -> str:
 
 
 def _cmd_solve(args: argparse.Namespace) -> int:
-    from abcrl.datafile import DataFileError, load_history
-    from abcrl.jobfile import check_prior
-
     try:
-        env, settings, prior, data_file, config = job_from_args(args)
-        sim = envs.make(env, config=config)
-        check_prior(prior, sim)
-        data = None
-        if data_file:
-            data = load_history(data_file, sim, gamma=settings.gamma)
-            settings = replace(settings, n_dat=int(data.utility.size))
-    except (ValueError, DataFileError) as exc:  # job-file fields, limits, data files
+        sim, settings, prior, data, _ = resolve_job(args)
+    except ValueError as exc:  # job-file fields, limits, names, data files
         print(f"abcrl solve: {exc}", file=sys.stderr)
         return 2
     on_abc, write_out = keep_for_out(args, sim, prior)
@@ -689,7 +699,7 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
 def _cmd_run(args: argparse.Namespace) -> int:
     from abcrl.services.coordinator.main import run_command
 
-    return run_command(args, job_from_args)
+    return run_command(args, resolve_job)
 
 
 if __name__ == "__main__":

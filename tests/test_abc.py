@@ -151,3 +151,12 @@ def test_accept_k_keeps_the_lowest_accepted_tickets_of_the_deciding_round(k):
     assert np.all(res.posterior.distance < res.epsilon)
     if k == 1000:
         assert len(res.posterior) == hits.size < k  # the whole round's acceptances
+
+
+def test_a_result_without_a_posterior_sample_keeps_its_one_ticket():
+    from abcrl.abc import AbcResult
+
+    r = AbcResult(7, np.array([0.5, 2.0]), 0.01, -3.0, 0.02, 1, 10)
+    assert r.posterior.ticket.tolist() == [7]
+    assert r.posterior.theta.tolist() == [[0.5, 2.0]]
+    assert (r.posterior.distance[0], r.posterior.utility[0]) == (0.01, -3.0)

@@ -67,10 +67,20 @@ class AbcResult:
     epsilon: float  # the level that accepted it
     rounds: int  # levels tried, the accepting one included
     tickets_simulated: int
-    #: The accepted tickets kept (AbcSettings.accept of them at most), lowest first.
+    #: The accepted tickets kept (AbcSettings.accept of them at most), lowest first;
+    #: a sampler that keeps only the answer gets that one ticket.
     posterior: TicketResults | None = None
     #: Every ticket simulated, in ticket order (for reports: ε levels, distances).
     tickets: TicketResults | None = None
+
+    def __post_init__(self) -> None:
+        if self.posterior is None:
+            self.posterior = TicketResults(
+                np.array([self.ticket]),
+                np.asarray(self.theta, dtype=np.float64)[None, :],
+                np.array([self.utility]),
+                np.array([self.distance]),
+            )
 
 
 def round_range(r: int, n_sam: int) -> tuple[int, int]:

@@ -70,15 +70,7 @@ def write_out(
     atomic.write_text(out / "run.json", json.dumps(run, indent=1))
     if abc.tickets is not None:
         _save_npz(out / "tickets.npz", **_tickets(abc.tickets, e0, n_sam))
-    post = abc.posterior
-    if post is None:
-        post = TicketResults(
-            np.array([abc.ticket]),
-            abc.theta[None, :],
-            np.array([abc.utility]),
-            np.array([abc.distance]),
-        )
-    _save_npz(out / "posterior.npz", **_tickets(post, e0, n_sam))
+    _save_npz(out / "posterior.npz", **_tickets(abc.posterior, e0, n_sam))
     basis = planned.policy.basis
     _save_npz(
         out / "policy.npz",

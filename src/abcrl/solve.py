@@ -326,9 +326,6 @@ def solve(
 
 def _posterior(accepted: AbcResult) -> dict[str, list]:
     post = accepted.posterior
-    if post is None:  # a sampler that keeps only the answer
-        return {"ticket": [accepted.ticket], "theta": [accepted.theta.tolist()],
-                "distance": [accepted.distance], "utility": [accepted.utility]}  # fmt: skip
     return {
         "ticket": post.ticket.tolist(),
         "theta": post.theta.tolist(),

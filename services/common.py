@@ -50,6 +50,18 @@ class DropLog:
             )
 
 
+class Worker:
+    """What a sampler and a planner share: their session, checked name, log, allow-list."""
+
+    def __init__(self, session, name: str, log: logging.Logger, allow=None) -> None:
+        from abcrl.envs import BUILT_INS
+        from abcrl.net.keys import check_name
+
+        self.session, self.name, self.log = session, check_name(name), log
+        self.allow = BUILT_INS if allow is None else allow
+        self.drop = DropLog(log)
+
+
 class Inbox:
     """A bounded queue between zenoh callbacks and a service's one working thread.
 

@@ -7,14 +7,13 @@ gives the same policy: this is :func:`abcrl.solve.plan`.
 
 from __future__ import annotations
 
-import logging
 import queue
 import threading
 import time
 
 import numpy as np
 import zenoh
-from abcrl.services.common import DropLog, Inbox
+from abcrl.services.common import Inbox, Worker
 
 from abcrl import envs
 from abcrl.lspi import LspiSettings
@@ -34,18 +33,7 @@ def _busy(query: zenoh.Query) -> None:
     query.drop()
 
 
-class Planner:
-    def __init__(
-        self,
-        session: zenoh.Session,
-        name: str,
-        log: logging.Logger,
-        allow: envs.Allow = envs.BUILT_INS,
-    ) -> None:
-        self.session, self.name, self.log = session, keys.check_name(name), log
-        self.allow = allow
-        self.drop = DropLog(log)
-
+class Planner(Worker):
     def run(self, stop: threading.Event) -> None:
         inbox = Inbox(self.drop, refuse=_busy, maxsize=MAX_WAITING_PLANS)
         # The callback only hands the query off; planning happens on this thread.

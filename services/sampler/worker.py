@@ -13,7 +13,7 @@ import time
 from dataclasses import dataclass
 
 import zenoh
-from abcrl.services.common import DropLog, Heartbeat
+from abcrl.services.common import Heartbeat, Worker
 
 from abcrl import envs
 from abcrl.limits import MAX_ROWS_PER_PASS
@@ -37,7 +37,7 @@ class JobState:
     tickets: int = 0
 
 
-class Sampler:
+class Sampler(Worker):
     def __init__(
         self,
         session: zenoh.Session,
@@ -45,10 +45,8 @@ class Sampler:
         log: logging.Logger,
         allow: envs.Allow = envs.BUILT_INS,
     ) -> None:
-        self.session, self.name, self.log = session, keys.check_name(name), log
-        self.allow = allow
+        super().__init__(session, name, log, allow)
         self.jobs: dict[str, JobState] = {}
-        self.drop = DropLog(log)
 
     def run(self, stop: threading.Event) -> None:
         s = self.session

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import random
 import sqlite3
 import time
 from dataclasses import dataclass
@@ -64,19 +65,39 @@ class JournaledJob:
     results: TicketResults  # the journaled tickets, in order
 
 
+def _open(path: Path, patience: float = 30.0) -> sqlite3.Connection:
+    """Connect, switch to WAL and create the tables, retrying while others do the same.
+
+    Several coordinators may open one journal at the same moment. Switching a
+    new file to WAL needs an exclusive lock, and SQLite answers a contended
+    upgrade with an immediate "database is locked" (its busy handler would
+    deadlock), so the whole sequence is retried with jitter until ``patience``
+    runs out.
+    """
+    deadline = time.monotonic() + patience
+    rng = random.Random()
+    while True:
+        db = sqlite3.connect(path, isolation_level=None, check_same_thread=False, timeout=patience)
+        try:
+            db.execute(f"PRAGMA busy_timeout = {int(patience * 1000)}")
+            db.execute("PRAGMA journal_mode=WAL")
+            db.execute("PRAGMA synchronous=NORMAL")
+            db.executescript(_SCHEMA)
+            return db
+        except sqlite3.OperationalError as exc:
+            db.close()
+            contended = "locked" in str(exc) or "busy" in str(exc)
+            if not contended or time.monotonic() > deadline:
+                raise
+            time.sleep(rng.uniform(0.01, 0.1))
+
+
 class Journal:
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            # Several coordinators may share one journal: wait for each other's locks.
-            self._db = sqlite3.connect(
-                self.path, isolation_level=None, check_same_thread=False, timeout=30.0
-            )
-            self._db.execute("PRAGMA busy_timeout = 30000")
-            self._db.execute("PRAGMA journal_mode=WAL")
-            self._db.execute("PRAGMA synchronous=NORMAL")
-            self._db.executescript(_SCHEMA)
+            self._db = _open(self.path)
         except (OSError, sqlite3.Error) as exc:
             raise JournalError(f"cannot open the journal {str(self.path)!r}: {exc}") from None
 
@@ -104,7 +125,7 @@ class Journal:
             )
         ]
         with self._db:
-            self._db.execute("BEGIN")
+            self._db.execute("BEGIN IMMEDIATE")
             self._db.executemany("INSERT OR IGNORE INTO tickets VALUES (?, ?, ?, ?, ?, ?)", rows)
 
     def finish(self, job_id: str, result: dict) -> None:

@@ -132,13 +132,14 @@ class Cluster:
         self.procs.append(proc)
         return proc
 
-    def sampler(self, name: str) -> Proc:
-        proc = self._start(["sampler", "--connect", self.endpoint, "--name", name], name)
-        proc.wait_for_line("ready")
-        return proc
+    def sampler(self, name: str, *extra: str) -> Proc:
+        return self._worker("sampler", name, extra)
 
-    def planner(self, name: str) -> Proc:
-        proc = self._start(["planner", "--connect", self.endpoint, "--name", name], name)
+    def planner(self, name: str, *extra: str) -> Proc:
+        return self._worker("planner", name, extra)
+
+    def _worker(self, role: str, name: str, extra: tuple[str, ...]) -> Proc:
+        proc = self._start([role, "--connect", self.endpoint, "--name", name, *extra], name)
         proc.wait_for_line("ready")
         return proc
 

@@ -32,6 +32,40 @@ def test_cartpole_runs_on_two_samplers_as_in_solve_and_plans_better_than_random(
     assert sum(w["tickets"] for w in b["workers"].values()) == b["tickets_simulated"]
 
 
+#: θ = CartPole's pole half-length, the constant the random policy's utility
+#: sees best (benchmarks/posterior_concentration.py; docs/gymnasium.md).
+LENGTH_STAR, PRIOR_MEAN_ERROR = 0.5, 0.125  # default prior U(0.25, 0.75): E|θ − θ*|
+
+
+def test_the_cartpole_posterior_concentrates_on_the_true_length_as_ndat_grows(tmp_path):
+    """Through ``abcrl run`` on two samplers: up to 20 accepted θ per job, N_dat 10 vs 1000."""
+    c = Cluster(tmp_path)
+    try:
+        for name in ("s-1", "s-2"):
+            c.sampler(name, "--allow", "gymnasium")
+        c.planner("p-1", "--allow", "gymnasium")
+        error: dict[int, list[float]] = {}
+        for n_dat in (10, 1000):
+            for seed in (1, 2, 3):
+                run = c.run([
+                    str(JOB), "--ndat", str(n_dat), "--seed", str(seed), "--ntrj", "100",
+                    "--epsilon", "0.05", "--accept", "20", "--nrol", "200",
+                    "--eval-episodes", "5", "--no-journal",
+                ], label=f"run-{n_dat}-{seed}")  # fmt: skip
+                out = run.json(timeout=300)
+                theta = [t[0] for t in out["posterior"]["theta"]]
+                assert 1 <= len(theta) <= 20  # up to K: the deciding round may accept fewer
+                done = sum(w["tickets"] for w in out["workers"].values())
+                assert done == out["tickets_simulated"]
+                mean_error = sum(abs(t - LENGTH_STAR) for t in theta) / len(theta)
+                error.setdefault(n_dat, []).append(mean_error)
+    finally:
+        c.stop()
+    few, many = (sum(error[n]) / len(error[n]) for n in (10, 1000))
+    assert many < 0.5 * few, error
+    assert many < 0.5 * PRIOR_MEAN_ERROR, error
+
+
 def test_a_worker_without_allow_gymnasium_refuses_a_gymnasium_job(tmp_path):
     c = Cluster(tmp_path)
     try:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 
@@ -57,6 +58,13 @@ def test_report_prints_a_summary_and_draws_the_pictures(tmp_path):
     for name in ("posterior-marginals", "posterior-pairs", "rounds", "distances", "policy"):
         png = out / f"{name}.png"
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+
+    # `abcrl report DIR | head -1` where head has already left: no traceback, SIGPIPE's status
+    gone, stdout = os.pipe()
+    os.close(gone)
+    proc = subprocess.run([*ABCRL, "report", str(out)], stdout=stdout, stderr=subprocess.PIPE)
+    os.close(stdout)
+    assert (proc.returncode, proc.stderr) == (141, b"")
 
 
 def test_report_of_a_directory_without_a_job_exits_2(tmp_path):

@@ -472,6 +472,19 @@ def _cmd_envs(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    try:
+        status = _main(argv)
+        sys.stdout.flush()  # a closed pipe shows here, not in Python's own flush at exit
+        return status
+    except BrokenPipeError:
+        # `abcrl report DIR | head`: the reader left. Say nothing more, as other
+        # command-line tools do, and point stdout at /dev/null so that Python's
+        # own flush at exit does not raise again.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 128 + 13  # killed by SIGPIPE, as a shell reports it
+
+
+def _main(argv: Sequence[str] | None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     # The workers parse their own options (they are also abcrl-sampler / abcrl-planner).
     if argv and argv[0] in ("sampler", "planner"):

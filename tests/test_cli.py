@@ -95,7 +95,8 @@ def test_solve_prints_a_readable_summary():
             "--seed: must be a non-negative integer (≥ 0), got '-3'",
         ),
         (["--env", "pendulum", "--ndat", "5", "--statistic", "ks"], "invalid choice: 'ks'"),
-        (["--ndat", "5"], "give --env and --ndat, or a job file"),
+        (["--ndat", "5"], "required: --env (or a job file)"),
+        (["--env", "pendulum"], "give exactly one of --ndat N (draw the data) and --data FILE"),
     ],
 )
 def test_bad_arguments_exit_2_with_a_message(args, message):

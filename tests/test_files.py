@@ -41,14 +41,16 @@ def one_line_exit_2(args: list[str]) -> str:
         ("data.csv", b"a,b\n", "unknown format '.csv'; allowed: .npz, .jsonl"),
     ],
 )
-def test_a_bad_data_file_is_one_clear_line_and_exit_2(tmp_path, name, content, message):
+@pytest.mark.parametrize("command", ["solve", "run"])
+def test_a_bad_data_file_is_one_clear_line_and_exit_2(tmp_path, command, name, content, message):
     path = tmp_path / name
     if content is None:
         path.mkdir()
     else:
         path.write_bytes(content)
-    line = one_line_exit_2(["run", "--env", "pendulum", "--data", str(path), "--no-journal"])
-    assert message in line and line.startswith("abcrl run: ")
+    extra = ["--no-journal"] if command == "run" else []
+    line = one_line_exit_2([command, "--env", "pendulum", "--data", str(path), *extra])
+    assert message in line and line.startswith(f"abcrl {command}: ")
 
 
 @pytest.mark.parametrize(
@@ -115,6 +117,25 @@ def test_data_generate_writes_what_solve_draws_and_check_reports_it(tmp_path, su
     assert report["episodes"] == 7
     assert report["steps"] == int(drawn.length.sum())
     assert report["mean_utility"] == pytest.approx(float(drawn.utility.mean()), abs=1e-12)
+
+
+def test_solve_on_a_generated_file_answers_as_solve_drawing_the_same_data(tmp_path):
+    """`data generate --seed S` then `solve --data FILE --seed S` is `solve --ndat N --seed S`."""
+    path = tmp_path / "history.npz"
+    generate = ["data", "generate", "--env", "pendulum", "--ndat", "12", "--seed", "3"]
+    subprocess.run([*ABCRL, *generate, "--out", str(path)], check=True, timeout=60)
+    job = ["--env", "pendulum", "--seed", "3", "--statistic", "utility", "--nsam", "200"]
+    job += ["--nrol", "100", "--eval-episodes", "10", "--json"]
+    answers = []
+    for source in (["--data", str(path)], ["--ndat", "12"]):
+        out = subprocess.run(
+            [*ABCRL, "solve", *job, *source], check=True, capture_output=True, timeout=120
+        )
+        answers.append(json.loads(out.stdout))
+    a, b = answers
+    assert a["n_dat"] == b["n_dat"] == 12
+    assert a["data_utility"] == b["data_utility"]
+    assert a["accepted"] == b["accepted"] and a["values"] == b["values"]
 
 
 def test_data_check_names_a_history_of_another_simulator(tmp_path):

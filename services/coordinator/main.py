@@ -46,11 +46,6 @@ def add_run_options(p: argparse.ArgumentParser, positive_int, seconds) -> None:
     )
     p.add_argument("--config", metavar="FILE", help="zenoh JSON5 config for --connect")
     p.add_argument(
-        "--data",
-        metavar="FILE",
-        help="logged history (.npz or .jsonl, see docs/data-format.md) instead of --ndat",
-    )
-    p.add_argument(
         "--timeout",
         type=seconds,
         default=60.0,

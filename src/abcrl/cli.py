@@ -111,6 +111,12 @@ def _add_experiment_options(p: argparse.ArgumentParser, *, ndat_required: bool =
     p.add_argument(
         "--ndat", type=_positive_int, required=ndat_required, help="observed episodes N_dat"
     )
+    if not ndat_required:
+        p.add_argument(
+            "--data",
+            metavar="FILE",
+            help="logged history (.npz or .jsonl, see docs/data-format.md) instead of --ndat",
+        )
     p.add_argument("--seed", type=_seed, default=0, help="job seed (default 0)")
     p.add_argument("--nsam", type=_positive_int, default=abc.n_sam, help="draws per ε level")
     p.add_argument("--epsilon", type=_positive_float, default=abc.epsilon, help="initial ε₀")
@@ -496,8 +502,7 @@ def _main(argv: Sequence[str] | None) -> int:
     args = build_parser().parse_args(argv)
     args.argv = argv
     if args.command == "solve":
-        if not args.job and (args.env is None or args.ndat is None):
-            args.error("give --env and --ndat, or a job file")
+        _check_job_source(args, "a job file")
         return _cmd_solve(args)
     if args.command == "run":
         if args.resume:
@@ -506,13 +511,8 @@ def _main(argv: Sequence[str] | None) -> int:
                     "--resume JOB_ID takes the job's own settings: drop --env, --ndat, --data "
                     "and the job file"
                 )
-        elif args.job:
-            if args.ndat is not None and args.data is not None:
-                args.error("give at most one of --ndat N and --data FILE")
-        elif args.env is None:
-            args.error("the following arguments are required: --env (or a job file, or --resume)")
-        elif (args.ndat is None) == (args.data is None):
-            args.error("give exactly one of --ndat N (draw the data) and --data FILE")
+        else:
+            _check_job_source(args, "a job file, or --resume")
         return _cmd_run(args)
     if args.command == "experiment":
         return _cmd_experiment(args)
@@ -525,6 +525,17 @@ def _main(argv: Sequence[str] | None) -> int:
     if args.command == "report":
         return _cmd_report(args)
     return _cmd_envs(args)
+
+
+def _check_job_source(args: argparse.Namespace, alternatives: str) -> None:
+    """A job comes from a file, or from --env with exactly one of --ndat and --data."""
+    if args.job:
+        if args.ndat is not None and args.data is not None:
+            args.error("give at most one of --ndat N and --data FILE")
+    elif args.env is None:
+        args.error(f"the following arguments are required: --env (or {alternatives})")
+    elif (args.ndat is None) == (args.data is None):
+        args.error("give exactly one of --ndat N (draw the data) and --data FILE")
 
 
 def _cmd_report(args: argparse.Namespace) -> int:

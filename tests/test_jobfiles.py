@@ -36,19 +36,18 @@ def abcrl(*args: str, cwd=None) -> subprocess.CompletedProcess:
 
 
 def test_the_docs_have_error_examples():
-    assert len(EXAMPLES) >= 15
+    assert len(EXAMPLES) >= 16
 
 
 @pytest.mark.parametrize(("message", "toml"), EXAMPLES, ids=[m[:40] for m, _ in EXAMPLES])
 def test_every_documented_job_file_error(tmp_path, message, toml):
     path = tmp_path / "job.toml"
     path.write_text(toml)
-    proc = abcrl("solve", str(path), cwd=tmp_path)
+    proc = abcrl("solve", "job.toml", cwd=tmp_path)
     assert proc.returncode == 2, proc.stderr
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
-    assert message in lines[0], lines[0]
-    assert lines[0].startswith("abcrl solve: ")
+    assert lines[0] == "abcrl solve: " + message.replace("DIR/", f"{tmp_path}/")
 
 
 def test_a_job_file_gives_the_answer_of_the_same_flags(tmp_path):

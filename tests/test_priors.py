@@ -73,8 +73,12 @@ def test_independent_prior_with_scipy_distributions():
 def test_independent_prior_errors_name_the_problem():
     with pytest.raises(ValueError, match=r"parameter 'x': unknown distribution 'gauss'.*allowed"):
         IndependentPrior([ParamDistribution("x", "gauss", {})])
-    with pytest.raises(ValueError, match=r"parameter 'x': bad arguments for uniform"):
+    with pytest.raises(ValueError, match=r"parameter 'x': uniform takes loc, scale, not mean$"):
         IndependentPrior([ParamDistribution("x", "uniform", {"mean": 1.0})])
+    with pytest.raises(ValueError, match=r"truncnorm takes a, b, loc, scale, not lower"):
+        IndependentPrior([ParamDistribution("x", "truncnorm", {"lower": 1.0})])
+    with pytest.raises(ValueError, match=r"parameter 'x': bad arguments for truncnorm"):
+        IndependentPrior([ParamDistribution("x", "truncnorm", {"a": 0.0})])  # b missing
     with pytest.raises(ValueError, match=r"parameter 'x': argument scale=nan"):
         IndependentPrior([ParamDistribution("x", "norm", {"scale": float("nan")})])
     with pytest.raises(ValueError, match="duplicate"):

@@ -389,7 +389,7 @@ def resolve_job(args: argparse.Namespace):
 
     env, settings, prior, data_file, config = job_from_args(args)
     sim = envs.make(env, config=config)
-    check_prior(prior, sim)
+    check_prior(prior, sim, str(args.job) if args.job else "the job")
     data = None
     if data_file:
         data = load_history(data_file, sim, gamma=settings.gamma)

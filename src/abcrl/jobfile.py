@@ -200,16 +200,18 @@ def _prior(where: str, table: dict | None) -> Prior | None:
                 f"{', '.join(ALLOWED_DISTRIBUTIONS)}"
             )
         try:
-            params.append(ParamDistribution(name, spec["dist"], dict(spec.get("args", {}))))
+            param = ParamDistribution(name, spec["dist"], dict(spec.get("args", {})))
+            param.frozen()  # its arguments are checked here, where the field is known
+            params.append(param)
         except (TypeError, ValueError) as exc:
             raise JobFileError(f"{where}: {field}: {exc}") from None
     return IndependentPrior(params)
 
 
-def check_prior(prior: Prior | None, sim: envs.Simulator) -> None:
+def check_prior(prior: Prior | None, sim: envs.Simulator, where: str = "the job") -> None:
     """A job's prior must name the simulator's parameters, all of them, in order."""
     if prior is not None and tuple(prior.names) != tuple(sim.param_names):
         raise JobFileError(
-            f"[prior] names {', '.join(prior.names)}; {sim.name} has parameters "
+            f"{where}: [prior] names {', '.join(prior.names)}; {sim.name} has parameters "
             f"{', '.join(sim.param_names)} (give them all, in this order)"
         )

@@ -131,8 +131,16 @@ class ParamDistribution:
                 )
         import scipy.stats  # deferred: it costs half a second of start-up
 
+        family = getattr(scipy.stats, dist)
+        allowed = [*(family.shapes.split(", ") if family.shapes else []), "loc", "scale"]
+        unknown = sorted(set(self.args) - set(allowed))
+        if unknown:
+            raise ValueError(
+                f"parameter {self.name!r}: {dist} takes {', '.join(allowed)}, "
+                f"not {', '.join(unknown)}"
+            )
         try:
-            frozen = getattr(scipy.stats, dist)(**dict(self.args))
+            frozen = family(**dict(self.args))
             frozen.support()
         except (TypeError, ValueError) as exc:
             raise ValueError(f"parameter {self.name!r}: bad arguments for {dist}: {exc}") from None

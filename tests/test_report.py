@@ -67,6 +67,20 @@ def test_report_prints_a_summary_and_draws_the_pictures(tmp_path):
     assert (proc.returncode, proc.stderr) == (141, b"")
 
 
+def test_a_posterior_smaller_than_asked_for_is_said_by_solve_and_report(tmp_path):
+    out = tmp_path / "job"
+    small = [*JOB, "--epsilon", "0.01", "--out", str(out)]  # the last --epsilon wins
+    proc = abcrl("solve", *small, "--json")
+    assert proc.returncode == 0, proc.stderr
+    kept = len(json.loads(proc.stdout)["posterior"]["ticket"])
+    assert 1 <= kept < 20
+    note = f"note: kept {kept} of --accept 20: the deciding round (ε = 0.01) accepted {kept}"
+    assert note in proc.stderr
+    assert note in abcrl("report", str(out), "--no-plots").stdout
+    full = abcrl("solve", *JOB, "--json")  # ε 0.2: twenty accepted, nothing to say
+    assert full.returncode == 0 and "note:" not in full.stderr
+
+
 def test_report_of_a_directory_without_a_job_exits_2(tmp_path):
     proc = abcrl("report", str(tmp_path))
     assert proc.returncode == 2

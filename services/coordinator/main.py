@@ -23,6 +23,7 @@ from abcrl import envs
 from abcrl.abc import AbcSettings, NoModelAccepted
 from abcrl.journal import Journal, JournaledJob, JournalError, default_path
 from abcrl.net.session import ConnectError, client_config, open_session, router_config
+from abcrl.solve import posterior_shortfall
 
 
 def add_run_options(p: argparse.ArgumentParser, positive_int, seconds) -> None:
@@ -158,6 +159,8 @@ def run_command(args: argparse.Namespace, resolve_job) -> int:
         "planners": None if args.connect else args.planners,
     }
     write_out(result)
+    if note := posterior_shortfall(result):
+        print(note, file=sys.stderr)
     if args.json:
         json.dump(result, sys.stdout)
         sys.stdout.write("\n")

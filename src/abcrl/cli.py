@@ -19,7 +19,7 @@ import numpy as np
 from abcrl import envs
 from abcrl.abc import AbcSettings, NoModelAccepted
 from abcrl.lspi import LspiSettings
-from abcrl.solve import SolveSettings, solve
+from abcrl.solve import SolveSettings, posterior_shortfall, solve
 from abcrl.statistics import STATISTICS
 
 
@@ -458,6 +458,8 @@ def _cmd_solve(args: argparse.Namespace) -> int:
         print(f"abcrl solve: {exc}", file=sys.stderr)
         return 1
     write_out(result)
+    if note := posterior_shortfall(result):
+        print(note, file=sys.stderr)
     if args.json:
         json.dump(result, sys.stdout)
         sys.stdout.write("\n")

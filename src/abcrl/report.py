@@ -18,6 +18,7 @@ from abcrl.basis import RBFBasis
 from abcrl.plots import pyplot, save_png
 from abcrl.policies import LinearGreedyPolicy
 from abcrl.priors import prior_from_spec
+from abcrl.solve import posterior_shortfall
 from abcrl.tickets import round_epsilon
 
 
@@ -55,6 +56,8 @@ def summary(out: str | Path) -> str:
         f"after {result['rounds']} round(s), {result['tickets_simulated']} tickets simulated",
         f"  posterior sample: {theta.shape[0]} accepted θ",
     ]
+    if note := posterior_shortfall(result):
+        lines.append(f"  {note}")
     for j, n in enumerate(names):
         col = theta[:, j]
         lines.append(f"    {n:10s} mean {col.mean():<10.4g} sd {col.std():<10.3g} θ* {star[j]:g}")

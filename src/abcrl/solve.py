@@ -324,6 +324,22 @@ def solve(
     }
 
 
+def posterior_shortfall(result: dict[str, Any]) -> str | None:
+    """A line for a result that kept fewer θ than ``--accept`` asked for, else None.
+
+    The deciding round is the first that accepts anything; if ε₀ is small it
+    accepts one ticket, and a one-point "posterior" should not pass unremarked.
+    """
+    asked = result["settings"]["abc"]["accept"]
+    kept = len(result["posterior"]["ticket"])
+    if asked <= 1 or kept >= asked:
+        return None
+    return (
+        f"note: kept {kept} of --accept {asked}: the deciding round (ε = {result['epsilon']:g}) "
+        f"accepted {kept}; for a larger sample raise --epsilon or --nsam"
+    )
+
+
 def _posterior(accepted: AbcResult) -> dict[str, list]:
     post = accepted.posterior
     return {

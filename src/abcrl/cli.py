@@ -328,7 +328,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", metavar="FILE", help="zenoh JSON5 config to start from")
     sub.add_parser("sampler", help="a sampler worker (see abcrl-sampler --help)", add_help=False)
     sub.add_parser("planner", help="a planner worker (see abcrl-planner --help)", add_help=False)
-    sub.add_parser("envs", help="list the registered simulators and their parameters")
+    p = sub.add_parser(
+        "envs",
+        help="the simulators: parameters, θ* and default prior",
+        description="Without --env: the built-in simulators and the installed entry points. "
+        "With --env: that simulator (a module:Class is imported to describe it).",
+    )
+    p.add_argument("--env", type=_simulator, metavar="SIMULATOR", help="describe this one")
     return parser
 
 
@@ -469,14 +475,34 @@ def _cmd_solve(args: argparse.Namespace) -> int:
 
 
 def _cmd_envs(args: argparse.Namespace) -> int:
+    if args.env is not None:
+        try:
+            print(_describe(envs.make(args.env)))
+        except (ValueError, ImportError) as exc:
+            print(f"abcrl envs: {exc}", file=sys.stderr)
+            return 2
+        return 0
     for name in envs.names():
-        sim = envs.make(name)
-        prior = sim.default_prior()
-        lo, hi = prior.support()
-        print(f"{name}: {sim.n_actions} actions, state ({', '.join(sim.state_names)})")
-        for p, t, a, b in zip(sim.param_names, sim.theta_star, lo, hi, strict=True):
-            print(f"  {p:8s} θ*={t:<8g} prior U({a:g}, {b:g})")
+        print(_describe(envs.make(name)))
+    for name, path in sorted(envs.entry_points().items()):
+        print(f"{name}: entry point {path} (abcrl envs --env {name} describes it)")
     return 0
+
+
+def _describe(sim: envs.Simulator) -> str:
+    """The simulator's actions, state, and per parameter θ* and default prior."""
+    spec = sim.default_prior().to_spec()
+    if spec["kind"] == "box":
+        priors = [f"U({a:g}, {b:g})" for a, b in zip(spec["low"], spec["high"], strict=True)]
+    else:
+        priors = [
+            f"{p['dist']}({', '.join(f'{k}={v:g}' for k, v in p['args'].items())})"
+            for p in spec["params"]
+        ]
+    lines = [f"{sim.name}: {sim.n_actions} actions, state ({', '.join(sim.state_names)})"]
+    for p, t, prior in zip(sim.param_names, sim.theta_star, priors, strict=True):
+        lines.append(f"  {p:8s} θ*={t:<8g} prior {prior}")
+    return "\n".join(lines)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

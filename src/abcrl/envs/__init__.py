@@ -69,7 +69,8 @@ def names() -> list[str]:
     return sorted(_REGISTRY)
 
 
-def _entry_points() -> dict[str, str]:
+def entry_points() -> dict[str, str]:
+    """Installed simulators: entry-point name → ``module:Class`` (nothing is imported)."""
     from importlib.metadata import entry_points
 
     return {ep.name: ep.value for ep in entry_points(group=ENTRY_POINT_GROUP)}
@@ -84,7 +85,7 @@ def resolve(name: str) -> str | None:
         return None
     if _PATH.fullmatch(name):
         return name
-    path = _entry_points().get(name)
+    path = entry_points().get(name)
     if path is not None and _PATH.fullmatch(path):
         return path
     raise ValueError(

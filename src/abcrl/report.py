@@ -93,6 +93,10 @@ def plots(out: str | Path) -> list[Path]:
     theta = post["theta"]
     prior = prior_from_spec(run["prior"])
     draws = prior.sample(np.random.default_rng(0), 4000)
+    # Axes span the prior (its central 99 %, θ* and the sample included): the
+    # picture is how far the data moved us from it.
+    span = np.vstack([np.quantile(draws, [0.005, 0.995], axis=0), star, theta])
+    lims = np.stack([span.min(axis=0), span.max(axis=0)], axis=1)
     written = []
 
     p = len(names)
@@ -105,12 +109,15 @@ def plots(out: str | Path) -> list[Path]:
         ax.hist(theta[:, j], bins=max(5, min(20, int(theta.shape[0] ** 0.5) + 1)), density=True,
                 alpha=0.7, label="accepted")  # fmt: skip
         ax.axvline(star[j], color="k", ls="--", label="θ*")
+        ax.set_xlim(*lims[j])
         ax.set_title(name)
     for j in range(p, rows * cols):
         axes[j // cols][j % cols].axis("off")
-    axes[0][0].legend(fontsize=8)
-    fig.suptitle(f"{run['name']}: posterior sample ({theta.shape[0]}) against the prior")
-    fig.tight_layout()
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="upper right", fontsize=8, ncols=3)
+    fig.suptitle(f"{run['name']}: posterior sample ({theta.shape[0]}) against the prior",
+                 x=0.02, ha="left")  # fmt: skip
+    fig.tight_layout(rect=(0, 0, 1, 0.93))
     _save(fig, out / "posterior-marginals.png")
     plt.close(fig)
     written.append(out / "posterior-marginals.png")
@@ -121,14 +128,18 @@ def plots(out: str | Path) -> list[Path]:
             for j in range(p):
                 ax = axes[i][j]
                 if i == j:
-                    ax.hist(theta[:, i], bins=20, color="C0")
+                    ax.hist(theta[:, i], bins=20, range=tuple(lims[i]), color="C0")
+                    ax.axvline(star[i], color="k", ls="--")
+                    ax.set_yticks([])
                 else:
                     ax.scatter(theta[:, j], theta[:, i], s=6, color="C0")
                     ax.scatter([star[j]], [star[i]], marker="x", color="k")
-                if i == p - 1:
-                    ax.set_xlabel(names[j])
-                if j == 0:
-                    ax.set_ylabel(names[i])
+                    ax.set_ylim(*lims[i])
+                ax.set_xlim(*lims[j])
+                ax.set_xlabel(names[j], fontsize=8)
+                ax.set_ylabel(names[i] if i != j else "", fontsize=8)
+                ax.tick_params(labelsize=6)
+        fig.suptitle("accepted θ, pairwise (× θ*; axes span the prior)", fontsize=9)
         fig.tight_layout()
         _save(fig, out / "posterior-pairs.png")
         plt.close(fig)
@@ -140,14 +151,22 @@ def plots(out: str | Path) -> list[Path]:
         rounds = np.arange(r.max() + 1)
         eps = round_epsilon(run["epsilon0"], rounds)
         accepted = [int(np.sum((r == k) & (tickets["distance"] < eps[k]))) for k in rounds]
+        from matplotlib.ticker import MaxNLocator
+
         fig, ax = plt.subplots(figsize=(6, 3.5))
-        ax.bar(rounds, accepted, color="C0", label="accepted tickets")
+        bars = ax.bar(rounds, accepted, width=0.6, color="C0", label="accepted tickets (bars)")
+        ax.set_xlim(-0.75, rounds[-1] + 0.75)
         ax.set_xlabel("round")
+        ax.set_xticks(rounds if rounds.size <= 20 else rounds[:: -(-rounds.size // 20)])
+        ax.yaxis.set_major_locator(MaxNLocator(integer=True))
         ax.set_ylabel("accepted tickets")
         ax2 = ax.twinx()
-        ax2.plot(rounds, eps, "k.-", label="ε")
+        (line,) = ax2.plot(rounds, eps, "k.-", label="ε of the round (line)")
         ax2.set_yscale("log")
         ax2.set_ylabel("ε")
+        ax.legend([bars, line], [bars.get_label(), line.get_label()], fontsize=8, loc="upper left")
+        ax.set_title(f"{n_sam} draws per round; ε doubles after a round that accepts nothing",
+                     fontsize=9)  # fmt: skip
         fig.tight_layout()
         _save(fig, out / "rounds.png")
         plt.close(fig)
@@ -156,9 +175,10 @@ def plots(out: str | Path) -> list[Path]:
         fig, ax = plt.subplots(figsize=(6, 3.5))
         done = tickets["complete"]
         d = tickets["distance"]
-        ax.hist(d[done], bins=50, color="C0", label="simulated to the end")
+        edges = np.histogram_bin_edges(d, bins=50)  # one set of bins for both groups
+        ax.hist(d[done], bins=edges, color="C0", label="simulated to the end")
         if (~done).any():
-            ax.hist(d[~done], bins=50, color="0.7", alpha=0.7,
+            ax.hist(d[~done], bins=edges, color="0.7", alpha=0.7,
                     label="stopped early (lower bounds)")  # fmt: skip
         ax.axvline(result["epsilon"], color="k", ls="--", label="accepting ε")
         ax.set_xlabel("distance")
@@ -184,9 +204,11 @@ def plots(out: str | Path) -> list[Path]:
         states = np.column_stack([a.ravel(), b.ravel(), *(np.full(g * g, (lo + hi) / 2)
                                   for lo, hi in zip(low[2:], high[2:], strict=True))])  # fmt: skip
         acts = pol.act(states, np.zeros((states.shape[0], 0))).reshape(g, g)
-        im = ax.imshow(acts, origin="lower", aspect="auto",
-                       extent=(low[0], high[0], low[1], high[1]), cmap="viridis")  # fmt: skip
-        fig.colorbar(im, ax=ax, label="greedy action")
+        n = pol.n_actions
+        im = ax.imshow(acts, origin="lower", aspect="auto", vmin=-0.5, vmax=n - 0.5,
+                       extent=(low[0], high[0], low[1], high[1]),
+                       cmap=plt.get_cmap("viridis", n))  # fmt: skip
+        fig.colorbar(im, ax=ax, label="greedy action", ticks=range(n))
         ax.set_xlabel(run["state_names"][0])
         ax.set_ylabel(run["state_names"][1])
     ax.set_title("returned policy")

@@ -97,3 +97,23 @@ def test_a_worker_refuses_a_job_naming_a_module_it_does_not_allow(
             assert not marker.exists()  # the refusing sampler never imported the module
     finally:
         c.stop()
+
+
+def test_a_mixed_cluster_runs_the_job_on_the_workers_that_allow_it(plugin_path, tmp_path):
+    """One sampler allows the plugin, one does not: the job finishes, the refusal is reported."""
+    solved = cli("solve", "--env", PLUGIN, *JOB, "--json")
+    assert solved.returncode == 0, solved.stderr
+    c = Cluster(tmp_path)
+    try:
+        c.sampler("s-strict")  # built-ins only
+        c.sampler("s-open", "--allow", "plugins")
+        c.planner("p-1", "--allow", "plugins")
+        run = c.run(["--env", PLUGIN, *JOB, "--no-journal", "--timeout", "20"])
+        out = run.json(timeout=180)
+    finally:
+        c.stop()
+    same_answer(json.loads(solved.stdout), out)
+    assert list(out["refused"]) == ["s-strict"]
+    assert "(module plugins.drift) is not allowed here" in out["refused"]["s-strict"]
+    assert out["workers"]["s-open"]["tickets"] == out["tickets_simulated"]
+    assert out["workers"].get("s-strict", {"tickets": 0})["tickets"] == 0

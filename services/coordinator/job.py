@@ -292,7 +292,8 @@ class ClusterJob:
             return
         if msg["worker"] not in self.refused:
             self.refused[msg["worker"]] = msg["reason"]
-            self.log.error("sampler %s refused the job: %s", msg["worker"], msg["reason"])
+            # Said once: in the run's last line if every sampler refuses, else in the result.
+            self.log.info("sampler %s refused the job: %s", msg["worker"], msg["reason"])
             self.ledger.release_worker(msg["worker"])
 
     def _check_heartbeats(self, now: float) -> None:
@@ -475,9 +476,11 @@ class ClusterJob:
                 return None
             if reply.ok is None:
                 why = payload_bytes(reply.err)[:1000].decode(errors="replace")
-                self.log.warning("planner %s refused: %s", name, why[:200])
                 if why.startswith(PLAN_NOT_ALLOWED):  # it never will: do not ask it again
                     self.refused[name] = why[len(PLAN_NOT_ALLOWED) :].strip()
+                    self.log.info("planner %s refused: %s", name, why[:200])  # said at the end
+                else:
+                    self.log.warning("planner %s failed: %s", name, why[:200])
                 continue
             try:
                 _, msg = decode(payload_bytes(reply.ok), "plan_reply")

@@ -122,7 +122,9 @@ def run_command(args: argparse.Namespace, resolve_job) -> int:
                 prior=job.prior,
                 on_abc=on_abc,
             )
-        extra.update({k: result.pop(k) for k in ("job", "workers", "dropped", "journal")})
+        extra.update(
+            {k: result.pop(k) for k in ("job", "workers", "dropped", "refused", "journal")}
+        )
         if journal is not None:
             journal.finish(extra["job"], {**result, **extra})
         return result
@@ -172,6 +174,8 @@ def run_command(args: argparse.Namespace, resolve_job) -> int:
         print(f"  tickets per sampler      {workers}")
         if result["dropped"]:
             print(f"  messages dropped         {result['dropped']}")
+        for name, why in result["refused"].items():
+            print(f"  refused by {name:13s} {why}")
     return 0
 
 
@@ -193,7 +197,7 @@ def solve_on_cluster(
 ) -> dict:
     """:func:`abcrl.solve.solve` with ABC on the cluster's samplers and planning on its planners.
 
-    The result has solve's fields plus ``job``, ``workers``, ``dropped`` and
+    The result has solve's fields plus ``job``, ``workers``, ``dropped``, ``refused`` and
     ``journal`` (its path, and the tickets resumed from it and simulated again).
     """
     from abcrl.services.coordinator.job import ClusterJob
@@ -245,7 +249,9 @@ def solve_on_cluster(
         for cj in jobs:
             cj.close()
     cj = jobs[-1]
-    result.update(job=cj.job_id, workers=cj.workers(), dropped=dict(cj.drop.counts))
+    result.update(
+        job=cj.job_id, workers=cj.workers(), dropped=dict(cj.drop.counts), refused=dict(cj.refused)
+    )
     result["journal"] = {
         "path": None if journal is None else str(journal.path),
         "resumed_tickets": cj.ledger.preloaded,

@@ -49,7 +49,7 @@ def test_the_cartpole_posterior_concentrates_on_the_true_length_as_ndat_grows(tm
             for seed in (1, 2, 3):
                 run = c.run([
                     str(JOB), "--ndat", str(n_dat), "--seed", str(seed), "--ntrj", "100",
-                    "--epsilon", "0.05", "--accept", "20", "--nrol", "200",
+                    "--epsilon", "0.05", "--accept", "20", "--nrol", "200", "--lspi-select", "0",
                     "--eval-episodes", "5", "--no-journal",
                 ], label=f"run-{n_dat}-{seed}")  # fmt: skip
                 out = run.json(timeout=300)
@@ -82,3 +82,24 @@ def test_a_gymnasium_simulator_needs_its_parameters():
     proc = abcrl("solve", "--env", "gymnasium:CartPole-v1", "--ndat", "5")
     assert proc.returncode == 2
     assert "a gymnasium simulator needs its θ attributes" in proc.stderr
+
+
+def test_judging_all_lspi_iterates_rescues_cartpole_planning_in_the_true_model():
+    """CartPole's LSPI wanders (iterates worth 10 … 99); the last two can both be bad."""
+    import numpy as np
+
+    from abcrl import envs
+    from abcrl.lspi import LspiSettings
+    from abcrl.solve import evaluate, plan
+
+    config = {"params": ["length"], "low": [-2.4, -3.0, -0.21, -3.5]}
+    config |= {"high": [2.4, 3.0, 0.21, 3.5], "reward_range": [0.0, 1.0]}
+    sim = envs.make("gymnasium:CartPole-v1", envs.Allow(("gymnasium",)), config)
+
+    def value(select_iterates: int) -> float:
+        settings = LspiSettings(select_iterates=select_iterates)
+        res = plan(sim, np.array([0.5]), n_rol=2000, horizon=459, seed=2, settings=settings)
+        assert not res.converged and len(res.earlier) == select_iterates - 1
+        return evaluate(sim, res.policy, episodes=30, horizon=500, gamma=0.99, seed=2)
+
+    assert value(2) < 20 < 90 < value(25)

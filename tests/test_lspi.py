@@ -110,6 +110,8 @@ def test_lspi_settings_are_checked():
         LspiSettings(ridge=0.0)
     with pytest.raises(ValueError, match=r"max_iterations must be an integer ≥ 1, got 2\.5"):
         LspiSettings(max_iterations=2.5)
+    with pytest.raises(ValueError, match=r"select_iterates must be an integer ≥ 2, got 1"):
+        LspiSettings(select_iterates=1)
 
 
 def test_planning_is_identical_whatever_the_blas_thread_count():

@@ -421,6 +421,7 @@ class ClusterJob:
                 "ridge": settings.ridge,
                 "rbf_per_dim": settings.rbf_per_dim,
                 "select_episodes": settings.select_episodes,
+                "select_iterates": settings.select_iterates,
             },
         }
         config = envs.config_of(self.job.simulator)

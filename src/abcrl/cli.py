@@ -38,6 +38,7 @@ def _integer_at_least(lo: int, what: str):
 
 _positive_int = _integer_at_least(1, "a positive integer")
 _seed = _integer_at_least(0, "a non-negative integer")
+_two_or_more = _integer_at_least(2, "an integer ≥ 2")
 
 
 def _int_list(text: str) -> list[int]:
@@ -156,6 +157,14 @@ def _add_experiment_options(p: argparse.ArgumentParser, *, ndat_required: bool =
         help="when LSPI ends without converging, keep the better of its last two policies, "
         "judged on this many episodes in the planning model (default %(default)s; "
         "0 returns the last iterate, as in the paper)",
+    )
+    p.add_argument(
+        "--lspi-select-iterates",
+        type=_two_or_more,
+        default=LspiSettings().select_iterates,
+        metavar="K",
+        help="how many of LSPI's final iterates --lspi-select judges (default %(default)s, a "
+        "2-cycle's members; the iteration budget, 25, judges them all)",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument(
@@ -358,6 +367,9 @@ _OVERRIDES = {
     "--geometric": lambda s, a: replace(s, geometric=True),
     "--eval-episodes": lambda s, a: replace(s, eval_episodes=a.eval_episodes),
     "--lspi-select": lambda s, a: replace(s, lspi=replace(s.lspi, select_episodes=a.lspi_select)),
+    "--lspi-select-iterates": lambda s, a: replace(
+        s, lspi=replace(s.lspi, select_iterates=a.lspi_select_iterates)
+    ),
 }
 
 
@@ -421,7 +433,9 @@ def settings_from_args(args: argparse.Namespace) -> SolveSettings:
         statistic=args.statistic,
         eval_episodes=args.eval_episodes,
         geometric=args.geometric,
-        lspi=LspiSettings(select_episodes=args.lspi_select),
+        lspi=LspiSettings(
+            select_episodes=args.lspi_select, select_iterates=args.lspi_select_iterates
+        ),
     )
 
 

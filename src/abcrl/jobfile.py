@@ -11,7 +11,8 @@
 
     [statistic]                         # name, delta, n_trj, geometric
     [abc]                               # n_sam, epsilon, max_rounds, early_rejection
-    [lspi]                              # n_rol, select_episodes, max_iterations, rbf_per_dim
+    [lspi]                              # n_rol, select_episodes, select_iterates, max_iterations,
+                                        # rbf_per_dim
     [evaluation]                        # episodes, horizon
 
 Every error names the file, the field, the value and what is allowed.
@@ -88,6 +89,7 @@ _CHECKS: dict[str, dict[str, tuple[Any, str]]] = {
     "lspi": {
         "n_rol": (_int, "an integer ≥ 1"),
         "select_episodes": (lambda v: _int(v, 0), "an integer ≥ 0"),
+        "select_iterates": (lambda v: _int(v, 2), "an integer ≥ 2"),
         "max_iterations": (_int, "an integer ≥ 1"),
         "rbf_per_dim": (_int, "an integer ≥ 1"),
     },

@@ -15,6 +15,7 @@ w solves A w = b (never an explicit inverse).
 from __future__ import annotations
 
 import numbers
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -43,6 +44,11 @@ class LspiSettings:
     #: episodes in the planning model and keeps the better. 0 returns the last
     #: iterate, as the paper's code does.
     select_episodes: int = 100
+    #: How many of the final iterates that judgement compares: 2 are a
+    #: 2-cycle's members. Where LSPI wanders instead of cycling (CartPole: the
+    #: iterates' values jump between 10 and 99), comparing all of them
+    #: (= max_iterations) finds the good ones.
+    select_iterates: int = 2
 
     def __post_init__(self) -> None:
         if not 0.0 < self.gamma < 1.0:
@@ -57,6 +63,10 @@ class LspiSettings:
             raise ValueError(
                 f"select_episodes must be an integer ≥ 0, got {self.select_episodes!r}"
             )
+        if not _is_int(self.select_iterates) or self.select_iterates < 2:
+            raise ValueError(
+                f"select_iterates must be an integer ≥ 2, got {self.select_iterates!r}"
+            )
         if not _is_int(self.rbf_per_dim) or self.rbf_per_dim < 1:
             raise ValueError(f"rbf_per_dim must be an integer ≥ 1, got {self.rbf_per_dim!r}")
 
@@ -66,8 +76,14 @@ class LspiResult:
     policy: LinearGreedyPolicy
     iterations: int
     converged: bool
-    #: The iterate before the last one (when there was one): a 2-cycle's other member.
-    previous: LinearGreedyPolicy | None = None
+    #: The iterates before the last one, newest first: up to
+    #: ``select_iterates − 1`` of them (a 2-cycle's other member first).
+    earlier: tuple[LinearGreedyPolicy, ...] = ()
+
+    @property
+    def previous(self) -> LinearGreedyPolicy | None:
+        """The iterate before the last one, when there was one."""
+        return self.earlier[0] if self.earlier else None
 
 
 def lspi(
@@ -126,16 +142,19 @@ def _lspi(
         cross[a][:, :f] = fa.T @ fn
         answers.append(np.zeros(fa.shape[0], dtype=np.int64))
 
-    weights = previous = np.zeros((n_actions, f))
+    weights = np.zeros((n_actions, f))
+    kept: deque[np.ndarray] = deque(maxlen=settings.select_iterates - 1)  # newest first
     converged = False
     iterations = 0
-    for iterations in range(1, settings.max_iterations + 1):  # noqa: B007 (reported below)
+    for iterations in range(1, settings.max_iterations + 1):
         a_mat = a_fixed.copy()
         for a in range(n_actions):
             a_mat[a * f : (a + 1) * f] -= gamma * cross[a]
         new = np.linalg.solve(a_mat, b).reshape(n_actions, f)
         step = float(np.linalg.norm(new - weights))
-        previous, weights = weights, new
+        if iterations > 1:
+            kept.appendleft(weights)
+        weights = new
         if step < settings.tolerance:
             converged = True
             break
@@ -145,8 +164,8 @@ def _lspi(
             if changed.size:
                 _move(cross[a], fa, fn, changed, answers[a][changed], greedy[changed], f)
                 answers[a] = greedy
-    before = LinearGreedyPolicy(basis, previous) if iterations > 1 else None
-    return LspiResult(LinearGreedyPolicy(basis, weights), iterations, converged, before)
+    earlier = tuple(LinearGreedyPolicy(basis, w) for w in kept)
+    return LspiResult(LinearGreedyPolicy(basis, weights), iterations, converged, earlier)
 
 
 def _move(

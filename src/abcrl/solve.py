@@ -132,12 +132,12 @@ def plan(
     low, high = sim.state_bounds(theta)
     basis = RBFBasis(low, high, settings.rbf_per_dim)
     res = lspi(rollouts.transitions, basis, sim.n_actions, settings)
-    if settings.select_episodes and not res.converged and res.previous is not None:
-        res = _better_of_last_two(sim, theta, res, horizon=horizon, seed=seed, settings=settings)
+    if settings.select_episodes and not res.converged and res.earlier:
+        res = _best_of_last(sim, theta, res, horizon=horizon, seed=seed, settings=settings)
     return res
 
 
-def _better_of_last_two(
+def _best_of_last(
     sim: Simulator,
     theta: np.ndarray,
     res: LspiResult,
@@ -146,7 +146,12 @@ def _better_of_last_two(
     seed: int,
     settings: LspiSettings,
 ) -> LspiResult:
-    """Judge both members of a non-converged LSPI's last step in μ_θ (common random numbers)."""
+    """Judge a non-converged LSPI's last iterates in μ_θ (common random numbers); keep the best.
+
+    Ties go to the later iterate, so a policy that is as good as the last is
+    never swapped for it.
+    """
+    candidates = (res.policy, *res.earlier)
     values = [
         episodes_in_model(
             sim,
@@ -157,11 +162,13 @@ def _better_of_last_two(
             horizon=horizon,
             gamma=settings.gamma,
         ).utility.mean()
-        for pol in (res.policy, res.previous)
+        for pol in candidates
     ]
-    if values[1] > values[0]:
-        return LspiResult(res.previous, res.iterations, res.converged, res.policy)
-    return res
+    best = max(range(len(candidates)), key=lambda i: (values[i], -i))
+    if best == 0:
+        return res
+    others = tuple(p for i, p in enumerate(candidates) if i != best)
+    return LspiResult(candidates[best], res.iterations, res.converged, others)
 
 
 def baseline(sim: Simulator, data: Episodes, settings: LspiSettings = LspiSettings()) -> LspiResult:

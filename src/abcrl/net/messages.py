@@ -160,7 +160,8 @@ SCHEMAS: dict[str, Validator] = {
                     "ridge": number(0.0),
                     "rbf_per_dim": integer(1, 64),
                     "select_episodes": integer(0, 10**7),
-                }
+                },
+                optional={"select_iterates": integer(2, 10_000)},
             ),
         },
     ),

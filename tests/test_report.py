@@ -33,7 +33,13 @@ def test_out_writes_the_result_the_tickets_the_posterior_and_the_policy(tmp_path
         assert post["ticket"][0] == printed["accepted"]["ticket"]
         assert np.all(post["distance"] < post["epsilon"])
         assert set(post["ticket"].tolist()) <= set(t["ticket"].tolist())
-        assert t["ticket"].size == printed["tickets_simulated"]  # every ticket simulated
+        # every ticket of the rounds tried; run's samplers may have run ahead of the decision
+        tried = printed["rounds"] * printed["settings"]["abc"]["n_sam"]
+        assert t["ticket"].max() < tried
+        if command == "solve":
+            assert t["ticket"].size == printed["tickets_simulated"]
+        else:
+            assert t["ticket"].size <= printed["tickets_simulated"]
         # every ticket below the decision is known and was rejected, except those kept
         below = t["ticket"] < post["ticket"][-1]
         hits = t["ticket"][below & (t["distance"] < t["epsilon"])]
@@ -79,6 +85,19 @@ def test_a_posterior_smaller_than_asked_for_is_said_by_solve_and_report(tmp_path
     assert note in abcrl("report", str(out), "--no-plots").stdout
     full = abcrl("solve", *JOB, "--json")  # ε 0.2: twenty accepted, nothing to say
     assert full.returncode == 0 and "note:" not in full.stderr
+
+
+def test_run_keeps_on_disk_only_the_rounds_abc_tried(tmp_path):
+    """Round 0 decides only when all of it is in, and the samplers have leased ahead by then."""
+    out = tmp_path / "job"
+    whole_round = [*JOB, "--epsilon", "0.01", "--out", str(out), "--no-journal", "--json"]
+    proc = abcrl("run", *whole_round)
+    assert proc.returncode == 0, proc.stderr
+    printed = json.loads(proc.stdout)
+    assert printed["rounds"] == 1
+    with np.load(out / "tickets.npz") as t:
+        assert t["ticket"].tolist() == list(range(1000))  # all of round 0, nothing after
+    assert "after 1 round(s), " in abcrl("report", str(out), "--no-plots").stdout
 
 
 def test_report_of_a_directory_without_a_job_exits_2(tmp_path):

@@ -2,9 +2,12 @@
 
 DIR/result.json   the JSON result (as ``--json`` prints it)
 DIR/run.json      the simulator, its parameters, θ* and the prior (plain data)
-DIR/tickets.npz   every simulated ticket: ticket, theta, utility, distance,
-                  complete (False: stopped early, distance a lower bound),
-                  epsilon (its round's threshold)
+DIR/tickets.npz   every simulated ticket of the rounds ABC tried: ticket, theta,
+                  utility, distance, complete (False: stopped early, distance
+                  a lower bound), epsilon (its round's threshold). A cluster's
+                  samplers may have run into the next round before the
+                  decision reached them; those tickets count in
+                  tickets_simulated but are not kept here.
 DIR/posterior.npz the accepted tickets kept (``--accept K``), same arrays
 DIR/policy.npz    the returned policy: basis low/high/k and weights
 DIR/journal.sqlite the job spec and every ticket result (abcrl.journal), as a
@@ -69,7 +72,8 @@ def write_out(
     }
     atomic.write_text(out / "run.json", json.dumps(run, indent=1))
     if abc.tickets is not None:
-        _save_npz(out / "tickets.npz", **_tickets(abc.tickets, e0, n_sam))
+        tried = abc.tickets.take(abc.tickets.ticket < abc.rounds * n_sam)
+        _save_npz(out / "tickets.npz", **_tickets(tried, e0, n_sam))
     _save_npz(out / "posterior.npz", **_tickets(abc.posterior, e0, n_sam))
     basis = planned.policy.basis
     _save_npz(

@@ -85,3 +85,22 @@ def test_a_job_files_prior_and_data_reach_the_cluster(tmp_path):
     assert np.all(theta >= 0.9 * np.array(star) - 1e-12)  # drawn from the file's prior
     assert np.all(theta <= 1.1 * np.array(star) + 1e-12)
     assert a["n_dat"] == 20
+
+
+def test_prior_tables_in_any_order_are_put_in_the_simulators_order(tmp_path):
+    from abcrl import envs
+    from abcrl.jobfile import check_prior, load_job
+
+    sim = envs.make("pendulum")
+    tables = "".join(
+        f'[prior.{name}]\ndist = "uniform"\nargs = {{ loc = {i + 1.0}, scale = 0.5 }}\n'
+        for i, name in reversed(list(enumerate(sim.param_names)))
+    )
+    (tmp_path / "job.toml").write_text(f'simulator = "pendulum"\nn_dat = 5\n{tables}')
+    job = load_job(tmp_path / "job.toml")
+    assert job.prior.names == tuple(reversed(sim.param_names))
+    prior = check_prior(job.prior, sim)
+    assert prior.names == sim.param_names
+    low, high = prior.support()
+    np.testing.assert_allclose(low, np.arange(6) + 1.0)
+    np.testing.assert_allclose(high, np.arange(6) + 1.5)

@@ -406,11 +406,27 @@ def resolve_job(args: argparse.Namespace):
     from abcrl.jobfile import check_prior
 
     env, settings, prior, data_file, config = job_from_args(args)
-    sim = envs.make(env, config=config)
-    check_prior(prior, sim, str(args.job) if args.job else "the job")
+    argv = getattr(args, "argv", [])
+    # A problem with what the job file named is said with the file and the field.
+    env_in_file = bool(args.job) and not _given(argv, "--env")
+    data_in_file = bool(args.job) and not (_given(argv, "--data") or _given(argv, "--ndat"))
+    try:
+        sim = envs.make(env, config=config)
+    except ValueError as exc:
+        if not env_in_file:
+            raise
+        raise ValueError(f"{args.job}: simulator = {env!r}: {exc}") from None
+    prior = check_prior(prior, sim, str(args.job) if args.job else "the job")
     data = None
     if data_file:
-        data = load_history(data_file, sim, gamma=settings.gamma)
+        try:
+            data = load_history(data_file, sim, gamma=settings.gamma)
+        except ValueError as exc:
+            if not data_in_file:
+                raise
+            raise ValueError(
+                f"{args.job}: data: {exc} (the path is taken relative to the job file's folder)"
+            ) from None
         settings = replace(settings, n_dat=int(data.utility.size))
     return sim, settings, prior, data, data_file
 

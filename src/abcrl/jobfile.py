@@ -121,7 +121,10 @@ def load_job(path: str | Path) -> JobFile:
     where = str(path)
 
     def fail(field: str, value: Any, allowed: str) -> JobFileError:
-        return JobFileError(f"{where}: {field} = {value!r}: must be {allowed}")
+        hint = ""
+        if "integer" in allowed and isinstance(value, float) and value.is_integer():
+            hint = f" (TOML reads 1e3 and 1000.0 as floats: write {int(value)})"
+        return JobFileError(f"{where}: {field} = {value!r}: must be {allowed}{hint}")
 
     top = {k: v for k, v in doc.items() if not isinstance(v, dict)}
     tables = {k: v for k, v in doc.items() if isinstance(v, dict)}
@@ -210,10 +213,16 @@ def _prior(where: str, table: dict | None) -> Prior | None:
     return IndependentPrior(params)
 
 
-def check_prior(prior: Prior | None, sim: envs.Simulator, where: str = "the job") -> None:
-    """A job's prior must name the simulator's parameters, all of them, in order."""
-    if prior is not None and tuple(prior.names) != tuple(sim.param_names):
+def check_prior(prior: Prior | None, sim: envs.Simulator, where: str = "the job") -> Prior | None:
+    """A job's prior must name the simulator's parameters, all of them; it is put in θ's order."""
+    if prior is None:
+        return None
+    if isinstance(prior, IndependentPrior) and set(prior.names) == set(sim.param_names):
+        by_name = {p.name: p for p in prior.params}
+        return IndependentPrior([by_name[n] for n in sim.param_names])
+    if tuple(prior.names) != tuple(sim.param_names):
         raise JobFileError(
             f"{where}: [prior] names {', '.join(prior.names)}; {sim.name} has parameters "
-            f"{', '.join(sim.param_names)} (give them all, in this order)"
+            f"{', '.join(sim.param_names)} (give a table for each)"
         )
+    return prior

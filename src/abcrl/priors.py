@@ -139,6 +139,10 @@ class ParamDistribution:
                 f"parameter {self.name!r}: {dist} takes {', '.join(allowed)}, "
                 f"not {', '.join(unknown)}"
             )
+        if "scale" in self.args and not self.args["scale"] > 0:
+            raise ValueError(
+                f"parameter {self.name!r}: {dist} scale = {self.args['scale']!r} must be > 0"
+            )
         try:
             frozen = family(**dict(self.args))
             frozen.support()
@@ -147,7 +151,8 @@ class ParamDistribution:
         low, high = frozen.support()
         if np.isnan(low) or np.isnan(high) or not low < high:
             raise ValueError(
-                f"parameter {self.name!r}: {dist}{dict(self.args)} has an empty support"
+                f"parameter {self.name!r}: {dist}{dict(self.args)} has an empty support "
+                "(is each lower bound below its upper one?)"
             )
         return frozen
 

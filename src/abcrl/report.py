@@ -50,7 +50,9 @@ def summary(out: str | Path) -> str:
     names, star = run["param_names"], run["theta_star"]
     theta = post["theta"]
     lines = [
-        f"{out}: {run['name']} ({run['simulator']}), seed {result['seed']}, "
+        f"{out}: {run['name']}"
+        + (f" ({run['simulator']})" if run["simulator"] != run["name"] else "")
+        + f", seed {result['seed']}, "
         f"N_dat {result['n_dat']}, statistic {result['statistic']}",
         f"  accepted ticket {result['accepted']['ticket']} at ε = {result['epsilon']:g} "
         f"after {result['rounds']} round(s), {result['tickets_simulated']} tickets simulated",
@@ -102,7 +104,8 @@ def plots(out: str | Path) -> list[Path]:
     p = len(names)
     cols = min(p, 3)
     rows = -(-p // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 3 * rows), squeeze=False)
+    # At least 8 in wide: the title (left) and the legend (right) share the top line.
+    fig, axes = plt.subplots(rows, cols, figsize=(max(4 * cols, 8), 3 * rows), squeeze=False)
     for j, name in enumerate(names):
         ax = axes[j // cols][j % cols]
         ax.hist(draws[:, j], bins=40, density=True, color="0.85", label="prior")
@@ -198,6 +201,7 @@ def plots(out: str | Path) -> list[Path]:
         ax.plot(xs[:, 0], pol.act(xs, np.zeros((400, 0))), drawstyle="steps-mid")
         ax.set_xlabel(run["state_names"][0])
         ax.set_ylabel("greedy action")
+        ax.set_yticks(range(pol.n_actions))
     else:
         g = 200
         a, b = np.meshgrid(np.linspace(low[0], high[0], g), np.linspace(low[1], high[1], g))
@@ -211,7 +215,9 @@ def plots(out: str | Path) -> list[Path]:
         fig.colorbar(im, ax=ax, label="greedy action", ticks=range(n))
         ax.set_xlabel(run["state_names"][0])
         ax.set_ylabel(run["state_names"][1])
-    ax.set_title("returned policy")
+    held = [f"{n} = {(lo + hi) / 2:.3g}" for n, lo, hi in
+            zip(run["state_names"][2:], low[2:], high[2:], strict=True)]  # fmt: skip
+    ax.set_title("returned policy" + (f" ({', '.join(held)})" if held else ""), fontsize=9)
     fig.tight_layout()
     _save(fig, out / "policy.png")
     plt.close(fig)

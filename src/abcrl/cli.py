@@ -154,9 +154,9 @@ def _add_experiment_options(p: argparse.ArgumentParser, *, ndat_required: bool =
         type=_seed,
         default=LspiSettings().select_episodes,
         metavar="EPISODES",
-        help="when LSPI ends without converging, keep the better of its last two policies, "
-        "judged on this many episodes in the planning model (default %(default)s; "
-        "0 returns the last iterate, as in the paper)",
+        help="when LSPI ends without converging, keep the best of its last policies "
+        "(two unless --lspi-select-iterates says more), judged on this many episodes in the "
+        "planning model (default %(default)s; 0 returns the last iterate, as in the paper)",
     )
     p.add_argument(
         "--lspi-select-iterates",

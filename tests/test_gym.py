@@ -78,6 +78,14 @@ def test_a_worker_without_allow_gymnasium_refuses_a_gymnasium_job(tmp_path):
         c.stop()
 
 
+def test_gymnasium_state_names_are_checked_against_the_observation(tmp_path):
+    job = JOB.read_text().replace('"theta", "theta_dot"]', '"theta"]')
+    (tmp_path / "job.toml").write_text(job)
+    proc = abcrl("solve", str(tmp_path / "job.toml"))
+    assert proc.returncode == 2
+    assert "state_names has 3 names for a 4-component observation" in proc.stderr
+
+
 def test_a_gymnasium_simulator_needs_its_parameters():
     proc = abcrl("solve", "--env", "gymnasium:CartPole-v1", "--ndat", "5")
     assert proc.returncode == 2

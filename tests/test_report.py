@@ -65,6 +65,12 @@ def test_report_prints_a_summary_and_draws_the_pictures(tmp_path):
         png = out / f"{name}.png"
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
 
+    swapped = abcrl("report", str(out), "--axes", "phi_dot,phi")  # the policy map's axes
+    assert swapped.returncode == 0, swapped.stderr
+    bad = abcrl("report", str(out), "--axes", "phi,omega")
+    assert bad.returncode == 2
+    assert "--axes 'phi,omega': give two different state variables of phi, phi_dot" in bad.stderr
+
     # `abcrl report DIR | head -1` where head has already left: no traceback, SIGPIPE's status
     gone, stdout = os.pipe()
     os.close(gone)

@@ -325,6 +325,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("dir", metavar="DIR")
     p.add_argument("--no-plots", action="store_true", help="the text summary only")
+    p.add_argument(
+        "--axes",
+        metavar="X,Y",
+        help="the two state variables of the policy map, by name (default: the first two; "
+        "the others are held at the middle of their bounds)",
+    )
 
     p = sub.add_parser("router", help="a zenoh router for the cluster")
     p.add_argument(
@@ -602,7 +608,8 @@ def _cmd_report(args: argparse.Namespace) -> int:
     try:
         print(summary(args.dir))
         if not args.no_plots:
-            for path in plots(args.dir):
+            axes = tuple(args.axes.split(",")) if args.axes else None
+            for path in plots(args.dir, map_axes=axes):
                 print(f"  wrote {path}")
     except ReportError as exc:
         print(f"abcrl report: {exc}", file=sys.stderr)

@@ -103,6 +103,7 @@ _CHECKS: dict[str, dict[str, tuple[Any, str]]] = {
         "low": (_numbers, "a list of numbers"),
         "high": (_numbers, "a list of numbers"),
         "reward_range": (lambda v: _numbers(v) and len(v) == 2 and v[0] < v[1], "[r_min, r_max]"),
+        "state_names": (_names, "a list of names, one per observation component"),
     },
 }
 _TABLES = ("prior", *(t for t in _CHECKS if t))

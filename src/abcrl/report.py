@@ -87,9 +87,23 @@ def _save(fig, path: Path) -> None:
     save_png(fig, path, dpi=110)
 
 
-def plots(out: str | Path) -> list[Path]:
+def _axes(names: list[str], axes: tuple[str, ...] | None) -> tuple[int, int]:
+    """Indices of the policy map's two state variables (default: the first two)."""
+    if axes is None:
+        return 0, 1
+    if len(axes) != 2 or len(set(axes)) != 2 or not set(axes) <= set(names):
+        raise ReportError(
+            f"--axes {','.join(axes)!r}: give two different state variables of "
+            f"{', '.join(names)}, as X,Y"
+        )
+    return names.index(axes[0]), names.index(axes[1])
+
+
+def plots(out: str | Path, map_axes: tuple[str, ...] | None = None) -> list[Path]:
     out = Path(out)
     result, run, post, tickets, policy = _load(out)
+    if map_axes is not None and len(run["state_names"]) > 1:
+        _axes(list(run["state_names"]), map_axes)  # a bad name is refused before any drawing
     plt = _plt()
     names, star = run["param_names"], np.array(run["theta_star"])
     theta = post["theta"]
@@ -196,6 +210,7 @@ def plots(out: str | Path) -> list[Path]:
     pol = LinearGreedyPolicy(basis, policy["weights"])
     low, high = policy["low"], policy["high"]
     fig, ax = plt.subplots(figsize=(5, 4))
+    x, y = (0, 0) if low.size == 1 else _axes(list(run["state_names"]), map_axes)
     if low.size == 1:
         xs = np.linspace(low[0], high[0], 400)[:, None]
         ax.plot(xs[:, 0], pol.act(xs, np.zeros((400, 0))), drawstyle="steps-mid")
@@ -203,20 +218,24 @@ def plots(out: str | Path) -> list[Path]:
         ax.set_ylabel("greedy action")
         ax.set_yticks(range(pol.n_actions))
     else:
+        names = list(run["state_names"])
         g = 200
-        a, b = np.meshgrid(np.linspace(low[0], high[0], g), np.linspace(low[1], high[1], g))
-        states = np.column_stack([a.ravel(), b.ravel(), *(np.full(g * g, (lo + hi) / 2)
-                                  for lo, hi in zip(low[2:], high[2:], strict=True))])  # fmt: skip
+        a, b = np.meshgrid(np.linspace(low[x], high[x], g), np.linspace(low[y], high[y], g))
+        states = np.tile((low + high) / 2, (g * g, 1))  # the others at mid-box
+        states[:, x], states[:, y] = a.ravel(), b.ravel()
         acts = pol.act(states, np.zeros((states.shape[0], 0))).reshape(g, g)
         n = pol.n_actions
         im = ax.imshow(acts, origin="lower", aspect="auto", vmin=-0.5, vmax=n - 0.5,
-                       extent=(low[0], high[0], low[1], high[1]),
+                       extent=(low[x], high[x], low[y], high[y]),
                        cmap=plt.get_cmap("viridis", n))  # fmt: skip
         fig.colorbar(im, ax=ax, label="greedy action", ticks=range(n))
-        ax.set_xlabel(run["state_names"][0])
-        ax.set_ylabel(run["state_names"][1])
-    held = [f"{n} = {(lo + hi) / 2:.3g}" for n, lo, hi in
-            zip(run["state_names"][2:], low[2:], high[2:], strict=True)]  # fmt: skip
+        ax.set_xlabel(names[x])
+        ax.set_ylabel(names[y])
+    held = [
+        f"{n} = {(lo + hi) / 2:.3g}"
+        for k, (n, lo, hi) in enumerate(zip(run["state_names"], low, high, strict=True))
+        if k not in (x, y)
+    ]
     ax.set_title("returned policy" + (f" ({', '.join(held)})" if held else ""), fontsize=9)
     fig.tight_layout()
     _save(fig, out / "policy.png")

@@ -44,6 +44,7 @@ class GymSimulator(Simulator):
         low: Sequence[float] | None = None,
         high: Sequence[float] | None = None,
         reward_range: Sequence[float] | None = None,
+        state_names: Sequence[str] | None = None,
     ) -> None:
         import gymnasium
 
@@ -69,7 +70,12 @@ class GymSimulator(Simulator):
         self.theta_star = tuple(
             float(getattr(self._env, p)) for p in params
         ) if theta_star is None else tuple(float(x) for x in theta_star)  # fmt: skip
-        self.state_names = tuple(f"s{i}" for i in range(lo.size))
+        if state_names is not None and len(state_names) != lo.size:
+            raise ValueError(
+                f"{env_id}: state_names has {len(state_names)} names for a {lo.size}-component "
+                "observation"
+            )
+        self.state_names = tuple(state_names or (f"s{i}" for i in range(lo.size)))
         self.n_actions = int(self._env.action_space.n)
         self.reward_range = tuple(reward_range) if reward_range is not None else (-1.0, 1.0)
         self._low, self._high = lo, hi
@@ -82,6 +88,7 @@ class GymSimulator(Simulator):
             "low": self._low.tolist(),
             "high": self._high.tolist(),
             "reward_range": list(self.reward_range),
+            "state_names": list(self.state_names),
         }
 
     def state_bounds(self, theta):

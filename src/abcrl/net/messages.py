@@ -50,7 +50,8 @@ _sim_config = mapping(
         "low": listof(number(), 256),
         "high": listof(number(), 256),
         "reward_range": listof(number(), 2),
-    }
+    },
+    optional={"state_names": listof(text(128, r"[A-Za-z_][A-Za-z0-9_]{0,127}"), 256)},
 )
 _name = text(128, NAME)
 _sim = text(128, SIMULATOR)

@@ -1,7 +1,7 @@
 """Mean utility against discounted feature expectations as ABC's statistic (SPEC §8).
 
-A first measurement for the paper's proposed future work, not a product
-feature. Both statistics see the same draws: N_sam θ from the prior, N_trj
+The measurement behind ``--statistic features``, done without ε: both
+statistics see the same draws: N_sam θ from the prior, N_trj
 random-policy episodes each (ticket streams), and the same observed data.
 
 - ``utility``: |Û_dat − Û_k|, abcrl's ``utility`` statistic.
@@ -9,7 +9,9 @@ random-policy episodes each (ticket streams), and the same observed data.
   feature expectation (1 − γ) Σ_t γ^t ψ(s_t) over the planner's RBF basis
   (17 numbers for a 2-D state). Each coordinate is scaled by its spread
   across the draws (the prior predictive), and the distance is the Euclidean
-  norm of the scaled differences.
+  norm of the scaled differences. (The product's statistic scales by a
+  separate pilot of prior draws, so that a job's distances do not depend on
+  its own draws.)
 
 For each statistic and seed, the K nearest draws stand in for the posterior:
 their mean |θ − θ*| per parameter, normalised by the prior's width (a prior
@@ -29,21 +31,10 @@ from _common import header
 from abcrl import envs
 from abcrl.basis import RBFBasis
 from abcrl.policies import RandomPolicy
-from abcrl.rollout import Transitions, simulate
+from abcrl.rollout import simulate
 from abcrl.seeding import Purpose, stream
 from abcrl.solve import SolveSettings, evaluate, observe, plan
-
-
-def summaries(tr: Transitions, n: int, basis: RBFBasis, gamma: float) -> np.ndarray:
-    """Per episode: (1 − γ) Σ_t γ^t ψ(s_t), from recorded transitions in step order."""
-    order = np.argsort(tr.episode, kind="stable")
-    ep = tr.episode[order]
-    starts = np.r_[0, np.flatnonzero(np.diff(ep)) + 1]
-    t = np.arange(ep.size) - np.repeat(starts, np.diff(np.r_[starts, ep.size]))
-    weighted = basis.features(tr.state[order]) * ((1 - gamma) * gamma**t)[:, None]
-    out = np.zeros((n, basis.n_features))
-    np.add.at(out, ep, weighted)
-    return out
+from abcrl.statistics import feature_expectations
 
 
 def main() -> None:
@@ -78,7 +69,7 @@ def main() -> None:
         for seed in range(1, args.seeds + 1):
             data = observe(sim, n_dat, seed, horizon=horizon, gamma=gamma)
             data_s = np.column_stack(
-                [data.utility, summaries(data.transitions, n_dat, basis, gamma)]
+                [data.utility, feature_expectations(data.transitions, n_dat, basis, gamma)]
             ).mean(axis=0)
             theta = np.empty((args.nsam, sim.n_params))
             sim_s = np.empty((args.nsam, data_s.size))
@@ -90,7 +81,8 @@ def main() -> None:
                 ep = simulate(sim, np.repeat(th, args.ntrj, axis=0), policy, rngs,
                               horizon=horizon, gamma=gamma, record=True)  # fmt: skip
                 n = th.shape[0] * args.ntrj
-                per_ep = np.column_stack([ep.utility, summaries(ep.transitions, n, basis, gamma)])
+                psi = feature_expectations(ep.transitions, n, basis, gamma)
+                per_ep = np.column_stack([ep.utility, psi])
                 theta[k0 : k0 + th.shape[0]] = th
                 sim_s[k0 : k0 + th.shape[0]] = per_ep.reshape(th.shape[0], args.ntrj, -1).mean(1)
             spread = sim_s.std(axis=0)

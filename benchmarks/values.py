@@ -48,11 +48,16 @@ PAPER = {  # paper-results.md: (ABC-LSPI, LSPI) by N_dat
 }
 
 
-def one_run(env: str, n_dat: int, seed: int, stat: str) -> dict:
+def one_run(env: str, n_dat: int, seed: int, stat: str, epsilon: float | None) -> dict:
+    from dataclasses import replace
+
     from abcrl import envs
     from abcrl.solve import SolveSettings, solve
 
-    r = solve(envs.make(env), SolveSettings(n_dat=n_dat, seed=seed, statistic=stat))
+    settings = SolveSettings(n_dat=n_dat, seed=seed, statistic=stat)
+    if epsilon is not None:
+        settings = replace(settings, abc=replace(settings.abc, epsilon=epsilon))
+    r = solve(envs.make(env), settings)
     return {
         "env": env,
         "n_dat": n_dat,
@@ -80,10 +85,11 @@ def main() -> None:
     p.add_argument("--env", default="pendulum,mountain-car")
     p.add_argument("--statistic", default="hoeffding,utility")
     p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--epsilon", type=float, help="ε₀ (default: the paper's 0.01; ~1 for features)")
     args = p.parse_args()
     header(f"ABC-LSPI and LSPI values, {args.seeds} seeds per cell, Fig. 3 settings")
     grid = [
-        (e, int(n), s, st)
+        (e, int(n), s, st, args.epsilon)
         for e in args.env.split(",")
         for st in args.statistic.split(",")
         for n in args.ndat.split(",")

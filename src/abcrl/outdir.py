@@ -25,9 +25,11 @@ import numpy as np
 
 from abcrl import atomic
 from abcrl.abc import AbcResult, round_epsilon
+from abcrl.basis import RBFBasis
 from abcrl.envs import Simulator, spec_of
 from abcrl.lspi import LspiResult
 from abcrl.priors import Prior
+from abcrl.statistics import FeatureSummary
 from abcrl.tickets import TicketResults
 
 
@@ -96,8 +98,14 @@ def _journal(path: Path, result: dict, abc: AbcResult, sim: Simulator, prior: Pr
 
     settings = SolveSettings.from_dict(result["settings"])
     job_id = result.get("job") or "job-local"
-    spec = encode("job_spec", job_to_wire(job_id, ticket_job(sim, result["data_utility"],
-                                                              settings, prior)))  # fmt: skip
+    features = None
+    if "statistic_features" in result:  # rebuilt from the result, not from a second pilot
+        low, high = sim.state_bounds(sim.theta_star_array())
+        sf = result["statistic_features"]
+        features = FeatureSummary(RBFBasis(low, high, settings.lspi.rbf_per_dim), sf["data"],
+                                  sf["weights"])  # fmt: skip
+    job = ticket_job(sim, result["data_utility"], settings, prior, features=features)
+    spec = encode("job_spec", job_to_wire(job_id, job))
     path.unlink(missing_ok=True)
     with Journal(path) as journal:
         journal.start(job_id, spec, {"env": spec_of(sim), "settings": settings.to_dict()},

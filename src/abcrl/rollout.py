@@ -80,6 +80,8 @@ class Episodes:
     #: group's mean utility at the moment it was stopped (NaN for groups that
     #: ran to the end; their rows' utilities are then exact).
     stopped: np.ndarray | None = None
+    #: (n, F) with ``features``: (1 − γ) Σ_t γ^t ψ(s_t) per row.
+    feature_sums: np.ndarray | None = None
 
 
 #: Decides, from each group's bounds (lo, hi) on its mean utility, which groups
@@ -99,6 +101,7 @@ def simulate(
     geometric: bool = False,
     record: bool = False,
     stop_groups: StopGroups | None = None,
+    features: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> Episodes:
     """Run one episode per row of ``theta`` (shape ``(n, P)``).
 
@@ -112,9 +115,15 @@ def simulate(
     the simulator's reward range for the steps still to come, and the groups it
     returns are stopped. The bounds of a group depend on its own rows only and
     are summed in a fixed order, so the decision is the same in any batch.
+
+    ``features`` (a basis's ψ) adds each row's discounted feature expectation
+    (1 − γ) Σ_t γ^t ψ(s_t) over the states it visits, for statistics that
+    see more of an episode than its utility (SPEC §8).
     """
     theta = np.asfortranarray(theta, dtype=np.float64)
     n = theta.shape[0]
+    if features is not None and (geometric or record or stop_groups is not None):
+        raise ValueError("features go with the discounted episode model alone")
     n_groups = len(streams)
     if n_groups == 0 or n % n_groups:
         raise ValueError(f"{n} rows cannot be split evenly over {n_groups} streams")
@@ -135,6 +144,9 @@ def simulate(
         state = np.asfortranarray(low + (high - low) * u0.T)
 
     utility = np.zeros(n)
+    n_feat = 0 if features is None else features(state[:1]).shape[1]
+    feature_sums = np.zeros((n, n_feat)) if features is not None else None
+    facc = np.zeros((n, n_feat))
     length = np.zeros(n, dtype=np.int64)
     terminated = np.zeros(n, dtype=bool)
 
@@ -152,6 +164,8 @@ def simulate(
 
     def flush(mask: np.ndarray) -> None:
         utility[rows[mask]] = acc[mask]
+        if feature_sums is not None:
+            feature_sums[rows[mask]] = facc[mask]
         length[rows[mask]] = steps[mask]
         terminated[rows[mask]] = ended_inside[mask]
 
@@ -192,6 +206,12 @@ def simulate(
             for tc in range(min(CHUNK_STEPS, horizon - t)):
                 u = uniforms[tc].T
                 action = policy.act(state, u[:, :pa])
+                if features is not None:  # ψ of the state the step starts from (live rows)
+                    w = (1.0 - gamma) * disc
+                    if n_live == live.size:
+                        facc += w * features(state)
+                    else:
+                        facc[live] += w * features(state[live])
                 nxt, reward, term = sim.step(th, state, action, u[:, pa : pa + ps])
                 if record:
                     recorded.append(
@@ -218,6 +238,7 @@ def simulate(
                 if n_live < _COMPACT_BELOW * live.size:
                     flush(~live)
                     rows, th, acc, steps = rows[live], th[live], acc[live], steps[live]
+                    facc = facc[live]
                     ended_inside = ended_inside[live]
                     th, state = np.asfortranarray(th), np.asfortranarray(state[live])
                     uniforms = uniforms[:, :, live]  # the rest of this chunk
@@ -242,7 +263,7 @@ def simulate(
                 np.empty(0, bool),
                 np.empty(0, np.int64),
             )
-    return Episodes(utility, length, terminated, transitions, stopped)
+    return Episodes(utility, length, terminated, transitions, stopped, feature_sums)
 
 
 class _UniformChunks:

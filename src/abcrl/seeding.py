@@ -19,6 +19,7 @@ class Purpose(IntEnum):
     DATA = 1  # the observed episodes drawn from the real environment
     PLAN = 2  # the planner's rollouts in the accepted simulator
     EVAL = 3  # evaluation episodes in the real environment
+    PILOT = 4  # the features statistic's pilot draws, keyed by draw i
 
 
 def check_seed(seed: int) -> int:

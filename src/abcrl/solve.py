@@ -22,9 +22,15 @@ from abcrl.limits import check_job_size
 from abcrl.lspi import LspiResult, LspiSettings, lspi
 from abcrl.policies import Policy, RandomPolicy
 from abcrl.priors import Prior
-from abcrl.rollout import Episodes, episodes_in_model, horizon_for, utility_range
+from abcrl.rollout import Episodes, episodes_in_model, horizon_for, simulate, utility_range
 from abcrl.seeding import Purpose, check_seed, stream
-from abcrl.statistics import STATISTICS, UtilityStatistic
+from abcrl.statistics import (
+    STATISTICS,
+    FeatureSummary,
+    UtilityStatistic,
+    feature_expectations,
+    summary_weights,
+)
 from abcrl.tickets import EarlyRejection, TicketJob
 
 
@@ -61,6 +67,10 @@ class SolveSettings:
         if self.statistic not in STATISTICS:
             raise ValueError(
                 f"unknown statistic {self.statistic!r}; allowed: {', '.join(STATISTICS)}"
+            )
+        if self.statistic == "features" and self.geometric:
+            raise ValueError(
+                "the features statistic goes with the discounted episode model: drop --geometric"
             )
         if not 0.0 < self.delta < 1.0:
             raise ValueError(f"delta must be in (0, 1), got {self.delta!r}")
@@ -195,10 +205,63 @@ def evaluate(
     return float(ep.utility.mean())
 
 
+#: Prior draws (N_trj episodes each) that set the features statistic's weights.
+PILOT_DRAWS = 200
+
+
+def feature_summary(
+    sim: Simulator, data: Episodes, settings: SolveSettings, prior: Prior | None = None
+) -> FeatureSummary:
+    """The features statistic's inputs: the data's mean summary, weights from a pilot.
+
+    The pilot is PILOT_DRAWS prior draws from their own streams (seed, PILOT, i),
+    so the weights, and with them every distance, depend on the job alone.
+    """
+    if data.transitions is None:
+        raise ValueError("the features statistic needs the observed episodes' states")
+    prior = prior or sim.default_prior()
+    low, high = sim.state_bounds(sim.theta_star_array())
+    basis = RBFBasis(low, high, settings.lspi.rbf_per_dim)
+    n = data.utility.size
+    observed = np.column_stack(
+        [data.utility, feature_expectations(data.transitions, n, basis, settings.gamma)]
+    ).mean(axis=0)
+    rngs = [stream(settings.seed, Purpose.PILOT, i) for i in range(PILOT_DRAWS)]
+    theta = np.vstack([prior.sample(r, 1) for r in rngs])
+    ep = simulate(
+        sim,
+        np.repeat(theta, settings.n_trj, axis=0),
+        RandomPolicy(sim.n_actions),
+        rngs,
+        horizon=settings.horizon,
+        gamma=settings.gamma,
+        features=basis.features,
+    )
+    per_episode = np.column_stack([ep.utility, ep.feature_sums])
+    pilot = per_episode.reshape(PILOT_DRAWS, settings.n_trj, -1).mean(axis=1)
+    return FeatureSummary(basis, observed, summary_weights(pilot))
+
+
 def ticket_job(
-    sim: Simulator, data_utility: float, settings: SolveSettings, prior: Prior | None = None
+    sim: Simulator,
+    data_utility: float,
+    settings: SolveSettings,
+    prior: Prior | None = None,
+    *,
+    data: Episodes | None = None,
+    features: FeatureSummary | None = None,
 ) -> TicketJob:
-    """The ABC job for observed data with mean utility ``data_utility``."""
+    """The ABC job for observed data with mean utility ``data_utility``.
+
+    The features statistic also needs the observed episodes (``data``) or a
+    summary already made from them (``features``).
+    """
+    if settings.statistic == "features" and features is None:
+        if data is None:
+            raise ValueError("the features statistic needs the observed episodes")
+        features = feature_summary(sim, data, settings, prior)
+    elif settings.statistic != "features":
+        features = None
     horizon = settings.horizon
     if settings.geometric:  # undiscounted sums of up to H rewards
         u_range = (sim.reward_range[1] - sim.reward_range[0]) * horizon
@@ -220,9 +283,10 @@ def ticket_job(
         geometric=settings.geometric,
         early_rejection=(
             EarlyRejection(settings.abc.epsilon, settings.abc.n_sam)
-            if settings.abc.early_rejection
+            if settings.abc.early_rejection and features is None  # its bounds are for utility
             else None
         ),
+        features=features,
     )
 
 
@@ -269,7 +333,7 @@ def solve(
             f"settings.n_dat is {settings.n_dat} but the data has {data.utility.size} episodes"
         )
     data_utility = float(data.utility.mean())
-    job = ticket_job(sim, data_utility, settings, prior)
+    job = ticket_job(sim, data_utility, settings, prior, data=data)
 
     t0 = time.perf_counter()
     accepted = sampler(job, settings.abc)
@@ -299,6 +363,7 @@ def solve(
         "data_utility": data_utility,
         "statistic": settings.statistic,
         "statistic_bound": job.statistic.bound,
+        **_features_record(job),
         "epsilon": accepted.epsilon,
         "rounds": accepted.rounds,
         "tickets_simulated": accepted.tickets_simulated,
@@ -328,6 +393,19 @@ def solve(
             "evaluation": t4 - t3,
             "total": t4 - t_start,
         },
+    }
+
+
+def _features_record(job: TicketJob) -> dict[str, Any]:
+    """The features statistic's inputs, for the result (and for rebuilding the job from it)."""
+    if job.features is None:
+        return {}
+    return {
+        "statistic_features": {
+            "data": job.features.data.tolist(),
+            "weights": job.features.weights.tolist(),
+            "pilot_draws": PILOT_DRAWS,
+        }
     }
 
 

@@ -6,6 +6,13 @@ the bound term. With the paper's U_range the bound (≈ 11.7 at N_dat = N_trj = 
 exceeds the pendulum prior's whole spread of values, so ``hoeffding`` accepts
 the first draw there; ``utility`` grows more selective with data. Reports must
 say which one was used.
+
+``features`` goes beyond the paper (its proposed future work, SPEC §8): each
+episode is summarised by its utility and its discounted feature expectation
+(1 − γ) Σ_t γ^t ψ(s_t) over the planner's RBF basis, and the distance is the
+Euclidean norm of the weighted differences of the means. The weights are one
+over each coordinate's spread across a pilot sample of prior draws, so that
+every coordinate counts in units of how much the prior moves it.
 """
 
 from __future__ import annotations
@@ -15,7 +22,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-STATISTICS = ("hoeffding", "utility")
+from abcrl.basis import RBFBasis
+
+STATISTICS = ("hoeffding", "utility", "features")
 
 
 def hoeffding_bound(n_dat: int, n_trj: int, delta: float, u_range: float) -> float:
@@ -46,7 +55,7 @@ class UtilityStatistic:
 
     @property
     def bound(self) -> float:
-        if self.name == "utility":
+        if self.name != "hoeffding":
             return 0.0
         return hoeffding_bound(self.n_dat, self.n_trj, self.delta, self.u_range)
 
@@ -62,3 +71,55 @@ class UtilityStatistic:
             "u_range": self.u_range,
             "bound": self.bound,
         }
+
+
+def feature_expectations(transitions, n_episodes: int, basis: RBFBasis, gamma: float) -> np.ndarray:
+    """Per episode, (1 − γ) Σ_t γ^t ψ(s_t), from transitions recorded in step order."""
+    order = np.argsort(transitions.episode, kind="stable")
+    ep = transitions.episode[order]
+    starts = np.r_[0, np.flatnonzero(np.diff(ep)) + 1] if ep.size else np.zeros(0, np.int64)
+    t = np.arange(ep.size) - np.repeat(starts, np.diff(np.r_[starts, ep.size]))
+    weighted = basis.features(transitions.state[order]) * ((1 - gamma) * gamma**t)[:, None]
+    out = np.zeros((n_episodes, basis.n_features))
+    np.add.at(out, ep, weighted)
+    return out
+
+
+@dataclass(frozen=True)
+class FeatureSummary:
+    """What the ``features`` statistic compares: observed means and each coordinate's weight.
+
+    Coordinates are [utility, ψ_0 … ψ_F]; a weight of 0 leaves a coordinate out
+    (one the pilot never saw move).
+    """
+
+    basis: RBFBasis
+    data: np.ndarray  # (1 + F,) observed mean summary
+    weights: np.ndarray  # (1 + F,) ≥ 0
+
+    def __post_init__(self) -> None:
+        data = np.asarray(self.data, dtype=np.float64).reshape(-1)
+        weights = np.asarray(self.weights, dtype=np.float64).reshape(-1)
+        if data.size != 1 + self.basis.n_features or weights.size != data.size:
+            raise ValueError(
+                f"a feature summary needs {1 + self.basis.n_features} data means and weights, "
+                f"got {data.size} and {weights.size}"
+            )
+        if not (np.all(np.isfinite(data)) and np.all(np.isfinite(weights)) and weights.min() >= 0):
+            raise ValueError("feature summary means must be finite and weights finite and ≥ 0")
+        object.__setattr__(self, "data", data)
+        object.__setattr__(self, "weights", weights)
+
+    def distance(self, means: np.ndarray) -> np.ndarray:
+        """Distances of rows of simulated mean summaries ``(n, 1 + F)``."""
+        z = (np.asarray(means, dtype=np.float64) - self.data) * self.weights
+        return np.sqrt(np.einsum("ij,ij->i", z, z))
+
+
+def summary_weights(pilot_means: np.ndarray) -> np.ndarray:
+    """One over each coordinate's spread across pilot draws (0 where it never moved)."""
+    spread = np.asarray(pilot_means, dtype=np.float64).std(axis=0)
+    weights = np.zeros_like(spread)
+    moved = spread > 1e-12 * max(1.0, float(np.abs(pilot_means).max()))
+    weights[moved] = 1.0 / spread[moved]
+    return weights

@@ -25,7 +25,7 @@ from abcrl.policies import Policy
 from abcrl.priors import Prior
 from abcrl.rollout import StopGroups, simulate
 from abcrl.seeding import Purpose, check_seed, stream
-from abcrl.statistics import UtilityStatistic
+from abcrl.statistics import FeatureSummary, UtilityStatistic
 
 
 def round_epsilon(epsilon0: float, r):
@@ -65,9 +65,23 @@ class TicketJob:
     seed: int
     geometric: bool = False
     early_rejection: EarlyRejection | None = None
+    #: The ``features`` statistic's observed summary and weights (SPEC §8).
+    features: FeatureSummary | None = None
 
     def __post_init__(self) -> None:
         check_seed(self.seed)
+        if (self.statistic.name == "features") != (self.features is not None):
+            raise ValueError("the features statistic needs a feature summary, and only it")
+        if self.features is not None and (self.geometric or self.early_rejection is not None):
+            raise ValueError(
+                "the features statistic goes with the discounted episode model and without "
+                "early rejection (its bounds cover the utility alone)"
+            )
+        if self.features is not None and self.features.basis.dim != self.simulator.state_dim:
+            raise ValueError(
+                f"the feature basis has {self.features.basis.dim} state dimensions, "
+                f"{self.simulator.name} has {self.simulator.state_dim}"
+            )
         if self.prior.dim != self.simulator.n_params:
             raise ValueError(
                 f"the prior has {self.prior.dim} parameters, {self.simulator.name} needs "
@@ -134,8 +148,13 @@ def compute_tickets(job: TicketJob, k0: int, k1: int) -> TicketResults:
         gamma=job.gamma,
         geometric=job.geometric,
         stop_groups=stop,
+        features=job.features.basis.features if job.features is not None else None,
     )
     utility = episodes.utility.reshape(tickets.size, job.n_trj).mean(axis=1)
+    if job.features is not None:
+        per_episode = np.column_stack([episodes.utility, episodes.feature_sums])
+        means = per_episode.reshape(tickets.size, job.n_trj, -1).mean(axis=1)
+        return TicketResults(tickets, theta, utility, job.features.distance(means))
     complete = np.ones(tickets.size, dtype=bool)
     if episodes.stopped is not None:
         complete = np.isnan(episodes.stopped[:, 0])

@@ -6,10 +6,11 @@ The spec names a simulator registered on the worker; it never carries code.
 from __future__ import annotations
 
 from abcrl import envs
-from abcrl.net.codec import ProtocolError
+from abcrl.basis import RBFBasis
+from abcrl.net.codec import ProtocolError, encode_array
 from abcrl.policies import RandomPolicy
 from abcrl.priors import prior_from_spec
-from abcrl.statistics import UtilityStatistic
+from abcrl.statistics import FeatureSummary, UtilityStatistic
 from abcrl.tickets import EarlyRejection, TicketJob
 
 
@@ -40,7 +41,21 @@ def job_to_wire(job_id: str, job: TicketJob) -> dict:
     if job.early_rejection is not None:
         er = job.early_rejection
         wire["early_rejection"] = {"epsilon0": float(er.epsilon0), "n_sam": er.n_sam}
+    if job.features is not None:
+        f = job.features
+        wire["features"] = {
+            "basis": f.basis.to_dict(),
+            "data": encode_array(f.data, "<f8"),  # nested: encode() does the top level only
+            "weights": encode_array(f.weights, "<f8"),
+        }
     return wire
+
+
+def _features(spec: dict | None) -> FeatureSummary | None:
+    if spec is None:
+        return None
+    b = spec["basis"]
+    return FeatureSummary(RBFBasis(b["low"], b["high"], b["k"]), spec["data"], spec["weights"])
 
 
 def job_from_wire(spec: dict, allow: envs.Allow = envs.BUILT_INS) -> TicketJob:
@@ -67,6 +82,7 @@ def job_from_wire(spec: dict, allow: envs.Allow = envs.BUILT_INS) -> TicketJob:
             early_rejection=(
                 EarlyRejection(**spec["early_rejection"]) if "early_rejection" in spec else None
             ),
+            features=_features(spec.get("features")),
         )
     except envs.SimulatorNotAllowed:
         raise

@@ -115,6 +115,20 @@ SCHEMAS: dict[str, Validator] = {
                 {"epsilon0": number(0.0, open_lo=True), "n_sam": _count},
             ),
             "simulator_config": _sim_config,
+            "features": mapping(
+                {
+                    "basis": mapping(
+                        {
+                            "kind": one_of("rbf"),
+                            "low": _numbers,
+                            "high": _numbers,
+                            "k": integer(1, 64),
+                        }
+                    ),
+                    "data": array("<f8", 1, 1 + 64**4),
+                    "weights": array("<f8", 1, 1 + 64**4),
+                }
+            ),
         },
     ),
     "lease_request": mapping({"job": _job, "worker": _name}),

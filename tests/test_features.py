@@ -1,0 +1,125 @@
+"""The features statistic (SPEC §8): discounted feature expectations, weighted by a pilot."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from cluster import Cluster, same_answer
+
+from abcrl import envs
+from abcrl.basis import RBFBasis
+from abcrl.net.jobspec import job_from_wire, job_to_wire
+from abcrl.net.messages import ProtocolError, decode, encode
+from abcrl.policies import RandomPolicy
+from abcrl.rollout import simulate
+from abcrl.solve import SolveSettings, observe, ticket_job
+from abcrl.statistics import FeatureSummary, feature_expectations, summary_weights
+from abcrl.tickets import EarlyRejection, compute_tickets
+
+ABCRL = [sys.executable, "-m", "abcrl"]
+JOB = ["--env", "pendulum", "--ndat", "30", "--statistic", "features", "--epsilon", "2"]
+JOB += ["--nsam", "200", "--nrol", "200", "--eval-episodes", "20", "--seed", "4"]
+
+
+@pytest.mark.parametrize("env", ["pendulum", "mountain-car"])
+def test_the_rollout_accumulates_what_the_recorded_states_give(env):
+    sim = envs.make(env)
+    star = sim.theta_star_array()
+    basis = RBFBasis(*sim.state_bounds(star), 4)
+    theta = np.tile(star, (120, 1))
+    kw = {"horizon": 459, "gamma": 0.99}
+    rngs = [np.random.default_rng(k) for k in range(4)]
+    recorded = simulate(sim, theta, RandomPolicy(3), rngs, record=True, **kw)
+    rngs = [np.random.default_rng(k) for k in range(4)]
+    summed = simulate(sim, theta, RandomPolicy(3), rngs, features=basis.features, **kw)
+    expected = feature_expectations(recorded.transitions, 120, basis, 0.99)
+    np.testing.assert_allclose(summed.feature_sums, expected, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(summed.utility, recorded.utility)
+    # ψ_0 = 1: its sum is 1 − γ^length, the discount mass of the steps taken
+    np.testing.assert_allclose(summed.feature_sums[:, 0], 1 - 0.99 ** summed.length.astype(float))
+
+
+def test_the_distance_is_the_weighted_norm_and_unmoved_coordinates_drop_out():
+    basis = RBFBasis([0.0], [1.0], 1)  # [1, ψ]: with the utility, 3 coordinates
+    pilot = np.array([[1.0, 0.5, 0.2], [3.0, 0.5, 0.4]])  # the constant feature never moves
+    weights = summary_weights(pilot)
+    np.testing.assert_allclose(weights, [1.0, 0.0, 10.0])
+    summary = FeatureSummary(basis, [2.0, 0.5, 0.3], weights)
+    got = summary.distance(np.array([[2.0, 9.0, 0.3], [5.0, 0.5, 0.7]]))
+    np.testing.assert_allclose(got, [0.0, 5.0])  # √(3² + 4²)
+    with pytest.raises(ValueError, match="finite and ≥ 0"):
+        FeatureSummary(basis, [2.0, 0.5, 0.3], [1.0, -1.0, 0.0])
+
+
+def _job(**changes):
+    sim = envs.make("pendulum")
+    settings = replace(SolveSettings(n_dat=20, seed=3, statistic="features", n_trj=10), **changes)
+    data = observe(sim, 20, 3, horizon=settings.horizon, gamma=settings.gamma)
+    return ticket_job(sim, float(data.utility.mean()), settings, data=data)
+
+
+def test_tickets_give_the_same_distances_whatever_the_block_split():
+    job = _job()
+    assert job.early_rejection is None  # its bounds are for the utility alone
+    whole = compute_tickets(job, 0, 60)
+    parts = [compute_tickets(job, 0, 23), compute_tickets(job, 23, 60)]
+    np.testing.assert_array_equal(whole.distance, np.concatenate([p.distance for p in parts]))
+    np.testing.assert_array_equal(whole.theta, np.concatenate([p.theta for p in parts]))
+    assert np.all(whole.distance >= 0) and np.all(whole.complete)
+
+
+def test_the_job_travels_the_wire_and_comes_back_the_same():
+    job = _job()
+    _, spec = decode(encode("job_spec", job_to_wire("job-1", job)), "job_spec")
+    again = job_from_wire(spec)
+    np.testing.assert_array_equal(again.features.weights, job.features.weights)
+    np.testing.assert_array_equal(compute_tickets(again, 0, 8).distance,
+                                  compute_tickets(job, 0, 8).distance)  # fmt: skip
+    bad = job_to_wire("job-1", job)
+    bad["features"]["weights"]["data"] = np.full(18, np.nan).astype("<f8").tobytes()
+    with pytest.raises(ProtocolError, match=r"features\.weights: non-finite values"):
+        decode(encode_unchecked(bad), "job_spec")
+
+
+def encode_unchecked(body: dict) -> bytes:
+    from abcrl.net.codec import pack
+
+    return pack("job_spec", body)
+
+
+def test_the_features_statistic_refuses_what_it_cannot_do():
+    job = _job()
+    with pytest.raises(ValueError, match="without early rejection"):
+        replace(job, early_rejection=EarlyRejection(0.01, 100))
+    with pytest.raises(ValueError, match="needs a feature summary, and only it"):
+        replace(job, features=None)
+    with pytest.raises(ValueError, match="drop --geometric"):
+        SolveSettings(statistic="features", geometric=True)
+    proc = subprocess.run([*ABCRL, "solve", *JOB, "--geometric"], capture_output=True,
+                          text=True, timeout=60)  # fmt: skip
+    assert proc.returncode == 2 and "drop --geometric" in proc.stderr
+
+
+def test_a_features_job_on_two_samplers_answers_as_solve(tmp_path):
+    solved = subprocess.run([*ABCRL, "solve", *JOB, "--json", "--out", str(tmp_path / "s")],
+                            capture_output=True, text=True, timeout=300, check=True)  # fmt: skip
+    a = json.loads(solved.stdout)
+    assert a["statistic"] == "features" and len(a["statistic_features"]["weights"]) == 18
+    c = Cluster(tmp_path)
+    try:
+        c.sampler("s-1")
+        c.sampler("s-2")
+        c.planner("p-1")
+        b = c.run([*JOB, "--no-journal"]).json(timeout=300)
+    finally:
+        c.stop()
+    same_answer(a, b)
+    assert b["statistic_features"] == a["statistic_features"]
+    report = subprocess.run([*ABCRL, "report", str(tmp_path / "s"), "--no-plots"],
+                            capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert report.returncode == 0 and "statistic features" in report.stdout

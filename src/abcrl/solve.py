@@ -29,6 +29,7 @@ from abcrl.statistics import (
     FeatureSummary,
     UtilityStatistic,
     feature_expectations,
+    mean_summaries,
     summary_weights,
 )
 from abcrl.tickets import EarlyRejection, TicketJob
@@ -237,8 +238,7 @@ def feature_summary(
         gamma=settings.gamma,
         features=basis.features,
     )
-    per_episode = np.column_stack([ep.utility, ep.feature_sums])
-    pilot = per_episode.reshape(PILOT_DRAWS, settings.n_trj, -1).mean(axis=1)
+    pilot = mean_summaries(ep.utility, ep.feature_sums, PILOT_DRAWS)
     return FeatureSummary(basis, observed, summary_weights(pilot))
 
 

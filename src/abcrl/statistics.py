@@ -116,6 +116,12 @@ class FeatureSummary:
         return np.sqrt(np.einsum("ij,ij->i", z, z))
 
 
+def mean_summaries(utility: np.ndarray, feature_sums: np.ndarray, n_groups: int) -> np.ndarray:
+    """Per group of consecutive episodes (a ticket's N_trj): the mean [utility, ψ-sums]."""
+    per_episode = np.column_stack([utility, feature_sums])
+    return per_episode.reshape(n_groups, utility.size // n_groups, -1).mean(axis=1)
+
+
 def summary_weights(pilot_means: np.ndarray) -> np.ndarray:
     """One over each coordinate's spread across pilot draws (0 where it never moved)."""
     spread = np.asarray(pilot_means, dtype=np.float64).std(axis=0)

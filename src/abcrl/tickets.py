@@ -25,7 +25,7 @@ from abcrl.policies import Policy
 from abcrl.priors import Prior
 from abcrl.rollout import StopGroups, simulate
 from abcrl.seeding import Purpose, check_seed, stream
-from abcrl.statistics import FeatureSummary, UtilityStatistic
+from abcrl.statistics import FeatureSummary, UtilityStatistic, mean_summaries
 
 
 def round_epsilon(epsilon0: float, r):
@@ -152,8 +152,7 @@ def compute_tickets(job: TicketJob, k0: int, k1: int) -> TicketResults:
     )
     utility = episodes.utility.reshape(tickets.size, job.n_trj).mean(axis=1)
     if job.features is not None:
-        per_episode = np.column_stack([episodes.utility, episodes.feature_sums])
-        means = per_episode.reshape(tickets.size, job.n_trj, -1).mean(axis=1)
+        means = mean_summaries(episodes.utility, episodes.feature_sums, tickets.size)
         return TicketResults(tickets, theta, utility, job.features.distance(means))
     complete = np.ones(tickets.size, dtype=bool)
     if episodes.stopped is not None:

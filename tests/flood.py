@@ -89,10 +89,13 @@ def main() -> None:
             keys.policy(job),
         ]
         queries = [keys.spec(job), keys.lease(job), keys.plan("p", job)]
-        s.put(keys.results(job, "intruder"), oversized)
-        sent += 1
         deadline = time.monotonic() + seconds
+        next_oversized = 0.0  # once a second: one alone can be lost behind a full inbox
         while time.monotonic() < deadline:
+            if time.monotonic() >= next_oversized:
+                s.put(keys.results(job, "intruder"), oversized)
+                sent += 1
+                next_oversized = time.monotonic() + 1.0
             for payload in [*garbage(job, rng), *forged]:
                 for key in puts:
                     s.put(key, payload)

@@ -52,7 +52,7 @@ def test_the_distance_is_the_weighted_norm_and_unmoved_coordinates_drop_out():
     summary = FeatureSummary(basis, [2.0, 0.5, 0.3], weights)
     got = summary.distance(np.array([[2.0, 9.0, 0.3], [5.0, 0.5, 0.7]]))
     np.testing.assert_allclose(got, [0.0, 5.0])  # √(3² + 4²)
-    with pytest.raises(ValueError, match="finite and ≥ 0"):
+    with pytest.raises(ValueError, match=r"weights in \[0, 1e\+100\]"):
         FeatureSummary(basis, [2.0, 0.5, 0.3], [1.0, -1.0, 0.0])
 
 
@@ -123,3 +123,51 @@ def test_a_features_job_on_two_samplers_answers_as_solve(tmp_path):
     report = subprocess.run([*ABCRL, "report", str(tmp_path / "s"), "--no-plots"],
                             capture_output=True, text=True, timeout=60)  # fmt: skip
     assert report.returncode == 0 and "statistic features" in report.stdout
+
+
+def test_hostile_or_broken_feature_inputs_are_refused_not_fatal():
+    with pytest.raises(ValueError, match="finite low < high"):
+        RBFBasis([-1e308], [1e308], 4)  # the widths overflow
+    basis = RBFBasis([0.0], [1.0], 1)
+    with pytest.raises(ValueError, match=r"weights in \[0, 1e\+100\]"):
+        FeatureSummary(basis, [0.0, 0.0, 0.0], [1e300, 0.0, 0.0])
+    big = FeatureSummary(basis, [1e100, 0.0, 0.0], [1e100, 1e100, 1e100])
+    assert np.all(np.isfinite(big.distance(np.array([[-1e100, 1.0, 1.0]]))))
+
+
+def test_passes_are_held_to_the_feature_cell_limit_and_give_the_same_tickets(monkeypatch):
+    from abcrl.services.sampler import worker
+
+    job = _job()
+    monkeypatch.setattr(worker, "MAX_FEATURE_CELLS", 18 * 10 * 3)  # three tickets a pass
+    calls = []
+    real = worker.compute_tickets
+
+    def counted(j, a, b):
+        calls.append(b - a)
+        return real(j, a, b)
+
+    monkeypatch.setattr(worker, "compute_tickets", counted)
+    got = worker.compute_in_passes(job, 0, 10)
+    assert calls == [3, 3, 3, 1]
+    np.testing.assert_array_equal(got.distance, compute_tickets(job, 0, 10).distance)
+
+
+def test_a_sampler_refuses_a_job_whose_simulator_gives_nan_and_lives_on(tmp_path, monkeypatch):
+    from pathlib import Path
+
+    monkeypatch.setenv("PYTHONPATH", str(Path(__file__).resolve().parent))
+    c = Cluster(tmp_path)
+    try:
+        sampler = c.sampler("s-1", "--allow", "plugins")
+        c.planner("p-1", "--allow", "plugins")
+        job = ["--env", "plugins.drift:BrokenWalk", "--ndat", "10", "--statistic", "utility"]
+        run = c.run([*job, "--nsam", "50", "--no-journal", "--timeout", "20"])
+        assert run.finish(timeout=120) == 1
+        assert "gave non-finite distances" in run.lines[-1], "".join(run.lines[-5:])
+        assert sampler.p.poll() is None  # still serving
+        job[1] = "plugins.drift:DriftWalk"
+        ok = c.run([*job, "--nsam", "50", "--nrol", "50", "--eval-episodes", "5", "--no-journal"])
+        assert ok.json(timeout=120)["tickets_simulated"] > 0
+    finally:
+        c.stop()

@@ -12,11 +12,12 @@ import threading
 import time
 from dataclasses import dataclass
 
+import numpy as np
 import zenoh
 from abcrl.services.common import Heartbeat, Worker
 
 from abcrl import envs
-from abcrl.limits import MAX_ROWS_PER_PASS
+from abcrl.limits import MAX_FEATURE_CELLS, MAX_ROWS_PER_PASS
 from abcrl.net import keys
 from abcrl.net.codec import ProtocolError
 from abcrl.net.jobspec import job_from_wire
@@ -143,15 +144,19 @@ class Sampler(Worker):
             reason = exc.detail if isinstance(exc, ProtocolError) else str(exc)
             if isinstance(exc, ProtocolError):
                 self.drop(exc.reason, exc.detail)
-            self.log.error("refusing job %s: %s", job_id, reason)
-            state.refused = True
-            body = {"job": job_id, "worker": self.name, "reason": reason[:1000]}
-            put(self.session, keys.refused(job_id, self.name), encode("refusal", body))
+            self._refuse(job_id, state, reason)
             return False
         state.publisher = publisher(self.session, keys.results(job_id, self.name))
         _wait_for_subscriber(state.publisher)
         self.log.info("job %s: %s, seed %d", job_id, state.job.simulator.name, state.job.seed)
         return True
+
+    def _refuse(self, job_id: str, state: JobState, reason: str) -> None:
+        """Stop working on the job and tell its coordinator why (it shows the reason)."""
+        self.log.error("refusing job %s: %s", job_id, reason)
+        state.refused = True
+        body = {"job": job_id, "worker": self.name, "reason": reason[:1000]}
+        put(self.session, keys.refused(job_id, self.name), encode("refusal", body))
 
     def _lease(self, job_id: str) -> dict | None:
         request = encode("lease_request", {"job": job_id, "worker": self.name})
@@ -164,6 +169,9 @@ class Sampler(Worker):
     def _compute(self, job_id: str, state: JobState, lease: dict) -> None:
         k0, k1 = lease["k0"], lease["k1"]
         res = compute_in_passes(state.job, k0, k1)
+        if not (np.all(np.isfinite(res.distance)) and np.all(np.isfinite(res.utility))):
+            self._refuse(job_id, state, f"tickets [{k0}, {k1}) gave non-finite distances")
+            return
         msg = encode(
             "result",
             {
@@ -186,7 +194,13 @@ class Sampler(Worker):
 def compute_in_passes(
     job: TicketJob, k0: int, k1: int, max_rows: int = MAX_ROWS_PER_PASS
 ) -> TicketResults:
-    """A lease's tickets in passes of at most ``max_rows`` episodes (bounded memory)."""
+    """A lease's tickets in passes of at most ``max_rows`` episodes (bounded memory).
+
+    With the features statistic each episode carries 1 + k^D sums, so passes
+    are also held to MAX_FEATURE_CELLS episode × feature cells.
+    """
+    if job.features is not None:
+        max_rows = min(max_rows, MAX_FEATURE_CELLS // job.features.data.size)
     per_pass = max(1, max_rows // job.n_trj)
     if k1 - k0 <= per_pass:
         return compute_tickets(job, k0, k1)

@@ -28,7 +28,10 @@ class RBFBasis:
         high = np.asarray(self.high, dtype=np.float64).reshape(-1)
         if low.shape != high.shape or low.size == 0:
             raise ValueError("basis bounds must be two vectors of the same non-zero length")
-        if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high)) and np.all(low < high)):
+        finite = np.all(np.isfinite(low)) and np.all(np.isfinite(high))
+        with np.errstate(over="ignore"):  # an overflowing width is refused below
+            width_ok = np.all(np.isfinite(high - low))
+        if not (finite and np.all(low < high) and width_ok):
             raise ValueError(f"basis bounds need finite low < high, got {low} and {high}")
         if not isinstance(self.k, (int, np.integer)) or self.k < 1:
             raise ValueError(f"basis k must be a positive integer, got {self.k!r}")

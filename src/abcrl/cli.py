@@ -283,7 +283,8 @@ def build_parser() -> argparse.ArgumentParser:
         default=[1.0, 0.1],
         help="comma-separated thresholds (default 1,0.1)",
     )
-    p.add_argument("--statistic", choices=STATISTICS, default="utility")
+    # Fig. 2 is the paper's experiment: its statistics only.
+    p.add_argument("--statistic", choices=("hoeffding", "utility"), default="utility")
     p.add_argument(
         "--true-episodes",
         type=_positive_int,

@@ -21,6 +21,10 @@ MAX_PLAN_TRANSITIONS = 5_000_000
 #: Episodes a sampler simulates in one lockstep pass; a lease with more is
 #: computed in several passes (the results do not depend on the split).
 MAX_ROWS_PER_PASS = 1 << 18
+#: Episode × feature cells of one pass of the features statistic (~30 bytes
+#: each at the peak), and its number of summary coordinates 1 + k^D.
+MAX_FEATURE_CELLS = 1 << 23
+MAX_FEATURES = 1 + 4096
 #: Messages waiting in a service's inbox; beyond this, new ones are refused.
 MAX_INBOX = 10_000
 

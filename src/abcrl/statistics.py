@@ -23,6 +23,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from abcrl.basis import RBFBasis
+from abcrl.limits import MAX_FEATURES
+
+#: Bound on summary means and weights: far beyond any real one, and it keeps
+#: every distance finite.
+_LARGE = 1e100
 
 STATISTICS = ("hoeffding", "utility", "features")
 
@@ -105,15 +110,20 @@ class FeatureSummary:
                 f"a feature summary needs {1 + self.basis.n_features} data means and weights, "
                 f"got {data.size} and {weights.size}"
             )
-        if not (np.all(np.isfinite(data)) and np.all(np.isfinite(weights)) and weights.min() >= 0):
-            raise ValueError("feature summary means must be finite and weights finite and ≥ 0")
+        if data.size > MAX_FEATURES:
+            raise ValueError(f"{data.size} summary coordinates, more than {MAX_FEATURES}")
+        if not (np.all(np.abs(data) <= _LARGE) and weights.min() >= 0 and weights.max() <= _LARGE):
+            raise ValueError(f"feature summary means must be finite and weights in [0, {_LARGE:g}]")
         object.__setattr__(self, "data", data)
         object.__setattr__(self, "weights", weights)
 
     def distance(self, means: np.ndarray) -> np.ndarray:
         """Distances of rows of simulated mean summaries ``(n, 1 + F)``."""
         z = (np.asarray(means, dtype=np.float64) - self.data) * self.weights
-        return np.sqrt(np.einsum("ij,ij->i", z, z))
+        top = np.max(np.abs(z), axis=1, keepdims=True)  # scaled: no overflow in the squares
+        top[top == 0] = 1.0
+        z /= top
+        return top[:, 0] * np.sqrt(np.einsum("ij,ij->i", z, z))
 
 
 def mean_summaries(utility: np.ndarray, feature_sums: np.ndarray, n_groups: int) -> np.ndarray:

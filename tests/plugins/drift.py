@@ -46,3 +46,13 @@ class DriftWalk(Simulator):
         out = x >= 1.0
         x = np.clip(x, -1.0, 1.0)
         return columns(x.size, x), np.where(out, 0.0, -1.0), out
+
+
+class BrokenWalk(DriftWalk):
+    """DriftWalk whose rewards turn NaN when drift > 0.02: a user's simulator with a bug."""
+
+    name = "broken-walk"
+
+    def step(self, theta, state, action, u):
+        nxt, reward, out = super().step(theta, state, action, u)
+        return nxt, np.where(theta[:, 0] > 0.02, np.nan, reward), out

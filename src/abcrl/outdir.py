@@ -25,7 +25,6 @@ import numpy as np
 
 from abcrl import atomic
 from abcrl.abc import AbcResult, round_epsilon
-from abcrl.basis import RBFBasis
 from abcrl.envs import Simulator, spec_of
 from abcrl.lspi import LspiResult
 from abcrl.priors import Prior
@@ -94,16 +93,15 @@ def _journal(path: Path, result: dict, abc: AbcResult, sim: Simulator, prior: Pr
     from abcrl.journal import Journal
     from abcrl.net.jobspec import job_to_wire
     from abcrl.net.messages import encode
-    from abcrl.solve import SolveSettings, ticket_job
+    from abcrl.solve import SolveSettings, real_basis, ticket_job
 
     settings = SolveSettings.from_dict(result["settings"])
     job_id = result.get("job") or "job-local"
     features = None
     if "statistic_features" in result:  # rebuilt from the result, not from a second pilot
-        low, high = sim.state_bounds(sim.theta_star_array())
         sf = result["statistic_features"]
-        features = FeatureSummary(RBFBasis(low, high, settings.lspi.rbf_per_dim), sf["data"],
-                                  sf["weights"])  # fmt: skip
+        basis = real_basis(sim, settings.lspi.rbf_per_dim)
+        features = FeatureSummary(basis, sf["data"], sf["weights"])
     job = ticket_job(sim, result["data_utility"], settings, prior, features=features)
     spec = encode("job_spec", job_to_wire(job_id, job))
     path.unlink(missing_ok=True)

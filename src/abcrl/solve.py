@@ -182,12 +182,15 @@ def _best_of_last(
     return LspiResult(candidates[best], res.iterations, res.converged, others)
 
 
+def real_basis(sim: Simulator, rbf_per_dim: int) -> RBFBasis:
+    """The RBF grid over the real environment's state box (θ*'s bounds)."""
+    low, high = sim.state_bounds(sim.theta_star_array())
+    return RBFBasis(low, high, rbf_per_dim)
+
+
 def baseline(sim: Simulator, data: Episodes, settings: LspiSettings = LspiSettings()) -> LspiResult:
     """LSPI on the observed episodes alone, over the real environment's state box."""
-    low, high = sim.state_bounds(sim.theta_star_array())
-    return lspi(
-        data.transitions, RBFBasis(low, high, settings.rbf_per_dim), sim.n_actions, settings
-    )
+    return lspi(data.transitions, real_basis(sim, settings.rbf_per_dim), sim.n_actions, settings)
 
 
 def evaluate(
@@ -221,8 +224,7 @@ def feature_summary(
     if data.transitions is None:
         raise ValueError("the features statistic needs the observed episodes' states")
     prior = prior or sim.default_prior()
-    low, high = sim.state_bounds(sim.theta_star_array())
-    basis = RBFBasis(low, high, settings.lspi.rbf_per_dim)
+    basis = real_basis(sim, settings.lspi.rbf_per_dim)
     n = data.utility.size
     observed = np.column_stack(
         [data.utility, feature_expectations(data.transitions, n, basis, settings.gamma)]

@@ -54,8 +54,7 @@ def job_to_wire(job_id: str, job: TicketJob) -> dict:
 def _features(spec: dict | None) -> FeatureSummary | None:
     if spec is None:
         return None
-    b = spec["basis"]
-    return FeatureSummary(RBFBasis(b["low"], b["high"], b["k"]), spec["data"], spec["weights"])
+    return FeatureSummary(RBFBasis.from_dict(spec["basis"]), spec["data"], spec["weights"])
 
 
 def job_from_wire(spec: dict, allow: envs.Allow = envs.BUILT_INS) -> TicketJob:

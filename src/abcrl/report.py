@@ -102,8 +102,9 @@ def _axes(names: list[str], axes: tuple[str, ...] | None) -> tuple[int, int]:
 def plots(out: str | Path, map_axes: tuple[str, ...] | None = None) -> list[Path]:
     out = Path(out)
     result, run, post, tickets, policy = _load(out)
-    if map_axes is not None and len(run["state_names"]) > 1:
-        _axes(list(run["state_names"]), map_axes)  # a bad name is refused before any drawing
+    # The policy map's two state variables, chosen before any drawing (a bad name exits 2).
+    state_names = list(run["state_names"])
+    x, y = (0, 0) if len(state_names) == 1 else _axes(state_names, map_axes)
     plt = _plt()
     names, star = run["param_names"], np.array(run["theta_star"])
     theta = post["theta"]
@@ -210,15 +211,13 @@ def plots(out: str | Path, map_axes: tuple[str, ...] | None = None) -> list[Path
     pol = LinearGreedyPolicy(basis, policy["weights"])
     low, high = policy["low"], policy["high"]
     fig, ax = plt.subplots(figsize=(5, 4))
-    x, y = (0, 0) if low.size == 1 else _axes(list(run["state_names"]), map_axes)
     if low.size == 1:
         xs = np.linspace(low[0], high[0], 400)[:, None]
         ax.plot(xs[:, 0], pol.act(xs, np.zeros((400, 0))), drawstyle="steps-mid")
-        ax.set_xlabel(run["state_names"][0])
+        ax.set_xlabel(state_names[0])
         ax.set_ylabel("greedy action")
         ax.set_yticks(range(pol.n_actions))
     else:
-        names = list(run["state_names"])
         g = 200
         a, b = np.meshgrid(np.linspace(low[x], high[x], g), np.linspace(low[y], high[y], g))
         states = np.tile((low + high) / 2, (g * g, 1))  # the others at mid-box
@@ -229,11 +228,11 @@ def plots(out: str | Path, map_axes: tuple[str, ...] | None = None) -> list[Path
                        extent=(low[x], high[x], low[y], high[y]),
                        cmap=plt.get_cmap("viridis", n))  # fmt: skip
         fig.colorbar(im, ax=ax, label="greedy action", ticks=range(n))
-        ax.set_xlabel(names[x])
-        ax.set_ylabel(names[y])
+        ax.set_xlabel(state_names[x])
+        ax.set_ylabel(state_names[y])
     held = [
         f"{n} = {(lo + hi) / 2:.3g}"
-        for k, (n, lo, hi) in enumerate(zip(run["state_names"], low, high, strict=True))
+        for k, (n, lo, hi) in enumerate(zip(state_names, low, high, strict=True))
         if k not in (x, y)
     ]
     ax.set_title("returned policy" + (f" ({', '.join(held)})" if held else ""), fontsize=9)

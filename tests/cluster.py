@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -90,6 +91,11 @@ class Proc:
                 break
             time.sleep(0.01)
         raise TimeoutError(f"{self.label} never printed {text!r}; its log: {self.log_path}")
+
+    def job_id(self, timeout: float = 60.0) -> str:
+        """The id an ``abcrl run`` prints when it starts journaling its job."""
+        line = self.wait_for_line("journaled in", timeout=timeout)
+        return re.search(r"job (job-[0-9a-f]+) journaled", line).group(1)
 
     def finish(self, timeout: float = 120.0) -> int:
         # stdout only: stderr belongs to the reader thread.

@@ -127,8 +127,7 @@ def test_a_crashed_coordinator_resumes_without_simulating_journaled_tickets(clus
     cluster.sampler("s-b")
     cluster.planner("p")
     first = cluster.run([*LONG_JOB, "--journal", str(journal)], "run-1")
-    line = first.wait_for_line("journaled in", timeout=60)
-    job_id = re.search(r"job (job-[0-9a-f]+) journaled", line).group(1)
+    job_id = first.job_id()
     time.sleep(2.0)  # several ε levels recorded
     first.signal(signal.SIGKILL)
     assert first.p.wait(timeout=10) == -signal.SIGKILL

@@ -49,10 +49,9 @@ def test_the_page_runs_as_written_from_the_class_to_the_pictures(project):
     cwd, env = project
     run = commands("2. Run it in one process") + commands("3. Look at the posterior")
     assert [a[0] for a in run] == ["solve", "data", "data", "run", "solve", "report"]
-    out = {}
-    for args in run:
-        out[args[0]] = abcrl([*args, "--no-journal"] if args[0] == "run" else args, cwd, env)
-    first = abcrl(run[0], cwd, env).stdout  # the page: ABC-LSPI ≈ −3, random ≈ −28
+    outs = [abcrl([*a, "--no-journal"] if a[0] == "run" else a, cwd, env) for a in run]
+    out = {a[0]: o for a, o in zip(run, outs, strict=True)}  # the last of each command
+    first = outs[0].stdout  # the page: ABC-LSPI ≈ −3, random ≈ −28
     abc_lspi = float(re.search(r"ABC-LSPI\s+(\S+)", first).group(1))
     random = float(re.search(r"random policy\s+(\S+)", first).group(1))
     assert abc_lspi > -10 and random < -20, first

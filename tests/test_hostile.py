@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import copy
 import math
-import re
 import subprocess
 import sys
 from pathlib import Path
@@ -176,8 +175,7 @@ def test_a_flood_of_garbage_on_every_key_changes_nothing(cluster):
     a, b = cluster.sampler("s-a"), cluster.sampler("s-b")
     planner = cluster.planner("p")
     run = cluster.run(LONG_JOB)
-    line = run.wait_for_line("journaled in", timeout=60)
-    job_id = re.search(r"job (job-[0-9a-f]+) journaled", line).group(1)
+    job_id = run.job_id()
     flood = subprocess.run(
         [sys.executable, str(FLOOD), cluster.endpoint, job_id, "3"],
         capture_output=True,

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import queue
-import re
 import shutil
 import subprocess
 import sys
@@ -125,8 +124,7 @@ def test_a_sampler_certificate_cannot_publish_done_policy_or_anothers_results(tl
             o.declare_subscriber(keys.done("*"), lambda x: heard.put(("done", x))),
         ]
         run = tls.run(LONG_JOB)
-        line = run.wait_for_line("journaled in", timeout=60)
-        job = re.search(r"job (job-[0-9a-f]+) journaled", line).group(1)
+        job = run.job_id()
         stolen = str(tls.pki / "s-1.json5")
         impostor = subprocess.run(
             [sys.executable, str(IMPOSTOR), stolen, tls.endpoint, job, "s-1", "s-2", "3"],

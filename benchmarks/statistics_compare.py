@@ -34,7 +34,12 @@ from abcrl.policies import RandomPolicy
 from abcrl.rollout import simulate
 from abcrl.seeding import Purpose, stream
 from abcrl.solve import SolveSettings, evaluate, observe, plan
-from abcrl.statistics import feature_expectations
+from abcrl.statistics import (
+    FeatureSummary,
+    feature_expectations,
+    mean_summaries,
+    summary_weights,
+)
 
 
 def main() -> None:
@@ -68,9 +73,8 @@ def main() -> None:
         t0 = time.perf_counter()
         for seed in range(1, args.seeds + 1):
             data = observe(sim, n_dat, seed, horizon=horizon, gamma=gamma)
-            data_s = np.column_stack(
-                [data.utility, feature_expectations(data.transitions, n_dat, basis, gamma)]
-            ).mean(axis=0)
+            psi = feature_expectations(data.transitions, n_dat, basis, gamma)
+            data_s = mean_summaries(data.utility, psi, 1)[0]
             theta = np.empty((args.nsam, sim.n_params))
             sim_s = np.empty((args.nsam, data_s.size))
             block = 50
@@ -79,19 +83,15 @@ def main() -> None:
                 rngs = [stream(seed, Purpose.TICKET, k) for k in ks]
                 th = np.vstack([prior.sample(r, 1) for r in rngs])
                 ep = simulate(sim, np.repeat(th, args.ntrj, axis=0), policy, rngs,
-                              horizon=horizon, gamma=gamma, record=True)  # fmt: skip
-                n = th.shape[0] * args.ntrj
-                psi = feature_expectations(ep.transitions, n, basis, gamma)
-                per_ep = np.column_stack([ep.utility, psi])
+                              horizon=horizon, gamma=gamma, features=basis.features)  # fmt: skip
                 theta[k0 : k0 + th.shape[0]] = th
-                sim_s[k0 : k0 + th.shape[0]] = per_ep.reshape(th.shape[0], args.ntrj, -1).mean(1)
-            spread = sim_s.std(axis=0)
-            used = spread > 1e-12
+                sim_s[k0 : k0 + th.shape[0]] = mean_summaries(ep.utility, ep.feature_sums,
+                                                              th.shape[0])  # fmt: skip
+            # Weights from these same draws (the product uses a separate pilot).
+            features = FeatureSummary(basis, data_s, summary_weights(sim_s))
             distance = {
                 "utility": np.abs(sim_s[:, 0] - data_s[0]),
-                "features": np.sqrt(
-                    (((sim_s[:, used] - data_s[used]) / spread[used]) ** 2).sum(axis=1)
-                ),
+                "features": features.distance(sim_s),
             }
             for name, d in distance.items():
                 near = np.argsort(d, kind="stable")[: args.nearest]

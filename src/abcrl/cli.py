@@ -18,9 +18,11 @@ import numpy as np
 
 from abcrl import envs
 from abcrl.abc import AbcSettings, NoModelAccepted
+from abcrl.envs.valid import InvalidTheta
 from abcrl.lspi import LspiSettings
 from abcrl.solve import SolveSettings, posterior_shortfall, solve
 from abcrl.statistics import STATISTICS
+from abcrl.tickets import check_model_work
 
 
 def _integer_at_least(lo: int, what: str):
@@ -424,6 +426,11 @@ def resolve_job(args: argparse.Namespace):
             raise
         raise ValueError(f"{args.job}: simulator = {env!r}: {exc}") from None
     prior = check_prior(prior, sim, str(args.job) if args.job else "the job")
+    where = f"{args.job}: " if args.job else ""
+    try:  # a prior that can draw a non-model, or tickets of unbounded work: before any work
+        check_model_work(sim, prior or sim.default_prior(), settings.n_trj, settings.horizon)
+    except ValueError as exc:
+        raise ValueError(f"{where}{exc}") from None
     data = None
     if data_file:
         try:
@@ -500,6 +507,9 @@ def _cmd_solve(args: argparse.Namespace) -> int:
     except NoModelAccepted as exc:
         print(f"abcrl solve: {exc}", file=sys.stderr)
         return 1
+    except InvalidTheta as exc:  # e.g. a prior whose draws overflow to inf
+        print(f"abcrl solve: the prior drew an invalid model: {exc}", file=sys.stderr)
+        return 2
     write_out(result)
     if note := posterior_shortfall(result):
         print(note, file=sys.stderr)

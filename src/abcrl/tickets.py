@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from abcrl.envs.base import Simulator
+from abcrl.limits import MAX_TICKET_STEPS, check_simulated_work
 from abcrl.policies import Policy
 from abcrl.priors import Prior
 from abcrl.rollout import StopGroups, simulate
@@ -91,6 +92,15 @@ class TicketJob:
             raise ValueError(f"n_trj and horizon must be ≥ 1, got {self.n_trj}, {self.horizon}")
         if not np.isfinite(self.data_utility):
             raise ValueError(f"the observed mean utility must be finite, got {self.data_utility}")
+        check_model_work(self.simulator, self.prior, self.n_trj, self.horizon)
+
+
+def check_model_work(sim: Simulator, prior: Prior, n_trj: int, horizon: int) -> None:
+    """Refuse, before any work, a prior that can draw an invalid model (InvalidTheta) or
+    tickets whose simulated steps, substeps included, exceed MAX_TICKET_STEPS (ValueError)."""
+    sim.check_prior(prior)
+    low, high = (np.asarray(b, dtype=np.float64) for b in prior.support())
+    check_simulated_work("N_trj", n_trj, horizon, sim.step_cost(low, high), MAX_TICKET_STEPS)
 
 
 @dataclass
@@ -135,6 +145,7 @@ def compute_tickets(job: TicketJob, k0: int, k1: int) -> TicketResults:
     tickets = np.arange(k0, k1, dtype=np.int64)
     streams = [stream(job.seed, Purpose.TICKET, int(k)) for k in tickets]
     theta = np.vstack([job.prior.sample(rng, 1) for rng in streams])
+    sim.check_theta(theta)  # e.g. a prior whose draws overflow to inf
     rows = np.repeat(theta, job.n_trj, axis=0)
     stop = None
     if job.early_rejection is not None:

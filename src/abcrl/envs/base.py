@@ -15,6 +15,8 @@ from typing import ClassVar
 
 import numpy as np
 
+from abcrl.envs.valid import Condition, InvalidTheta, check_support, parse
+from abcrl.envs.valid import check_theta as _check_rows
 from abcrl.priors import BoxUniform, Prior
 
 
@@ -40,6 +42,9 @@ class Simulator(ABC):
     #: Uniforms consumed per episode by :meth:`reset` and per step by :meth:`step`.
     reset_uniforms: ClassVar[int]
     step_uniforms: ClassVar[int]
+    #: θ's valid set, as conditions "PARAM OP PARAM" or "PARAM OP NUMBER" (OP one of
+    #: < <= > >=), e.g. ("x_min < x_max", "dt >= 1e-4"); every θ must also be finite.
+    valid: ClassVar[tuple[str, ...]] = ()
 
     @property
     def n_params(self) -> int:
@@ -51,6 +56,52 @@ class Simulator(ABC):
 
     def theta_star_array(self) -> np.ndarray:
         return np.asarray(self.theta_star, dtype=np.float64)
+
+    def check_theta(self, theta: np.ndarray) -> None:
+        """Raise InvalidTheta (a ValueError) unless every row of θ is a valid model.
+
+        Valid: finite, the declared :attr:`valid` conditions hold, and the state box
+        is non-empty (the planner's starts and the RBF grid live in it).
+        """
+        theta = np.atleast_2d(np.asarray(theta, dtype=np.float64))
+        if theta.shape[-1] != self.n_params:
+            raise InvalidTheta(
+                f"θ has {theta.shape[-1]} entries, {self.name} needs {self.n_params}"
+            )
+        _check_rows(self._conditions(), theta, self.param_names, self.name)
+        low, high = self.state_bounds(theta)
+        empty = ~np.all(np.isfinite(low) & np.isfinite(high) & (low < high), axis=-1)
+        if empty.any():
+            i = int(np.flatnonzero(empty)[0])
+            raise InvalidTheta(
+                f"θ = {theta[i].tolist()} gives {self.name} the state box "
+                f"{low[i].tolist()} … {high[i].tolist()}, which is not a finite non-empty box"
+            )
+
+    def check_prior(self, prior: Prior) -> None:
+        """Raise InvalidTheta if the prior's support reaches outside the valid set.
+
+        Refusing the prior up front means no worker meets an invalid model mid-job.
+        """
+        low, high = prior.support()
+        low, high = np.asarray(low, dtype=np.float64), np.asarray(high, dtype=np.float64)
+        check_support(self._conditions(), low, high, self.param_names, self.name)
+        cost = self.step_cost(low, high)
+        if not np.isfinite(cost):
+            raise InvalidTheta(
+                f"the prior's support gives {self.name} steps of unbounded cost; narrow the prior"
+            )
+
+    def step_cost(self, low: np.ndarray, high: np.ndarray) -> float:
+        """The most one :meth:`step` can cost, in plain steps, for θ in the box [low, high].
+
+        The limits count real work: a simulator that integrates in substeps (the
+        pendulum) says how many, so a prior cannot smuggle in a billion of them.
+        """
+        return 1.0
+
+    def _conditions(self) -> tuple[Condition, ...]:
+        return parse(self.valid, self.param_names, self.name)
 
     def default_prior(self) -> Prior:
         """The paper's prior (§4.1): each θ_i uniform between θ*_i/2 and 3θ*_i/2."""

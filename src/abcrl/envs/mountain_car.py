@@ -29,6 +29,9 @@ class MountainCar(Simulator):
     noise      0.2      U(0.1, 0.3)             push units
     =========  =======  ======================  ==============
 
+    **Valid models.** x_min < x_max, v_min < v_max and noise ≥ 0 (a non-empty
+    state box); a prior that can draw anything else is refused.
+
     **Observation space.** (x, v) with x ∈ [x_min, x_max], v ∈ [v_min, v_max] of
     the model; these are also the state bounds.
 
@@ -53,6 +56,7 @@ class MountainCar(Simulator):
     reward_range = (-1.0, 0.0)
     reset_uniforms = 2
     step_uniforms = 1
+    valid = ("x_min < x_max", "v_min < v_max", "noise >= 0")
 
     def state_bounds(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         theta = np.asarray(theta, dtype=np.float64)

@@ -31,6 +31,9 @@ class Pendulum(Simulator):
     dt     0.01   U(0.005, 0.015)   s (Euler substep)
     =====  =====  ================  ======
 
+    **Valid models.** m ≥ 0, M > 0, l > 0, noise ≥ 0 and dt ≥ 1e-4 (at most 1000
+    substeps a step); a prior that can draw anything else is refused.
+
     **Observation space.** (φ, φ̇): angle from upright (rad) and angular velocity
     (rad/s). State bounds φ ∈ [−1.6, 1.6], φ̇ ∈ [−1.5, 1.5].
 
@@ -56,6 +59,8 @@ class Pendulum(Simulator):
     reward_range = (0.0, 1.0)
     reset_uniforms = 2
     step_uniforms = 1
+    # dt ≥ 1e-4 keeps a step at most 1000 Euler substeps; l > 0 keeps φ̈'s denominator positive.
+    valid = ("m >= 0", "M > 0", "l > 0", "noise >= 0", "dt >= 1e-4")
 
     _LOW = np.array([-1.6, -1.5])
     _HIGH = np.array([1.6, 1.5])
@@ -68,6 +73,11 @@ class Pendulum(Simulator):
         phi = _START_ANGLE * (2.0 * u[:, 0] - 1.0)
         phi_dot = _START_VELOCITY * (2.0 * u[:, 1] - 1.0)
         return columns(theta.shape[0], phi, phi_dot)
+
+    def step_cost(self, low: np.ndarray, high: np.ndarray) -> float:
+        """A step is n = max(1, round(0.1/dt)) substeps; the most at the smallest dt."""
+        dt = float(low[5])
+        return float(self.substeps(np.array([dt]))[0]) if dt > 0 else float("inf")
 
     @staticmethod
     def substeps(dt: np.ndarray) -> np.ndarray:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import numbers
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -86,11 +87,16 @@ class LspiResult:
         return self.earlier[0] if self.earlier else None
 
 
+class PlanCancelled(RuntimeError):
+    """The caller's ``should_stop`` said to stop: nobody waits for this plan any more."""
+
+
 def lspi(
     transitions: Transitions,
     basis: RBFBasis,
     n_actions: int,
     settings: LspiSettings = LspiSettings(),
+    should_stop: Callable[[], bool] | None = None,
 ) -> LspiResult:
     """Policy iteration from w = 0 until the weights stop moving or the budget runs out.
 
@@ -99,11 +105,15 @@ def lspi(
     or thread settings (measured: 6e-11 apart with 1 and 2 threads).
     """
     with threadpool_limits(1, user_api="blas"):
-        return _lspi(transitions, basis, n_actions, settings)
+        return _lspi(transitions, basis, n_actions, settings, should_stop)
 
 
 def _lspi(
-    transitions: Transitions, basis: RBFBasis, n_actions: int, settings: LspiSettings
+    transitions: Transitions,
+    basis: RBFBasis,
+    n_actions: int,
+    settings: LspiSettings,
+    should_stop: Callable[[], bool] | None,
 ) -> LspiResult:
     f = basis.n_features
     gamma = settings.gamma
@@ -147,6 +157,8 @@ def _lspi(
     converged = False
     iterations = 0
     for iterations in range(1, settings.max_iterations + 1):
+        if should_stop is not None and should_stop():
+            raise PlanCancelled(f"LSPI cancelled at iteration {iterations}")
         a_mat = a_fixed.copy()
         for a in range(n_actions):
             a_mat[a * f : (a + 1) * f] -= gamma * cross[a]

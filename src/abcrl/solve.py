@@ -18,7 +18,7 @@ import numpy as np
 from abcrl.abc import AbcResult, AbcSettings, abc_rl
 from abcrl.basis import RBFBasis
 from abcrl.envs.base import Simulator
-from abcrl.limits import check_job_size
+from abcrl.limits import MAX_PLAN_STEPS, check_job_size, check_simulated_work
 from abcrl.lspi import LspiResult, LspiSettings, lspi
 from abcrl.policies import Policy, RandomPolicy
 from abcrl.priors import Prior
@@ -126,9 +126,16 @@ def plan(
     horizon: int,
     seed: int,
     settings: LspiSettings = LspiSettings(),
+    should_stop: Callable[[], bool] | None = None,
 ) -> LspiResult:
-    """ABC-LSPI's planning: N_rol random-policy rollouts in μ_θ from uniform states, then LSPI."""
+    """ABC-LSPI's planning: N_rol random-policy rollouts in μ_θ from uniform states, then LSPI.
+
+    ``should_stop`` is asked between LSPI iterations; when it says so the plan ends with
+    PlanCancelled (a planner whose requester has given up stops computing).
+    """
     theta = np.asarray(theta, dtype=np.float64)
+    sim.check_theta(theta)
+    check_simulated_work("N_rol", n_rol, horizon, sim.step_cost(theta, theta), MAX_PLAN_STEPS)
     rollouts = episodes_in_model(
         sim,
         theta,
@@ -142,7 +149,7 @@ def plan(
     )
     low, high = sim.state_bounds(theta)
     basis = RBFBasis(low, high, settings.rbf_per_dim)
-    res = lspi(rollouts.transitions, basis, sim.n_actions, settings)
+    res = lspi(rollouts.transitions, basis, sim.n_actions, settings, should_stop)
     if settings.select_episodes and not res.converged and res.earlier:
         res = _best_of_last(sim, theta, res, horizon=horizon, seed=seed, settings=settings)
     return res

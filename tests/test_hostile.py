@@ -36,6 +36,7 @@ def valid_messages() -> dict[str, dict]:
         "lease": {"job": "job-1", "status": "lease", "lease": 1, "k0": 0, "k1": 3},
         "result": result_msg(),
         "done": {"job": "job-1", "ticket": 5},
+        "cancel": {"job": "job-1"},
         "heartbeat": {"worker": "s-1", "seq": 3},
         "refusal": {"job": "job-1", "worker": "s-1", "reason": "simulator 'x:Y' is not allowed"},
         "plan_request": {

@@ -112,17 +112,20 @@ def role_rules(role: str, name: str) -> list[dict]:
         ]
     if role == "planner":
         plan = [f"{P}/planner/{name}/plan/*"]
+        cancel = [f"{P}/planner/{name}/cancel/*"]
         return [
             rule(f"{name}-serve", "ingress", ["declare_queryable", "reply"], plan),
             rule(f"{name}-token", "ingress", ["liveliness_token"], [f"{P}/alive/planner/{name}"]),
             rule(f"{name}-put", "ingress", ["put"], [f"{P}/heartbeat/planner/{name}"]),
+            rule(f"{name}-sub", "ingress", ["declare_subscriber"], cancel),
             rule(f"{name}-asked", "egress", ["query"], plan),
+            rule(f"{name}-cancelled", "egress", ["put"], cancel),
         ]
     if role == "coordinator":
         served = [f"{jobs}/spec", f"{jobs}/lease"]
-        heard = [f"{jobs}/results/*", f"{P}/heartbeat/sampler/*"]
+        heard = [f"{jobs}/results/*", f"{P}/heartbeat/sampler/*", f"{P}/heartbeat/planner/*"]
         members = [f"{P}/alive/sampler/*", f"{P}/alive/planner/*"]
-        said = [f"{jobs}/done", f"{jobs}/policy"]
+        said = [f"{jobs}/done", f"{jobs}/policy", f"{P}/planner/*/cancel/*"]
         plans = [f"{P}/planner/*/plan/*"]
         return [
             rule(f"{name}-serve", "ingress", ["declare_queryable", "reply"], served),

@@ -3,6 +3,12 @@
 A request names a registered simulator, θ̂, the rollout and LSPI settings and a
 seed; the reply is the greedy policy (basis spec + weights). The same request
 gives the same policy: this is :func:`abcrl.solve.plan`.
+
+No single request may take the planner away from others: a request that fails
+is answered with an error and counted, never fatal; a plan nobody waits for
+any more (its deadline passed, or its coordinator cancelled it) stops between
+LSPI iterations, and a queued one is dropped unplanned. A heartbeat lets the
+coordinator tell a hung planner from a busy one.
 """
 
 from __future__ import annotations
@@ -13,10 +19,11 @@ import time
 
 import numpy as np
 import zenoh
-from abcrl.services.common import Inbox, Worker
+from abcrl.services.common import Heartbeat, Inbox, Worker
 
 from abcrl import envs
-from abcrl.lspi import LspiSettings
+from abcrl.envs.valid import InvalidTheta
+from abcrl.lspi import LspiSettings, PlanCancelled
 from abcrl.net import keys
 from abcrl.net.codec import ProtocolError
 from abcrl.net.messages import PLAN_NOT_ALLOWED, decode, encode
@@ -33,28 +40,64 @@ def _busy(query: zenoh.Query) -> None:
     query.drop()
 
 
+#: A request without a deadline (an older coordinator) is given this long.
+DEFAULT_DEADLINE = 600.0
+
+
 class Planner(Worker):
     def run(self, stop: threading.Event) -> None:
         inbox = Inbox(self.drop, refuse=_busy, maxsize=MAX_WAITING_PLANS)
-        # The callback only hands the query off; planning happens on this thread.
-        qa = self.session.declare_queryable(keys.plan_all(self.name), inbox.put)
+        #: job → when its coordinator cancelled (monotonic); a request queued or
+        #: started before that is abandoned.
+        self._cancelled: dict[str, float] = {}
+        self._stop = stop
+        # The callbacks only hand off; planning happens on this thread.
+        qa = self.session.declare_queryable(
+            keys.plan_all(self.name), lambda q: inbox.put((time.monotonic(), q))
+        )
+        cancels = self.session.declare_subscriber(keys.cancel_all(self.name), self._on_cancel)
         token = self.session.liveliness().declare_token(keys.alive("planner", self.name))
         self.log.info("planner %s ready", self.name)
         try:
-            while not stop.is_set():
-                try:
-                    query = inbox.get(timeout=0.2)
-                except queue.Empty:
-                    continue
-                try:
-                    self._answer(query)
-                finally:
-                    query.drop()
+            with Heartbeat(self.session, "planner", self.name):
+                while not stop.is_set():
+                    try:
+                        received, query = inbox.get(timeout=0.2)
+                    except queue.Empty:
+                        continue
+                    try:
+                        self._answer(query, received)
+                    except Exception as exc:  # a bug or a broken simulator: this request only
+                        self.drop("failed", f"plan request: {type(exc).__name__}: {exc}")
+                        query.reply_err(f"failed: {type(exc).__name__}: {exc}"[:1000].encode())
+                    finally:
+                        query.drop()
         finally:
             token.undeclare()
+            cancels.undeclare()
             qa.undeclare()
 
-    def _answer(self, query: zenoh.Query) -> None:
+    def _on_cancel(self, sample: zenoh.Sample) -> None:
+        try:
+            _, msg = decode(payload_bytes(sample), "cancel")
+            if keys.name_of(sample.key_expr) != msg["job"]:
+                raise ProtocolError("job", "job id in key and payload differ")
+        except ProtocolError as exc:
+            self.drop(exc.reason, f"cancel: {exc.detail}")
+            return
+        if len(self._cancelled) > 4 * MAX_WAITING_PLANS:  # bounded: only recent ones matter
+            self._cancelled.pop(next(iter(self._cancelled)))
+        self._cancelled[msg["job"]] = time.monotonic()
+
+    def _abandoned(self, job: str, received: float, deadline: float) -> bool:
+        now = time.monotonic()
+        return (
+            self._stop.is_set()
+            or now > deadline
+            or self._cancelled.get(job, -float("inf")) >= received
+        )
+
+    def _answer(self, query: zenoh.Query, received: float) -> None:
         try:
             _, req = decode(payload_bytes(query), "plan_request")
             if keys.name_of(query.key_expr) != req["job"]:
@@ -77,16 +120,34 @@ class Planner(Worker):
             self.drop("field", str(exc))
             query.reply_err(f"refused: {exc}".encode())
             return
-        self.log.info("planning job=%s in %s", req["job"], sim.name)
+        job = req["job"]
+        deadline = received + req.get("deadline", DEFAULT_DEADLINE)
+        if self._abandoned(job, received, deadline):
+            self.drop("abandoned", f"plan for job {job} no longer awaited; not started")
+            query.reply_err(b"cancelled: nobody waits for this plan any more")
+            return
+        self.log.info("planning job=%s in %s", job, sim.name)
         t0 = time.perf_counter()
-        res = plan(
-            sim,
-            req["theta"],
-            n_rol=req["n_rol"],
-            horizon=req["horizon"],
-            seed=req["seed"],
-            settings=settings,
-        )
+        try:
+            res = plan(
+                sim,
+                req["theta"],
+                n_rol=req["n_rol"],
+                horizon=req["horizon"],
+                seed=req["seed"],
+                settings=settings,
+                should_stop=lambda: self._abandoned(job, received, deadline),
+            )
+        except PlanCancelled:
+            self.drop(
+                "abandoned", f"plan for job {job} cancelled after {time.perf_counter() - t0:.1f} s"
+            )
+            query.reply_err(b"cancelled: nobody waits for this plan any more")
+            return
+        except (InvalidTheta, ValueError) as exc:  # θ outside the valid set, work over the limits
+            self.drop("field", f"plan request: {exc}")
+            query.reply_err(f"refused: {exc}"[:1000].encode())
+            return
         pol = res.policy
         reply = encode(
             "plan_reply",

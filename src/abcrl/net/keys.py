@@ -9,6 +9,7 @@ abcrl/v1/jobs/{job}/refused/{worker}    put (sampler): it will not run this job,
 abcrl/v1/jobs/{job}/done                put (coordinator): drop this job
 abcrl/v1/jobs/{job}/policy              put (coordinator): the returned policy
 abcrl/v1/planner/{name}/plan/{job}      queryable (planner): plan in θ̂
+abcrl/v1/planner/{name}/cancel/{job}    put (coordinator): stop planning for this job
 """
 
 from __future__ import annotations
@@ -99,6 +100,14 @@ def plan(planner: str, job: str) -> str:
 
 def plan_all(planner: str) -> str:
     return f"{PREFIX}/planner/{check_name(planner)}/plan/*"
+
+
+def cancel(planner: str, job: str) -> str:
+    return f"{PREFIX}/planner/{check_name(planner)}/cancel/{job}"
+
+
+def cancel_all(planner: str) -> str:
+    return f"{PREFIX}/planner/{check_name(planner)}/cancel/*"
 
 
 def job_of(key: str) -> str | None:

@@ -156,10 +156,12 @@ SCHEMAS: dict[str, Validator] = {
         }
     ),
     "done": mapping({"job": _job, "ticket": integer(-1, 2**62)}),
+    "cancel": mapping({"job": _job}),
     "heartbeat": mapping({"worker": _name, "seq": integer(0, 2**62)}),
     "refusal": mapping({"job": _job, "worker": _name, "reason": text(1000)}),
     "plan_request": mapping(
-        optional={"simulator_config": _sim_config},
+        # deadline: seconds the coordinator waits; the planner stops after that (≤ a day)
+        optional={"simulator_config": _sim_config, "deadline": number(0.0, 86_400.0)},
         schema={
             "job": _job,
             "simulator": _sim,

@@ -1,8 +1,12 @@
 """The sampler loop: find jobs, pull leases, compute blocks, publish results.
 
 Jobs are discovered through their liveliness tokens (``alive/job/*``); a job
-whose token goes away or that publishes ``done`` is dropped. Each block is one
-call of the core's :func:`abcrl.tickets.compute_tickets`.
+whose token goes away is dropped, also in the middle of a lease (checked
+between passes). A ``done`` message only prompts the sampler to ask the job's
+own lease queryable at once: anyone can publish ``done``, only the job's
+coordinator answers its leases. Each pass is one call of the core's
+:func:`abcrl.tickets.compute_tickets`; a job whose spec or simulator fails is
+refused, and the sampler goes on serving every other job.
 """
 
 from __future__ import annotations
@@ -10,6 +14,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -17,7 +22,7 @@ import zenoh
 from abcrl.services.common import Heartbeat, Worker
 
 from abcrl import envs
-from abcrl.limits import MAX_FEATURE_CELLS, MAX_ROWS_PER_PASS
+from abcrl.limits import MAX_FEATURE_CELLS, MAX_PASS_STEPS, MAX_ROWS_PER_PASS
 from abcrl.net import keys
 from abcrl.net.codec import ProtocolError
 from abcrl.net.jobspec import job_from_wire
@@ -54,6 +59,8 @@ class Sampler(Worker):
         token = s.liveliness().declare_token(keys.alive("sampler", self.name))
         job_events = s.liveliness().declare_subscriber(keys.alive_all("job"), history=True)
         done_events = s.declare_subscriber(keys.DONE_ALL)
+        self._events = (job_events, done_events)
+        self._stop = stop
         self.log.info("sampler %s ready", self.name)
         try:
             with Heartbeat(s, "sampler", self.name):
@@ -84,8 +91,9 @@ class Sampler(Worker):
             except ProtocolError as exc:
                 self.drop(exc.reason, f"done: {exc.detail}")
                 continue
-            if keys.job_of(sample.key_expr) == msg["job"]:
-                self._forget(msg["job"], "done")
+            state = self.jobs.get(msg["job"])
+            if keys.job_of(sample.key_expr) == msg["job"] and state is not None:
+                state.wait_until = 0.0  # ask its coordinator now; its answer decides
 
     def _forget(self, job: str, why: str) -> None:
         state = self.jobs.pop(job, None)
@@ -166,9 +174,23 @@ class Sampler(Worker):
             return None
         return lease
 
+    def _still_wanted(self, job_id: str) -> bool:
+        """Between passes: is the job still there (its token, no stop signal)?"""
+        self._drain(*self._events)
+        return job_id in self.jobs and not self._stop.is_set()
+
     def _compute(self, job_id: str, state: JobState, lease: dict) -> None:
         k0, k1 = lease["k0"], lease["k1"]
-        res = compute_in_passes(state.job, k0, k1)
+        try:
+            res = compute_in_passes(
+                state.job, k0, k1, keep_going=lambda: self._still_wanted(job_id)
+            )
+        except LeaseAbandoned:
+            self.log.info("job %s: lease [%d, %d) abandoned (the job is gone)", job_id, k0, k1)
+            return
+        except Exception as exc:  # θ outside the valid set, a simulator's bug: this job only
+            self._refuse(job_id, state, f"tickets [{k0}, {k1}) failed: {type(exc).__name__}: {exc}")
+            return
         if not (np.all(np.isfinite(res.distance)) and np.all(np.isfinite(res.utility))):
             self._refuse(job_id, state, f"tickets [{k0}, {k1}) gave non-finite distances")
             return
@@ -191,22 +213,39 @@ class Sampler(Worker):
         self.log.debug("job %s: tickets [%d, %d) sent", job_id, k0, k1)
 
 
+class LeaseAbandoned(RuntimeError):
+    """``keep_going`` said no between two passes: nobody wants this lease's results."""
+
+
 def compute_in_passes(
-    job: TicketJob, k0: int, k1: int, max_rows: int = MAX_ROWS_PER_PASS
+    job: TicketJob,
+    k0: int,
+    k1: int,
+    max_rows: int = MAX_ROWS_PER_PASS,
+    keep_going: Callable[[], bool] | None = None,
 ) -> TicketResults:
     """A lease's tickets in passes of at most ``max_rows`` episodes (bounded memory).
 
     With the features statistic each episode carries 1 + k^D sums, so passes
-    are also held to MAX_FEATURE_CELLS episode × feature cells.
+    are also held to MAX_FEATURE_CELLS episode × feature cells. A pass is also
+    held to about MAX_PASS_STEPS simulated steps (substeps included), so that
+    ``keep_going`` is asked often enough for a sampler to leave a job that is gone.
     """
     if job.features is not None:
         max_rows = min(max_rows, MAX_FEATURE_CELLS // job.features.data.size)
-    per_pass = max(1, max_rows // job.n_trj)
+    low, high = job.prior.support()
+    cost = job.simulator.step_cost(np.asarray(low, float), np.asarray(high, float))
+    per_pass = max(
+        1, min(max_rows // job.n_trj, int(MAX_PASS_STEPS // (job.n_trj * job.horizon * cost)))
+    )
     if k1 - k0 <= per_pass:
         return compute_tickets(job, k0, k1)
-    return TicketResults.concat(
-        [compute_tickets(job, a, min(a + per_pass, k1)) for a in range(k0, k1, per_pass)]
-    )
+    parts = []
+    for a in range(k0, k1, per_pass):
+        if parts and keep_going is not None and not keep_going():
+            raise LeaseAbandoned(f"[{k0}, {k1}) abandoned at ticket {a}")
+        parts.append(compute_tickets(job, a, min(a + per_pass, k1)))
+    return TicketResults.concat(parts)
 
 
 def _wait_for_subscriber(pub: zenoh.Publisher, timeout: float = 2.0) -> None:

@@ -65,31 +65,66 @@ class Worker:
 class Inbox:
     """A bounded queue between zenoh callbacks and a service's one working thread.
 
-    A flood must not grow a process without bound: when full, a new item is
-    refused at once (``refuse(item)``, e.g. an error reply) and counted.
+    A flood must not grow a process without bound, nor crowd out honest
+    senders: each sender (a worker name, from the key) may have at most
+    ``per_sender`` items waiting, and all senders together ``maxsize``. When
+    either is full a new item is refused at once (``refuse(item)``, e.g. an
+    error reply) and counted. A ``trusted`` item (a result for tickets its
+    sender holds a lease on) passes the global bound, never its sender's.
     """
 
-    def __init__(self, drop: DropLog, refuse=None, maxsize: int | None = None) -> None:
-        from abcrl.limits import MAX_INBOX
+    def __init__(
+        self,
+        drop: DropLog,
+        refuse=None,
+        maxsize: int | None = None,
+        per_sender: int | None = None,
+    ) -> None:
+        from abcrl.limits import MAX_INBOX, MAX_INBOX_PER_SENDER
 
         self.maxsize = maxsize or MAX_INBOX
+        self.per_sender = per_sender or MAX_INBOX_PER_SENDER
         self._q: queue.SimpleQueue = queue.SimpleQueue()
         self._drop, self._refuse = drop, refuse
+        self._lock = threading.Lock()
+        self._waiting: Counter[str | None] = Counter()
+        self._total = 0
 
-    def put(self, item, *, always: bool = False) -> None:
+    def put(
+        self, item, *, always: bool = False, sender: str | None = None, trusted: bool = False
+    ) -> None:
         """``always``: membership events, which are few and must never be lost."""
-        if not always and self._q.qsize() >= self.maxsize:
-            self._drop("overload", f"inbox full ({self.maxsize} waiting)")
-            if self._refuse is not None:
-                self._refuse(item)
-            return
-        self._q.put(item)
+        with self._lock:
+            if not always:
+                if sender is not None and self._waiting[sender] >= self.per_sender:
+                    why = f"{self.per_sender} messages of {sender!r} waiting"
+                elif not trusted and self._total >= self.maxsize:
+                    why = f"inbox full ({self.maxsize} waiting)"
+                else:
+                    why = None
+                if why is not None:
+                    self._drop("overload", why)
+                    if self._refuse is not None:
+                        self._refuse(item)
+                    return
+            self._waiting[sender] += 1
+            self._total += 1
+        self._q.put((sender, item))
+
+    def _took(self, entry):
+        sender, item = entry
+        with self._lock:
+            self._total -= 1
+            self._waiting[sender] -= 1
+            if self._waiting[sender] <= 0:
+                del self._waiting[sender]
+        return item
 
     def get(self, timeout: float | None = None):
-        return self._q.get(timeout=timeout)
+        return self._took(self._q.get(timeout=timeout))
 
     def get_nowait(self):
-        return self._q.get_nowait()
+        return self._took(self._q.get_nowait())
 
 
 #: How often a worker says it is not hung, and how long a coordinator waits for

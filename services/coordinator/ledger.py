@@ -15,11 +15,13 @@ from __future__ import annotations
 
 import heapq
 import itertools
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from abcrl.abc import NoModelAccepted, round_epsilon
+from abcrl.limits import MAX_LEASES_PER_WORKER
 from abcrl.tickets import TicketResults
 
 
@@ -50,6 +52,10 @@ class WorkerStats:
     tickets: int = 0
     blocks: int = 0
     rate: float = 0.0  # tickets per second, smoothed
+    #: Leases that timed out without a result; with no block ever answered, the
+    #: worker gets no more until one arrives (results that never arrive, e.g. an
+    #: ACL denying its results key, must not stall the job lease after lease).
+    expired: int = 0
 
 
 @dataclass
@@ -61,11 +67,15 @@ class TicketLedger:
     #: How far beyond the decision scan leases may reach (bounded look-ahead).
     window: int = 0
     lease_seconds: float = 60.0
+    #: A worker's first lease, before its rate is known, times out sooner.
+    first_lease_seconds: float = 30.0
     #: How many accepted tickets of the deciding round to keep (AbcSettings.accept).
     accept: int = 1
     target_block_seconds: float = 0.3
     max_block: int = 2000
     first_block: int = 4
+    #: Leases one worker may hold; one more hands its oldest back to the pool.
+    max_leases_per_worker: int = MAX_LEASES_PER_WORKER
 
     scan: int = 0
     frontier: int = 0
@@ -74,6 +84,9 @@ class TicketLedger:
     #: lease id → (k0, k1, worker) of every lease ever issued: a result must match one.
     issued_ranges: dict[int, tuple[int, int, str]] = field(default_factory=dict)
     workers: dict[str, WorkerStats] = field(default_factory=dict)
+    #: worker → leases it holds now (read from zenoh's threads: a result from a holder
+    #: is never crowded out of the inbox).
+    holding: dict[str, int] = field(default_factory=dict)
     results_in: int = 0
     #: Tickets loaded from a journal, and how many of them were leased out again (0).
     preloaded: int = 0
@@ -136,7 +149,12 @@ class TicketLedger:
         """The next lease for ``worker``, or None when nothing may be handed out now."""
         if self.decision is not None:
             return None
-        self.workers.setdefault(worker, WorkerStats())
+        stats = self.workers.setdefault(worker, WorkerStats())
+        if stats.expired and not stats.blocks:
+            return None
+        if self.holding.get(worker, 0) >= self.max_leases_per_worker:
+            mine = (x for x in self.leases.values() if x.worker == worker)
+            self.release(min(mine, key=lambda x: x.id))  # a late result still counts
         size = self.block_size(worker)
         while self._free:
             k0, k1 = heapq.heappop(self._free)
@@ -161,14 +179,30 @@ class TicketLedger:
 
     def _new_lease(self, k0: int, k1: int, worker: str, now: float) -> Lease:
         self.released_preloaded += int(self._from_journal[k0:k1].sum())
-        lease = Lease(next(self._ids), k0, k1, worker, now, now + self.lease_seconds)
+        stats = self.workers.get(worker)
+        seconds = self.lease_seconds
+        if stats is None or not stats.blocks:
+            seconds = min(seconds, self.first_lease_seconds)
+        lease = Lease(next(self._ids), k0, k1, worker, now, now + seconds)
         self.leases[lease.id] = lease
         self.issued_ranges[lease.id] = (k0, k1, worker)
+        self.holding[worker] = self.holding.get(worker, 0) + 1
+        return lease
+
+    def _close(self, lease_id: int) -> Lease | None:
+        """Take a lease out of the outstanding ones (answered or released)."""
+        lease = self.leases.pop(lease_id, None)
+        if lease is not None:
+            left = self.holding.get(lease.worker, 0) - 1
+            if left > 0:
+                self.holding[lease.worker] = left
+            else:
+                self.holding.pop(lease.worker, None)
         return lease
 
     def release(self, lease: Lease) -> None:
         """Back to the pool: its tickets will be handed out again."""
-        self.leases.pop(lease.id, None)
+        self._close(lease.id)
         k0 = self._first_unknown(lease.k0, lease.k1)
         if k0 < lease.k1:
             heapq.heappush(self._free, (k0, lease.k1))
@@ -183,6 +217,7 @@ class TicketLedger:
         late = [lease for lease in self.leases.values() if lease.deadline < now]
         for lease in late:
             self.release(lease)
+            self.workers.setdefault(lease.worker, WorkerStats()).expired += 1
         return late
 
     # -- results ------------------------------------------------------------
@@ -198,17 +233,20 @@ class TicketLedger:
         distance: np.ndarray,
         now: float,
         complete: np.ndarray | None = None,
+        check_theta: Callable[[np.ndarray], None] | None = None,
     ) -> tuple[int, int]:
         """Store a block's results; returns (new tickets, duplicate tickets).
 
         Raises KeyError("lease") for a range that was never leased as such to
         ``worker``, and
-        ValueError for a θ of the wrong width.
+        ValueError for a θ of the wrong width or outside ``check_theta``'s valid set.
         """
         if self.issued_ranges.get(lease_id) != (k0, k1, worker):
             raise KeyError("lease")
         if theta.shape[1] != self.n_params:
             raise ValueError(f"θ has {theta.shape[1]} columns, the job has {self.n_params}")
+        if check_theta is not None:  # ValueError: a θ no honest sampler could have drawn
+            check_theta(theta)
         fresh = ~self._known[k0:k1]
         idx = np.arange(k0, k1)[fresh]
         self.last_fresh = idx
@@ -217,7 +255,7 @@ class TicketLedger:
         self._distance[idx] = distance[fresh]
         self._complete[idx] = True if complete is None else complete[fresh]
         self._known[idx] = True
-        lease = self.leases.pop(lease_id, None)
+        lease = self._close(lease_id)
         stats = self.workers.setdefault(worker, WorkerStats())
         stats.tickets += int(fresh.sum())
         stats.blocks += 1

@@ -1,5 +1,6 @@
 """The wire format and the coordinator's ledger, without a network."""
 
+import itertools
 import math
 
 import msgpack
@@ -217,11 +218,32 @@ def test_ledger_expires_leases_and_bounds_its_lookahead():
     led = TicketLedger(
         n_sam=10, epsilon=1.0, max_rounds=3, n_params=1, first_block=4, lease_seconds=5
     )
-    issued = [led.issue("w", 0) for _ in range(4)]
+    issued = [led.issue(f"w{i}", 0) for i in range(4)]
     assert issued[-1] is None  # window = one round past the scan (0): tickets 0…9 only
     assert [(x.k0, x.k1) for x in issued[:3]] == [(0, 4), (4, 8), (8, 10)]
     assert len(led.expire(10.0)) == 3
-    assert (led.issue("w", 10).k0) == 0
+    assert (led.issue("v", 10).k0) == 0
+
+
+def test_ledger_holds_each_worker_to_two_leases():
+    led = TicketLedger(n_sam=100, epsilon=1.0, max_rounds=3, n_params=1, first_block=4)
+    a, b = led.issue("w", 0), led.issue("w", 0)
+    c = led.issue("w", 0)  # a third hands the oldest back to the pool, lowest first
+    assert set(led.leases) == {b.id, c.id} and led.holding == {"w": 2}
+    assert (a.k0, b.k0, c.k0, led.issue("v", 0).k0) == (0, 4, 0, 8)
+    rows = (np.zeros((4, 1)), np.zeros(4), np.full(4, 9.0))
+    assert led.record(a.id, "w", 0, 4, *rows, 1) == (4, 0)  # its late result still counts
+
+
+def test_ledger_gives_no_more_leases_to_a_worker_whose_results_never_arrive():
+    led = TicketLedger(n_sam=100, epsilon=1.0, max_rounds=3, n_params=1, first_block=4)
+    lost = led.issue("denied", 0)
+    assert lost.deadline == led.first_lease_seconds  # not the full lease time
+    assert led.expire(led.first_lease_seconds + 1) == [lost]
+    assert led.issue("denied", 40) is None
+    rows = (np.zeros((4, 1)), np.zeros(4), np.full(4, 9.0))
+    led.record(lost.id, "denied", lost.k0, lost.k1, *rows, 41)  # one arrives after all
+    assert led.issue("denied", 42) is not None
 
 
 def test_ledger_gives_up_like_abc_rl():
@@ -240,7 +262,8 @@ def test_ledger_reproduces_abc_rl_whatever_the_order_of_results():
     for _ in range(5):
         led = TicketLedger(n_sam=60, epsilon=0.005, max_rounds=30, n_params=6, first_block=7)
         leases = []
-        while (lease := led.issue("w", 0)) is not None:
+        names = (f"w{i}" for i in itertools.count())  # each holds one lease, as samplers do
+        while (lease := led.issue(next(names), 0)) is not None:
             leases.append(lease)
         while led.decision is None:
             rng.shuffle(leases)
@@ -248,7 +271,7 @@ def test_ledger_reproduces_abc_rl_whatever_the_order_of_results():
             sl = slice(lease.k0, lease.k1)
             led.record(
                 lease.id,
-                "w",
+                lease.worker,
                 lease.k0,
                 lease.k1,
                 everything.theta[sl],
@@ -256,7 +279,7 @@ def test_ledger_reproduces_abc_rl_whatever_the_order_of_results():
                 everything.distance[sl],
                 1.0,
             )
-            while (more := led.issue("w", 1.0)) is not None:
+            while (more := led.issue(next(names), 1.0)) is not None:
                 leases.append(more)
         assert led.decision.ticket == ref.ticket
         assert np.array_equal(led.decision.theta, ref.theta)
@@ -295,13 +318,14 @@ def test_the_ledger_keeps_the_same_posterior_sample_as_abc_rl(k):
     led = TicketLedger(n_sam=60, epsilon=0.2, max_rounds=30, n_params=6, first_block=7, accept=k)
     rng = np.random.default_rng(1)
     leases = []
+    names = (f"w{i}" for i in itertools.count())  # each holds one lease, as samplers do
     while led.decision is None:
-        while (more := led.issue("w", 1.0)) is not None:
+        while (more := led.issue(next(names), 1.0)) is not None:
             leases.append(more)
         rng.shuffle(leases)
         lease = leases.pop()
         sl = slice(lease.k0, lease.k1)
-        led.record(lease.id, "w", lease.k0, lease.k1, everything.theta[sl],
+        led.record(lease.id, lease.worker, lease.k0, lease.k1, everything.theta[sl],
                    everything.utility[sl], everything.distance[sl], 1.0)  # fmt: skip
     assert led.decision.samples == ref.posterior.ticket.tolist()
     assert len(ref.posterior) == k

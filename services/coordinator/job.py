@@ -39,6 +39,13 @@ QUIET_WAIT = 2.0
 #: router restart drops and re-declares every token, and clients take a few
 #: seconds to reconnect. Its leases are handed out again at once regardless.
 MEMBERSHIP_DEBOUNCE = 6.0
+#: A planner works on one thread with its heartbeat on another; under a heavy
+#: plan on a loaded host its beats can lag, so it is called hung later than a sampler.
+PLANNER_SILENT_AFTER = 5.0
+#: How long to leave a planner that said "busy" before asking it again.
+BUSY_RETRY = 1.0
+#: Most inbox items handled before the periodic checks run again.
+BATCH = 512
 
 
 def _refuse(item: tuple) -> None:
@@ -50,7 +57,7 @@ def _refuse(item: tuple) -> None:
 
 
 class JobTimeout(RuntimeError):
-    """No worker of a needed role was alive for longer than the timeout."""
+    """No progress for longer than the timeout: no worker of a needed role, or none answering."""
 
 
 class JobRefused(RuntimeError):
@@ -124,8 +131,10 @@ class ClusterJob:
             self.journal.start(self.job_id, self.spec_bytes, self.run_record, self.job.prior.dim)
         self.samplers: set[str] = set()
         self.planners: set[str] = set()
-        #: Samplers alive by liveliness but without a heartbeat for SILENT_AFTER_SECONDS.
+        #: Workers alive by liveliness but without a heartbeat for their role's limit.
         self.silent: set[str] = set()
+        #: worker → when its last heartbeat arrived; written by zenoh's threads for
+        #: members only (a heartbeat is only "not hung": the newest one is all that counts).
         self._last_beat: dict[str, float] = {}
         #: (role, name) → when its liveliness token went away (debounced).
         self._leaving: dict[tuple[str, str], float] = {}
@@ -133,6 +142,7 @@ class ClusterJob:
         self.refused: dict[str, str] = {}
         self._inbox = Inbox(self.drop, refuse=_refuse)
         self._cancelled = threading.Event()
+        self._members: list = []
 
     def cancel(self) -> None:
         """Make :meth:`sample` stop (from another thread) with JobCancelled."""
@@ -142,56 +152,52 @@ class ClusterJob:
 
     def sample(self) -> AbcResult:
         s, inbox, job = self.session, self._inbox, self.job_id
+        self._watch_members()
         decls = [
-            s.declare_queryable(keys.spec(job), lambda q: inbox.put(("spec", q))),
-            s.declare_queryable(keys.lease(job), lambda q: inbox.put(("lease", q))),
-            s.declare_subscriber(keys.results_all(job), lambda x: inbox.put(("result", x))),
-            s.declare_subscriber(keys.heartbeat_all("sampler"), lambda x: inbox.put(("beat", x))),
-            s.declare_subscriber(keys.refused_all(job), lambda x: inbox.put(("refused", x))),
-            s.liveliness().declare_subscriber(
-                keys.alive_all("sampler"),
-                lambda x: inbox.put(("sampler", x), always=True),
-                history=True,
-            ),
-            s.liveliness().declare_subscriber(
-                keys.alive_all("planner"),
-                lambda x: inbox.put(("planner", x), always=True),
-                history=True,
+            s.declare_queryable(keys.spec(job), lambda q: inbox.put(("spec", q), sender="spec")),
+            s.declare_queryable(keys.lease(job), lambda q: inbox.put(("lease", q), sender="lease")),
+            s.declare_subscriber(keys.results_all(job), self._on_result),
+            s.declare_subscriber(
+                keys.refused_all(job),
+                lambda x: inbox.put(("refused", x), sender=keys.name_of(x.key_expr)),
             ),
         ]
         token = s.liveliness().declare_token(keys.alive("job", job))
         self.log.info("job %s announced", job)
         started = time.monotonic()
         alone_since: float | None = started
+        self._fresh_at = started  # when a ticket result last arrived (no-progress watchdog)
         warned = False
         last_progress = 0.0
         try:
             while self.ledger.decision is None:
                 if self._cancelled.is_set():
                     raise JobCancelled(f"job {job} cancelled")
-                try:
-                    kind, obj = inbox.get(timeout=0.1)
-                except queue.Empty:
-                    kind, obj = None, None
-                now = time.monotonic()
-                if kind is not None:
-                    self._handle(kind, obj, now)
+                now = self._pump(0.1)
                 for lease in self.ledger.expire(now):
+                    never = not self.ledger.workers[lease.worker].blocks
                     self.log.warning(
-                        "lease %d [%d, %d) of %s timed out; handed out again",
+                        "lease %d [%d, %d) of %s timed out; handed out again%s",
                         lease.id,
                         lease.k0,
                         lease.k1,
                         lease.worker,
+                        " (none of its results ever arrived: is its results key denied by "
+                        "the router's ACL? it gets no more leases until one does)"
+                        if never
+                        else "",
                     )
-                self._check_heartbeats(now)
-                self._settle_members(now)
                 able = self.samplers - self.silent - set(self.refused)
                 if not able and self.samplers and self.samplers <= set(self.refused):
                     reasons = "; ".join(f"{n}: {r}" for n, r in sorted(self.refused.items()))
                     raise JobRefused(f"every sampler refused job {job}: {reasons}")
                 if able:
                     alone_since, warned = None, False
+                    if now - self._fresh_at > self.timeout:
+                        raise JobTimeout(
+                            f"no ticket result for {self.timeout:g} s although {len(able)} "
+                            f"sampler(s) are alive (job {job})"
+                        )
                 else:
                     if alone_since is None:
                         alone_since = now
@@ -200,6 +206,7 @@ class ClusterJob:
                         self.log.warning("no sampler alive; waiting up to %g s", self.timeout)
                     if now - alone_since > self.timeout:
                         raise JobTimeout(f"no sampler alive for {self.timeout:g} s (job {job})")
+                    self._fresh_at = now  # waiting for samplers is not a lack of progress
                 if self.on_progress is not None and now - last_progress > 0.5:
                     last_progress = now
                     self.on_progress(self._progress(now - started))
@@ -209,9 +216,8 @@ class ClusterJob:
             token.undeclare()
             # Answer what is still queued so that no worker waits for a timeout.
             self._answer_pending()
-            for d in decls[:5]:
+            for d in decls:
                 d.undeclare()
-            self._members = decls[5:]
         self.log.info("job %s: ticket %d accepted at ε=%g", job, decision.ticket, decision.epsilon)
         return AbcResult(
             ticket=decision.ticket,
@@ -224,6 +230,56 @@ class ClusterJob:
             posterior=self.ledger.results(np.array(decision.samples, dtype=np.int64)),
             tickets=self.ledger.results(self.ledger.known_tickets()),
         )
+
+    def _watch_members(self) -> None:
+        """Membership and heartbeats of both roles, kept until :meth:`close` (plans need them)."""
+        if self._members:
+            return
+        s, inbox = self.session, self._inbox
+        self._members = [
+            s.liveliness().declare_subscriber(
+                keys.alive_all(role),
+                lambda x, role=role: inbox.put((role, x), always=True),
+                history=True,
+            )
+            for role in ("sampler", "planner")
+        ]
+        for role in ("sampler", "planner"):
+            self._members.append(s.declare_subscriber(keys.heartbeat_all(role), self._on_beat))
+
+    def _on_beat(self, sample) -> None:
+        """On zenoh's thread: note the time for a member; everything else is ignored at once."""
+        name = keys.name_of(sample.key_expr)
+        if name in self.samplers or name in self.planners:  # only members: names cost memory
+            self._last_beat[name] = time.monotonic()
+
+    def _on_result(self, sample) -> None:
+        name = keys.name_of(sample.key_expr)
+        # A result from a worker holding a lease is never crowded out by others' floods.
+        trusted = self.ledger.holding.get(name, 0) > 0
+        self._inbox.put(("result", sample), sender=name, trusted=trusted)
+
+    def _pump(self, wait: float) -> float:
+        """Handle what arrived (a batch at most, waiting up to ``wait`` for the first), then
+        the periodic membership checks; returns the time."""
+        try:
+            kind, obj = self._inbox.get(timeout=wait)
+        except queue.Empty:
+            kind = None
+        handled = 0
+        while kind is not None:
+            self._handle(kind, obj, time.monotonic())
+            handled += 1
+            if handled >= BATCH:
+                break
+            try:
+                kind, obj = self._inbox.get_nowait()
+            except queue.Empty:
+                kind = None
+        now = time.monotonic()
+        self._check_heartbeats(now)
+        self._settle_members(now)
+        return now
 
     def _progress(self, elapsed: float) -> Progress:
         led = self.ledger
@@ -238,16 +294,19 @@ class ClusterJob:
         )
 
     def _answer_pending(self) -> None:
+        """After the decision: answer queued queries at once, keep membership current."""
         while True:
             try:
                 kind, obj = self._inbox.get_nowait()
             except queue.Empty:
-                return
+                break
             if kind in ("spec", "lease"):
                 self._handle(kind, obj, time.monotonic())
             elif kind in ("sampler", "planner"):
                 self._member(kind, obj)
-        self._settle_members(time.monotonic())
+        now = time.monotonic()
+        self._check_heartbeats(now)
+        self._settle_members(now)
 
     def _handle(self, kind: str, obj, now: float) -> None:
         if kind == "spec":
@@ -258,29 +317,10 @@ class ClusterJob:
             obj.drop()
         elif kind == "result":
             self._result(obj, now)
-        elif kind == "beat":
-            self._beat(obj, now)
         elif kind == "refused":
             self._refusal(obj)
         else:
             self._member(kind, obj)
-
-    def _beat(self, sample, now: float) -> None:
-        try:
-            _, msg = decode(payload_bytes(sample), "heartbeat")
-        except ProtocolError as exc:
-            self.drop(exc.reason, f"heartbeat: {exc.detail}")
-            return
-        name = msg["worker"]
-        if keys.name_of(sample.key_expr) != name:
-            self.drop("field", "worker name in heartbeat key and payload differ")
-            return
-        if name not in self.samplers:  # only members are tracked: names cost memory
-            return
-        self._last_beat[name] = now
-        if name in self.silent:
-            self.silent.discard(name)
-            self.log.warning("sampler %s is beating again", name)
 
     def _refusal(self, sample) -> None:
         try:
@@ -297,18 +337,29 @@ class ClusterJob:
             self.ledger.release_worker(msg["worker"])
 
     def _check_heartbeats(self, now: float) -> None:
-        """Hand a hung sampler's leases to the others (its late results become duplicates)."""
-        for name in self.samplers - self.silent:
-            quiet = now - self._last_beat.setdefault(name, now)
-            if quiet > SILENT_AFTER_SECONDS:
-                self.silent.add(name)
-                n = self.ledger.release_worker(name)
-                self.log.warning(
-                    "sampler %s silent for %.1f s (hung?); %d lease(s) back to the pool",
-                    name,
-                    quiet,
-                    n,
-                )
+        """Hand a hung sampler's leases to the others (its late results become duplicates);
+        a hung planner is not asked (and what it was asked is given up)."""
+        for role, members, limit in (
+            ("sampler", self.samplers, SILENT_AFTER_SECONDS),
+            ("planner", self.planners, PLANNER_SILENT_AFTER),
+        ):
+            for name in members:
+                quiet = now - self._last_beat.setdefault(name, now)
+                if name in self.silent:
+                    if quiet <= limit:
+                        self.silent.discard(name)
+                        self.log.warning("%s %s is beating again", role, name)
+                    continue
+                if quiet > limit:
+                    self.silent.add(name)
+                    n = self.ledger.release_worker(name) if role == "sampler" else 0
+                    self.log.warning(
+                        "%s %s silent for %.1f s (hung?); %d lease(s) back to the pool",
+                        role,
+                        name,
+                        quiet,
+                        n,
+                    )
 
     def _member(self, role: str, sample) -> None:
         name = keys.name_of(sample.key_expr)
@@ -337,9 +388,8 @@ class ClusterJob:
             if now - gone_at > MEMBERSHIP_DEBOUNCE:
                 del self._leaving[(role, name)]
                 (self.samplers if role == "sampler" else self.planners).discard(name)
-                if role == "sampler":
-                    self.silent.discard(name)
-                    self._last_beat.pop(name, None)
+                self.silent.discard(name)
+                self._last_beat.pop(name, None)
                 self.log.warning("%s %s left", role, name)
 
     def _lease(self, query: zenoh.Query, now: float) -> None:
@@ -354,6 +404,9 @@ class ClusterJob:
         body = {"job": self.job_id, "status": "wait", "lease": 0, "k0": 0, "k1": 0}
         if self.ledger.decision is not None:
             body["status"] = "done"
+        elif req["worker"] not in self.samplers or req["worker"] in self.silent:
+            # Leases go to live samplers only: a made-up name gets nothing (and costs nothing).
+            self.drop("unknown-worker", f"lease request from {req['worker']!r}: no live token")
         else:
             lease = self.ledger.issue(req["worker"], now)
             if lease is not None:
@@ -378,6 +431,7 @@ class ClusterJob:
                     msg["distance"],
                     now,
                     complete=msg["complete"],
+                    check_theta=self.job.simulator.check_theta,  # forged θ never reaches a planner
                 )
             except KeyError:
                 raise ProtocolError(
@@ -388,6 +442,8 @@ class ClusterJob:
         except ProtocolError as exc:
             self.drop(exc.reason, f"result: {exc.detail}")
             return
+        if fresh:
+            self._fresh_at = now
         if fresh and self.journal is not None:
             idx = self.ledger.last_fresh
             self.journal.add(self.job_id, self.ledger.results(idx))
@@ -406,7 +462,12 @@ class ClusterJob:
         settings: LspiSettings,
         plan_timeout: float = 600.0,
     ) -> LspiResult:
-        """Ask live planners in turn until one answers; wait (up to ``timeout``) for one."""
+        """Ask live planners in turn until one answers.
+
+        A planner that fails, dies, hangs or outlives ``plan_timeout`` is not asked
+        again for this job (unless it leaves and comes back); with none left to ask
+        the job waits up to ``timeout`` for one, then raises JobTimeout.
+        """
         body = {
             "job": self.job_id,
             "simulator": envs.spec_of(self.job.simulator),
@@ -427,38 +488,61 @@ class ClusterJob:
         config = envs.config_of(self.job.simulator)
         if config is not None:
             body["simulator_config"] = config
+        body["deadline"] = min(float(plan_timeout), 86_400.0)
         request = encode("plan_request", body)
-        failed: set[str] = set()
-        alone_since: float | None = None
+        #: planner → why it will not be asked again for this job (failed, timed out, gone)
+        failed: dict[str, str] = {}
+        busy_until: dict[str, float] = {}
+        idle_since = time.monotonic()  # since no planner has been working on this plan
+        warned = False
         while True:
-            self._answer_pending()
-            candidates = sorted(self.planners - failed - set(self.refused))
-            if not candidates and self.planners and self.planners <= set(self.refused):
-                reasons = "; ".join(f"{n}: {self.refused[n]}" for n in sorted(self.planners))
+            now = self._pump(0.0)
+            if self._cancelled.is_set():
+                raise JobCancelled(f"job {self.job_id} cancelled")
+            for name in list(failed):  # a planner that left and came back is asked again
+                if name not in self.planners:
+                    del failed[name]
+            live = self.planners - self.silent
+            if live and live <= set(self.refused):
+                reasons = "; ".join(f"{n}: {self.refused[n]}" for n in sorted(live))
                 raise JobRefused(f"every planner refused job {self.job_id}: {reasons}")
+            candidates = sorted(
+                n
+                for n in live - set(failed) - set(self.refused)
+                if busy_until.get(n, 0.0) <= now and ("planner", n) not in self._leaving
+            )
             if not candidates:
-                if failed and self.planners:
-                    failed.clear()  # every live planner failed once: try them again
-                    time.sleep(0.5)
-                    continue
-                now = time.monotonic()
-                if alone_since is None:
-                    alone_since, warned = now, False
-                elif not warned and now - alone_since > QUIET_WAIT:
+                if now - idle_since > self.timeout:
+                    why = "; ".join(f"{n}: {r}" for n, r in sorted(failed.items()))
+                    raise JobTimeout(
+                        f"no planner answered job {self.job_id} for {self.timeout:g} s"
+                        + (f" ({why})" if why else " (none alive)")
+                    )
+                if not warned and now - idle_since > QUIET_WAIT:
                     warned = True  # planners just starting up are not worth a warning
-                    self.log.warning("no planner alive; waiting up to %g s", self.timeout)
-                elif now - alone_since > self.timeout:
-                    raise JobTimeout(f"no planner alive for {self.timeout:g} s (job {self.job_id})")
-                time.sleep(0.1)
+                    self.log.warning("no planner available; waiting up to %g s", self.timeout)
+                self._pump(0.1)
                 continue
-            alone_since = None
             name = candidates[0]
-            result = self._ask_planner(name, request, plan_timeout)
-            if result is not None:
-                return result
-            failed.add(name)
+            outcome = self._ask_planner(name, request, plan_timeout)
+            if isinstance(outcome, LspiResult):
+                return outcome
+            kind, why = outcome
+            if kind == "busy":
+                busy_until[name] = time.monotonic() + BUSY_RETRY
+            else:
+                failed[name] = why
+                idle_since = time.monotonic()
 
-    def _ask_planner(self, name: str, request: bytes, plan_timeout: float) -> LspiResult | None:
+    def _ask_planner(
+        self, name: str, request: bytes, plan_timeout: float
+    ) -> LspiResult | tuple[str, str]:
+        """One request to one planner: its plan, or (``busy``|``failed``, why).
+
+        The coordinator keeps handling membership and heartbeats meanwhile: a
+        planner that dies or hangs is given up at once, and a request given up for
+        any reason is cancelled on the planner so that it stops computing.
+        """
         self.log.info("asking planner %s", name)
         replies: queue.SimpleQueue = queue.SimpleQueue()
         self.session.get(
@@ -467,34 +551,59 @@ class ClusterJob:
             payload=request,
             timeout=plan_timeout,
         )
+        deadline = time.monotonic() + plan_timeout
         while True:
-            try:  # a short wait keeps this thread responsive to signals
-                reply = replies.get(timeout=0.2)
+            try:  # a short wait keeps this thread responsive to signals and members
+                reply = replies.get(timeout=0.1)
             except queue.Empty:
-                continue
+                reply = False
+            now = self._pump(0.0)
+            if reply is False:
+                gone = name not in self.planners or ("planner", name) in self._leaving
+                why = (
+                    "gone"
+                    if gone
+                    else "silent (hung?)"
+                    if name in self.silent
+                    else f"no answer within --plan-timeout {plan_timeout:g} s"
+                    if now > deadline
+                    else "cancelled"
+                    if self._cancelled.is_set()
+                    else None
+                )
+                if why is None:
+                    continue
+                self._cancel_plan(name)
+                self.log.warning("planner %s given up: %s", name, why)
+                return ("failed", why)
             if reply is None:
+                why = f"no answer within --plan-timeout {plan_timeout:g} s (died?)"
+                self._cancel_plan(name)
                 self.log.warning("planner %s gave no answer (died or timed out)", name)
-                return None
+                return ("failed", why)
             if reply.ok is None:
                 why = payload_bytes(reply.err)[:1000].decode(errors="replace")
                 if why.startswith(PLAN_NOT_ALLOWED):  # it never will: do not ask it again
                     self.refused[name] = why[len(PLAN_NOT_ALLOWED) :].strip()
                     self.log.info("planner %s refused: %s", name, why[:200])  # said at the end
-                else:
-                    self.log.warning("planner %s failed: %s", name, why[:200])
-                continue
+                    return ("failed", why)
+                if why.startswith("busy"):
+                    return ("busy", why)
+                self.log.warning("planner %s failed: %s", name, why[:200])
+                return ("failed", why)
             try:
                 _, msg = decode(payload_bytes(reply.ok), "plan_reply")
                 if msg["job"] != self.job_id:
                     raise ProtocolError("job", f"plan for {msg['job']!r}")
-                basis = RBFBasis(
-                    np.array(msg["basis"]["low"]), np.array(msg["basis"]["high"]), msg["basis"]["k"]
-                )
-                policy = LinearGreedyPolicy(basis, msg["weights"])
+                policy = LinearGreedyPolicy(RBFBasis.from_dict(msg["basis"]), msg["weights"])
             except (ProtocolError, ValueError) as exc:
                 self.drop(getattr(exc, "reason", "field"), f"plan reply: {exc}")
                 continue
             return LspiResult(policy, msg["iterations"], msg["converged"])
+
+    def _cancel_plan(self, name: str) -> None:
+        """Tell a planner nobody waits for this job's plan (it stops between LSPI iterations)."""
+        put(self.session, keys.cancel(name, self.job_id), encode("cancel", {"job": self.job_id}))
 
     def publish_policy(self, ticket: int, policy: LinearGreedyPolicy) -> None:
         put(
@@ -512,8 +621,9 @@ class ClusterJob:
         )
 
     def close(self) -> None:
-        for d in getattr(self, "_members", []):
+        for d in self._members:
             d.undeclare()
+        self._members = []
 
     def workers(self) -> dict:
         return {

@@ -1,0 +1,292 @@
+"""Failures no single client, job or message may turn into a hang, a dead worker or a lost job.
+
+Real router, real worker processes, and hostile or broken clients speaking
+zenoh from the test process. Each test failed on the code before the fix.
+"""
+
+import signal
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+from cluster import ABCRL, LONG_JOB, Cluster, Proc, same_answer, solve
+
+from abcrl.net import keys
+from abcrl.net.messages import decode, encode
+from abcrl.net.session import client_config, payload_bytes, put
+
+#: A plan of a few seconds: long enough to be caught in the middle.
+PLAN_JOB = [
+    "--env",
+    "mountain-car",
+    "--ndat",
+    "5",
+    "--nsam",
+    "50",
+    "--nrol",
+    "2000",
+    "--eval-episodes",
+    "50",
+    "--seed",
+    "7",
+]
+
+MOUNTAIN_CAR_PRIOR = {
+    "x_max": (0.25, 0.5),
+    "x_min": (-1.8, 1.2),
+    "v_max": (0.035, 0.07),
+    "v_min": (-0.105, 0.07),
+    "accel": (0.0005, 0.001),
+    "gravity": (0.00125, 0.0025),
+    "noise": (0.1, 0.2),
+}
+
+
+def job_file(tmp_path: Path, simulator: str, prior: dict, name: str = "job.toml") -> Path:
+    """A job file with a uniform(loc, scale) prior per parameter, or a table's text as given."""
+    lines = [f'simulator = "{simulator}"', "n_dat = 5"]
+    for param, spec in prior.items():
+        lines.append(f"[prior.{param}]")
+        if isinstance(spec, str):
+            lines.append(spec)
+        else:
+            lines += ['dist = "uniform"', f"args = {{ loc = {spec[0]!r}, scale = {spec[1]!r} }}"]
+    path = tmp_path / name
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+@pytest.fixture
+def cluster(tmp_path):
+    c = Cluster(tmp_path)
+    yield c
+    c.stop()
+
+
+@pytest.fixture
+def client(cluster):
+    with zenoh.open(client_config([cluster.endpoint], lease_ms=None)) as session:
+        yield session
+
+
+# -- 1. planning failures end the job within --timeout ------------------------
+
+
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGSTOP])
+def test_the_only_planner_dying_or_hanging_mid_plan_fails_the_job_within_timeout(cluster, sig):
+    cluster.sampler("s-a")
+    planner = cluster.planner("p-1")
+    run = cluster.run([*PLAN_JOB, "--timeout", "4"])
+    planner.wait_for_line("planning job=", timeout=120)
+    planner.signal(sig)
+    try:
+        assert run.finish(timeout=120) == 1
+    finally:
+        planner.signal(signal.SIGCONT)
+    said = "".join(run.lines)
+    assert "no planner answered job" in said, said[-2000:]
+    assert "Traceback" not in said
+
+
+def test_a_plan_outliving_plan_timeout_is_cancelled_on_the_planner(cluster):
+    cluster.sampler("s-a")
+    planner = cluster.planner("p-1")
+    run = cluster.run([*PLAN_JOB, "--plan-timeout", "0.05", "--timeout", "3"])
+    assert run.finish(timeout=120) == 1
+    assert any("no planner answered job" in line for line in run.lines)
+    planner.wait_for_line("(abandoned)", timeout=60)  # cancelled, or dropped unstarted
+    time.sleep(1.0)
+    assert not any("planned job=" in line for line in planner.lines)
+    # One request was sent, not one every half second; and the planner still works.
+    assert sum("planning job=" in line for line in planner.lines) <= 1
+    again = cluster.run(PLAN_JOB, "run-2")
+    same_answer(again.json(timeout=180), solve(PLAN_JOB))
+
+
+# -- 2. one request or job never kills a worker -------------------------------
+
+
+def _plan_request(theta: list[float], job: str = "job-attack") -> bytes:
+    body = {
+        "job": job,
+        "simulator": "mountain-car",
+        "theta": np.asarray(theta, dtype=np.float64),
+        "n_rol": 50,
+        "horizon": 50,
+        "seed": 1,
+        "lspi": {
+            "gamma": 0.99,
+            "max_iterations": 5,
+            "tolerance": 1e-6,
+            "ridge": 1e-6,
+            "rbf_per_dim": 4,
+            "select_episodes": 0,
+        },
+    }
+    return encode("plan_request", body)
+
+
+def _ask(session, key: str, payload: bytes) -> tuple[str, bytes]:
+    for reply in session.get(key, payload=payload, timeout=30.0):
+        if reply.ok is None:
+            return "err", payload_bytes(reply.err)
+        return "ok", payload_bytes(reply.ok)
+    return "none", b""
+
+
+def test_a_plan_request_for_an_empty_state_box_is_refused_and_the_planner_lives(cluster, client):
+    planner = cluster.planner("p-1")
+    key = keys.plan("p-1", "job-attack")
+    empty_box = [-1.0, 0.5, 0.07, -0.07, 0.001, 0.0025, 0.2]  # x_max < x_min
+    kind, why = _ask(client, key, _plan_request(empty_box))
+    assert kind == "err" and b"x_min < x_max" in why, why
+    kind, body = _ask(client, key, _plan_request([0.5, -1.2, 0.07, -0.07, 0.001, 0.0025, 0.2]))
+    assert kind == "ok", body
+    decode(body, "plan_reply")
+    assert planner.p.poll() is None
+
+
+@pytest.mark.parametrize(
+    ("simulator", "prior", "says"),
+    [
+        ("mountain-car", MOUNTAIN_CAR_PRIOR, "needs x_min < x_max"),
+        (
+            "pendulum",
+            {
+                "m": (1.0, 2.0),
+                "M": (4.0, 8.0),
+                "l": (0.25, 0.5),
+                "g": (4.9, 9.8),
+                "noise": (0.005, 0.01),
+                "dt": (1e-8, 1e-7),
+            },
+            "needs dt >= 0.0001",
+        ),
+        (
+            "pendulum",  # valid, but 500 substeps a step: over the work a ticket may take
+            {
+                "m": (1.0, 2.0),
+                "M": (4.0, 8.0),
+                "l": (0.25, 0.5),
+                "g": (4.9, 9.8),
+                "noise": (0.005, 0.01),
+                "dt": (2e-4, 1e-4),
+            },
+            "step cost",
+        ),
+    ],
+)
+@pytest.mark.parametrize("command", ["solve", "run"])
+def test_a_prior_that_can_draw_a_non_model_is_refused_before_any_work(
+    command, simulator, prior, says, tmp_path
+):
+    path = job_file(tmp_path, simulator, prior)
+    proc = Proc([*ABCRL, command, "--samplers", "1", str(path)] if command == "run" else
+                [*ABCRL, command, str(path)], tmp_path, command)  # fmt: skip
+    assert proc.finish(timeout=60) == 2
+    assert len(proc.lines) == 1 and says in proc.lines[0], proc.lines
+
+
+def test_a_prior_whose_draws_overflow_is_refused_and_the_samplers_serve_the_next_job(
+    cluster, tmp_path
+):
+    prior = dict(
+        MOUNTAIN_CAR_PRIOR,
+        x_min=(-1.8, 1.0),  # valid now: x_min ≤ −0.8 < 0.25 ≤ x_max
+        gravity='dist = "lognorm"\nargs = { s = 1000.0 }',  # exp(1000·z): inf half the time
+    )
+    path = job_file(tmp_path, "mountain-car", prior)
+    samplers = [cluster.sampler("s-a"), cluster.sampler("s-b")]
+    cluster.planner("p")
+    bad = cluster.run([str(path), "--timeout", "20"], "bad")
+    assert bad.finish(timeout=120) == 1
+    assert any("every sampler refused" in line and "finite" in line for line in bad.lines)
+    good = cluster.run(LONG_JOB, "good")
+    same_answer(good.json(timeout=180), solve(LONG_JOB))
+    assert all(s.p.poll() is None for s in samplers)
+    oneline = Proc([*ABCRL, "solve", str(path)], tmp_path, "solve")
+    assert oneline.finish(timeout=60) == 2
+    assert [line for line in oneline.lines if "abcrl solve:" in line], oneline.lines
+    assert "Traceback" not in "".join(oneline.lines)
+
+
+# -- 5. leases only for live samplers ---------------------------------------
+
+
+def test_lease_requests_under_made_up_names_get_nothing(cluster, client):
+    cluster.sampler("s-a")
+    cluster.planner("p")
+    run = cluster.run(LONG_JOB)
+    job = run.job_id()
+    leased = []
+
+    def flood() -> None:
+        for i in range(600):
+            if run.p.poll() is not None:
+                return
+            request = encode("lease_request", {"job": job, "worker": f"fake-{i}"})
+            kind, body = _ask(client, keys.lease(job), request)
+            if kind == "ok" and decode(body, "lease")[1]["status"] == "lease":
+                leased.append(i)
+
+    t = threading.Thread(target=flood, daemon=True)
+    t.start()
+    result = run.json(timeout=180)
+    t.join(timeout=30)
+    assert leased == []
+    assert set(result["workers"]) == {"s-a"}
+    same_answer(result, solve(LONG_JOB))
+
+
+# -- 6. a forged done, and no progress whatever the reason --------------------
+
+
+def test_a_forged_done_does_not_stall_the_job(cluster, client):
+    cluster.sampler("s-a")
+    cluster.sampler("s-b")
+    cluster.planner("p")
+    run = cluster.run([*LONG_JOB, "--timeout", "30"])
+    job = run.job_id()
+    stop = threading.Event()
+
+    def forge() -> None:
+        while not stop.is_set():
+            put(client, keys.done(job), encode("done", {"job": job, "ticket": 0}))
+            stop.wait(0.05)
+
+    t = threading.Thread(target=forge, daemon=True)
+    t.start()
+    try:
+        result = run.json(timeout=180)
+    finally:
+        stop.set()
+        t.join(timeout=5)
+    same_answer(result, solve(LONG_JOB))
+
+
+def test_a_job_whose_live_samplers_never_deliver_fails_after_timeout(cluster, client):
+    """A sampler that is alive and beating but never works (hung in a job, say)."""
+    token = client.liveliness().declare_token(keys.alive("sampler", "s-idle"))
+    stop = threading.Event()
+
+    def beat() -> None:
+        seq = 0
+        while not stop.is_set():
+            body = {"worker": "s-idle", "seq": seq}
+            put(client, keys.heartbeat("sampler", "s-idle"), encode("heartbeat", body))
+            seq += 1
+            stop.wait(0.2)
+
+    t = threading.Thread(target=beat, daemon=True)
+    t.start()
+    try:
+        run = cluster.run(["--env", "pendulum", "--ndat", "5", "--timeout", "3"])
+        assert run.finish(timeout=90) == 1
+    finally:
+        stop.set()
+        t.join(timeout=5)
+        token.undeclare()
+    assert any("no ticket result for 3 s although 1 sampler(s) are alive" in x for x in run.lines)

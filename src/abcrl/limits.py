@@ -9,6 +9,11 @@ from __future__ import annotations
 
 #: Largest message any role decodes (a block of results is ~100 bytes a ticket).
 MAX_MESSAGE_BYTES = 16 * 1024 * 1024
+#: zenoh's own receive limit on every role (transport/link/rx/max_message_size,
+#: default 1 GiB): the largest payload plus room for its key and zenoh's headers.
+#: A bigger message is dropped while zenoh reassembles it, before it costs memory;
+#: one just over MAX_MESSAGE_BYTES still reaches the codec, which counts it.
+MAX_ZENOH_MESSAGE_BYTES = MAX_MESSAGE_BYTES + 64 * 1024
 #: Tickets in one lease or one result message (the coordinator leases ≤ 2000).
 MAX_BLOCK = 10_000
 #: Episode steps of one ticket, N_trj × H [100 × 459].

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import zenoh
 
+from abcrl.limits import MAX_ZENOH_MESSAGE_BYTES
+
 #: Workers use a short transport lease so that a dead link is noticed in ~2 s.
 WORKER_LEASE_MS = 3000
 BLOCK = zenoh.CongestionControl.BLOCK
@@ -27,8 +29,22 @@ def _base(config_file: str | None) -> zenoh.Config:
         path = Path(config_file)
         if not path.is_file():
             raise ConnectError(f"zenoh config file {config_file!r} does not exist")
-        return zenoh.Config.from_file(str(path))
-    return zenoh.Config()
+        conf = zenoh.Config.from_file(str(path))
+    else:
+        conf = zenoh.Config()
+    _cap_receive_size(conf)
+    return conf
+
+
+def _cap_receive_size(conf: zenoh.Config) -> None:
+    """zenoh drops a message over the protocol's maximum before reassembling it.
+
+    Its default accepts 1 GiB, which a role would hold in memory before the
+    codec's size check could refuse it. A stricter value in a config file stays.
+    """
+    key = "transport/link/rx/max_message_size"
+    limit = min(int(json.loads(conf.get_json(key))), MAX_ZENOH_MESSAGE_BYTES)
+    conf.insert_json5(key, str(limit))
 
 
 def client_config(

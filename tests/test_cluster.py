@@ -318,9 +318,20 @@ def alive(pid: int) -> bool:
         return False
 
 
+# A shell's background job (`abcrl run … &` in a script, or a test suite run that
+# way) starts with SIGINT ignored, and Python then installs no handler for it: the
+# run must still stop on SIGINT. So the run starts here as such a job would.
+IGNORING_SIGINT = [
+    "-c",
+    "import os, signal, sys; signal.signal(signal.SIGINT, signal.SIG_IGN); "
+    "os.execv(sys.executable, [sys.executable, *sys.argv[1:]])",
+]
+
+
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_run_stops_cleanly_on_a_signal_leaving_no_child(sig, tmp_path):
-    proc = Proc([*ABCRL, "run", "--json", "--verbose", *LONG_JOB], tmp_path, "run")
+    run = [ABCRL[0], *IGNORING_SIGINT, *ABCRL[1:], "run", "--json", "--verbose", *LONG_JOB]
+    proc = Proc(run, tmp_path, "run")
     proc.wait_for_line("joined", timeout=60)
     kids = children_of(proc.p.pid)
     assert len(kids) == 4  # router, 2 samplers, 1 planner

@@ -84,6 +84,9 @@ def run_command(args: argparse.Namespace, resolve_job) -> int:
     from abcrl.services.coordinator.cluster import LocalCluster
     from abcrl.services.coordinator.job import JobRefused, JobTimeout
 
+    # SIGINT too: Python installs no handler when it starts with SIGINT ignored
+    # (a background job of a shell script), and the run must stop on it anyway.
+    signal.signal(signal.SIGINT, _interrupt)
     signal.signal(signal.SIGTERM, _interrupt)
     log = setup_logging("coordinator", "run", args.verbose)
     if not args.verbose:

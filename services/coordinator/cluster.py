@@ -16,6 +16,8 @@ import sys
 import time
 from contextlib import AbstractContextManager
 
+from abcrl.limits import check_local_workers
+
 
 def free_port() -> int:
     with socket.socket() as s:
@@ -86,6 +88,8 @@ class LocalCluster(AbstractContextManager):
         name_prefix: str = "local",
         allow: list[str] | None = None,
     ) -> None:
+        check_local_workers("samplers", samplers)  # before anything starts
+        check_local_workers("planners", planners)
         self.n_samplers, self.n_planners, self.verbose = samplers, planners, verbose
         self.allow = [a for m in allow or [] for a in ("--allow", m)]
         self.prefix = name_prefix

@@ -26,16 +26,17 @@ from abcrl.net.session import ConnectError, client_config, open_session, router_
 from abcrl.solve import posterior_shortfall
 
 
-def add_run_options(p: argparse.ArgumentParser, positive_int, seconds) -> None:
+def add_run_options(p: argparse.ArgumentParser, workers, seconds) -> None:
+    """``workers(flag)``: a parser of a capped process count; ``seconds``: of a timeout."""
     p.add_argument(
         "--samplers",
-        type=positive_int,
+        type=workers("samplers"),
         default=2,
         help="local cluster: sampler processes (default 2, one per core)",
     )
     p.add_argument(
         "--planners",
-        type=positive_int,
+        type=workers("planners"),
         default=1,
         help="local cluster: planner processes (default 1)",
     )
@@ -205,7 +206,11 @@ def solve_on_cluster(
     """
     from abcrl.services.coordinator.job import ClusterJob
 
+    from abcrl.limits import check_timeout
     from abcrl.solve import solve
+
+    check_timeout("timeout", timeout)
+    check_timeout("plan_timeout", plan_timeout)
 
     jobs: list[ClusterJob] = []
 

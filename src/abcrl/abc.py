@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from abcrl.limits import check_epsilon_doublings
 from abcrl.tickets import TicketJob, TicketResults, compute_tickets, round_epsilon
 
 
@@ -43,6 +44,7 @@ class AbcSettings:
             value = getattr(self, name)
             if not isinstance(value, numbers.Integral) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        check_epsilon_doublings(self.epsilon, self.max_rounds)
 
 
 class NoModelAccepted(RuntimeError):

@@ -37,8 +37,35 @@ def _integer_at_least(lo: int, what: str):
 
 
 _positive_int = _integer_at_least(1, "a positive integer")
-_seed = _integer_at_least(0, "a non-negative integer")
+_count = _integer_at_least(0, "a non-negative integer")
 _two_or_more = _integer_at_least(2, "an integer ≥ 2")
+
+
+def _checked(parse, check):
+    """``parse``, then ``check(value)`` from abcrl.limits; its ValueError is the usage error."""
+
+    def parse_and_check(text: str):
+        value = parse(text)
+        try:
+            check(value)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+        return value
+
+    return parse_and_check
+
+
+def _seed(text: str) -> int:
+    from abcrl.seeding import check_seed
+
+    return _checked(_count, check_seed)(text)
+
+
+def workers(role: str):
+    """A parser for a number of local processes of one role, capped per core."""
+    from abcrl.limits import check_local_workers
+
+    return _checked(_positive_int, lambda n: check_local_workers(role, n))
 
 
 def _int_list(text: str) -> list[int]:
@@ -83,6 +110,14 @@ def _number_where(ok, what: str, note: str = ""):
 
 
 _seconds = _number_where(lambda v: v > 0, "a number of seconds > 0")
+
+
+def _timeout(text: str) -> float:
+    from abcrl.limits import check_timeout
+
+    return _checked(_seconds, lambda v: check_timeout("a timeout", v))(text)
+
+
 _positive_float = _number_where(
     lambda v: v > 0, "a finite number > 0", " (a threshold ≤ 0 never doubles into a positive one)"
 )
@@ -151,7 +186,7 @@ def _add_experiment_options(p: argparse.ArgumentParser, *, ndat_required: bool =
     )
     p.add_argument(
         "--lspi-select",
-        type=_seed,
+        type=_count,
         default=LspiSettings().select_episodes,
         metavar="EPISODES",
         help="when LSPI ends without converging, keep the best of its last policies "
@@ -202,7 +237,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_experiment_options(p, ndat_required=False)
     from abcrl.services.coordinator.main import add_run_options
 
-    add_run_options(p, _positive_int, _seconds)
+    add_run_options(p, workers, _timeout)
     p.set_defaults(error=p.error)
 
     p = sub.add_parser("experiment", help="the paper's experiments (Fig. 3 offline performance)")
@@ -230,7 +265,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--workers",
-        type=_positive_int,
+        type=workers("worker processes"),
         default=os.cpu_count() or 1,
         help="worker processes (default: one per core)",
     )
@@ -244,7 +279,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--eval-episodes", type=_positive_int, default=SolveSettings().eval_episodes)
     p.add_argument(
         "--lspi-select",
-        type=_seed,
+        type=_count,
         default=LspiSettings().select_episodes,
         metavar="EPISODES",
         help="see abcrl solve --help (default %(default)s; 0: the paper's last iterate)",
@@ -252,7 +287,7 @@ def build_parser() -> argparse.ArgumentParser:
     where = p.add_mutually_exclusive_group()
     where.add_argument(
         "--samplers",
-        type=_positive_int,
+        type=workers("samplers"),
         metavar="N",
         help="run ABC and planning on a local cluster of N samplers (and "
         "--planners planners) instead of in the worker processes",
@@ -264,7 +299,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--planners",
-        type=_positive_int,
+        type=workers("planners"),
         default=1,
         help="planners of the local cluster with --samplers (default 1)",
     )
@@ -649,7 +684,15 @@ def _cmd_data(args: argparse.Namespace) -> int:
         if out.suffix not in (".npz", ".jsonl"):
             print(f"abcrl data generate: {out}: suffix must be .npz or .jsonl", file=sys.stderr)
             return 2
-        episodes = observe(sim, args.ndat, args.seed, horizon=SolveSettings().horizon, gamma=gamma)
+        from abcrl.limits import check_data_size
+
+        horizon = SolveSettings().horizon
+        try:
+            check_data_size(n_dat=args.ndat, horizon=horizon)
+        except ValueError as exc:
+            print(f"abcrl data generate: {exc}", file=sys.stderr)
+            return 2
+        episodes = observe(sim, args.ndat, args.seed, horizon=horizon, gamma=gamma)
         save_history(out, episodes)
         print(f"{out}: {args.ndat} episodes of {sim.name}, Û_dat = {episodes.utility.mean():.4f}")
         return 0
@@ -690,8 +733,16 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     if args.experiment == "value-distribution":
-        from abcrl.value_distribution import plot_fig2, value_distribution
+        from abcrl.value_distribution import fig2_settings, plot_fig2, value_distribution
 
+        try:
+            fig2_settings(
+                n_dat=args.ndat, n_sam=args.nsam, epsilons=args.epsilon,
+                statistic=args.statistic, true_episodes=args.true_episodes, seed=args.seed,
+            )  # fmt: skip
+        except ValueError as exc:  # limits: before any work
+            print(f"abcrl experiment value-distribution: {exc}", file=sys.stderr)
+            return 2
         out = Path(args.out)
         summary = value_distribution(
             env=args.env,
@@ -711,7 +762,7 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
         print(json.dumps(summary, indent=1))
         return 0
 
-    from abcrl.experiment import run_offline, write_summary
+    from abcrl.experiment import check_experiment, run_offline, write_summary
 
     out = Path(args.out)
     options = {
@@ -721,6 +772,14 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
         "eval_episodes": args.eval_episodes,
         "lspi": {"select_episodes": args.lspi_select},
     }
+    try:
+        check_experiment(
+            statistics=args.statistic, n_dats=args.ndat, runs=args.runs, seed=args.seed,
+            options=options,
+        )  # fmt: skip
+    except ValueError as exc:  # limits: before any work
+        print(f"abcrl experiment offline: {exc}", file=sys.stderr)
+        return 2
     t0 = time.monotonic()
     tty = sys.stderr.isatty()
 

@@ -19,7 +19,9 @@ from pathlib import Path
 import numpy as np
 
 from abcrl import atomic
+from abcrl.limits import check_experiment_size
 from abcrl.paper import paper_value
+from abcrl.seeding import check_seed
 
 METHODS = ("abc_lspi", "lspi", "random")
 COLUMNS = (
@@ -193,6 +195,29 @@ def summarise(rows: Iterable[dict]) -> list[dict]:
 # -- running ------------------------------------------------------------------
 
 
+def run_settings(statistic: str, n_dat: int, seed: int, options: dict):
+    """One run's SolveSettings from the experiment's options (ValueError: a field or a limit)."""
+    from abcrl.abc import AbcSettings
+    from abcrl.lspi import LspiSettings
+    from abcrl.solve import SolveSettings
+
+    abc = AbcSettings(**options.get("abc", {}))
+    lspi = LspiSettings(**options.get("lspi", {}))
+    rest = {k: v for k, v in options.items() if k not in ("abc", "lspi")}
+    return SolveSettings(n_dat=n_dat, seed=seed, statistic=statistic, abc=abc, lspi=lspi, **rest)
+
+
+def check_experiment(
+    *, statistics: Sequence[str], n_dats: Sequence[int], runs: int, seed: int, options: dict
+) -> None:
+    """Raise ValueError, before any run starts, if a run's settings or the run count is refused."""
+    check_seed(seed)
+    check_experiment_size(statistics=len(statistics), n_dats=len(n_dats), runs=runs)
+    for st in statistics:
+        for n in n_dats:
+            run_settings(st, n, 0, options)
+
+
 def _one_run(
     env: str,
     statistic: str,
@@ -204,16 +229,9 @@ def _one_run(
 ) -> dict:
     """In a worker process: one whole solve(), or with ``connect`` one job on that cluster."""
     from abcrl import envs
-    from abcrl.abc import AbcSettings
-    from abcrl.lspi import LspiSettings
-    from abcrl.solve import SolveSettings, solve
+    from abcrl.solve import solve
 
-    abc = AbcSettings(**options.get("abc", {}))
-    lspi = LspiSettings(**options.get("lspi", {}))
-    rest = {k: v for k, v in options.items() if k not in ("abc", "lspi")}
-    settings = SolveSettings(
-        n_dat=n_dat, seed=seed, statistic=statistic, abc=abc, lspi=lspi, **rest
-    )
+    settings = run_settings(statistic, n_dat, seed, options)
     if connect is None:
         result = solve(envs.make(env), settings)
     else:
@@ -263,6 +281,7 @@ def run_offline(
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
+    check_experiment(statistics=statistics, n_dats=n_dats, runs=runs, seed=seed, options=options)
     out.mkdir(parents=True, exist_ok=True)
     book = RunsFile(out / "runs.csv")
     todo = [RunKey(env, st, n, r) for st in statistics for n in n_dats for r in range(runs)]

@@ -30,6 +30,7 @@ from typing import Any
 
 from abcrl import envs
 from abcrl.abc import AbcSettings
+from abcrl.limits import MAX_SEED
 from abcrl.lspi import LspiSettings
 from abcrl.priors import ALLOWED_DISTRIBUTIONS, IndependentPrior, ParamDistribution, Prior
 from abcrl.solve import SolveSettings
@@ -69,7 +70,7 @@ def _names(v: Any) -> bool:
 _CHECKS: dict[str, dict[str, tuple[Any, str]]] = {
     "": {
         "simulator": (lambda v: isinstance(v, str), "a simulator name"),
-        "seed": (lambda v: _int(v, 0) and v < 2**63, "an integer in 0 … 2⁶³ − 1"),
+        "seed": (lambda v: _int(v, 0) and v <= MAX_SEED, "an integer in 0 … 2⁶³ − 1"),
         "n_dat": (_int, "an integer ≥ 1"),
         "data": (lambda v: isinstance(v, str) and v != "", "a path to a .npz or .jsonl file"),
     },

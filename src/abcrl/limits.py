@@ -7,6 +7,9 @@ room for the paper's settings many times over (defaults in brackets).
 
 from __future__ import annotations
 
+import math
+import os
+
 #: Largest message any role decodes (a block of results is ~100 bytes a ticket).
 MAX_MESSAGE_BYTES = 16 * 1024 * 1024
 #: zenoh's own receive limit on every role (transport/link/rx/max_message_size,
@@ -23,6 +26,23 @@ MAX_TICKET_STEPS = 10_000_000
 MAX_JOB_TICKETS = 10_000_000
 #: Transitions the planner records and fits, N_rol × H [2000 × 459]; ~300 bytes each.
 MAX_PLAN_TRANSITIONS = 5_000_000
+#: Transitions of the observed data, N_dat × H [100 × 459]: recorded and fitted by
+#: the LSPI baseline as the planner's rollouts are, so the same limit.
+MAX_DATA_TRANSITIONS = MAX_PLAN_TRANSITIONS
+#: Steps of the episodes that judge a policy, run in lockstep: the evaluation's
+#: episodes × horizon [1000 × 1000], --lspi-select's episodes × H [100 × 459].
+MAX_JUDGE_STEPS = 100_000_000
+#: Runs of one experiment, statistics × N_dat values × runs [1 × 10 × 100]: each is
+#: a row of runs.csv and a pending task in memory.
+MAX_EXPERIMENT_RUNS = 1_000_000
+#: Seeds: a job file (TOML), the wire and the journal hold signed 64-bit integers.
+MAX_SEED = 2**63 - 1
+#: The longest --timeout or --plan-timeout: a day (a deadline far beyond that
+#: overflows the clocks it is added to).
+MAX_TIMEOUT_SECONDS = 86_400.0
+#: Processes of one role in a local cluster, per core: more only thrash and take
+#: minutes to start and stop.
+WORKERS_PER_CORE = 4
 #: Episodes a sampler simulates in one lockstep pass; a lease with more is
 #: computed in several passes (the results do not depend on the split).
 MAX_ROWS_PER_PASS = 1 << 18
@@ -43,3 +63,73 @@ def check_job_size(*, n_trj: int, horizon: int, n_sam: int, max_rounds: int, n_r
     ):
         if value > limit:
             raise ValueError(f"{what} = {value:,} exceeds the limit of {limit:,}")
+
+
+def _check_product(what: str, factors: tuple[int, ...], limit: int) -> None:
+    value = math.prod(factors)
+    if value > limit:
+        shown = " × ".join(f"{f:,}" for f in factors)
+        raise ValueError(f"{what} = {shown} = {value:,} exceeds the limit of {limit:,}")
+
+
+def check_data_size(*, n_dat: int, horizon: int) -> None:
+    """Raise ValueError if N_dat episodes of H steps are more transitions than a process holds."""
+    _check_product("N_dat × H (observed transitions)", (n_dat, horizon), MAX_DATA_TRANSITIONS)
+
+
+def check_judge_size(what: str, episodes: int, horizon: int) -> None:
+    """Raise ValueError if judging a policy on ``episodes`` of ``horizon`` steps is too much.
+
+    ``what`` names the product, e.g. "eval_episodes × eval_horizon".
+    """
+    _check_product(what, (episodes, horizon), MAX_JUDGE_STEPS)
+
+
+def check_experiment_size(*, statistics: int, n_dats: int, runs: int) -> None:
+    """Raise ValueError if an experiment has more runs than it can keep track of."""
+    _check_product(
+        "statistics × N_dat values × runs", (statistics, n_dats, runs), MAX_EXPERIMENT_RUNS
+    )
+
+
+def check_epsilon_doublings(epsilon0: float, max_rounds: int) -> None:
+    """Raise ValueError unless the last round's ε, ε₀ · 2^(max_rounds − 1), is a finite number."""
+    try:
+        last = math.ldexp(epsilon0, max_rounds - 1)
+    except OverflowError:
+        last = math.inf
+    if not math.isfinite(last):
+        raise ValueError(
+            f"ε₀ · 2^(max_rounds − 1) = {epsilon0:g} · 2^{max_rounds - 1} is not a finite "
+            "number: lower max_rounds or epsilon"
+        )
+
+
+def check_seed_range(seed: int) -> None:
+    """Raise ValueError for a seed outside 0 … MAX_SEED (the type is the caller's check)."""
+    if not 0 <= seed <= MAX_SEED:
+        raise ValueError(f"seed must be an integer in 0 … 2⁶³ − 1, got {seed}")
+
+
+def check_timeout(what: str, seconds: float) -> None:
+    """Raise ValueError unless 0 < seconds ≤ a day."""
+    if not (isinstance(seconds, (int, float)) and 0 < seconds <= MAX_TIMEOUT_SECONDS):
+        raise ValueError(
+            f"{what} must be a number of seconds in (0, {MAX_TIMEOUT_SECONDS:g}] (a day), "
+            f"got {seconds!r}"
+        )
+
+
+def max_local_workers() -> int:
+    """How many processes of one role a local cluster may start on this machine."""
+    return WORKERS_PER_CORE * (os.cpu_count() or 1)
+
+
+def check_local_workers(what: str, n: int) -> None:
+    """Raise ValueError unless 1 ≤ n ≤ max_local_workers()."""
+    cap = max_local_workers()
+    if not 1 <= n <= cap:
+        raise ValueError(
+            f"{what} must be in 1 … {cap} ({WORKERS_PER_CORE} per core on "
+            f"{os.cpu_count() or 1} cores), got {n}"
+        )

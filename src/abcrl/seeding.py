@@ -11,6 +11,8 @@ from enum import IntEnum
 
 import numpy as np
 
+from abcrl.limits import check_seed_range
+
 
 class Purpose(IntEnum):
     """Independent stream families under one job seed."""
@@ -23,8 +25,10 @@ class Purpose(IntEnum):
 
 
 def check_seed(seed: int) -> int:
+    """The seed as an int; anything else, or one the wire and journal cannot hold: ValueError."""
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    check_seed_range(int(seed))
     return int(seed)
 
 

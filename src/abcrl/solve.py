@@ -18,7 +18,7 @@ import numpy as np
 from abcrl.abc import AbcResult, AbcSettings, abc_rl
 from abcrl.basis import RBFBasis
 from abcrl.envs.base import Simulator
-from abcrl.limits import check_job_size
+from abcrl.limits import check_data_size, check_job_size, check_judge_size
 from abcrl.lspi import LspiResult, LspiSettings, lspi
 from abcrl.policies import Policy, RandomPolicy
 from abcrl.priors import Prior
@@ -82,6 +82,9 @@ class SolveSettings:
             max_rounds=self.abc.max_rounds,
             n_rol=self.n_rol,
         )
+        check_data_size(n_dat=self.n_dat, horizon=self.horizon)
+        check_judge_size("eval_episodes × eval_horizon", self.eval_episodes, self.eval_horizon)
+        check_judge_size("select_episodes × H", self.lspi.select_episodes, self.horizon)
 
     @property
     def horizon(self) -> int:

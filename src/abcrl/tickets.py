@@ -15,6 +15,7 @@ mountain car need about a third of their steps.
 
 from __future__ import annotations
 
+import math
 import numbers
 from dataclasses import dataclass
 
@@ -29,8 +30,14 @@ from abcrl.statistics import FeatureSummary, UtilityStatistic, mean_summaries
 
 
 def round_epsilon(epsilon0: float, r):
-    """ε of round r: ε₀ doubled r times (r may be an array of rounds)."""
-    return epsilon0 * 2.0**r
+    """ε of round r: ε₀ doubled r times (r may be an array of rounds).
+
+    ldexp, not ε₀ · 2.0**r: the same exact doubling, but 2.0**r alone overflows
+    for r ≥ 1024 even when ε₀ is tiny enough for the product to be finite.
+    """
+    if np.ndim(r) == 0:
+        return math.ldexp(epsilon0, int(r))
+    return np.ldexp(epsilon0, np.asarray(r, dtype=np.int64))
 
 
 @dataclass(frozen=True)

@@ -16,10 +16,23 @@ import numpy as np
 from abcrl import envs
 from abcrl.abc import AbcSettings, abc_rl_sample
 from abcrl.atomic import atomic_path
+from abcrl.limits import check_judge_size
 from abcrl.policies import RandomPolicy
 from abcrl.rollout import episodes_in_model, simulate
 from abcrl.seeding import Purpose, stream
 from abcrl.solve import SolveSettings, observe, ticket_job
+
+
+def fig2_settings(
+    *, n_dat: int, n_sam: int, epsilons: list[float], statistic: str, true_episodes: int, seed: int
+) -> SolveSettings:
+    """The run's settings, checked against abcrl.limits before any work (ValueError)."""
+    # One round of N_sam draws judged at the largest ε: early rejection at that ε
+    # keeps every draw a smaller ε would accept.
+    abc = AbcSettings(n_sam=n_sam, epsilon=max(epsilons))
+    settings = SolveSettings(n_dat=n_dat, seed=seed, statistic=statistic, abc=abc)
+    check_judge_size("true_episodes × H", true_episodes, settings.horizon)
+    return settings
 
 
 def value_distribution(
@@ -34,10 +47,10 @@ def value_distribution(
     out: Path,
 ) -> dict:
     sim = envs.make(env)
-    # One round of N_sam draws judged at the largest ε: early rejection at that ε
-    # keeps every draw a smaller ε would accept.
-    abc = AbcSettings(n_sam=n_sam, epsilon=max(epsilons))
-    settings = SolveSettings(n_dat=n_dat, seed=seed, statistic=statistic, abc=abc)
+    settings = fig2_settings(
+        n_dat=n_dat, n_sam=n_sam, epsilons=epsilons, statistic=statistic,
+        true_episodes=true_episodes, seed=seed,
+    )  # fmt: skip
     data = observe(sim, n_dat, seed, horizon=settings.horizon, gamma=settings.gamma)
     job = ticket_job(sim, float(data.utility.mean()), settings)
     real = episodes_in_model(

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from abcrl.limits import MAX_BLOCK, MAX_PLAN_TRANSITIONS, MAX_TICKET_STEPS
+from abcrl.limits import MAX_BLOCK, MAX_PLAN_TRANSITIONS, MAX_SEED, MAX_TICKET_STEPS
 from abcrl.net.codec import (
     ProtocolError,
     Validator,
@@ -57,7 +57,7 @@ _name = text(128, NAME)
 _sim = text(128, SIMULATOR)
 _count = integer(1, 10**9)
 _ticket = integer(0, 2**62)
-_seed = integer(0, 2**63 - 1)
+_seed = integer(0, MAX_SEED)
 _gamma = number(0.0, 1.0, open_lo=True, open_hi=True)
 _numbers = listof(number(), MAX_PARAMS)
 

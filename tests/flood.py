@@ -25,7 +25,7 @@ from abcrl.limits import MAX_MESSAGE_BYTES
 from abcrl.net import keys
 from abcrl.net.codec import encode_array
 from abcrl.net.messages import encode
-from abcrl.net.session import client_config
+from abcrl.net.session import client_config, put
 
 
 def _packed(kind: str, body: dict, version: int = 1) -> bytes:
@@ -93,7 +93,11 @@ def main() -> None:
         next_oversized = 0.0  # once a second: one alone can be lost behind a full inbox
         while time.monotonic() < deadline:
             if time.monotonic() >= next_oversized:
-                s.put(keys.results(job, "intruder"), oversized)
+                # With congestion control BLOCK, as the services send: under the default
+                # (DROP) zenoh drops a 16 MiB message (257 fragments) whenever the link to
+                # the coordinator is congested, and on a loaded machine all were lost. The
+                # first goes out before any garbage, so no full inbox can refuse it either.
+                put(s, keys.results(job, "intruder"), oversized)
                 sent += 1
                 next_oversized = time.monotonic() + 1.0
             for payload in [*garbage(job, rng), *forged]:

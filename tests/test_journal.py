@@ -2,9 +2,19 @@
 
 from __future__ import annotations
 
+import json
 import multiprocessing as mp
+import os
+import shutil
+import socket
+import sqlite3
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
+import pytest
+from cluster import LONG_JOB, Cluster
 
 from abcrl.journal import Journal
 from abcrl.tickets import TicketResults
@@ -52,3 +62,308 @@ def test_a_block_journaled_twice_is_kept_once(tmp_path):
         got = journal.load("j").results
     np.testing.assert_array_equal(got.distance, [0.0, 1.0, 2.0])
     np.testing.assert_array_equal(got.theta, np.zeros((3, 1)))
+
+
+# -- resuming from a damaged, edited or foreign journal (real `abcrl run` processes) -------------
+
+ABCRL = [sys.executable, "-m", "abcrl"]
+#: About 1400 tickets over 7 rounds; a run takes a few seconds on one sampler.
+SHORT_JOB = ["--env", "mountain-car", "--ndat", "10", "--statistic", "utility"]
+SHORT_JOB += ["--epsilon", "0.001", "--nsam", "200", "--nrol", "300", "--eval-episodes", "50"]
+
+
+def _run(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
+    return subprocess.run([*ABCRL, "run", *args], capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def interrupted(tmp_path_factory) -> tuple[Path, str, dict]:
+    """A real run's journal made to look interrupted: unfinished, tickets from 1200 on missing."""
+    path = tmp_path_factory.mktemp("base") / "journal.sqlite"
+    proc = _run("--samplers", "1", "--json", "--journal", str(path), *SHORT_JOB)
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads(proc.stdout)
+    db = sqlite3.connect(path)
+    with db:
+        db.execute("UPDATE jobs SET finished = NULL, result = NULL")
+        db.execute("DELETE FROM tickets WHERE k >= 1200")
+    db.close()
+    return path, result["job"], result
+
+
+def _refit(db: sqlite3.Connection, job: str, k: int) -> None:
+    """Give row ``k`` the checksum of its (edited) contents, as a careful forger would."""
+    if "checksum" not in {r[1] for r in db.execute("PRAGMA table_info(tickets)")}:
+        return  # a journal without checksums needs no forging
+    from abcrl.journal import _checksum
+
+    th, u, d, c = db.execute(
+        "SELECT theta, utility, distance, complete FROM tickets WHERE job = ? AND k = ?", (job, k)
+    ).fetchone()
+    db.execute(
+        "UPDATE tickets SET checksum = ? WHERE job = ? AND k = ?",
+        (_checksum(job, k, th, u, d, c), job, k),
+    )
+
+
+def _edit(*statements: str, refit: int | None = None):
+    def doctor(path: Path, job: str) -> None:
+        db = sqlite3.connect(path)
+        with db:
+            for s in statements:
+                db.execute(s.replace("JOB", job))
+            if refit is not None:
+                _refit(db, job, refit)
+        db.close()
+
+    return doctor
+
+
+def _truncate(path: Path, job: str) -> None:
+    with path.open("r+b") as f:
+        f.truncate(path.stat().st_size // 2)
+
+
+def _garble(path: Path, job: str) -> None:
+    """Overwrite a page in the middle (the tickets' b-tree): the file still opens."""
+    with path.open("r+b") as f:
+        f.seek(path.stat().st_size // 2 // 4096 * 4096)
+        f.write(b"\xa5" * 4096)
+
+
+DAMAGE = {
+    "truncated": (_truncate, "database disk image is malformed"),
+    "garbled": (_garble, "is damaged (database disk image is malformed)"),
+    "run JSON": (_edit("UPDATE jobs SET run = '{\"env\": '"), "its run record is not JSON"),
+    "short θ": (_edit("UPDATE tickets SET theta = x'00000000' WHERE k = 5"), "θ is 4 bytes"),
+    "ticket out of range": (
+        _edit("UPDATE tickets SET k = 999999 WHERE k = 1199", refit=999999),
+        "journaled ticket 999999 is outside the job's 0 … 5999",
+    ),
+    "another version's spec": (
+        _edit("UPDATE jobs SET spec = CAST(spec || x'00' AS BLOB)"),
+        "the journaled job spec differs",
+    ),
+    "edited distance": (
+        _edit("UPDATE tickets SET distance = 0.0 WHERE k = 3"),
+        "ticket 3 does not match its checksum",
+    ),
+    "edited distance, checksum forged": (
+        _edit("UPDATE tickets SET distance = 0.0 WHERE k = 3", refit=3),
+        "journaled ticket 3 differs from its recomputation",
+    ),
+    "newer schema": (_edit("PRAGMA user_version = 99"), "has schema version 99"),
+}
+
+
+@pytest.mark.parametrize("case", DAMAGE)
+def test_resume_of_a_damaged_or_edited_journal_exits_2_with_one_line(interrupted, tmp_path, case):
+    """Each damage is named in one line (exit 2), before any lease; none changes the answer."""
+    base, job, _ = interrupted
+    path = tmp_path / "journal.sqlite"
+    shutil.copy(base, path)
+    doctor, expected = DAMAGE[case]
+    doctor(path, job)
+    proc = _run("--resume", job, "--journal", str(path), "--samplers", "1", "--json")
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert proc.stdout == ""
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("abcrl run: "), proc.stderr[-2000:]
+    assert expected in lines[0]
+
+
+def test_an_intact_interrupted_journal_resumes_to_the_same_answer(interrupted, tmp_path):
+    """The checks (checksums, recomputed sample, lock) pass on a journal nobody touched."""
+    base, job, first = interrupted
+    path = tmp_path / "journal.sqlite"
+    shutil.copy(base, path)
+    proc = _run("--resume", job, "--journal", str(path), "--samplers", "1", "--json")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    result = json.loads(proc.stdout)
+    assert result["accepted"] == first["accepted"]
+    assert result["journal"]["resumed_tickets"] == 1200
+
+
+JOURNALED = "differs from job JOB's journaled setting"
+
+
+@pytest.mark.parametrize(
+    ("flags", "expected"),
+    [
+        (["--seed", "7"], f"--seed 7 {JOURNALED} (seed = 0)"),
+        (["--nsam", "100"], f"--nsam 100 {JOURNALED} (abc.n_sam = 200)"),
+        (
+            ["--no-early-rejection"],
+            f"--no-early-rejection {JOURNALED} (abc.early_rejection = True)",
+        ),
+    ],
+)
+def test_resume_refuses_job_flags_that_differ_from_the_journaled_ones(
+    interrupted, tmp_path, flags, expected
+):
+    base, job, _ = interrupted
+    path = tmp_path / "journal.sqlite"
+    shutil.copy(base, path)
+    proc = _run("--resume", job, "--journal", str(path), "--samplers", "1", *flags)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    (line,) = proc.stderr.strip().splitlines()
+    assert line.startswith(f"abcrl run: {expected.replace('JOB', job)}; ")
+
+
+def test_resume_takes_flags_equal_to_the_journaled_ones_and_checks_finished_jobs_too(
+    interrupted, tmp_path
+):
+    base, job, first = interrupted
+    path = tmp_path / "journal.sqlite"
+    shutil.copy(base, path)
+    same = ["--seed", "0", "--nsam", "200", "--epsilon", "0.001", "--json"]
+    proc = _run("--resume", job, "--journal", str(path), "--samplers", "1", *same)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert json.loads(proc.stdout)["accepted"] == first["accepted"]
+    finished = _run("--resume", job, "--journal", str(path), "--seed", "7")
+    assert finished.returncode == 2
+    assert f"--seed 7 {JOURNALED.replace('JOB', job)}" in finished.stderr
+
+
+# -- one coordinator per job -------------------------------------------------------------------
+
+
+def _lock_row(path: Path, job: str, pid: int, started: str) -> None:
+    db = sqlite3.connect(path)
+    with db:
+        db.execute(
+            "INSERT OR REPLACE INTO locks VALUES (?, ?, ?, ?, 0)",
+            (job, pid, socket.gethostname(), started),
+        )
+    db.close()
+
+
+def test_a_job_lock_of_a_live_process_refuses_and_a_dead_ones_is_taken_over(tmp_path):
+    """Only a process that is gone (or a pid now reused by another) loses its lock."""
+    from abcrl.journal import JobLocked, _process_start
+
+    path = tmp_path / "j.sqlite"
+    with Journal(path) as journal:
+        journal.start("j", b"spec", {"env": "toy"}, n_params=1)
+    live = subprocess.Popen(["sleep", "60"])
+    try:
+        with Journal(path) as journal:
+            _lock_row(path, "j", live.pid, _process_start(live.pid))
+            with pytest.raises(JobLocked, match=rf"pid {live.pid} on "):
+                journal.lock("j")
+            _lock_row(path, "j", live.pid, "12345")  # the same pid, another process's start
+            journal.lock("j")
+    finally:
+        live.kill()
+        live.wait()
+    with Journal(path) as journal:
+        _lock_row(path, "j", live.pid, _process_start(os.getpid()))  # gone since
+        journal.lock("j")
+        journal.lock("j")  # its own lock again: fine
+        with Journal(path) as other, pytest.raises(JobLocked):
+            _lock_row(path, "j", os.getppid(), _process_start(os.getppid()))
+            other.lock("j")
+    db = sqlite3.connect(path)
+    assert db.execute("SELECT pid FROM locks").fetchall() == [(os.getppid(),)]  # not ours: kept
+    db.close()
+
+
+def test_a_second_resume_of_a_running_job_on_one_cluster_refuses_with_one_line(tmp_path):
+    """Two coordinators of one job would both answer its leases; the second must not start."""
+    journal = tmp_path / "journal.sqlite"
+    cluster = Cluster(tmp_path)
+    try:
+        cluster.sampler("s-a")
+        cluster.planner("p")
+        first = cluster.run([*LONG_JOB, "--journal", str(journal)], "run-1")
+        job = first.job_id()
+        second = cluster.run(["--resume", job, "--journal", str(journal)], "run-2")
+        assert second.finish(timeout=60) == 2
+        refusal = [x for x in second.lines if x.startswith("abcrl run:")]
+        assert len(refusal) == 1, second.lines
+        assert refusal[0].startswith(
+            f"abcrl run: job {job} is being run by another coordinator (pid {first.p.pid} on "
+        )
+        assert first.json()["job"] == job  # undisturbed
+        db = sqlite3.connect(journal)
+        assert db.execute("SELECT COUNT(*) FROM locks").fetchone() == (0,)  # released at finish
+        db.close()
+    finally:
+        cluster.stop()
+
+
+# -- a full disk -------------------------------------------------------------------------------
+
+
+@pytest.fixture
+def small_disk(tmp_path) -> Path:
+    """A 4 MiB tmpfs of its own (root only; the test is skipped where mounting is refused)."""
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    mount = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", "size=4m", "tmpfs", str(disk)], capture_output=True
+    )
+    if mount.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {mount.stderr.decode().strip()}")
+    yield disk
+    subprocess.run(["umount", "-l", str(disk)], check=False)
+
+
+def _fill(disk: Path, leave: int) -> Path:
+    """Take all but ``leave`` bytes of the file system with one file."""
+    st = os.statvfs(disk)
+    filler = disk / "filler"
+    with filler.open("wb") as f:
+        f.write(b"\0" * (st.f_bavail * st.f_frsize - leave))
+    return filler
+
+
+def test_a_full_disk_pauses_journaling_and_the_job_still_finishes_and_resumes(small_disk):
+    """The job's answer reaches stdout with one warning; the journaled part resumes later."""
+    path = small_disk / "journal.sqlite"
+    Journal(path).close()  # the empty journal fits; ~1400 tickets' worth will not
+    filler = _fill(small_disk, leave=96 * 1024)
+    proc = _run("--samplers", "1", "--json", "--journal", str(path), *SHORT_JOB)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    result = json.loads(proc.stdout)
+    assert "Traceback" not in proc.stderr
+    paused = [x for x in proc.stderr.splitlines() if "journaling paused" in x]
+    assert len(paused) == 1 and "database or disk is full" in paused[0], proc.stderr
+
+    filler.unlink()
+    with Journal(path) as journal:  # every row that made it in is whole and checks out
+        kept = journal.load(result["job"])
+    assert not kept.finished and 0 < len(kept.results) < result["tickets_simulated"]
+    again = _run("--resume", result["job"], "--journal", str(path), "--samplers", "1", "--json")
+    assert again.returncode == 0, again.stderr[-2000:]
+    resumed = json.loads(again.stdout)
+    assert resumed["accepted"] == result["accepted"]
+    assert resumed["journal"]["resumed_tickets"] == len(kept.results)
+
+
+def test_a_journal_of_the_previous_schema_is_upgraded_in_place_and_still_loads(tmp_path):
+    """Version 0 (no checksums, no locks): its rows load unchecked, new rows get checksums."""
+    path = tmp_path / "old.sqlite"
+    db = sqlite3.connect(path)
+    db.executescript(
+        "CREATE TABLE jobs (id TEXT PRIMARY KEY, created REAL NOT NULL, spec BLOB NOT NULL, "
+        "run TEXT NOT NULL, n_params INTEGER NOT NULL, finished REAL, result TEXT);"
+        "CREATE TABLE tickets (job TEXT NOT NULL REFERENCES jobs(id), k INTEGER NOT NULL, "
+        "theta BLOB NOT NULL, utility REAL NOT NULL, distance REAL NOT NULL, "
+        "complete INTEGER NOT NULL, PRIMARY KEY (job, k)) WITHOUT ROWID;"
+    )
+    with db:
+        db.execute("INSERT INTO jobs VALUES ('j', 0, x'00', '{\"env\": \"toy\"}', 1, NULL, NULL)")
+        db.execute("INSERT INTO tickets VALUES ('j', 0, ?, 1.0, 2.0, 1)", (b"\0" * 8,))
+    db.close()
+    with Journal(path) as journal:
+        journal.add("j", TicketResults(np.array([1]), np.ones((1, 1)), np.ones(1), np.ones(1)))
+        got = journal.load("j").results
+    np.testing.assert_array_equal(got.distance, [2.0, 1.0])
+    db = sqlite3.connect(path)
+    assert db.execute("PRAGMA user_version").fetchone() == (1,)
+    assert [c is None for (c,) in db.execute("SELECT checksum FROM tickets ORDER BY k")] == [
+        True,
+        False,
+    ]
+    db.close()

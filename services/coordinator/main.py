@@ -21,7 +21,7 @@ from abcrl.services.common import setup_logging
 
 from abcrl import envs
 from abcrl.abc import AbcSettings, NoModelAccepted
-from abcrl.journal import Journal, JournaledJob, JournalError, default_path
+from abcrl.journal import Journal, JournaledJob, JournalError, check_resumable, default_path
 from abcrl.net.session import ConnectError, client_config, open_session, router_config
 from abcrl.solve import posterior_shortfall
 
@@ -81,19 +81,27 @@ def _interrupt(signum, frame):
 
 
 def run_command(args: argparse.Namespace, resolve_job) -> int:
-    from abcrl.services.coordinator.cluster import LocalCluster
-    from abcrl.services.coordinator.job import JobRefused, JobTimeout
-
     signal.signal(signal.SIGTERM, _interrupt)
     log = setup_logging("coordinator", "run", args.verbose)
     if not args.verbose:
         log.setLevel("WARNING")
+    journal = None
     try:
         journal = None if args.no_journal else Journal(args.journal or default_path())
-        job = _job_to_run(args, journal, resolve_job)
-    except (JournalError, UsageError) as exc:
+        return _run(args, log, journal, resolve_job)
+    except (JournalError, UsageError) as exc:  # the job's lock, its journaled state
         print(f"abcrl run: {exc}", file=sys.stderr)
         return 2
+    finally:
+        if journal is not None:
+            journal.close()  # releases the job's lock, whatever happened
+
+
+def _run(args: argparse.Namespace, log, journal: Journal | None, resolve_job) -> int:
+    from abcrl.services.coordinator.cluster import LocalCluster
+    from abcrl.services.coordinator.job import JobRefused, JobTimeout
+
+    job = _job_to_run(args, journal, resolve_job)
     if job.finished is not None:  # resuming a job that had already finished
         print(f"abcrl run: job {args.resume} had already finished", file=sys.stderr)
         print(json.dumps(job.finished) if args.json else json.dumps(job.finished, indent=1))
@@ -202,11 +210,16 @@ def solve_on_cluster(
     """
     from abcrl.services.coordinator.job import ClusterJob
 
+    from abcrl.net.jobspec import job_to_wire
+    from abcrl.net.messages import encode
     from abcrl.solve import solve
 
     jobs: list[ClusterJob] = []
 
     def sampler(job, abc: AbcSettings):
+        if resume is not None:  # before any lease: is the journal what this job would compute?
+            spec = encode("job_spec", job_to_wire(resume.id, job))
+            check_resumable(resume, job, spec, abc.n_sam * abc.max_rounds)
         cj = ClusterJob(
             session,
             job,
@@ -284,15 +297,29 @@ def _job_to_run(args: argparse.Namespace, journal: Journal | None, resolve_job) 
         if journal is None:
             raise UsageError("--resume needs the journal; drop --no-journal")
         jj = journal.load(args.resume)
+        from abcrl.cli import resume_conflict
+
+        try:
+            settings = SolveSettings.from_dict(jj.run["settings"])
+        except (KeyError, ValueError, TypeError, AttributeError) as exc:
+            raise JournalError(
+                f"job {args.resume}: its journaled settings are unusable: {exc!r}"
+            ) from None
+        if conflict := resume_conflict(args, settings):
+            raise UsageError(conflict)
         if jj.finished:
             return JobToRun(None, None, None, jj.run, jj, finished=jj.result)
         try:
             sim = envs.make(jj.run["env"], config=jj.run.get("simulator_config"))
-            settings = SolveSettings.from_dict(jj.run["settings"])
             prior = prior_from_spec(jj.run["prior"]) if jj.run.get("prior") else None
-        except (KeyError, ValueError) as exc:
-            raise JournalError(f"job {args.resume}: its journaled run is unusable: {exc}") from None
-        data_file = jj.run.get("data")
+            data_file = jj.run.get("data")
+            if data_file:
+                data_file = {"path": str(data_file["path"]), "sha256": str(data_file["sha256"])}
+        except (KeyError, ValueError, TypeError, AttributeError) as exc:
+            raise JournalError(
+                f"job {args.resume}: its journaled run is unusable: {exc!r}"
+            ) from None
+        journal.lock(args.resume)  # one coordinator per job; JobLocked says who has it
         data = None
         if data_file:
             data = _load_data(data_file["path"], sim)

@@ -380,6 +380,41 @@ _OVERRIDES = {
 }
 
 
+def _leaves(d: dict, prefix: str = "") -> dict[str, object]:
+    out: dict[str, object] = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_leaves(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def resume_conflict(args: argparse.Namespace, settings: SolveSettings) -> str | None:
+    """Why the job flags given with ``--resume`` cannot apply, or None if each equals the journal's.
+
+    A resumed job runs with its journaled settings: a flag that would change
+    one is refused rather than silently ignored (the cluster-side options,
+    ``--out`` and the like are not job settings and may differ).
+    """
+    argv = getattr(args, "argv", [])
+    old = _leaves(settings.to_dict())
+    for option, apply in _OVERRIDES.items():
+        if not _given(argv, option):
+            continue
+        new = _leaves(apply(settings, args).to_dict())
+        changed = [f"{k} = {old[k]!r}" for k in old if new.get(k) != old[k]]
+        if changed:
+            dest = option.lstrip("-").replace("-", "_")
+            value = getattr(args, dest)
+            shown = option if isinstance(value, bool) else f"{option} {value}"
+            return (
+                f"{shown} differs from job {args.resume}'s journaled setting "
+                f"({', '.join(changed)}); --resume runs the job as journaled: drop the flag"
+            )
+    return None
+
+
 def job_from_args(args: argparse.Namespace):
     """(simulator, settings, prior, data file, simulator config) from flags, or a job file + flags.
 

@@ -170,3 +170,12 @@ def same_answer(a: dict, b: dict) -> None:
     assert a["policy"]["weights"] == b["policy"]["weights"]
     assert a["policy"]["basis"] == b["policy"]["basis"]
     assert a["values"] == b["values"]
+
+
+def fill(disk: Path, leave: int) -> Path:
+    """Take all but ``leave`` bytes of the file system at ``disk`` with one file."""
+    st = os.statvfs(disk)
+    filler = disk / "filler"
+    with filler.open("wb") as f:
+        f.write(b"\0" * (st.f_bavail * st.f_frsize - leave))
+    return filler

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from cluster import LONG_JOB, Cluster
+from cluster import LONG_JOB, Cluster, fill
 
 from abcrl.journal import Journal
 from abcrl.tickets import TicketResults
@@ -295,34 +295,11 @@ def test_a_second_resume_of_a_running_job_on_one_cluster_refuses_with_one_line(t
 # -- a full disk -------------------------------------------------------------------------------
 
 
-@pytest.fixture
-def small_disk(tmp_path) -> Path:
-    """A 4 MiB tmpfs of its own (root only; the test is skipped where mounting is refused)."""
-    disk = tmp_path / "disk"
-    disk.mkdir()
-    mount = subprocess.run(
-        ["mount", "-t", "tmpfs", "-o", "size=4m", "tmpfs", str(disk)], capture_output=True
-    )
-    if mount.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {mount.stderr.decode().strip()}")
-    yield disk
-    subprocess.run(["umount", "-l", str(disk)], check=False)
-
-
-def _fill(disk: Path, leave: int) -> Path:
-    """Take all but ``leave`` bytes of the file system with one file."""
-    st = os.statvfs(disk)
-    filler = disk / "filler"
-    with filler.open("wb") as f:
-        f.write(b"\0" * (st.f_bavail * st.f_frsize - leave))
-    return filler
-
-
 def test_a_full_disk_pauses_journaling_and_the_job_still_finishes_and_resumes(small_disk):
     """The job's answer reaches stdout with one warning; the journaled part resumes later."""
     path = small_disk / "journal.sqlite"
     Journal(path).close()  # the empty journal fits; ~1400 tickets' worth will not
-    filler = _fill(small_disk, leave=96 * 1024)
+    filler = fill(small_disk, leave=96 * 1024)
     proc = _run("--samplers", "1", "--json", "--journal", str(path), *SHORT_JOB)
     assert proc.returncode == 0, proc.stderr[-2000:]
     result = json.loads(proc.stdout)

@@ -9,6 +9,7 @@ import sys
 
 import numpy as np
 import pytest
+from cluster import fill
 
 ABCRL = [sys.executable, "-m", "abcrl"]
 JOB = ["--env", "pendulum", "--ndat", "30", "--statistic", "utility", "--accept", "20"]
@@ -110,3 +111,48 @@ def test_report_of_a_directory_without_a_job_exits_2(tmp_path):
     proc = abcrl("report", str(tmp_path))
     assert proc.returncode == 2
     assert "no result.json; write one with --out" in proc.stderr
+
+
+@pytest.mark.parametrize("command", ["solve", "run"])
+def test_a_full_disk_keeps_the_previous_out_folder_whole_and_the_result_reaches_stdout(
+    small_disk, command
+):
+    """The second run's folder does not fit: DIR keeps the first run, whole; stdout the second."""
+    out = small_disk / "out"
+    extra = ["--no-journal", "--samplers", "1"] if command == "run" else []
+    assert abcrl(command, *JOB, "--out", str(out), *extra).returncode == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    fill(small_disk, leave=16 * 1024)  # run.json fits, the tickets do not
+    proc = abcrl(command, *JOB, "--epsilon", "0.3", "--json", "--out", str(out), *extra)
+    assert proc.returncode == 1, proc.stderr
+    assert json.loads(proc.stdout)["settings"]["abc"]["epsilon"] == 0.3
+    assert proc.stderr.strip().splitlines()[-1] == (
+        f"abcrl {command}: cannot write --out {out}: No space left on device; the previous "
+        "run's folder is kept; the result is on stdout only"
+    )
+    assert "Traceback" not in proc.stderr
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    assert sorted(os.listdir(small_disk)) == ["filler", "out"]  # no temporary folder left
+
+
+def test_out_replaces_an_earlier_runs_folder_as_a_whole(tmp_path):
+    out = tmp_path / "job"
+    assert abcrl("solve", *JOB, "--out", str(out)).returncode == 0
+    assert abcrl("report", str(out)).returncode == 0  # its pictures belong to the first run
+    assert abcrl("solve", *JOB, "--epsilon", "0.3", "--out", str(out)).returncode == 0
+    assert json.loads((out / "run.json").read_text())["epsilon0"] == 0.3
+    assert json.loads((out / "result.json").read_text())["settings"]["abc"]["epsilon"] == 0.3
+    assert not list(out.glob("*.png"))
+    assert sorted(os.listdir(tmp_path)) == ["job"]
+
+
+def test_out_refuses_a_folder_holding_other_files_before_any_work(tmp_path):
+    """Replacing DIR whole would delete them: exit 2 with one line, the folder untouched."""
+    (tmp_path / "notes.txt").write_text("mine")
+    proc = abcrl("solve", *JOB, "--out", str(tmp_path))
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == (
+        f"abcrl solve: --out {tmp_path}: holds files an earlier --out did not write "
+        "(notes.txt); the run replaces the whole folder: give a new or empty one"
+    )
+    assert os.listdir(tmp_path) == ["notes.txt"]

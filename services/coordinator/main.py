@@ -110,7 +110,10 @@ def _run(args: argparse.Namespace, log, journal: Journal | None, resolve_job) ->
     extra: dict = {}
     from abcrl.cli import keep_for_out
 
-    on_abc, write_out = keep_for_out(args, job.sim, job.prior)
+    try:
+        on_abc, write_out = keep_for_out(args, job.sim, job.prior)
+    except ValueError as exc:  # an --out DIR the run may not replace
+        raise UsageError(str(exc)) from None
 
     def run_on(endpoints: list[str]) -> dict:
         conf = client_config(endpoints, config_file=args.config, lease_ms=None)
@@ -168,7 +171,7 @@ def _run(args: argparse.Namespace, log, journal: Journal | None, resolve_job) ->
         "samplers": None if args.connect else args.samplers,
         "planners": None if args.connect else args.planners,
     }
-    write_out(result)
+    written = write_out(result)
     if note := posterior_shortfall(result):
         print(note, file=sys.stderr)
     if args.json:
@@ -184,7 +187,7 @@ def _run(args: argparse.Namespace, log, journal: Journal | None, resolve_job) ->
             print(f"  messages dropped         {result['dropped']}")
         for name, why in result["refused"].items():
             print(f"  refused by {name:13s} {why}")
-    return 0
+    return 0 if written else 1
 
 
 def solve_on_cluster(

@@ -526,16 +526,16 @@ def format_summary(result: dict, title: str = "abcrl solve") -> str:
 def _cmd_solve(args: argparse.Namespace) -> int:
     try:
         sim, settings, prior, data, _ = resolve_job(args)
-    except ValueError as exc:  # job-file fields, limits, names, data files
+        on_abc, write_out = keep_for_out(args, sim, prior)
+    except ValueError as exc:  # job-file fields, limits, names, data files, --out DIR
         print(f"abcrl solve: {exc}", file=sys.stderr)
         return 2
-    on_abc, write_out = keep_for_out(args, sim, prior)
     try:
         result = solve(sim, settings, prior, data=data, on_abc=on_abc)
     except NoModelAccepted as exc:
         print(f"abcrl solve: {exc}", file=sys.stderr)
         return 1
-    write_out(result)
+    written = write_out(result)
     if note := posterior_shortfall(result):
         print(note, file=sys.stderr)
     if args.json:
@@ -543,7 +543,7 @@ def _cmd_solve(args: argparse.Namespace) -> int:
         sys.stdout.write("\n")
     else:
         print(format_summary(result))
-    return 0
+    return 0 if written else 1
 
 
 def _cmd_envs(args: argparse.Namespace) -> int:
@@ -654,19 +654,30 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 
 def keep_for_out(args: argparse.Namespace, sim, prior):
-    """An ``on_abc`` hook for solve and the result writer for ``--out DIR`` (or Nones)."""
+    """An ``on_abc`` hook for solve and the result writer for ``--out DIR`` (or Nones).
+
+    A DIR the run may not replace is refused here, before any work (OutDirError,
+    a ValueError). The writer returns False after saying in one line on stderr
+    that the folder could not be written: the caller still prints the result.
+    """
     if not getattr(args, "out", None):
-        return None, lambda result: None
+        return None, lambda result: True
+    from abcrl.outdir import OutDirError, check_out, write_out
+
+    check_out(args.out)
     kept: dict = {}
 
     def on_abc(abc, planned) -> None:
         kept.update(abc=abc, planned=planned)
 
-    def write(result: dict) -> None:
-        from abcrl.outdir import write_out
-
-        write_out(args.out, result, kept["abc"], kept["planned"], sim,
-                  prior or sim.default_prior())  # fmt: skip
+    def write(result: dict) -> bool:
+        try:
+            write_out(args.out, result, kept["abc"], kept["planned"], sim,
+                      prior or sim.default_prior())  # fmt: skip
+        except OutDirError as exc:
+            print(f"abcrl {args.command}: {exc}; the result is on stdout only", file=sys.stderr)
+            return False
+        return True
 
     return on_abc, write
 

@@ -13,12 +13,22 @@ DIR/policy.npz    the returned policy: basis low/high/k and weights
 DIR/journal.sqlite the job spec and every ticket result (abcrl.journal), as a
                   coordinator's journal holds them
 
-Every file is written whole or not at all (abcrl.atomic); nothing is pickled.
+The folder is written whole or not at all: every file goes into a sibling
+temporary folder, which then takes DIR's place in one rename (an atomic
+exchange with the previous run's folder, where the kernel has one), so a
+crash or a full disk at any moment leaves DIR holding the previous run or the
+new one, never a mix. Nothing is pickled.
 """
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import errno
 import json
+import os
+import shutil
+import sqlite3
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +36,7 @@ import numpy as np
 from abcrl import atomic
 from abcrl.abc import AbcResult, round_epsilon
 from abcrl.envs import Simulator, spec_of
+from abcrl.journal import JournalError
 from abcrl.lspi import LspiResult
 from abcrl.priors import Prior
 from abcrl.statistics import FeatureSummary
@@ -48,6 +59,50 @@ def _tickets(res: TicketResults, epsilon0: float, n_sam: int) -> dict[str, np.nd
     }
 
 
+#: What a folder written by --out (and then drawn by abcrl report) may hold: only such
+#: a folder, or an empty one, is replaced by the next run.
+OUR_FILES = frozenset(
+    {"result.json", "run.json", "tickets.npz", "posterior.npz", "policy.npz", "journal.sqlite"}
+    | {"journal.sqlite-wal", "journal.sqlite-shm"}
+    | {f"{n}.png" for n in ("posterior-marginals", "posterior-pairs", "rounds", "distances")}
+    | {"policy.png"}
+)
+
+
+class OutDirError(ValueError):
+    """``--out DIR`` cannot be (or was not) written; the message is one line."""
+
+
+def check_out(out: str | Path) -> None:
+    """Refuse, before any work, a DIR the run could not replace without losing someone's files."""
+    out = Path(out)
+    if out.is_symlink() and not out.is_dir():
+        raise OutDirError(f"--out {out}: a dangling symbolic link; give a folder")
+    if not out.exists():
+        return
+    if not out.is_dir():
+        raise OutDirError(f"--out {out}: not a folder")
+    foreign = sorted(
+        p.name for p in out.iterdir() if p.name not in OUR_FILES and not _atomic_leftover(p.name)
+    )
+    if foreign:
+        shown = ", ".join(foreign[:3]) + (", …" if len(foreign) > 3 else "")
+        raise OutDirError(
+            f"--out {out}: holds files an earlier --out did not write ({shown}); the run "
+            "replaces the whole folder: give a new or empty one"
+        )
+
+
+def _atomic_leftover(name: str) -> bool:
+    """A temporary file of abcrl.atomic a crash left behind (.NAME.PID.tmpSUFFIX)."""
+    for ours in OUR_FILES:
+        if name.startswith(f".{ours}."):
+            pid, _, rest = name[len(ours) + 2 :].partition(".")
+            if pid.isdigit() and rest.startswith("tmp"):
+                return True
+    return False
+
+
 def write_out(
     out: str | Path,
     result: dict,
@@ -56,8 +111,109 @@ def write_out(
     sim: Simulator,
     prior: Prior,
 ) -> None:
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    """Write the run's folder at ``out`` whole, replacing an earlier run's; OutDirError if not.
+
+    On failure ``out`` is as it was (the previous run's folder, or none) and
+    no temporary folder is left behind.
+    """
+    out = Path(os.path.realpath(out))  # a symbolic link to a folder: replace the folder
+    check_out(out)
+    _remove_leftovers(out)
+    tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
+    try:
+        shutil.rmtree(tmp, ignore_errors=True)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp.mkdir()
+        _write_files(tmp, result, abc, planned, sim, prior)
+        _fsync(tmp)
+        _put_in_place(tmp, out)
+    except (OSError, sqlite3.Error, JournalError) as exc:
+        shutil.rmtree(tmp, ignore_errors=True)
+        kept = "the previous run's folder is kept" if out.is_dir() else "nothing was written"
+        raise OutDirError(f"cannot write --out {out}: {_reason(exc)}; {kept}") from None
+
+
+def _reason(exc: BaseException) -> str:
+    if isinstance(exc, OSError) and exc.strerror:
+        return exc.strerror
+    return str(exc)
+
+
+def _fsync(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+_RENAME_EXCHANGE = 2
+_AT_FDCWD = -100
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap two paths atomically (Linux renameat2 RENAME_EXCHANGE); False where unsupported."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        renameat2 = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    renameat2.argtypes = [
+        ctypes.c_int,
+        ctypes.c_char_p,
+        ctypes.c_int,
+        ctypes.c_char_p,
+        ctypes.c_uint,
+    ]
+    if renameat2(_AT_FDCWD, os.fsencode(a), _AT_FDCWD, os.fsencode(b), _RENAME_EXCHANGE) == 0:
+        return True
+    err = ctypes.get_errno()
+    if err in (errno.ENOSYS, errno.EINVAL, errno.ENOTSUP):
+        return False  # this kernel or file system cannot exchange
+    raise OSError(err, os.strerror(err), str(b))
+
+
+def _put_in_place(tmp: Path, out: Path) -> None:
+    """Make the complete folder ``tmp`` be ``out``; the previous ``out``, if any, is deleted."""
+    if not out.exists():
+        os.rename(tmp, out)
+    elif _exchange(tmp, out):
+        shutil.rmtree(tmp, ignore_errors=True)  # tmp now holds the previous run
+    else:  # two renames: a crash between them leaves the previous run at .NAME.old-PID
+        old = out.with_name(f".{out.name}.old-{os.getpid()}")
+        os.rename(out, old)
+        os.rename(tmp, out)
+        shutil.rmtree(old, ignore_errors=True)
+    _fsync(out.parent)
+
+
+def _remove_leftovers(out: Path) -> None:
+    """Temporary folders of earlier writers of ``out`` whose process is gone."""
+    with contextlib.suppress(OSError):
+        for p in out.parent.glob(f".{out.name}.*-*"):
+            kind, _, pid = p.name[len(out.name) + 2 :].partition("-")
+            if kind in ("tmp", "old") and pid.isdigit() and not _alive(int(pid)):
+                shutil.rmtree(p, ignore_errors=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _write_files(
+    out: Path,
+    result: dict,
+    abc: AbcResult,
+    planned: LspiResult,
+    sim: Simulator,
+    prior: Prior,
+) -> None:
     s = result["settings"]["abc"]
     e0, n_sam = s["epsilon"], s["n_sam"]
     run = {
@@ -105,7 +261,7 @@ def _journal(path: Path, result: dict, abc: AbcResult, sim: Simulator, prior: Pr
     job = ticket_job(sim, result["data_utility"], settings, prior, features=features)
     spec = encode("job_spec", job_to_wire(job_id, job))
     path.unlink(missing_ok=True)
-    with Journal(path) as journal:
+    with Journal(path, pause_on_error=False) as journal:  # a copy: whole, or the folder fails
         journal.start(job_id, spec, {"env": spec_of(sim), "settings": settings.to_dict()},
                       sim.n_params)  # fmt: skip
         if abc.tickets is not None:

@@ -268,22 +268,42 @@ def test_a_job_lock_of_a_live_process_refuses_and_a_dead_ones_is_taken_over(tmp_
     db.close()
 
 
-def test_a_second_resume_of_a_running_job_on_one_cluster_refuses_with_one_line(tmp_path):
-    """Two coordinators of one job would both answer its leases; the second must not start."""
-    journal = tmp_path / "journal.sqlite"
+def test_a_second_coordinator_of_a_running_job_on_one_cluster_refuses_with_one_line(tmp_path):
+    """Two coordinators of one job would both answer its leases; the second must not start.
+
+    The first waits for a sampler meanwhile, so it is surely still running. A
+    second one with the same journal is stopped by the journal's lock; one with
+    a copy of the journal (no lock in it) by the job's liveliness token.
+    """
+    journal, copy = tmp_path / "journal.sqlite", tmp_path / "copy.sqlite"
     cluster = Cluster(tmp_path)
     try:
-        cluster.sampler("s-a")
         cluster.planner("p")
-        first = cluster.run([*LONG_JOB, "--journal", str(journal)], "run-1")
+        first = cluster.run([*LONG_JOB, "--journal", str(journal), "--timeout", "300"], "run-1")
         job = first.job_id()
         second = cluster.run(["--resume", job, "--journal", str(journal)], "run-2")
         assert second.finish(timeout=60) == 2
-        refusal = [x for x in second.lines if x.startswith("abcrl run:")]
-        assert len(refusal) == 1, second.lines
-        assert refusal[0].startswith(
+        said = [x for x in second.lines if x.startswith("abcrl run:")]
+        assert len(said) == 1, second.lines
+        assert said[0].startswith(
             f"abcrl run: job {job} is being run by another coordinator (pid {first.p.pid} on "
         )
+
+        src, dst = sqlite3.connect(journal), sqlite3.connect(copy)
+        src.backup(dst)
+        with dst:
+            dst.execute("DELETE FROM locks")
+        src.close(), dst.close()
+        third = cluster.run(["--resume", job, "--journal", str(copy)], "run-3")
+        assert third.finish(timeout=60) == 2
+        said = [x for x in third.lines if x.startswith("abcrl run:")]
+        assert len(said) == 1, third.lines
+        assert said[0].startswith(
+            f"abcrl run: job {job} is being run by another coordinator on this cluster (its "
+            f"token abcrl/v1/alive/job/{job} is up)"
+        )
+
+        cluster.sampler("s-a")
         assert first.json()["job"] == job  # undisturbed
         db = sqlite3.connect(journal)
         assert db.execute("SELECT COUNT(*) FROM locks").fetchone() == (0,)  # released at finish

@@ -22,6 +22,7 @@ from abcrl.services.common import setup_logging
 from abcrl import envs
 from abcrl.abc import AbcSettings, NoModelAccepted
 from abcrl.journal import Journal, JournaledJob, JournalError, check_resumable, default_path
+from abcrl.net import keys
 from abcrl.net.session import ConnectError, client_config, open_session, router_config
 from abcrl.solve import posterior_shortfall
 
@@ -223,6 +224,12 @@ def solve_on_cluster(
         if resume is not None:  # before any lease: is the journal what this job would compute?
             spec = encode("job_spec", job_to_wire(resume.id, job))
             check_resumable(resume, job, spec, abc.n_sam * abc.max_rounds)
+            if _job_alive(session, resume.id):  # a coordinator with another copy of the journal
+                raise UsageError(
+                    f"job {resume.id} is being run by another coordinator on this cluster (its "
+                    f"token {keys.alive('job', resume.id)} is up); wait for it to finish, or stop "
+                    "it first"
+                )
         cj = ClusterJob(
             session,
             job,
@@ -274,6 +281,12 @@ def solve_on_cluster(
         "resimulated_tickets": cj.ledger.released_preloaded,
     }
     return result
+
+
+def _job_alive(session, job_id: str, timeout: float = 2.0) -> bool:
+    """Whether some coordinator on the cluster holds the job's liveliness token now."""
+    replies = session.liveliness().get(keys.alive("job", job_id), timeout=timeout)
+    return any(reply.ok is not None for reply in replies)
 
 
 class UsageError(ValueError):

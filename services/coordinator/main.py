@@ -21,7 +21,8 @@ from abcrl.services.common import setup_logging
 
 from abcrl import envs
 from abcrl.abc import AbcSettings, NoModelAccepted
-from abcrl.journal import Journal, JournaledJob, JournalError, default_path
+from abcrl.journal import Journal, JournaledJob, JournalError, check_resumable, default_path
+from abcrl.net import keys
 from abcrl.net.session import ConnectError, client_config, open_session, router_config
 from abcrl.solve import posterior_shortfall
 
@@ -82,9 +83,6 @@ def _interrupt(signum, frame):
 
 
 def run_command(args: argparse.Namespace, resolve_job) -> int:
-    from abcrl.services.coordinator.cluster import LocalCluster
-    from abcrl.services.coordinator.job import JobRefused, JobTimeout
-
     # SIGINT too: Python installs no handler when it starts with SIGINT ignored
     # (a background job of a shell script), and the run must stop on it anyway.
     signal.signal(signal.SIGINT, _interrupt)
@@ -92,12 +90,23 @@ def run_command(args: argparse.Namespace, resolve_job) -> int:
     log = setup_logging("coordinator", "run", args.verbose)
     if not args.verbose:
         log.setLevel("WARNING")
+    journal = None
     try:
         journal = None if args.no_journal else Journal(args.journal or default_path())
-        job = _job_to_run(args, journal, resolve_job)
-    except (JournalError, UsageError) as exc:
+        return _run(args, log, journal, resolve_job)
+    except (JournalError, UsageError) as exc:  # the job's lock, its journaled state
         print(f"abcrl run: {exc}", file=sys.stderr)
         return 2
+    finally:
+        if journal is not None:
+            journal.close()  # releases the job's lock, whatever happened
+
+
+def _run(args: argparse.Namespace, log, journal: Journal | None, resolve_job) -> int:
+    from abcrl.services.coordinator.cluster import LocalCluster
+    from abcrl.services.coordinator.job import JobRefused, JobTimeout
+
+    job = _job_to_run(args, journal, resolve_job)
     if job.finished is not None:  # resuming a job that had already finished
         print(f"abcrl run: job {args.resume} had already finished", file=sys.stderr)
         print(json.dumps(job.finished) if args.json else json.dumps(job.finished, indent=1))
@@ -106,7 +115,10 @@ def run_command(args: argparse.Namespace, resolve_job) -> int:
     extra: dict = {}
     from abcrl.cli import keep_for_out
 
-    on_abc, write_out = keep_for_out(args, job.sim, job.prior)
+    try:
+        on_abc, write_out = keep_for_out(args, job.sim, job.prior)
+    except ValueError as exc:  # an --out DIR the run may not replace
+        raise UsageError(str(exc)) from None
 
     def run_on(endpoints: list[str]) -> dict:
         conf = client_config(endpoints, config_file=args.config, lease_ms=None)
@@ -164,7 +176,7 @@ def run_command(args: argparse.Namespace, resolve_job) -> int:
         "samplers": None if args.connect else args.samplers,
         "planners": None if args.connect else args.planners,
     }
-    write_out(result)
+    written = write_out(result)
     if note := posterior_shortfall(result):
         print(note, file=sys.stderr)
     if args.json:
@@ -180,7 +192,7 @@ def run_command(args: argparse.Namespace, resolve_job) -> int:
             print(f"  messages dropped         {result['dropped']}")
         for name, why in result["refused"].items():
             print(f"  refused by {name:13s} {why}")
-    return 0
+    return 0 if written else 1
 
 
 def solve_on_cluster(
@@ -207,6 +219,8 @@ def solve_on_cluster(
     from abcrl.services.coordinator.job import ClusterJob
 
     from abcrl.limits import check_timeout
+    from abcrl.net.jobspec import job_to_wire
+    from abcrl.net.messages import encode
     from abcrl.solve import solve
 
     check_timeout("timeout", timeout)
@@ -215,6 +229,15 @@ def solve_on_cluster(
     jobs: list[ClusterJob] = []
 
     def sampler(job, abc: AbcSettings):
+        if resume is not None:  # before any lease: is the journal what this job would compute?
+            spec = encode("job_spec", job_to_wire(resume.id, job))
+            check_resumable(resume, job, spec, abc.n_sam * abc.max_rounds)
+            if _job_alive(session, resume.id):  # a coordinator with another copy of the journal
+                raise UsageError(
+                    f"job {resume.id} is being run by another coordinator on this cluster (its "
+                    f"token {keys.alive('job', resume.id)} is up); wait for it to finish, or stop "
+                    "it first"
+                )
         cj = ClusterJob(
             session,
             job,
@@ -268,6 +291,12 @@ def solve_on_cluster(
     return result
 
 
+def _job_alive(session, job_id: str, timeout: float = 2.0) -> bool:
+    """Whether some coordinator on the cluster holds the job's liveliness token now."""
+    replies = session.liveliness().get(keys.alive("job", job_id), timeout=timeout)
+    return any(reply.ok is not None for reply in replies)
+
+
 class UsageError(ValueError):
     """A run that cannot start as asked (exit code 2)."""
 
@@ -292,15 +321,29 @@ def _job_to_run(args: argparse.Namespace, journal: Journal | None, resolve_job) 
         if journal is None:
             raise UsageError("--resume needs the journal; drop --no-journal")
         jj = journal.load(args.resume)
+        from abcrl.cli import resume_conflict
+
+        try:
+            settings = SolveSettings.from_dict(jj.run["settings"])
+        except (KeyError, ValueError, TypeError, AttributeError) as exc:
+            raise JournalError(
+                f"job {args.resume}: its journaled settings are unusable: {exc!r}"
+            ) from None
+        if conflict := resume_conflict(args, settings):
+            raise UsageError(conflict)
         if jj.finished:
             return JobToRun(None, None, None, jj.run, jj, finished=jj.result)
         try:
             sim = envs.make(jj.run["env"], config=jj.run.get("simulator_config"))
-            settings = SolveSettings.from_dict(jj.run["settings"])
             prior = prior_from_spec(jj.run["prior"]) if jj.run.get("prior") else None
-        except (KeyError, ValueError) as exc:
-            raise JournalError(f"job {args.resume}: its journaled run is unusable: {exc}") from None
-        data_file = jj.run.get("data")
+            data_file = jj.run.get("data")
+            if data_file:
+                data_file = {"path": str(data_file["path"]), "sha256": str(data_file["sha256"])}
+        except (KeyError, ValueError, TypeError, AttributeError) as exc:
+            raise JournalError(
+                f"job {args.resume}: its journaled run is unusable: {exc!r}"
+            ) from None
+        journal.lock(args.resume)  # one coordinator per job; JobLocked says who has it
         data = None
         if data_file:
             data = _load_data(data_file["path"], sim)

@@ -36,7 +36,7 @@ PLAN_JOB = [
 
 MOUNTAIN_CAR_PRIOR = {
     "x_max": (0.25, 0.5),
-    "x_min": (-1.8, 1.2),
+    "x_min": (-1.8, 2.2),  # up to 0.4: above x_max's 0.25
     "v_max": (0.035, 0.07),
     "v_min": (-0.105, 0.07),
     "accel": (0.0005, 0.001),
@@ -163,7 +163,7 @@ def test_a_plan_request_for_an_empty_state_box_is_refused_and_the_planner_lives(
                 "noise": (0.005, 0.01),
                 "dt": (1e-8, 1e-7),
             },
-            "needs dt >= 0.0001",
+            "needs dt >= 1e-4",
         ),
         (
             "pendulum",  # valid, but 500 substeps a step: over the work a ticket may take

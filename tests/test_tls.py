@@ -152,3 +152,18 @@ def test_a_sampler_certificate_cannot_publish_done_policy_or_anothers_results(tl
     assert not any("results/s-2" in x or "forged" in x for x in run.lines)
     for s in (s1, s2):
         assert not any("(malformed): done" in x for x in s.lines), s.label  # no forged done
+
+
+def test_a_sampler_named_other_than_its_certificate_is_told_why_it_gets_no_work(tls):
+    """The ACL drops its token and results; it takes no lease and says what is wrong."""
+    conf = str(tls.pki / "s-1.json5")
+    wrong = tls.start(
+        ["sampler", "--config", conf, "--connect", tls.endpoint, "--name", "s-2"], "s-wrong"
+    )
+    wrong.wait_for_line("ready")
+    tls.worker("planner", "p-1").wait_for_line("ready")
+    run = tls.run([*LONG_JOB, "--timeout", "4"])
+    assert run.finish(timeout=120) == 1
+    assert any("no sampler alive for 4 s" in line for line in run.lines)
+    line = wrong.wait_for_line("no liveliness token of 's-2'", timeout=30)
+    assert "is --name the name in its certificate" in line

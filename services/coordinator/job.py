@@ -28,7 +28,7 @@ from abcrl.lspi import LspiResult, LspiSettings
 from abcrl.net import keys
 from abcrl.net.codec import ProtocolError
 from abcrl.net.jobspec import job_to_wire
-from abcrl.net.messages import PLAN_NOT_ALLOWED, decode, encode
+from abcrl.net.messages import PLAN_NOT_ALLOWED, RESULTS_LOST, decode, encode
 from abcrl.net.session import payload_bytes, put
 from abcrl.policies import LinearGreedyPolicy
 from abcrl.tickets import TicketJob
@@ -404,9 +404,24 @@ class ClusterJob:
         body = {"job": self.job_id, "status": "wait", "lease": 0, "k0": 0, "k1": 0}
         if self.ledger.decision is not None:
             body["status"] = "done"
-        elif req["worker"] not in self.samplers or req["worker"] in self.silent:
+        elif req["worker"] not in self.samplers:
             # Leases go to live samplers only: a made-up name gets nothing (and costs nothing).
             self.drop("unknown-worker", f"lease request from {req['worker']!r}: no live token")
+            query.reply_err(
+                f"unknown sampler: no liveliness token of {req['worker']!r} has reached job "
+                f"{self.job_id}'s coordinator (just started? else does the router's ACL deny "
+                "it: is --name the name in its certificate?)".encode()
+            )
+            return
+        elif req["worker"] in self.silent:
+            pass  # a sampler called hung gets no lease until it beats again
+        elif self.ledger.results_lost(req["worker"]):
+            query.reply_err(
+                f"{RESULTS_LOST} no result of sampler {req['worker']} ever reached job "
+                f"{self.job_id}'s coordinator: does the router's ACL deny its results key "
+                "(is --name the name its certificate may publish under)?".encode()
+            )
+            return
         else:
             lease = self.ledger.issue(req["worker"], now)
             if lease is not None:

@@ -149,8 +149,8 @@ class TicketLedger:
         """The next lease for ``worker``, or None when nothing may be handed out now."""
         if self.decision is not None:
             return None
-        stats = self.workers.setdefault(worker, WorkerStats())
-        if stats.expired and not stats.blocks:
+        self.workers.setdefault(worker, WorkerStats())
+        if self.results_lost(worker):
             return None
         if self.holding.get(worker, 0) >= self.max_leases_per_worker:
             mine = (x for x in self.leases.values() if x.worker == worker)
@@ -171,6 +171,11 @@ class TicketLedger:
         k1 = min(k0 + size, ceiling)
         self.frontier = k1
         return self._new_lease(k0, k1, worker, now)
+
+    def results_lost(self, worker: str) -> bool:
+        """A lease of ``worker`` timed out and none of its results ever arrived."""
+        stats = self.workers.get(worker)
+        return stats is not None and stats.expired > 0 and stats.blocks == 0
 
     def _first_unknown(self, k0: int, k1: int) -> int:
         while k0 < k1 and self._known[k0]:

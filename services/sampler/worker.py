@@ -26,7 +26,7 @@ from abcrl.limits import MAX_FEATURE_CELLS, MAX_PASS_STEPS, MAX_ROWS_PER_PASS
 from abcrl.net import keys
 from abcrl.net.codec import ProtocolError
 from abcrl.net.jobspec import job_from_wire
-from abcrl.net.messages import decode, encode
+from abcrl.net.messages import RESULTS_LOST, decode, encode
 from abcrl.net.session import payload_bytes, publisher, put
 from abcrl.tickets import TicketJob, TicketResults, compute_tickets
 
@@ -127,10 +127,14 @@ class Sampler(Worker):
             return True
         return False
 
-    def _reply(self, selector: str, payload: bytes, kind: str) -> dict | None:
+    def _reply(self, selector: str, payload: bytes, kind: str) -> dict | str | None:
+        """The decoded reply, None, or the error text of a refusal that says results are lost."""
         for reply in self.session.get(selector, payload=payload, timeout=QUERY_TIMEOUT):
             if reply.ok is None:
-                self.log.warning("%s refused: %s", selector, payload_bytes(reply.err)[:200])
+                why = payload_bytes(reply.err)[:1000].decode(errors="replace")
+                if why.startswith(RESULTS_LOST):
+                    return why
+                self.drop("refused", f"{selector}: {why[:300]}")  # logged once per 10 s
                 return None
             try:
                 _, msg = decode(payload_bytes(reply.ok), kind)
@@ -141,7 +145,7 @@ class Sampler(Worker):
 
     def _fetch_spec(self, job_id: str, state: JobState) -> bool:
         spec = self._reply(keys.spec(job_id), b"", "job_spec")
-        if spec is None:
+        if not isinstance(spec, dict):
             state.wait_until = time.monotonic() + 0.5
             return False
         try:
@@ -169,6 +173,9 @@ class Sampler(Worker):
     def _lease(self, job_id: str) -> dict | None:
         request = encode("lease_request", {"job": job_id, "worker": self.name})
         lease = self._reply(keys.lease(job_id), request, "lease")
+        if isinstance(lease, str):  # said loudly, once: this sampler's results do not arrive
+            self._refuse(job_id, self.jobs[job_id], lease)
+            return None
         if lease is not None and lease["job"] != job_id:
             self.drop("job", f"lease for {lease['job']!r} under {job_id!r}")
             return None

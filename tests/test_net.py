@@ -228,11 +228,11 @@ def test_ledger_expires_leases_and_bounds_its_lookahead():
 def test_ledger_holds_each_worker_to_two_leases():
     led = TicketLedger(n_sam=100, epsilon=1.0, max_rounds=3, n_params=1, first_block=4)
     a, b = led.issue("w", 0), led.issue("w", 0)
-    c = led.issue("w", 0)  # a third hands the oldest back to the pool, lowest first
-    assert set(led.leases) == {b.id, c.id} and led.holding == {"w": 2}
-    assert (a.k0, b.k0, c.k0, led.issue("v", 0).k0) == (0, 4, 0, 8)
+    assert led.issue("w", 0) is None and led.holding == {"w": 2}  # a flood under one name
+    assert led.issue("v", 0).k0 == 8  # others are served as before
     rows = (np.zeros((4, 1)), np.zeros(4), np.full(4, 9.0))
-    assert led.record(a.id, "w", 0, 4, *rows, 1) == (4, 0)  # its late result still counts
+    assert led.record(a.id, "w", 0, 4, *rows, 1) == (4, 0)
+    assert led.issue("w", 1).k0 == 12 and b.k0 == 4  # an answered lease frees a place
 
 
 def test_ledger_gives_no_more_leases_to_a_worker_whose_results_never_arrive():

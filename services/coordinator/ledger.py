@@ -74,7 +74,7 @@ class TicketLedger:
     target_block_seconds: float = 0.3
     max_block: int = 2000
     first_block: int = 4
-    #: Leases one worker may hold; one more hands its oldest back to the pool.
+    #: Leases one worker may hold; it gets no more until one is answered or expires.
     max_leases_per_worker: int = MAX_LEASES_PER_WORKER
 
     scan: int = 0
@@ -153,8 +153,7 @@ class TicketLedger:
         if self.results_lost(worker):
             return None
         if self.holding.get(worker, 0) >= self.max_leases_per_worker:
-            mine = (x for x in self.leases.values() if x.worker == worker)
-            self.release(min(mine, key=lambda x: x.id))  # a late result still counts
+            return None  # its results are still on their way (or it is not what it says)
         size = self.block_size(worker)
         while self._free:
             k0, k1 = heapq.heappop(self._free)

@@ -58,8 +58,8 @@ MAX_FEATURES = 1 + 4096
 MAX_INBOX = 10_000
 #: Messages of one sender waiting in an inbox: no sender crowds out the others.
 MAX_INBOX_PER_SENDER = 256
-#: Leases one sampler may hold at once; asking for one more hands its oldest back
-#: (an honest sampler asks only when its last block is done).
+#: Leases one sampler may hold at once (an honest sampler asks for the next when it
+#: has sent the last block's result, which may still be on its way).
 MAX_LEASES_PER_WORKER = 2
 
 

@@ -162,8 +162,8 @@ def test_a_sampler_named_other_than_its_certificate_is_told_why_it_gets_no_work(
     )
     wrong.wait_for_line("ready")
     tls.worker("planner", "p-1").wait_for_line("ready")
-    run = tls.run([*LONG_JOB, "--timeout", "4"])
+    run = tls.run([*LONG_JOB, "--timeout", "8"])
     assert run.finish(timeout=120) == 1
-    assert any("no sampler alive for 4 s" in line for line in run.lines)
-    line = wrong.wait_for_line("no liveliness token of 's-2'", timeout=30)
+    assert any("no sampler alive for 8 s" in line for line in run.lines)
+    line = wrong.wait_for_line("no liveliness token of 's-2'", timeout=60)
     assert "is --name the name in its certificate" in line

@@ -28,7 +28,7 @@ from abcrl.lspi import LspiResult, LspiSettings
 from abcrl.net import keys
 from abcrl.net.codec import ProtocolError
 from abcrl.net.jobspec import job_to_wire
-from abcrl.net.messages import PLAN_NOT_ALLOWED, RESULTS_LOST, decode, encode
+from abcrl.net.messages import PLAN_NOT_ALLOWED, RESULTS_LOST, UNKNOWN_SAMPLER, decode, encode
 from abcrl.net.session import payload_bytes, put
 from abcrl.policies import LinearGreedyPolicy
 from abcrl.tickets import TicketJob
@@ -406,9 +406,10 @@ class ClusterJob:
             body["status"] = "done"
         elif req["worker"] not in self.samplers:
             # Leases go to live samplers only: a made-up name gets nothing (and costs nothing).
-            self.drop("unknown-worker", f"lease request from {req['worker']!r}: no live token")
+            # Not counted as dropped: a sampler's first request can outrun its token.
+            self.log.debug("lease request from %r: no live token", req["worker"])
             query.reply_err(
-                f"unknown sampler: no liveliness token of {req['worker']!r} has reached job "
+                f"{UNKNOWN_SAMPLER} no liveliness token of {req['worker']!r} has reached job "
                 f"{self.job_id}'s coordinator (just started? else does the router's ACL deny "
                 "it: is --name the name in its certificate?)".encode()
             )

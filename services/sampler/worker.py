@@ -26,11 +26,13 @@ from abcrl.limits import MAX_FEATURE_CELLS, MAX_PASS_STEPS, MAX_ROWS_PER_PASS
 from abcrl.net import keys
 from abcrl.net.codec import ProtocolError
 from abcrl.net.jobspec import job_from_wire
-from abcrl.net.messages import RESULTS_LOST, decode, encode
+from abcrl.net.messages import RESULTS_LOST, UNKNOWN_SAMPLER, decode, encode
 from abcrl.net.session import payload_bytes, publisher, put
 from abcrl.tickets import TicketJob, TicketResults, compute_tickets
 
 QUERY_TIMEOUT = 5.0
+#: How long the coordinator may not know our token before that is worth an error line.
+UNKNOWN_WARNING_AFTER = 3.0
 IDLE_SLEEP = 0.02
 
 
@@ -41,6 +43,8 @@ class JobState:
     publisher: zenoh.Publisher | None = None
     wait_until: float = 0.0
     tickets: int = 0
+    #: Since when its coordinator says it knows no token of ours (None: it does).
+    unknown_since: float | None = None
 
 
 class Sampler(Worker):
@@ -132,7 +136,7 @@ class Sampler(Worker):
         for reply in self.session.get(selector, payload=payload, timeout=QUERY_TIMEOUT):
             if reply.ok is None:
                 why = payload_bytes(reply.err)[:1000].decode(errors="replace")
-                if why.startswith(RESULTS_LOST):
+                if why.startswith((RESULTS_LOST, UNKNOWN_SAMPLER)):
                     return why
                 self.drop("refused", f"{selector}: {why[:300]}")  # logged once per 10 s
                 return None
@@ -158,6 +162,9 @@ class Sampler(Worker):
                 self.drop(exc.reason, exc.detail)
             self._refuse(job_id, state, reason)
             return False
+        except Exception as exc:  # a user's simulator that fails to build: this job only
+            self._refuse(job_id, state, f"cannot build the job: {type(exc).__name__}: {exc}")
+            return False
         state.publisher = publisher(self.session, keys.results(job_id, self.name))
         _wait_for_subscriber(state.publisher)
         self.log.info("job %s: %s, seed %d", job_id, state.job.simulator.name, state.job.seed)
@@ -173,8 +180,18 @@ class Sampler(Worker):
     def _lease(self, job_id: str) -> dict | None:
         request = encode("lease_request", {"job": job_id, "worker": self.name})
         lease = self._reply(keys.lease(job_id), request, "lease")
+        state = self.jobs[job_id]
+        if isinstance(lease, str) and lease.startswith(UNKNOWN_SAMPLER):
+            now = time.monotonic()
+            if state.unknown_since is None:
+                state.unknown_since = now  # our token may simply not have arrived yet
+            elif now - state.unknown_since > UNKNOWN_WARNING_AFTER:
+                self.log.error("job %s: %s", job_id, lease)
+                state.unknown_since = now  # said again after as long, not every retry
+            return None
+        state.unknown_since = None
         if isinstance(lease, str):  # said loudly, once: this sampler's results do not arrive
-            self._refuse(job_id, self.jobs[job_id], lease)
+            self._refuse(job_id, state, lease)
             return None
         if lease is not None and lease["job"] != job_id:
             self.drop("job", f"lease for {lease['job']!r} under {job_id!r}")

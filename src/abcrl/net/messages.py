@@ -41,6 +41,9 @@ PLAN_NOT_ALLOWED = "not allowed:"
 #: How a lease error starts when none of the sampler's results ever reached the
 #: coordinator (an ACL dropping them, say): the sampler refuses that job, loudly.
 RESULTS_LOST = "results lost:"
+#: How a lease error starts when the coordinator has seen no liveliness token of the
+#: asking sampler (normal for a moment after it starts; an ACL denying it, if it lasts).
+UNKNOWN_SAMPLER = "unknown sampler:"
 #: Largest θ.
 MAX_PARAMS = 256
 

@@ -32,6 +32,22 @@ LONG_JOB = [
     *SMALL,
 ]
 
+#: A plan of a few seconds (mountain car, 2000 rollouts): long enough to be caught mid-plan.
+PLAN_JOB = [
+    "--env",
+    "mountain-car",
+    "--ndat",
+    "5",
+    "--nsam",
+    "50",
+    "--nrol",
+    "2000",
+    "--eval-episodes",
+    "50",
+    "--seed",
+    "7",
+]
+
 
 def free_port() -> int:
     with socket.socket() as s:

@@ -9,7 +9,7 @@ import time
 from datetime import datetime
 
 import pytest
-from cluster import ABCRL, LONG_JOB, SMALL, Cluster, Proc, same_answer, solve
+from cluster import ABCRL, LONG_JOB, PLAN_JOB, SMALL, Cluster, Proc, same_answer, solve
 
 EQUALITY_JOBS = {
     "pendulum": [
@@ -185,20 +185,7 @@ def test_a_router_restart_mid_job_changes_nothing(cluster):
 def test_killed_planner_is_replaced(cluster):
     cluster.sampler("s-a")
     first, second = cluster.planner("p-1"), cluster.planner("p-2")
-    job = [
-        "--env",
-        "mountain-car",
-        "--ndat",
-        "5",
-        "--nsam",
-        "50",
-        "--nrol",
-        "2000",
-        "--eval-episodes",
-        "50",
-        "--seed",
-        "7",
-    ]
+    job = PLAN_JOB
     run = cluster.run(job)
     first.wait_for_line("planning job=", timeout=60)
     first.signal(signal.SIGKILL)

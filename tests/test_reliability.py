@@ -12,27 +12,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
-from cluster import ABCRL, LONG_JOB, Cluster, Proc, same_answer, solve
+from cluster import ABCRL, LONG_JOB, PLAN_JOB, Cluster, Proc, same_answer, solve
 
 from abcrl.net import keys
 from abcrl.net.messages import decode, encode
 from abcrl.net.session import client_config, payload_bytes, put
-
-#: A plan of a few seconds: long enough to be caught in the middle.
-PLAN_JOB = [
-    "--env",
-    "mountain-car",
-    "--ndat",
-    "5",
-    "--nsam",
-    "50",
-    "--nrol",
-    "2000",
-    "--eval-episodes",
-    "50",
-    "--seed",
-    "7",
-]
 
 MOUNTAIN_CAR_PRIOR = {
     "x_max": (0.25, 0.5),

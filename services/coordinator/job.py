@@ -575,18 +575,7 @@ class ClusterJob:
                 reply = False
             now = self._pump(0.0)
             if reply is False:
-                gone = name not in self.planners or ("planner", name) in self._leaving
-                why = (
-                    "gone"
-                    if gone
-                    else "silent (hung?)"
-                    if name in self.silent
-                    else f"no answer within --plan-timeout {plan_timeout:g} s"
-                    if now > deadline
-                    else "cancelled"
-                    if self._cancelled.is_set()
-                    else None
-                )
+                why = self._why_give_up(name, now > deadline, plan_timeout)
                 if why is None:
                     continue
                 self._cancel_plan(name)
@@ -616,6 +605,18 @@ class ClusterJob:
                 self.drop(getattr(exc, "reason", "field"), f"plan reply: {exc}")
                 continue
             return LspiResult(policy, msg["iterations"], msg["converged"])
+
+    def _why_give_up(self, name: str, late: bool, plan_timeout: float) -> str | None:
+        """Why to stop waiting for planner ``name`` now, or None to go on waiting."""
+        if name not in self.planners or ("planner", name) in self._leaving:
+            return "gone"
+        if name in self.silent:
+            return "silent (hung?)"
+        if late:
+            return f"no answer within --plan-timeout {plan_timeout:g} s"
+        if self._cancelled.is_set():
+            return "cancelled"
+        return None
 
     def _cancel_plan(self, name: str) -> None:
         """Tell a planner nobody waits for this job's plan (it stops between LSPI iterations)."""

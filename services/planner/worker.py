@@ -22,7 +22,6 @@ import zenoh
 from abcrl.services.common import Heartbeat, Inbox, Worker
 
 from abcrl import envs
-from abcrl.envs.valid import InvalidTheta
 from abcrl.lspi import LspiSettings, PlanCancelled
 from abcrl.net import keys
 from abcrl.net.codec import ProtocolError
@@ -144,7 +143,7 @@ class Planner(Worker):
             )
             query.reply_err(b"cancelled: nobody waits for this plan any more")
             return
-        except (InvalidTheta, ValueError) as exc:  # θ outside the valid set, work over the limits
+        except ValueError as exc:  # θ outside the valid set (InvalidTheta), work over the limits
             self.drop("field", f"plan request: {exc}")
             query.reply_err(f"refused: {exc}"[:1000].encode())
             return

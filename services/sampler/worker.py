@@ -28,7 +28,7 @@ from abcrl.net.codec import ProtocolError
 from abcrl.net.jobspec import job_from_wire
 from abcrl.net.messages import RESULTS_LOST, UNKNOWN_SAMPLER, decode, encode
 from abcrl.net.session import payload_bytes, publisher, put
-from abcrl.tickets import TicketJob, TicketResults, compute_tickets
+from abcrl.tickets import TicketJob, TicketResults, compute_tickets, prior_step_cost
 
 QUERY_TIMEOUT = 5.0
 #: How long the coordinator may not know our token before that is worth an error line.
@@ -257,8 +257,7 @@ def compute_in_passes(
     """
     if job.features is not None:
         max_rows = min(max_rows, MAX_FEATURE_CELLS // job.features.data.size)
-    low, high = job.prior.support()
-    cost = job.simulator.step_cost(np.asarray(low, float), np.asarray(high, float))
+    cost = prior_step_cost(job.simulator, job.prior)
     per_pass = max(
         1, min(max_rows // job.n_trj, int(MAX_PASS_STEPS // (job.n_trj * job.horizon * cost)))
     )

@@ -102,12 +102,17 @@ class TicketJob:
         check_model_work(self.simulator, self.prior, self.n_trj, self.horizon)
 
 
+def prior_step_cost(sim: Simulator, prior: Prior) -> float:
+    """The most one step can cost anywhere in the prior's support, substeps included."""
+    low, high = (np.asarray(b, dtype=np.float64) for b in prior.support())
+    return sim.step_cost(low, high)
+
+
 def check_model_work(sim: Simulator, prior: Prior, n_trj: int, horizon: int) -> None:
     """Refuse, before any work, a prior that can draw an invalid model (InvalidTheta) or
     tickets whose simulated steps, substeps included, exceed MAX_TICKET_STEPS (ValueError)."""
     sim.check_prior(prior)
-    low, high = (np.asarray(b, dtype=np.float64) for b in prior.support())
-    check_simulated_work("N_trj", n_trj, horizon, sim.step_cost(low, high), MAX_TICKET_STEPS)
+    check_simulated_work("N_trj", n_trj, horizon, prior_step_cost(sim, prior), MAX_TICKET_STEPS)
 
 
 @dataclass

@@ -101,7 +101,7 @@ class Simulator(ABC):
         return 1.0
 
     def _conditions(self) -> tuple[Condition, ...]:
-        return parse(self.valid, self.param_names, self.name)
+        return parse(tuple(self.valid), tuple(self.param_names), self.name)
 
     def default_prior(self) -> Prior:
         """The paper's prior (§4.1): each θ_i uniform between θ*_i/2 and 3θ*_i/2."""

@@ -13,6 +13,7 @@ A condition is ``NAME OP NAME`` or ``NAME OP NUMBER`` with OP one of
 
 from __future__ import annotations
 
+import functools
 import operator
 import re
 from collections.abc import Sequence
@@ -54,8 +55,14 @@ class Condition:
         return bool(_OPS[self.op](lhs, rhs))
 
 
-def parse(valid: Sequence[str], param_names: Sequence[str], owner: str) -> tuple[Condition, ...]:
-    """The declared conditions; a malformed one is a ValueError naming the simulator."""
+@functools.lru_cache(maxsize=256)
+def parse(
+    valid: tuple[str, ...], param_names: tuple[str, ...], owner: str
+) -> tuple[Condition, ...]:
+    """The declared conditions; a malformed one is a ValueError naming the simulator.
+
+    Cached: θ is checked on every lease and every result message.
+    """
     index = {name: i for i, name in enumerate(param_names)}
     out = []
     for text in valid:

@@ -205,12 +205,55 @@ def run_worker(role: str, argv, make_worker) -> int:
     try:
         conf = client_config(args.connect, config_file=args.config)
         with open_session(conf, ", ".join(args.connect)) as session:
+            check_name_is_ours(session, conf, role, name, stop)
             make_worker(session, name, log, Allow(tuple(args.allow))).run(stop)
-    except ConnectError as exc:
+    except (ConnectError, NameRefused) as exc:
         print(f"abcrl-{role}: {exc}", file=sys.stderr)
         return 1
     log.info("stopped")
     return 0
+
+
+#: How long a worker starting up waits to hear its own heartbeat back from the router.
+NAME_CHECK_SECONDS = 10.0
+
+
+class NameRefused(RuntimeError):
+    """The router does not pass on what this worker says under its name (its ACL)."""
+
+
+def check_name_is_ours(session, conf, role: str, name: str, stop: threading.Event) -> None:
+    """Raise NameRefused unless a heartbeat put under ``name`` comes back through the router.
+
+    A router's ACL drops, silently, everything a worker says under a name its
+    certificate does not carry: its token, heartbeats and results. Such a
+    worker would take leases whose results never arrive. So before any work it
+    puts heartbeats and listens for them on a second session of the same
+    identity (the router never sends a put back to the session it came from),
+    which only a router that lets this identity speak as ``name`` delivers.
+    """
+    from abcrl.net import keys
+    from abcrl.net.messages import encode
+    from abcrl.net.session import open_session, put
+
+    key = keys.heartbeat(role, name)
+    with open_session(conf, "the router (a second session, to check the name)") as probe:
+        heard = probe.declare_subscriber(key)
+        deadline = time.monotonic() + NAME_CHECK_SECONDS
+        while not stop.is_set() and time.monotonic() < deadline:
+            put(session, key, encode("heartbeat", {"worker": name, "seq": 0}))
+            for _ in range(10):
+                if heard.try_recv() is not None:
+                    return
+                time.sleep(0.02)
+        if stop.is_set():
+            return
+    raise NameRefused(
+        f"the router did not pass on this {role}'s heartbeat under the name {name!r} within "
+        f"{NAME_CHECK_SECONDS:g} s: is --name the common name of its certificate? (An ACL made "
+        "by an older deploy/tls/make_tls.py does not let workers hear their own heartbeat: "
+        "make it again.)"
+    )
 
 
 def _name_arg(text: str) -> str:

@@ -114,10 +114,23 @@ class Proc:
         return re.search(r"job (job-[0-9a-f]+) journaled", line).group(1)
 
     def finish(self, timeout: float = 120.0) -> int:
-        # stdout only: stderr belongs to the reader thread.
-        self.stdout = self.p.stdout.read()
-        self.p.wait(timeout=timeout)
+        """Its exit code once it ends; a process still running after ``timeout`` fails the test."""
+        out: list[str] = []
+        # stdout on a thread of its own (stderr belongs to the reader), so a hung
+        # process cannot hold this call past its timeout.
+        reader = threading.Thread(target=lambda: out.append(self.p.stdout.read()), daemon=True)
+        reader.start()
+        try:
+            self.p.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.p.kill()
+            self.p.wait()
+            raise AssertionError(
+                f"{self.label} still running after {timeout:g} s; its log: {self.log_path}"
+            ) from None
+        reader.join(timeout=5)
         self._reader.join(timeout=5)
+        self.stdout = out[0] if out else ""
         return self.p.returncode
 
     def json(self, timeout: float = 120.0) -> dict:

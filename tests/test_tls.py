@@ -154,16 +154,16 @@ def test_a_sampler_certificate_cannot_publish_done_policy_or_anothers_results(tl
         assert not any("(malformed): done" in x for x in s.lines), s.label  # no forged done
 
 
-def test_a_sampler_named_other_than_its_certificate_is_told_why_it_gets_no_work(tls):
-    """The ACL drops its token and results; it takes no lease and says what is wrong."""
+def test_a_sampler_named_other_than_its_certificate_exits_at_start_saying_why(tls):
+    """The ACL would drop its token and results, silently: it checks and exits 1 first."""
     conf = str(tls.pki / "s-1.json5")
     wrong = tls.start(
         ["sampler", "--config", conf, "--connect", tls.endpoint, "--name", "s-2"], "s-wrong"
     )
-    wrong.wait_for_line("ready")
+    assert wrong.finish(timeout=120) == 1
+    assert any("is --name the common name of its certificate" in x for x in wrong.lines)
+    assert not any("ready" in x for x in wrong.lines), wrong.lines
+    # The same certificate under its own name passes the check and works.
+    tls.start(["sampler", "--config", conf, "--connect", tls.endpoint, "--name", "s-1"], "s-1")
     tls.worker("planner", "p-1").wait_for_line("ready")
-    run = tls.run([*LONG_JOB, "--timeout", "8"])
-    assert run.finish(timeout=120) == 1
-    assert any("no sampler alive for 8 s" in line for line in run.lines)
-    line = wrong.wait_for_line("no liveliness token of 's-2'", timeout=60)
-    assert "is --name the name in its certificate" in line
+    same_answer(tls.run(LONG_JOB).json(timeout=240), solve(LONG_JOB))

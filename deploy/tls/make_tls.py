@@ -90,8 +90,24 @@ def rule(rid: str, flow: str, messages: list[str], key_exprs: list[str]) -> dict
     }
 
 
+def own_heartbeat(role: str, name: str) -> list[dict]:
+    """A worker hears its own heartbeat: at start it checks that the router passes on
+    what it says under ``name`` (a name not in its certificate is told so and exits)."""
+    beat = [f"{P}/heartbeat/{role}/{name}"]
+    return [
+        rule(f"{name}-beat-sub", "ingress", ["declare_subscriber"], beat),
+        rule(f"{name}-beat-hear", "egress", ["put"], beat),
+    ]
+
+
 def role_rules(role: str, name: str) -> list[dict]:
     """What ``name`` may send into the router (ingress) and receive from it (egress)."""
+    if role in ("sampler", "planner"):
+        return [*_role_rules(role, name), *own_heartbeat(role, name)]
+    return _role_rules(role, name)
+
+
+def _role_rules(role: str, name: str) -> list[dict]:
     jobs = f"{P}/jobs/*"
     if role == "sampler":
         mine = [f"{jobs}/results/{name}", f"{P}/heartbeat/sampler/{name}"]

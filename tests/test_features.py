@@ -148,8 +148,8 @@ def test_passes_are_held_to_the_feature_cell_limit_and_give_the_same_tickets(mon
         return real(j, a, b)
 
     monkeypatch.setattr(worker, "compute_tickets", counted)
-    got = worker.compute_in_passes(job, 0, 10)
-    assert calls == [3, 3, 3, 1]
+    got = worker.compute_in_passes(job, 0, 10, pass_seconds=1e9)
+    assert calls == [1, 3, 3, 3]  # one ticket to learn the pace, then at the cell limit
     np.testing.assert_array_equal(got.distance, compute_tickets(job, 0, 10).distance)
 
 

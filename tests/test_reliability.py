@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
-from cluster import ABCRL, LONG_JOB, PLAN_JOB, Cluster, Proc, same_answer, solve
+from cluster import ABCRL, LONG_JOB, PLAN_JOB, SMALL, Cluster, Proc, same_answer, solve
 
 from abcrl.net import keys
 from abcrl.net.messages import decode, encode
@@ -195,6 +195,55 @@ def test_a_prior_whose_draws_overflow_is_refused_and_the_samplers_serve_the_next
     assert oneline.finish(timeout=60) == 2
     assert [line for line in oneline.lines if "abcrl solve:" in line], oneline.lines
     assert "Traceback" not in "".join(oneline.lines)
+
+
+def test_coordinators_that_never_answer_take_no_time_from_a_real_job(cluster, client):
+    """20 fake jobs: a token and spec/lease queryables that never reply (a hung or
+    hostile coordinator). Asked at 5 s a query, they held the sampler ~100 s a round."""
+    cluster.sampler("s-a")
+    cluster.planner("p")
+    job = [*LONG_JOB, "--no-journal"]
+    started = time.monotonic()
+    alone = cluster.run(job, "alone").json(timeout=300)
+    seconds_alone = time.monotonic() - started
+    held, declared = [], []
+    for i in range(20):
+        name = f"job-fake{i}"
+        declared.append(client.liveliness().declare_token(keys.alive("job", name)))
+        declared.append(client.declare_queryable(keys.spec(name), held.append))
+        declared.append(client.declare_queryable(keys.lease(name), held.append))
+    try:
+        started = time.monotonic()
+        beside = cluster.run(job, "beside").json(timeout=600)
+        seconds_beside = time.monotonic() - started
+    finally:
+        for d in declared:
+            d.undeclare()
+    assert held, "the sampler never asked the fake jobs"
+    same_answer(beside, alone)
+    assert seconds_beside < 2 * seconds_alone + 5, (seconds_alone, seconds_beside)
+
+
+def test_a_job_of_slow_tickets_yields_the_sampler_to_another_job_between_passes(
+    cluster, monkeypatch
+):
+    """A simulator at 20 ms a step makes a lease of 4 tickets last ~10 s or more:
+    the other job's tickets go through between its passes, not after it."""
+    monkeypatch.setenv("PYTHONPATH", str(Path(__file__).resolve().parent))
+    sampler = cluster.sampler("s-a", "--allow", "plugins", "--verbose")
+    cluster.planner("p", "--allow", "plugins")
+    slow = cluster.run(["--env", "plugins.drift:SlowWalk", "--ndat", "5", "--nsam", "50",
+                        "--statistic", "utility", "--no-early-rejection"], "slow")  # fmt: skip
+    slow_job = slow.job_id()
+    sampler.wait_for_line(f"job {slow_job}: slow-walk", timeout=60)
+    quick_args = ["--env", "mountain-car", "--ndat", "5", "--nsam", "50", *SMALL]
+    quick = cluster.run(quick_args, "quick")
+    quick_job = quick.job_id()
+    same_answer(quick.json(timeout=300), solve(quick_args))
+    sent = [x for x in sampler.lines if "tickets [" in x and " sent" in x]
+    first_slow = next((i for i, x in enumerate(sent) if slow_job in x), len(sent))
+    assert any(quick_job in x for x in sent[:first_slow]), sent[:5]
+    slow.signal(signal.SIGTERM)
 
 
 # -- 5. leases only for live samplers ---------------------------------------

@@ -89,10 +89,14 @@ def test_a_lease_of_a_job_that_is_gone_is_abandoned_between_passes():
     sim = envs.make("mountain-car")
     job = ticket_job(sim, -50.0, SolveSettings(n_dat=5, statistic="utility", n_trj=20))
     whole = compute_tickets(job, 3, 11)
-    asked = []
-    parts = compute_in_passes(job, 3, 11, max_rows=40, keep_going=lambda: asked.append(1) or True)
-    assert len(asked) == 3  # 4 passes of 2 tickets: asked between them
-    assert np.array_equal(parts.distance, whole.distance)  # the split changes nothing
+    for pass_seconds, passes in ((1e9, 5), (0.0, 8)):
+        asked: list[int] = []
+        parts = compute_in_passes(
+            job, 3, 11, 40, lambda asked=asked: asked.append(1) or True, pass_seconds=pass_seconds
+        )
+        # One ticket first; then at most 2 (40 rows) or 1 (no time): asked between passes.
+        assert len(asked) == passes - 1
+        assert np.array_equal(parts.distance, whole.distance)  # the split changes nothing
     with pytest.raises(LeaseAbandoned):
         compute_in_passes(job, 3, 11, max_rows=40, keep_going=lambda: False)
 

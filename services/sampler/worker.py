@@ -15,7 +15,7 @@ import logging
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import zenoh
@@ -34,6 +34,25 @@ QUERY_TIMEOUT = 5.0
 #: How long the coordinator may not know our token before that is worth an error line.
 UNKNOWN_WARNING_AFTER = 3.0
 IDLE_SLEEP = 0.02
+#: How long one pass of a lease aims to take: between passes, the other jobs get
+#: a lease each, so no job holds a sampler longer than about this (or one ticket).
+PASS_SECONDS = 0.3
+#: How long a sampler, between two passes of a lease, waits for other jobs'
+#: coordinators to answer queries it has just sent them.
+YIELD_WAIT = 0.1
+#: Longest pause before asking a silent coordinator again.
+MAX_BACKOFF = 8.0
+#: How long a new job's results publisher may wait for its coordinator's subscriber.
+MATCH_SECONDS = 2.0
+
+
+@dataclass
+class Asking:
+    """A query to a job's coordinator in flight: zenoh's thread fills it, nobody waits."""
+
+    kind: str  # the message kind of the answer: "job_spec" or "lease"
+    replies: list = field(default_factory=list)
+    done: threading.Event = field(default_factory=threading.Event)
 
 
 @dataclass
@@ -41,13 +60,31 @@ class JobState:
     job: TicketJob | None = None
     refused: bool = False
     publisher: zenoh.Publisher | None = None
+    #: When the spec arrived: leases are asked for once the coordinator hears our
+    #: results key (the first put after declaring can be missed, DESIGN §4) or
+    #: MATCH_SECONDS later.
+    spec_at: float = 0.0
     wait_until: float = 0.0
     tickets: int = 0
     #: Since when its coordinator says it knows no token of ours (None: it does).
     unknown_since: float | None = None
+    #: Queries in a row its coordinator left unanswered (stopped, overloaded, gone).
+    silent: int = 0
+    asking: Asking | None = None
+    #: A lease received and waiting for its turn; a lease being computed (busy).
+    lease: dict | None = None
+    busy: bool = False
 
 
 class Sampler(Worker):
+    """Serves every announced job, one lease at a time, round-robin.
+
+    Queries to coordinators never block the loop: a coordinator that is
+    stopped, slow or fake (a token and a queryable that never answers) costs
+    the others nothing. Between two passes of a lease, another job's lease is
+    computed, so a heavy job delays the others by one pass at most.
+    """
+
     def __init__(
         self,
         session: zenoh.Session,
@@ -57,6 +94,9 @@ class Sampler(Worker):
     ) -> None:
         super().__init__(session, name, log, allow)
         self.jobs: dict[str, JobState] = {}
+        self._yielding = False  # serving other jobs between two passes of a lease
+        self._wake = threading.Event()  # set when a query is over: no idle sleep then
+        self._pass_started = 0.0  # when the pass of the lease being computed began
 
     def run(self, stop: threading.Event) -> None:
         s = self.session
@@ -71,7 +111,8 @@ class Sampler(Worker):
                 while not stop.is_set():
                     self._drain(job_events, done_events)
                     if not self._work_once():
-                        time.sleep(IDLE_SLEEP)
+                        self._wake.wait(IDLE_SLEEP)
+                        self._wake.clear()
         finally:
             for state in self.jobs.values():
                 if state.publisher is not None:
@@ -106,52 +147,96 @@ class Sampler(Worker):
                 state.publisher.undeclare()
             self.log.info("dropped job %s (%s) after %d tickets", job, why, state.tickets)
 
-    def _work_once(self) -> bool:
-        """One lease of one job; False when there was nothing to do."""
+    def _work_once(self, skip: str | None = None) -> bool:
+        """Move every job's query along, then compute one lease (not of ``skip``).
+
+        False when no lease was ready.
+        """
         now = time.monotonic()
         for job_id in list(self.jobs):
             state = self.jobs.get(job_id)
-            if state is None or state.refused or state.wait_until > now:
+            if state is None or state.refused or state.busy or state.lease is not None:
                 continue
-            # Round-robin: move this job to the back.
-            self.jobs[job_id] = self.jobs.pop(job_id)
-            if state.job is None and not self._fetch_spec(job_id, state):
+            if state.asking is not None:
+                if state.asking.done.is_set():
+                    self._answered(job_id, state)
+            elif state.wait_until <= now and self._may_ask(state, now):
+                self._ask(job_id, state)
+        for job_id in list(self.jobs):
+            state = self.jobs.get(job_id)
+            if job_id == skip or state is None or state.lease is None:
                 continue
-            lease = self._lease(job_id)
-            if lease is None:
-                state.wait_until = now + 0.5
-                continue
-            if lease["status"] == "done":
-                self._forget(job_id, "the coordinator said done")
-                continue
-            if lease["status"] == "wait":
-                state.wait_until = now + 0.05
-                continue
-            self._compute(job_id, state, lease)
+            self.jobs[job_id] = self.jobs.pop(job_id)  # round-robin: to the back
+            lease, state.lease = state.lease, None
+            state.busy = True
+            try:
+                self._compute(job_id, state, lease)
+            finally:
+                state.busy = False
             return True
         return False
 
-    def _reply(self, selector: str, payload: bytes, kind: str) -> dict | str | None:
+    def _may_ask(self, state: JobState, now: float) -> bool:
+        if state.job is None or state.publisher is None:
+            return True  # its spec first
+        return state.publisher.matching_status.matching or now - state.spec_at > MATCH_SECONDS
+
+    def _ask(self, job_id: str, state: JobState) -> None:
+        """Send the job's next query, its spec or a lease request, without waiting."""
+        if state.job is None:
+            selector, payload, kind = keys.spec(job_id), b"", "job_spec"
+        else:
+            body = {"job": job_id, "worker": self.name}
+            selector, payload, kind = keys.lease(job_id), encode("lease_request", body), "lease"
+        asking = state.asking = Asking(kind)
+
+        def finished() -> None:  # on zenoh's thread, once the query is over
+            asking.done.set()
+            self._wake.set()
+
+        self.session.get(
+            selector,
+            payload=payload,
+            timeout=QUERY_TIMEOUT,
+            handler=zenoh.handlers.Callback(asking.replies.append, finished),
+        )
+
+    def _answered(self, job_id: str, state: JobState) -> None:
+        asking, state.asking = state.asking, None
+        answer = self._first_answer(asking)  # None also for zenoh's own "timeout" reply
+        state.silent = 0 if answer is not None else state.silent + 1
+        if asking.kind == "job_spec":
+            if not (isinstance(answer, dict) and self._take_spec(job_id, state, answer)):
+                state.wait_until = time.monotonic() + _backoff(state.silent)
+            return
+        lease = self._check_lease(job_id, state, answer)
+        now = time.monotonic()
+        if lease is None:
+            state.wait_until = now + _backoff(state.silent)
+        elif lease["status"] == "done":
+            self._forget(job_id, "the coordinator said done")
+        elif lease["status"] == "wait":
+            state.wait_until = now + 0.05
+        else:
+            state.lease = lease
+
+    def _first_answer(self, asking: Asking) -> dict | str | None:
         """The decoded reply, None, or the error text of a refusal that says results are lost."""
-        for reply in self.session.get(selector, payload=payload, timeout=QUERY_TIMEOUT):
+        for reply in asking.replies:
             if reply.ok is None:
                 why = payload_bytes(reply.err)[:1000].decode(errors="replace")
                 if why.startswith((RESULTS_LOST, UNKNOWN_SAMPLER)):
                     return why
-                self.drop("refused", f"{selector}: {why[:300]}")  # logged once per 10 s
+                self.drop("refused", f"{asking.kind}: {why[:300]}")  # logged once per 10 s
                 return None
             try:
-                _, msg = decode(payload_bytes(reply.ok), kind)
+                _, msg = decode(payload_bytes(reply.ok), asking.kind)
                 return msg
             except ProtocolError as exc:
-                self.drop(exc.reason, f"{kind}: {exc.detail}")
+                self.drop(exc.reason, f"{asking.kind}: {exc.detail}")
         return None
 
-    def _fetch_spec(self, job_id: str, state: JobState) -> bool:
-        spec = self._reply(keys.spec(job_id), b"", "job_spec")
-        if not isinstance(spec, dict):
-            state.wait_until = time.monotonic() + 0.5
-            return False
+    def _take_spec(self, job_id: str, state: JobState, spec: dict) -> bool:
         try:
             if spec["job"] != job_id:
                 raise ProtocolError("job", f"spec for {spec['job']!r} under {job_id!r}")
@@ -166,7 +251,7 @@ class Sampler(Worker):
             self._refuse(job_id, state, f"cannot build the job: {type(exc).__name__}: {exc}")
             return False
         state.publisher = publisher(self.session, keys.results(job_id, self.name))
-        _wait_for_subscriber(state.publisher)
+        state.spec_at = time.monotonic()
         self.log.info("job %s: %s, seed %d", job_id, state.job.simulator.name, state.job.seed)
         return True
 
@@ -177,10 +262,7 @@ class Sampler(Worker):
         body = {"job": job_id, "worker": self.name, "reason": reason[:1000]}
         put(self.session, keys.refused(job_id, self.name), encode("refusal", body))
 
-    def _lease(self, job_id: str) -> dict | None:
-        request = encode("lease_request", {"job": job_id, "worker": self.name})
-        lease = self._reply(keys.lease(job_id), request, "lease")
-        state = self.jobs[job_id]
+    def _check_lease(self, job_id: str, state: JobState, lease: dict | str | None) -> dict | None:
         if isinstance(lease, str) and lease.startswith(UNKNOWN_SAMPLER):
             now = time.monotonic()
             if state.unknown_since is None:
@@ -199,15 +281,62 @@ class Sampler(Worker):
         return lease
 
     def _still_wanted(self, job_id: str) -> bool:
-        """Between passes: is the job still there (its token, no stop signal)?"""
+        """Is the job still there (its token, no stop signal)?"""
         self._drain(*self._events)
         return job_id in self.jobs and not self._stop.is_set()
 
+    def _between_passes(self, job_id: str) -> bool:
+        """Between two passes of a lease: other jobs' leases for as long as the pass took.
+
+        So a job with heavy tickets, or a lease made long by a slow simulator,
+        shares the sampler with the others instead of holding it for the whole
+        lease. The other jobs' leases do not yield in turn. Then: go on?
+        """
+        if not self._still_wanted(job_id):
+            return False
+        if not self._yielding:
+            self._yielding = True
+            try:
+                self._serve_others(job_id, time.monotonic() - self._pass_started)
+            finally:
+                self._yielding = False
+            self._pass_started = time.monotonic()
+        return self._still_wanted(job_id)
+
+    def _serve_others(self, job_id: str, budget: float) -> None:
+        """Leases of other jobs for about ``budget`` seconds.
+
+        An answering job whose next lease is not here yet (a query on its way,
+        its publisher not yet matched) is given up to YIELD_WAIT: otherwise each
+        of its steps (spec, lease) would take a whole pass of this job. A job
+        whose coordinator went silent is not waited for.
+        """
+        started = time.monotonic()
+        window = started + YIELD_WAIT
+        while True:
+            self._wake.clear()
+            if self._work_once(skip=job_id):
+                now = time.monotonic()
+                if now - started >= budget:
+                    return
+                window = now + YIELD_WAIT
+                continue
+            left = window - time.monotonic()
+            answering = any(
+                other != job_id and state.silent == 0 and not state.refused
+                for other, state in self.jobs.items()
+            )
+            if left <= 0 or not answering:
+                return
+            self._wake.wait(min(left, IDLE_SLEEP))
+
     def _compute(self, job_id: str, state: JobState, lease: dict) -> None:
         k0, k1 = lease["k0"], lease["k1"]
+        if not self._yielding:
+            self._pass_started = time.monotonic()
         try:
             res = compute_in_passes(
-                state.job, k0, k1, keep_going=lambda: self._still_wanted(job_id)
+                state.job, k0, k1, keep_going=lambda: self._between_passes(job_id)
             )
         except LeaseAbandoned:
             self.log.info("job %s: lease [%d, %d) abandoned (the job is gone)", job_id, k0, k1)
@@ -237,6 +366,11 @@ class Sampler(Worker):
         self.log.debug("job %s: tickets [%d, %d) sent", job_id, k0, k1)
 
 
+def _backoff(silent: int) -> float:
+    """Seconds before asking a coordinator again: 0.5 s, doubling while it stays silent."""
+    return min(0.5 * 2.0 ** max(silent - 1, 0), MAX_BACKOFF)
+
+
 class LeaseAbandoned(RuntimeError):
     """``keep_going`` said no between two passes: nobody wants this lease's results."""
 
@@ -247,32 +381,32 @@ def compute_in_passes(
     k1: int,
     max_rows: int = MAX_ROWS_PER_PASS,
     keep_going: Callable[[], bool] | None = None,
+    pass_seconds: float = PASS_SECONDS,
 ) -> TicketResults:
     """A lease's tickets in passes of at most ``max_rows`` episodes (bounded memory).
 
     With the features statistic each episode carries 1 + k^D sums, so passes
-    are also held to MAX_FEATURE_CELLS episode × feature cells. A pass is also
-    held to about MAX_PASS_STEPS simulated steps (substeps included), so that
-    ``keep_going`` is asked often enough for a sampler to leave a job that is gone.
+    are also held to MAX_FEATURE_CELLS episode × feature cells, and to about
+    MAX_PASS_STEPS simulated steps (substeps included). Passes also aim at
+    ``pass_seconds`` each: the first is one ticket, the next are sized from its
+    pace. Between passes ``keep_going`` is asked, which is where a sampler
+    leaves a job that is gone and gives other jobs their turn. The results do
+    not depend on the split (tickets are pure).
     """
     if job.features is not None:
         max_rows = min(max_rows, MAX_FEATURE_CELLS // job.features.data.size)
     cost = prior_step_cost(job.simulator, job.prior)
-    per_pass = max(
+    most = max(
         1, min(max_rows // job.n_trj, int(MAX_PASS_STEPS // (job.n_trj * job.horizon * cost)))
     )
-    if k1 - k0 <= per_pass:
-        return compute_tickets(job, k0, k1)
-    parts = []
-    for a in range(k0, k1, per_pass):
+    parts, a, size = [], k0, 1
+    while a < k1:
         if parts and keep_going is not None and not keep_going():
             raise LeaseAbandoned(f"[{k0}, {k1}) abandoned at ticket {a}")
-        parts.append(compute_tickets(job, a, min(a + per_pass, k1)))
-    return TicketResults.concat(parts)
-
-
-def _wait_for_subscriber(pub: zenoh.Publisher, timeout: float = 2.0) -> None:
-    """The first put after declaring can be missed until routes are known (DESIGN §4)."""
-    deadline = time.monotonic() + timeout
-    while not pub.matching_status.matching and time.monotonic() < deadline:
-        time.sleep(0.01)
+        b = min(a + size, k1)
+        started = time.perf_counter()
+        parts.append(compute_tickets(job, a, b))
+        per_ticket = (time.perf_counter() - started) / (b - a)
+        size = int(np.clip(pass_seconds / max(per_ticket, 1e-9), 1, most))
+        a = b
+    return parts[0] if len(parts) == 1 else TicketResults.concat(parts)

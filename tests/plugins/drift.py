@@ -7,6 +7,7 @@ Importing this module touches the file named by ``$ABCRL_TEST_IMPORT_MARKER``
 from __future__ import annotations
 
 import os
+import time
 from pathlib import Path
 
 import numpy as np
@@ -56,3 +57,13 @@ class BrokenWalk(DriftWalk):
     def step(self, theta, state, action, u):
         nxt, reward, out = super().step(theta, state, action, u)
         return nxt, np.where(theta[:, 0] > 0.02, np.nan, reward), out
+
+
+class SlowWalk(DriftWalk):
+    """DriftWalk taking 20 ms a step, as a simulator driving another process might."""
+
+    name = "slow-walk"
+
+    def step(self, theta, state, action, u):
+        time.sleep(0.02)
+        return super().step(theta, state, action, u)

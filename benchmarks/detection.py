@@ -28,8 +28,8 @@ from abcrl.services.coordinator.cluster import free_port, spawn, stop_all, wait_
 from abcrl.services.coordinator.job import ClusterJob, JobCancelled
 
 from abcrl import envs
-from abcrl.abc import AbcSettings, NoModelAccepted
 from abcrl.net.session import client_config, open_session
+from abcrl.rejection import AbcSettings, NoModelAccepted
 from abcrl.solve import SolveSettings, observe, ticket_job
 
 

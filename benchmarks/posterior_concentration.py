@@ -17,8 +17,8 @@ import time
 import numpy as np
 from _common import header
 
-from abcrl.abc import AbcSettings, abc_rl
 from abcrl.envs import Allow, make
+from abcrl.rejection import AbcSettings, abc_rl
 from abcrl.solve import SolveSettings, observe, ticket_job
 
 CARTPOLE_BOUNDS = {"low": [-2.4, -3.0, -0.21, -3.5], "high": [2.4, 3.0, 0.21, 3.5]}

@@ -30,8 +30,8 @@ from abcrl.services.coordinator.cluster import free_port, spawn, stop_all, wait_
 from abcrl.services.coordinator.main import solve_on_cluster
 
 from abcrl import envs
-from abcrl.abc import AbcSettings
 from abcrl.net.session import client_config, open_session
+from abcrl.rejection import AbcSettings
 from abcrl.solve import SolveSettings, solve
 
 

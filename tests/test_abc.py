@@ -3,8 +3,8 @@ import pytest
 import scipy.stats
 from toy import BernoulliBandit
 
-from abcrl.abc import AbcSettings, NoModelAccepted, abc_rl, abc_rl_sample, round_range
 from abcrl.policies import RandomPolicy
+from abcrl.rejection import AbcSettings, NoModelAccepted, abc_rl, abc_rl_sample, round_range
 from abcrl.statistics import UtilityStatistic
 from abcrl.tickets import TicketJob, compute_tickets
 
@@ -98,7 +98,7 @@ def test_non_positive_or_non_finite_epsilon_is_refused(eps):
 
 
 def test_other_settings_are_validated():
-    with pytest.raises(ValueError, match="n_sam must be a positive integer, got 0"):
+    with pytest.raises(ValueError, match="n_sam must be an integer ≥ 1, got 0"):
         AbcSettings(n_sam=0)
 
 
@@ -154,7 +154,7 @@ def test_accept_k_keeps_the_lowest_accepted_tickets_of_the_deciding_round(k):
 
 
 def test_a_result_without_a_posterior_sample_keeps_its_one_ticket():
-    from abcrl.abc import AbcResult
+    from abcrl.rejection import AbcResult
 
     r = AbcResult(7, np.array([0.5, 2.0]), 0.01, -3.0, 0.02, 1, 10)
     assert r.posterior.ticket.tolist() == [7]

@@ -17,8 +17,8 @@ from pathlib import Path
 
 import pytest
 
-from abcrl.abc import AbcSettings
 from abcrl.limits import MAX_SEED, max_local_workers
+from abcrl.rejection import AbcSettings
 from abcrl.solve import SolveSettings
 from abcrl.tickets import round_epsilon
 

@@ -347,7 +347,7 @@ def test_every_worker_exits_cleanly_on_sigterm(role, cluster):
 @pytest.mark.parametrize("suffix", [".npz", ".jsonl"])
 def test_run_reads_a_logged_history(suffix, tmp_path):
     from abcrl import envs
-    from abcrl.datafile import save_history
+    from abcrl.files.datafile import save_history
     from abcrl.solve import observe
 
     job = EQUALITY_JOBS["pendulum"]

@@ -6,7 +6,7 @@ import sys
 
 import numpy as np
 
-from abcrl.experiment import bootstrap_ci, run_seed, summarise
+from abcrl.experiments.offline import bootstrap_ci, run_seed, summarise
 
 SMOKE = [
     "experiment",

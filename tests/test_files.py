@@ -8,8 +8,8 @@ import sys
 
 import pytest
 
-from abcrl import atomic
-from abcrl.experiment import COLUMNS, RunsFile
+from abcrl.experiments.offline import COLUMNS, RunsFile
+from abcrl.files import atomic
 
 ABCRL = [sys.executable, "-m", "abcrl"]
 

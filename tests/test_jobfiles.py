@@ -89,7 +89,7 @@ def test_a_job_files_prior_and_data_reach_the_cluster(tmp_path):
 
 def test_prior_tables_in_any_order_are_put_in_the_simulators_order(tmp_path):
     from abcrl import envs
-    from abcrl.jobfile import check_prior, load_job
+    from abcrl.files.jobfile import check_prior, load_job
 
     sim = envs.make("pendulum")
     tables = "".join(

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from cluster import LONG_JOB, Cluster, fill
 
-from abcrl.journal import Journal
+from abcrl.files.journal import Journal
 from abcrl.tickets import TicketResults
 
 
@@ -95,7 +95,7 @@ def _refit(db: sqlite3.Connection, job: str, k: int) -> None:
     """Give row ``k`` the checksum of its (edited) contents, as a careful forger would."""
     if "checksum" not in {r[1] for r in db.execute("PRAGMA table_info(tickets)")}:
         return  # a journal without checksums needs no forging
-    from abcrl.journal import _checksum
+    from abcrl.files.journal import _checksum
 
     th, u, d, c = db.execute(
         "SELECT theta, utility, distance, complete FROM tickets WHERE job = ? AND k = ?", (job, k)
@@ -240,7 +240,7 @@ def _lock_row(path: Path, job: str, pid: int, started: str) -> None:
 
 def test_a_job_lock_of_a_live_process_refuses_and_a_dead_ones_is_taken_over(tmp_path):
     """Only a process that is gone (or a pid now reused by another) loses its lock."""
-    from abcrl.journal import JobLocked, _process_start
+    from abcrl.files.journal import JobLocked, _process_start
 
     path = tmp_path / "j.sqlite"
     with Journal(path) as journal:

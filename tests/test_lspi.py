@@ -106,7 +106,7 @@ def test_greedy_actions_do_not_depend_on_the_batch():
 
 
 def test_lspi_settings_are_checked():
-    with pytest.raises(ValueError, match="ridge must be > 0"):
+    with pytest.raises(ValueError, match="ridge must be a finite number > 0"):
         LspiSettings(ridge=0.0)
     with pytest.raises(ValueError, match=r"max_iterations must be an integer ≥ 1, got 2\.5"):
         LspiSettings(max_iterations=2.5)

@@ -11,11 +11,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from abcrl import envs
-from abcrl.abc import AbcSettings, NoModelAccepted, abc_rl
 from abcrl.net import keys
 from abcrl.net.codec import ProtocolError, encode_array
 from abcrl.net.jobspec import job_from_wire, job_to_wire
 from abcrl.net.messages import SCHEMAS, decode, encode
+from abcrl.rejection import AbcSettings, NoModelAccepted, abc_rl
 from abcrl.solve import SolveSettings, ticket_job
 from abcrl.tickets import compute_tickets
 

@@ -46,7 +46,7 @@ def test_out_writes_the_result_the_tickets_the_posterior_and_the_policy(tmp_path
         hits = t["ticket"][below & (t["distance"] < t["epsilon"])]
         assert hits.tolist() == post["ticket"][:-1].tolist()
         tickets = t["ticket"].tolist()
-    from abcrl.journal import Journal
+    from abcrl.files.journal import Journal
 
     with Journal(out / "journal.sqlite") as journal:
         (job,) = journal.jobs()

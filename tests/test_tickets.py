@@ -91,9 +91,10 @@ def test_solve_settings_refuse_bad_values_before_any_work():
 
     with pytest.raises(ValueError, match=r"lspi.gamma \(0.99\) must equal gamma \(0.95\)"):
         SolveSettings(gamma=0.95)
-    with pytest.raises(ValueError, match="unknown statistic 'ks'"):
+    allowed = "'hoeffding' or 'utility' or 'features'"
+    with pytest.raises(ValueError, match=f"statistic must be {allowed}, got 'ks'"):
         SolveSettings(statistic="ks")
-    with pytest.raises(ValueError, match="delta must be in"):
+    with pytest.raises(ValueError, match=r"delta must be a finite number in \(0, 1\)"):
         SolveSettings(delta=2.0, statistic="utility")
     ok = SolveSettings(gamma=0.95, lspi=LspiSettings(gamma=0.95))
     assert ok.horizon == 90  # 0.95^90 ≤ 0.01 < 0.95^89

@@ -21,9 +21,8 @@ from abcrl.services.common import SILENT_AFTER_SECONDS, DropLog, Inbox
 from abcrl.services.coordinator.ledger import TicketLedger
 
 from abcrl import envs
-from abcrl.abc import AbcResult, AbcSettings, check_early_rejection
 from abcrl.basis import RBFBasis
-from abcrl.journal import Journal, JournaledJob
+from abcrl.files.journal import Journal, JournaledJob
 from abcrl.lspi import LspiResult, LspiSettings
 from abcrl.net import keys
 from abcrl.net.codec import ProtocolError
@@ -31,6 +30,7 @@ from abcrl.net.jobspec import job_to_wire
 from abcrl.net.messages import PLAN_NOT_ALLOWED, RESULTS_LOST, UNKNOWN_SAMPLER, decode, encode
 from abcrl.net.session import payload_bytes, put
 from abcrl.policies import LinearGreedyPolicy
+from abcrl.rejection import AbcResult, AbcSettings, check_early_rejection
 from abcrl.tickets import TicketJob
 
 #: Waiting this long for a worker role is normal (processes starting up).

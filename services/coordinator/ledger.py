@@ -20,8 +20,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from abcrl.abc import NoModelAccepted, round_epsilon
 from abcrl.limits import MAX_LEASES_PER_WORKER
+from abcrl.rejection import NoModelAccepted, round_epsilon
 from abcrl.tickets import TicketResults
 
 

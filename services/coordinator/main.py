@@ -20,10 +20,10 @@ from dataclasses import dataclass
 from abcrl.services.common import setup_logging
 
 from abcrl import envs
-from abcrl.abc import AbcSettings, NoModelAccepted
-from abcrl.journal import Journal, JournaledJob, JournalError, check_resumable, default_path
+from abcrl.files.journal import Journal, JournaledJob, JournalError, check_resumable, default_path
 from abcrl.net import keys
 from abcrl.net.session import ConnectError, client_config, open_session, router_config
+from abcrl.rejection import AbcSettings, NoModelAccepted
 from abcrl.solve import posterior_shortfall
 
 
@@ -371,7 +371,7 @@ def _job_to_run(args: argparse.Namespace, journal: Journal | None, resolve_job) 
 
 
 def _load_data(path: str, sim):
-    from abcrl.datafile import DataFileError, load_history
+    from abcrl.files.datafile import DataFileError, load_history
 
     try:
         return load_history(path, sim, gamma=0.99)

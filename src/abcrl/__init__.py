@@ -6,7 +6,7 @@ with ε doubling and LSPI. ``abcrl.solve.solve`` runs the whole experiment in
 one process: the sequential reference the distributed service reproduces.
 """
 
-from abcrl.abc import AbcResult, AbcSettings, NoModelAccepted, abc_rl, abc_rl_sample
+from abcrl.rejection import AbcResult, AbcSettings, NoModelAccepted, abc_rl, abc_rl_sample
 from abcrl.tickets import TicketJob, TicketResults, compute_tickets
 
 __version__ = "0.1.0"

@@ -8,6 +8,8 @@ from typing import Any
 
 import numpy as np
 
+from abcrl.checks import check_int
+
 
 @dataclass(frozen=True)
 class RBFBasis:
@@ -33,8 +35,7 @@ class RBFBasis:
             width_ok = np.all(np.isfinite(high - low))
         if not (finite and np.all(low < high) and width_ok):
             raise ValueError(f"basis bounds need finite low < high, got {low} and {high}")
-        if not isinstance(self.k, (int, np.integer)) or self.k < 1:
-            raise ValueError(f"basis k must be a positive integer, got {self.k!r}")
+        check_int("basis k", self.k, low=1)
         object.__setattr__(self, "low", low)
         object.__setattr__(self, "high", high)
         object.__setattr__(self, "k", int(self.k))

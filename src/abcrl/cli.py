@@ -17,9 +17,9 @@ from dataclasses import replace
 import numpy as np
 
 from abcrl import envs
-from abcrl.abc import AbcSettings, NoModelAccepted
 from abcrl.envs.valid import InvalidTheta
 from abcrl.lspi import LspiSettings
+from abcrl.rejection import AbcSettings, NoModelAccepted
 from abcrl.solve import SolveSettings, posterior_shortfall, solve
 from abcrl.statistics import STATISTICS
 from abcrl.tickets import check_model_work
@@ -459,7 +459,7 @@ def job_from_args(args: argparse.Namespace):
     """
     if not args.job:
         return args.env, settings_from_args(args), None, getattr(args, "data", None), None
-    from abcrl.jobfile import load_job
+    from abcrl.files.jobfile import load_job
 
     job = load_job(args.job)
     argv = args.argv
@@ -481,8 +481,8 @@ def resolve_job(args: argparse.Namespace):
 
     Raises ValueError (a job-file field, a limit, a name, a data file) with one line.
     """
-    from abcrl.datafile import load_history
-    from abcrl.jobfile import check_prior
+    from abcrl.files.datafile import load_history
+    from abcrl.files.jobfile import check_prior
 
     env, settings, prior, data_file, config = job_from_args(args)
     argv = getattr(args, "argv", [])
@@ -684,7 +684,7 @@ def _check_job_source(args: argparse.Namespace, alternatives: str) -> None:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from abcrl.report import ReportError, plots, summary
+    from abcrl.experiments.report import ReportError, plots, summary
 
     try:
         print(summary(args.dir))
@@ -707,7 +707,7 @@ def keep_for_out(args: argparse.Namespace, sim, prior):
     """
     if not getattr(args, "out", None):
         return None, lambda result: True
-    from abcrl.outdir import OutDirError, check_out, write_out
+    from abcrl.files.outdir import OutDirError, check_out, write_out
 
     check_out(args.out)
     kept: dict = {}
@@ -730,7 +730,7 @@ def keep_for_out(args: argparse.Namespace, sim, prior):
 def _cmd_data(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from abcrl.datafile import DataFileError, load_history, save_history
+    from abcrl.files.datafile import DataFileError, load_history, save_history
     from abcrl.solve import observe
 
     sim = envs.make(args.env)
@@ -789,7 +789,11 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     if args.experiment == "value-distribution":
-        from abcrl.value_distribution import fig2_settings, plot_fig2, value_distribution
+        from abcrl.experiments.value_distribution import (
+            fig2_settings,
+            plot_fig2,
+            value_distribution,
+        )
 
         try:
             fig2_settings(
@@ -811,14 +815,14 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
             out=out,
         )
         summary["true_episodes"] = args.true_episodes
-        from abcrl import atomic
+        from abcrl.files import atomic
 
         atomic.write_text(out / "fig2-summary.json", json.dumps(summary, indent=1))
         plot_fig2(out, summary)
         print(json.dumps(summary, indent=1))
         return 0
 
-    from abcrl.experiment import check_experiment, run_offline, write_summary
+    from abcrl.experiments.offline import check_experiment, run_offline, write_summary
 
     out = Path(args.out)
     options = {
@@ -884,7 +888,7 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
     sys.stderr.write("\n")
     summary = write_summary(out, rows)
     if not args.no_plot:
-        from abcrl.plots import fig3
+        from abcrl.experiments.plots import fig3
 
         fig3(summary, args.env, out / f"fig3-{args.env}.png")
     for r in summary:

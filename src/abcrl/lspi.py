@@ -14,7 +14,6 @@ w solves A w = b (never an explicit inverse).
 
 from __future__ import annotations
 
-import numbers
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -23,12 +22,9 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from abcrl.basis import RBFBasis
+from abcrl.checks import check_int, check_real
 from abcrl.policies import LinearGreedyPolicy
 from abcrl.rollout import Transitions
-
-
-def _is_int(v: object) -> bool:
-    return isinstance(v, numbers.Integral) and not isinstance(v, bool)
 
 
 @dataclass(frozen=True)
@@ -52,24 +48,13 @@ class LspiSettings:
     select_iterates: int = 2
 
     def __post_init__(self) -> None:
-        if not 0.0 < self.gamma < 1.0:
-            raise ValueError(f"gamma must be in (0, 1), got {self.gamma!r}")
-        if not _is_int(self.max_iterations) or self.max_iterations < 1:
-            raise ValueError(f"max_iterations must be an integer ≥ 1, got {self.max_iterations!r}")
-        if not self.tolerance > 0:
-            raise ValueError(f"tolerance must be > 0, got {self.tolerance!r}")
-        if not self.ridge > 0:
-            raise ValueError(f"ridge must be > 0 (it keeps A invertible), got {self.ridge!r}")
-        if not _is_int(self.select_episodes) or self.select_episodes < 0:
-            raise ValueError(
-                f"select_episodes must be an integer ≥ 0, got {self.select_episodes!r}"
-            )
-        if not _is_int(self.select_iterates) or self.select_iterates < 2:
-            raise ValueError(
-                f"select_iterates must be an integer ≥ 2, got {self.select_iterates!r}"
-            )
-        if not _is_int(self.rbf_per_dim) or self.rbf_per_dim < 1:
-            raise ValueError(f"rbf_per_dim must be an integer ≥ 1, got {self.rbf_per_dim!r}")
+        check_real("gamma", self.gamma, low=0, high=1, low_open=True, high_open=True)
+        check_int("max_iterations", self.max_iterations, low=1)
+        check_real("tolerance", self.tolerance, low=0, low_open=True)
+        check_real("ridge", self.ridge, low=0, low_open=True, note=" (it keeps A invertible)")
+        check_int("select_episodes", self.select_episodes, low=0)
+        check_int("select_iterates", self.select_iterates, low=2)
+        check_int("rbf_per_dim", self.rbf_per_dim, low=1)
 
 
 @dataclass

@@ -11,6 +11,7 @@ from enum import IntEnum
 
 import numpy as np
 
+from abcrl.checks import check_int
 from abcrl.limits import check_seed_range
 
 
@@ -26,10 +27,9 @@ class Purpose(IntEnum):
 
 def check_seed(seed: int) -> int:
     """The seed as an int; anything else, or one the wire and journal cannot hold: ValueError."""
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
-    check_seed_range(int(seed))
-    return int(seed)
+    seed = check_int("seed", seed, low=0)
+    check_seed_range(seed)
+    return seed
 
 
 def stream(seed: int, purpose: Purpose, *key: int) -> np.random.Generator:

@@ -7,7 +7,6 @@ policy. Every stage draws from its own stream of the one seed.
 
 from __future__ import annotations
 
-import numbers
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -15,8 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from abcrl.abc import AbcResult, AbcSettings, abc_rl
 from abcrl.basis import RBFBasis
+from abcrl.checks import check_choice, check_int, check_real
 from abcrl.envs.base import Simulator
 from abcrl.limits import (
     MAX_PLAN_STEPS,
@@ -28,6 +27,7 @@ from abcrl.limits import (
 from abcrl.lspi import LspiResult, LspiSettings, lspi
 from abcrl.policies import Policy, RandomPolicy
 from abcrl.priors import Prior
+from abcrl.rejection import AbcResult, AbcSettings, abc_rl
 from abcrl.rollout import Episodes, episodes_in_model, horizon_for, simulate, utility_range
 from abcrl.seeding import Purpose, check_seed, stream
 from abcrl.statistics import (
@@ -61,26 +61,19 @@ class SolveSettings:
     def __post_init__(self) -> None:
         check_seed(self.seed)
         for name in ("n_dat", "n_trj", "n_rol", "eval_episodes", "eval_horizon"):
-            value = getattr(self, name)
-            if not isinstance(value, numbers.Integral) or isinstance(value, bool) or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
-        if not 0.0 < self.gamma < 1.0:
-            raise ValueError(f"gamma must be in (0, 1), got {self.gamma!r}")
+            check_int(name, getattr(self, name), low=1)
+        check_real("gamma", self.gamma, low=0, high=1, low_open=True, high_open=True)
         if self.lspi.gamma != self.gamma:
             raise ValueError(
                 f"lspi.gamma ({self.lspi.gamma}) must equal gamma ({self.gamma}): "
                 "planning and evaluation share one discount"
             )
-        if self.statistic not in STATISTICS:
-            raise ValueError(
-                f"unknown statistic {self.statistic!r}; allowed: {', '.join(STATISTICS)}"
-            )
+        check_choice("statistic", self.statistic, STATISTICS)
         if self.statistic == "features" and self.geometric:
             raise ValueError(
                 "the features statistic goes with the discounted episode model: drop --geometric"
             )
-        if not 0.0 < self.delta < 1.0:
-            raise ValueError(f"delta must be in (0, 1), got {self.delta!r}")
+        check_real("delta", self.delta, low=0, high=1, low_open=True, high_open=True)
         check_job_size(
             n_trj=self.n_trj,
             horizon=self.horizon,
@@ -357,7 +350,7 @@ def solve(
     accepted = sampler(job, settings.abc)
     t1 = time.perf_counter()
     planned = planner(sim, accepted.theta, settings)
-    if on_abc is not None:  # e.g. abcrl.outdir keeps every ticket and the policy
+    if on_abc is not None:  # e.g. abcrl.files.outdir keeps every ticket and the policy
         on_abc(accepted, planned)
     t2 = time.perf_counter()
     base = baseline(sim, data, settings.lspi)

@@ -16,11 +16,11 @@ mountain car need about a third of their steps.
 from __future__ import annotations
 
 import math
-import numbers
 from dataclasses import dataclass
 
 import numpy as np
 
+from abcrl.checks import check_int, check_real
 from abcrl.envs.base import Simulator
 from abcrl.limits import MAX_TICKET_STEPS, check_simulated_work
 from abcrl.policies import Policy
@@ -49,10 +49,8 @@ class EarlyRejection:
     n_sam: int
 
     def __post_init__(self) -> None:
-        if not (np.isfinite(self.epsilon0) and self.epsilon0 > 0):
-            raise ValueError(f"epsilon0 must be a finite number > 0, got {self.epsilon0!r}")
-        if not isinstance(self.n_sam, numbers.Integral) or self.n_sam < 1:
-            raise ValueError(f"n_sam must be a positive integer, got {self.n_sam!r}")
+        check_real("epsilon0", self.epsilon0, low=0, low_open=True)
+        check_int("n_sam", self.n_sam, low=1)
 
     def threshold(self, tickets: np.ndarray) -> np.ndarray:
         return round_epsilon(self.epsilon0, np.asarray(tickets) // self.n_sam)

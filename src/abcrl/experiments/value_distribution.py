@@ -14,10 +14,10 @@ from pathlib import Path
 import numpy as np
 
 from abcrl import envs
-from abcrl.abc import AbcSettings, abc_rl_sample
-from abcrl.atomic import atomic_path
+from abcrl.files.atomic import atomic_path
 from abcrl.limits import check_judge_size
 from abcrl.policies import RandomPolicy
+from abcrl.rejection import AbcSettings, abc_rl_sample
 from abcrl.rollout import episodes_in_model, simulate
 from abcrl.seeding import Purpose, stream
 from abcrl.solve import SolveSettings, observe, ticket_job
@@ -126,7 +126,7 @@ def _true_values(sim, thetas, tickets, n: int, seed: int, settings, batch: int =
 
 
 def plot_fig2(out: Path, summary: dict) -> None:
-    from abcrl.plots import pyplot, save_png
+    from abcrl.experiments.plots import pyplot, save_png
 
     plt = pyplot()
     with (out / "fig2.csv").open(newline="") as f:

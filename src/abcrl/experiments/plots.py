@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from abcrl.atomic import atomic_path
-from abcrl.paper import FIG3, N_DAT
+from abcrl.experiments.paper import FIG3, N_DAT
+from abcrl.files.atomic import atomic_path
 
 _LABEL = {"abc_lspi": "ABC-LSPI", "lspi": "LSPI", "random": "random policy"}
 _COLOUR = {"abc_lspi": "tab:blue", "lspi": "tab:red", "random": "0.5"}

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from abcrl.basis import RBFBasis
-from abcrl.plots import pyplot, save_png
+from abcrl.experiments.plots import pyplot, save_png
 from abcrl.policies import LinearGreedyPolicy
 from abcrl.priors import prior_from_spec
 from abcrl.solve import posterior_shortfall

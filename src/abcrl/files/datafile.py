@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from abcrl.atomic import atomic_path
 from abcrl.envs.base import Simulator
+from abcrl.files.atomic import atomic_path
 from abcrl.rollout import Episodes, Transitions
 
 MAX_EPISODES = 1_000_000

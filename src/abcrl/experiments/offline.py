@@ -18,9 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from abcrl import atomic
+from abcrl.experiments.paper import paper_value
+from abcrl.files import atomic
 from abcrl.limits import check_experiment_size
-from abcrl.paper import paper_value
 from abcrl.seeding import check_seed
 
 METHODS = ("abc_lspi", "lspi", "random")
@@ -197,8 +197,8 @@ def summarise(rows: Iterable[dict]) -> list[dict]:
 
 def run_settings(statistic: str, n_dat: int, seed: int, options: dict):
     """One run's SolveSettings from the experiment's options (ValueError: a field or a limit)."""
-    from abcrl.abc import AbcSettings
     from abcrl.lspi import LspiSettings
+    from abcrl.rejection import AbcSettings
     from abcrl.solve import SolveSettings
 
     abc = AbcSettings(**options.get("abc", {}))
@@ -254,7 +254,7 @@ def _solve_on(endpoint: str, sim, settings) -> dict:
     if _SESSION is None:
         _SESSION = open_session(client_config([endpoint], lease_ms=None), endpoint)
         atexit.register(_SESSION.close)
-    log = logging.getLogger("abcrl.experiment")
+    log = logging.getLogger("abcrl.experiments.offline")
     log.setLevel(logging.WARNING)
     return solve_on_cluster(_SESSION, sim, settings, log)
 

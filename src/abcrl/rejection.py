@@ -9,12 +9,11 @@ distributed coordinator must reproduce bit for bit.
 
 from __future__ import annotations
 
-import math
-import numbers
 from dataclasses import dataclass
 
 import numpy as np
 
+from abcrl.checks import check_int, check_real
 from abcrl.limits import check_epsilon_doublings
 from abcrl.tickets import TicketJob, TicketResults, compute_tickets, round_epsilon
 
@@ -33,17 +32,10 @@ class AbcSettings:
     accept: int = 1
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.epsilon, numbers.Real) and math.isfinite(self.epsilon)):
-            raise ValueError(f"epsilon must be a finite number, got {self.epsilon!r}")
-        if self.epsilon <= 0:
-            raise ValueError(
-                f"epsilon must be > 0, got {self.epsilon!r}: a threshold ≤ 0 never doubles "
-                "into a positive one"
-            )
+        note = " (a threshold ≤ 0 never doubles into a positive one)"
+        check_real("epsilon", self.epsilon, low=0, low_open=True, note=note)
         for name in ("n_sam", "max_rounds", "block", "accept"):
-            value = getattr(self, name)
-            if not isinstance(value, numbers.Integral) or isinstance(value, bool) or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+            check_int(name, getattr(self, name), low=1)
         check_epsilon_doublings(self.epsilon, self.max_rounds)
 
 

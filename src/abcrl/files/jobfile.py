@@ -29,10 +29,10 @@ from pathlib import Path
 from typing import Any
 
 from abcrl import envs
-from abcrl.abc import AbcSettings
 from abcrl.limits import MAX_SEED
 from abcrl.lspi import LspiSettings
 from abcrl.priors import ALLOWED_DISTRIBUTIONS, IndependentPrior, ParamDistribution, Prior
+from abcrl.rejection import AbcSettings
 from abcrl.solve import SolveSettings
 from abcrl.statistics import STATISTICS
 

@@ -10,7 +10,7 @@ DIR/tickets.npz   every simulated ticket of the rounds ABC tried: ticket, theta,
                   tickets_simulated but are not kept here.
 DIR/posterior.npz the accepted tickets kept (``--accept K``), same arrays
 DIR/policy.npz    the returned policy: basis low/high/k and weights
-DIR/journal.sqlite the job spec and every ticket result (abcrl.journal), as a
+DIR/journal.sqlite the job spec and every ticket result (abcrl.files.journal), as a
                   coordinator's journal holds them
 
 The folder is written whole or not at all: every file goes into a sibling
@@ -33,12 +33,12 @@ from pathlib import Path
 
 import numpy as np
 
-from abcrl import atomic
-from abcrl.abc import AbcResult, round_epsilon
 from abcrl.envs import Simulator, spec_of
-from abcrl.journal import JournalError
+from abcrl.files import atomic
+from abcrl.files.journal import JournalError
 from abcrl.lspi import LspiResult
 from abcrl.priors import Prior
+from abcrl.rejection import AbcResult, round_epsilon
 from abcrl.statistics import FeatureSummary
 from abcrl.tickets import TicketResults
 
@@ -94,7 +94,7 @@ def check_out(out: str | Path) -> None:
 
 
 def _atomic_leftover(name: str) -> bool:
-    """A temporary file of abcrl.atomic a crash left behind (.NAME.PID.tmpSUFFIX)."""
+    """A temporary file of abcrl.files.atomic a crash left behind (.NAME.PID.tmpSUFFIX)."""
     for ours in OUR_FILES:
         if name.startswith(f".{ours}."):
             pid, _, rest = name[len(ours) + 2 :].partition(".")
@@ -246,7 +246,7 @@ def _write_files(
 
 def _journal(path: Path, result: dict, abc: AbcResult, sim: Simulator, prior: Prior) -> None:
     """The job as a journal: its spec (rebuilt from the result's settings) and its tickets."""
-    from abcrl.journal import Journal
+    from abcrl.files.journal import Journal
     from abcrl.net.jobspec import job_to_wire
     from abcrl.net.messages import encode
     from abcrl.solve import SolveSettings, real_basis, ticket_job

@@ -27,7 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import numpy as np
 from _common import header
 from abcrl.services.coordinator.cluster import free_port, spawn, stop_all, wait_for_port
-from abcrl.services.coordinator.main import solve_on_cluster
+from abcrl.services.coordinator.api import solve_on_cluster
 
 from abcrl import envs
 from abcrl.net.session import client_config, open_session

@@ -168,50 +168,48 @@ class Heartbeat:
             self._stop.wait(HEARTBEAT_SECONDS)
 
 
-def run_worker(role: str, argv, make_worker) -> int:
-    """The whole main of a worker: arguments → config → ``with`` session → loop until a signal.
+def serve(
+    role: str,
+    make_worker,
+    *,
+    connect: list[str],
+    config: str | None = None,
+    name: str | None = None,
+    allow: tuple[str, ...] = (),
+    verbose: bool = False,
+) -> None:
+    """A worker's whole life: config → ``with`` session → name check → loop until a signal.
 
     ``make_worker(session, name, log, allow)`` returns an object with ``run(stop)``.
+    Raises ConnectError (no router) or NameRefused (the router's ACL).
     """
-    import argparse
-
     from abcrl.envs import Allow
     from abcrl.net import keys
-    from abcrl.net.session import ConnectError, client_config, open_session
+    from abcrl.net.session import client_config, open_session
 
-    p = argparse.ArgumentParser(prog=f"abcrl-{role}", description=f"One abcrl {role} process.")
-    p.add_argument(
-        "--connect",
-        action="append",
-        required=True,
-        metavar="ENDPOINT",
-        help="router endpoint, e.g. tcp/127.0.0.1:7447 (repeatable)",
-    )
-    p.add_argument("--config", metavar="FILE", help="zenoh JSON5 config to start from")
-    p.add_argument("--name", type=_name_arg, help=f"{role} name (default {role}-HOST-PID-RANDOM)")
-    p.add_argument("--verbose", action="store_true", help="log every step")
-    p.add_argument(
-        "--allow",
-        action="append",
-        default=[],
-        metavar="MODULE",
-        help="also run simulators from this module or package (repeatable); "
-        "by default only the built-ins",
-    )
-    args = p.parse_args(argv)
-    name = args.name or keys.default_name(role)
-    log = setup_logging(role, name, args.verbose)
+    name = keys.check_name(name) if name else keys.default_name(role)
+    log = setup_logging(role, name, verbose)
     stop = stop_on_signals()
-    try:
-        conf = client_config(args.connect, config_file=args.config)
-        with open_session(conf, ", ".join(args.connect)) as session:
-            check_name_is_ours(session, conf, role, name, stop)
-            make_worker(session, name, log, Allow(tuple(args.allow))).run(stop)
-    except (ConnectError, NameRefused) as exc:
-        print(f"abcrl-{role}: {exc}", file=sys.stderr)
-        return 1
+    conf = client_config(connect, config_file=config)
+    with open_session(conf, ", ".join(connect)) as session:
+        check_name_is_ours(session, conf, role, name, stop)
+        make_worker(session, name, log, Allow(tuple(allow))).run(stop)
     log.info("stopped")
-    return 0
+
+
+def serve_router(listen: list[str], config: str | None = None) -> None:
+    """A zenoh router until SIGINT or SIGTERM (ConnectError: it cannot listen there)."""
+    from abcrl.net.session import open_session, router_config
+
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    log = setup_logging("router", "router", False)
+    conf = router_config(listen, config_file=config)
+    with open_session(conf, f"listen on {', '.join(listen)}"):
+        log.info("router listening on %s", ", ".join(listen))
+        while not stop.wait(0.5):
+            pass
 
 
 #: How long a worker starting up waits to hear its own heartbeat back from the router.
@@ -254,14 +252,3 @@ def check_name_is_ours(session, conf, role: str, name: str, stop: threading.Even
         "by an older deploy/tls/make_tls.py does not let workers hear their own heartbeat: "
         "make it again.)"
     )
-
-
-def _name_arg(text: str) -> str:
-    import argparse
-
-    from abcrl.net import keys
-
-    try:
-        return keys.check_name(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None

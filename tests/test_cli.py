@@ -76,8 +76,8 @@ def test_solve_prints_a_readable_summary():
             ["--env", "cartpole", "--ndat", "5"],
             "unknown simulator 'cartpole'; registered: mountain-car",
         ),
-        (["--env", "pendulum", "--ndat", "0"], "--ndat: must be a positive integer (≥ 1), got '0'"),
-        (["--env", "pendulum", "--ndat", "ten"], "--ndat: must be a positive integer, got 'ten'"),
+        (["--env", "pendulum", "--ndat", "0"], "--ndat: must be an integer ≥ 1, got '0'"),
+        (["--env", "pendulum", "--ndat", "ten"], "--ndat: must be an integer ≥ 1, got 'ten'"),
         (
             ["--env", "pendulum", "--ndat", "5", "--epsilon", "0"],
             "--epsilon: must be a finite number > 0, got '0'",
@@ -88,11 +88,11 @@ def test_solve_prints_a_readable_summary():
         ),
         (
             ["--env", "pendulum", "--ndat", "5", "--delta", "1"],
-            "--delta: must be in the open interval (0, 1), got '1'",
+            "--delta: must be a finite number in (0, 1), got '1'",
         ),
         (
             ["--env", "pendulum", "--ndat", "5", "--seed", "-3"],
-            "--seed: must be a non-negative integer (≥ 0), got '-3'",
+            "--seed: must be an integer ≥ 0, got '-3'",
         ),
         (["--env", "pendulum", "--ndat", "5", "--statistic", "ks"], "invalid choice: 'ks'"),
         (["--ndat", "5"], "required: --env (or a job file)"),

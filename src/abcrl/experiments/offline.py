@@ -1,4 +1,4 @@
-"""The paper's offline experiment (Fig. 3, SPEC §7): many independent runs, summarised.
+"""The paper's offline experiment (Fig. 3, docs/algorithm.md): many independent runs, summarised.
 
 A run is one :func:`abcrl.solve.solve` with its own seed, derived from
 (experiment seed, N_dat, run) only, so any subset of runs can be redone or
@@ -12,16 +12,20 @@ import csv
 import json
 import math
 import os
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from abcrl import envs
 from abcrl.experiments.paper import paper_value
 from abcrl.files import atomic
 from abcrl.limits import check_experiment_size
+from abcrl.lspi import LspiSettings
+from abcrl.rejection import AbcSettings
 from abcrl.seeding import check_seed
+from abcrl.solve import SolveSettings, solve
 
 METHODS = ("abc_lspi", "lspi", "random")
 COLUMNS = (
@@ -197,10 +201,6 @@ def summarise(rows: Iterable[dict]) -> list[dict]:
 
 def run_settings(statistic: str, n_dat: int, seed: int, options: dict):
     """One run's SolveSettings from the experiment's options (ValueError: a field or a limit)."""
-    from abcrl.lspi import LspiSettings
-    from abcrl.rejection import AbcSettings
-    from abcrl.solve import SolveSettings
-
     abc = AbcSettings(**options.get("abc", {}))
     lspi = LspiSettings(**options.get("lspi", {}))
     rest = {k: v for k, v in options.items() if k not in ("abc", "lspi")}
@@ -218,6 +218,12 @@ def check_experiment(
             run_settings(st, n, 0, options)
 
 
+#: A solver backend: one run's answer for (simulator, settings), as solve() gives it.
+#: It must pickle (runs go to a process pool); abcrl.services.coordinator.api's
+#: ClusterSolver runs each on a cluster.
+Solver = Callable[[object, object], dict]
+
+
 def _one_run(
     env: str,
     statistic: str,
@@ -225,38 +231,12 @@ def _one_run(
     run: int,
     seed: int,
     options: dict,
-    connect: str | None = None,
+    solver: Solver | None = None,
 ) -> dict:
-    """In a worker process: one whole solve(), or with ``connect`` one job on that cluster."""
-    from abcrl import envs
-    from abcrl.solve import solve
-
+    """In a worker process: one whole solve(), or the same through ``solver``."""
     settings = run_settings(statistic, n_dat, seed, options)
-    if connect is None:
-        result = solve(envs.make(env), settings)
-    else:
-        result = _solve_on(connect, envs.make(env), settings)
+    result = (solve if solver is None else solver)(envs.make(env), settings)
     return row_from_result(RunKey(env, statistic, n_dat, run), seed, result)
-
-
-_SESSION = None
-
-
-def _solve_on(endpoint: str, sim, settings) -> dict:
-    """One job on the cluster at ``endpoint``; the worker process keeps one session open."""
-    import atexit
-    import logging
-
-    from abcrl.net.session import client_config, open_session
-    from abcrl.services.coordinator.main import solve_on_cluster
-
-    global _SESSION
-    if _SESSION is None:
-        _SESSION = open_session(client_config([endpoint], lease_ms=None), endpoint)
-        atexit.register(_SESSION.close)
-    log = logging.getLogger("abcrl.experiments.offline")
-    log.setLevel(logging.WARNING)
-    return solve_on_cluster(_SESSION, sim, settings, log)
 
 
 def run_offline(
@@ -270,13 +250,12 @@ def run_offline(
     workers: int,
     options: dict,
     progress=None,
-    connect: str | None = None,
+    solver: Solver | None = None,
 ) -> list[dict]:
     """Every (statistic, N_dat, run) not yet in ``out/runs.csv``, spread over worker processes.
 
-    With ``connect`` each worker process is a coordinator: its runs' ABC goes to
-    the cluster's samplers and their planning to its planners (the answers are
-    the same either way; the ledger makes them so).
+    With a ``solver`` backend (e.g. a cluster's) each run goes through it; the
+    answers are the same either way.
     """
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -306,7 +285,7 @@ def run_offline(
                     k.run,
                     run_seed(seed, k.n_dat, k.run),
                     options,
-                    connect,
+                    solver,
                 )
                 for k in pending
             ]

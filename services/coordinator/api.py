@@ -1,0 +1,130 @@
+"""The coordinator as a Python API: run one job on a cluster, get solve()'s result.
+
+No argument parsing and no printing: :func:`solve_on_cluster` takes an open
+zenoh session and returns the result dict (or raises); ``abcrl run``
+(abcrl.cli.run) and the experiments' cluster backend (:class:`ClusterSolver`)
+are two callers.
+"""
+
+from __future__ import annotations
+
+import atexit
+import logging
+from collections.abc import Callable
+
+from abcrl.services.coordinator.job import ClusterJob
+
+from abcrl.files.journal import Journal, JournaledJob, check_resumable
+from abcrl.limits import check_timeout
+from abcrl.net import keys
+from abcrl.net.jobspec import job_to_wire
+from abcrl.net.messages import encode
+from abcrl.net.session import client_config, open_session
+from abcrl.rejection import AbcSettings
+from abcrl.solve import solve
+
+
+class JobElsewhere(RuntimeError):
+    """The job being resumed is being run by another coordinator on this cluster."""
+
+
+def solve_on_cluster(
+    session,
+    sim,
+    settings,
+    log: logging.Logger,
+    *,
+    data=None,
+    timeout: float = 60.0,
+    plan_timeout: float = 600.0,
+    on_progress=None,
+    on_start: Callable[[str], None] | None = None,
+    journal: Journal | None = None,
+    resume: JournaledJob | None = None,
+    run_record: dict | None = None,
+    prior=None,
+    on_abc=None,
+) -> dict:
+    """:func:`abcrl.solve.solve` with ABC on the cluster's samplers and planning on its planners.
+
+    ``on_start(job_id)`` is called once the job is announced. The result has
+    solve's fields plus ``job``, ``workers``, ``dropped``, ``refused`` and
+    ``journal`` (its path, and the tickets resumed from it and simulated again).
+    """
+    check_timeout("timeout", timeout)
+    check_timeout("plan_timeout", plan_timeout)
+    jobs: list[ClusterJob] = []
+
+    def sampler(job, abc: AbcSettings):
+        if resume is not None:  # before any lease: is the journal what this job would compute?
+            spec = encode("job_spec", job_to_wire(resume.id, job))
+            check_resumable(resume, job, spec, abc.n_sam * abc.max_rounds)
+            if job_alive(session, resume.id):  # a coordinator with another copy of the journal
+                raise JobElsewhere(
+                    f"job {resume.id} is being run by another coordinator on this cluster (its "
+                    f"token {keys.alive('job', resume.id)} is up); wait for it to finish, or stop "
+                    "it first"
+                )
+        cj = ClusterJob(
+            session, job, abc, log, timeout=timeout, on_progress=on_progress, journal=journal,
+            resume=resume, run_record=run_record or {},
+        )  # fmt: skip
+        jobs.append(cj)
+        if on_start is not None:
+            on_start(cj.job_id)
+        return cj.sample()
+
+    def planner(sim_, theta, st):
+        cj = jobs[-1]
+        res = cj.plan(
+            theta, n_rol=st.n_rol, horizon=st.horizon, seed=st.seed, settings=st.lspi,
+            plan_timeout=plan_timeout,
+        )  # fmt: skip
+        cj.publish_policy(cj.ledger.decision.ticket, res.policy)
+        return res
+
+    try:
+        result = solve(
+            sim, settings, prior, data=data, sampler=sampler, planner=planner, on_abc=on_abc
+        )
+    finally:
+        for cj in jobs:
+            cj.close()
+    cj = jobs[-1]
+    result.update(
+        job=cj.job_id, workers=cj.workers(), dropped=dict(cj.drop.counts), refused=dict(cj.refused)
+    )
+    result["journal"] = {
+        "path": None if journal is None else str(journal.path),
+        "resumed_tickets": cj.ledger.preloaded,
+        "resimulated_tickets": cj.ledger.released_preloaded,
+    }
+    return result
+
+
+def job_alive(session, job_id: str, timeout: float = 2.0) -> bool:
+    """Whether some coordinator on the cluster holds the job's liveliness token now."""
+    replies = session.liveliness().get(keys.alive("job", job_id), timeout=timeout)
+    return any(reply.ok is not None for reply in replies)
+
+
+class ClusterSolver:
+    """A solver backend for the experiments: ``solver(sim, settings)`` runs one job there.
+
+    Picklable (it holds only the endpoint): each process of a pool opens one
+    session on first use and keeps it until it exits.
+    """
+
+    _session = None
+
+    def __init__(self, endpoint: str) -> None:
+        self.endpoint = endpoint
+
+    def __call__(self, sim, settings) -> dict:
+        if ClusterSolver._session is None:
+            conf = client_config([self.endpoint], lease_ms=None)
+            ClusterSolver._session = open_session(conf, self.endpoint)
+            atexit.register(ClusterSolver._session.close)
+        log = logging.getLogger("abcrl.experiments")
+        log.setLevel(logging.WARNING)
+        return solve_on_cluster(ClusterSolver._session, sim, settings, log)

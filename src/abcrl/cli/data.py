@@ -1,0 +1,96 @@
+"""``abcrl data generate|check``: draw a logged history, or validate and summarise one."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from abcrl import envs
+from abcrl.cli.options import positive_int, seed, simulator
+from abcrl.files.datafile import DataFileError, load_history, save_history
+from abcrl.limits import check_data_size
+from abcrl.solve import SolveSettings, observe
+
+
+def add(sub) -> None:
+    p = sub.add_parser("data", help="logged histories: generate one, check one")
+    data = p.add_subparsers(dest="data", required=True, metavar="ACTION")
+    p = data.add_parser(
+        "generate",
+        help="random-policy episodes of the real environment, written as a history",
+        description="N_dat episodes of the uniformly random policy at θ*, seeded as abcrl solve "
+        "--seed S draws its data, written in the format the suffix names (.npz or .jsonl; "
+        "docs/data-format.md).",
+    )
+    p.add_argument("--env", required=True, type=simulator, metavar="SIMULATOR")
+    p.add_argument("--ndat", type=positive_int, required=True, help="episodes")
+    p.add_argument("--seed", type=seed, default=0)
+    p.add_argument("--out", required=True, metavar="FILE", help="FILE.npz or FILE.jsonl")
+    p.set_defaults(func=generate)
+    p = data.add_parser(
+        "check",
+        help="validate a history and summarise it",
+        description="Validate FILE against the simulator's state dimensions and actions; print "
+        "its episodes, lengths and mean discounted utility. A malformed file exits 2.",
+    )
+    p.add_argument("file", metavar="FILE")
+    p.add_argument("--env", required=True, type=simulator, metavar="SIMULATOR")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=check)
+
+
+def generate(args: argparse.Namespace) -> int:
+    sim = envs.make(args.env)
+    defaults = SolveSettings()
+    out = Path(args.out)
+    if out.suffix not in (".npz", ".jsonl"):
+        print(f"abcrl data generate: {out}: suffix must be .npz or .jsonl", file=sys.stderr)
+        return 2
+    try:
+        check_data_size(n_dat=args.ndat, horizon=defaults.horizon)
+    except ValueError as exc:
+        print(f"abcrl data generate: {exc}", file=sys.stderr)
+        return 2
+    episodes = observe(sim, args.ndat, args.seed, horizon=defaults.horizon, gamma=defaults.gamma)
+    save_history(out, episodes)
+    print(f"{out}: {args.ndat} episodes of {sim.name}, Û_dat = {episodes.utility.mean():.4f}")
+    return 0
+
+
+def check(args: argparse.Namespace) -> int:
+    sim = envs.make(args.env)
+    gamma = SolveSettings().gamma
+    try:
+        episodes = load_history(args.file, sim, gamma=gamma)
+    except DataFileError as exc:
+        print(f"abcrl data check: {exc}", file=sys.stderr)
+        return 2
+    length = episodes.length
+    report = {
+        "file": args.file,
+        "env": sim.name,
+        "episodes": int(length.size),
+        "terminal": int(episodes.terminated.sum()),
+        "steps": int(length.sum()),
+        "length": {
+            "min": int(length.min()),
+            "median": float(np.median(length)),
+            "max": int(length.max()),
+        },
+        "mean_utility": float(episodes.utility.mean()),
+        "gamma": gamma,
+    }
+    if args.json:
+        print(json.dumps(report))
+    else:
+        print(
+            f"{args.file}: {report['episodes']} episodes of {sim.name} ({report['terminal']} ended "
+            f"in the environment), {report['steps']} steps, lengths {length.min()}–"
+            f"{length.max()} (median {np.median(length):g}), mean discounted utility "
+            f"Û_dat = {report['mean_utility']:.4f} (γ = {gamma})"
+        )
+    return 0

@@ -1,0 +1,231 @@
+"""``abcrl experiment offline|value-distribution``: the paper's Fig. 3 and Fig. 2."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+from abcrl import envs
+from abcrl.cli.options import (
+    comma_list,
+    count,
+    epsilon,
+    number,
+    positive_int,
+    seed,
+    statistic_list,
+    workers,
+)
+from abcrl.experiments.offline import check_experiment, run_offline, write_summary
+from abcrl.experiments.plots import fig3
+from abcrl.experiments.value_distribution import fig2_settings, plot_fig2, value_distribution
+from abcrl.files import atomic
+from abcrl.lspi import LspiSettings
+from abcrl.rejection import AbcSettings
+from abcrl.services.coordinator.api import ClusterSolver
+from abcrl.services.coordinator.cluster import LocalCluster
+from abcrl.solve import SolveSettings
+
+PAPER_NDATS = "1,2,5,10,20,50,100,200,500,1000"
+
+
+def add(sub) -> None:
+    p = sub.add_parser("experiment", help="the paper's experiments (Fig. 3 offline performance)")
+    exp = p.add_subparsers(dest="experiment", required=True, metavar="EXPERIMENT")
+    _add_offline(exp)
+    _add_value_distribution(exp)
+
+
+def _add_offline(exp) -> None:
+    d, abc = SolveSettings(), AbcSettings()
+    p = exp.add_parser(
+        "offline",
+        help="Fig. 3: ABC-LSPI and LSPI against N_dat, many runs, resumable",
+        description="The paper's Fig. 3 protocol (docs/algorithm.md). Each run is seeded from "
+        "(--seed, N_dat, run); rows already in DIR/runs.csv are not redone.",
+    )
+    p.add_argument("--env", required=True, choices=envs.names())
+    p.add_argument(
+        "--ndat",
+        type=comma_list(positive_int),
+        default=comma_list(positive_int)(PAPER_NDATS),
+        help="comma-separated N_dat values (default: the paper's ten)",
+    )
+    p.add_argument("--runs", type=positive_int, default=100, help="runs per N_dat (default 100)")
+    p.add_argument("--seed", type=seed, default=0, help="experiment seed")
+    p.add_argument(
+        "--statistic",
+        type=statistic_list,
+        default=["hoeffding"],
+        help="hoeffding, utility, or both as hoeffding,utility",
+    )
+    p.add_argument(
+        "--workers",
+        type=workers("worker processes"),
+        default=os.cpu_count() or 1,
+        help="worker processes (default: one per core)",
+    )
+    p.add_argument(
+        "--out", required=True, metavar="DIR", help="runs.csv, summary.json, fig3-ENV.png"
+    )
+    p.add_argument("--nsam", type=positive_int, default=abc.n_sam)
+    p.add_argument("--epsilon", type=epsilon, default=abc.epsilon)
+    p.add_argument("--ntrj", type=positive_int, default=d.n_trj)
+    p.add_argument("--nrol", type=positive_int, default=d.n_rol)
+    p.add_argument("--eval-episodes", type=positive_int, default=d.eval_episodes)
+    p.add_argument(
+        "--lspi-select",
+        type=count,
+        default=LspiSettings().select_episodes,
+        metavar="EPISODES",
+        help="see abcrl solve --help (default %(default)s; 0: the paper's last iterate)",
+    )
+    where = p.add_mutually_exclusive_group()
+    where.add_argument(
+        "--samplers",
+        type=workers("samplers"),
+        metavar="N",
+        help="run ABC and planning on a local cluster of N samplers (and "
+        "--planners planners) instead of in the worker processes",
+    )
+    where.add_argument(
+        "--connect",
+        metavar="ENDPOINT",
+        help="run ABC and planning on the cluster behind this router",
+    )
+    p.add_argument(
+        "--planners",
+        type=workers("planners"),
+        default=1,
+        help="planners of the local cluster with --samplers (default 1)",
+    )
+    p.add_argument("--no-plot", action="store_true", help="skip fig3-ENV.png")
+    p.set_defaults(func=offline)
+
+
+def _add_value_distribution(exp) -> None:
+    p = exp.add_parser(
+        "value-distribution",
+        help="Fig. 2: the logged policy's value in accepted pendulum models",
+    )
+    p.add_argument("--env", choices=envs.names(), default="pendulum")
+    p.add_argument("--ndat", type=positive_int, default=1000)
+    p.add_argument("--nsam", type=positive_int, default=10_000)
+    p.add_argument(
+        "--epsilon",
+        type=comma_list(number(low=0, low_open=True)),
+        default=[1.0, 0.1],
+        help="comma-separated thresholds (default 1,0.1)",
+    )
+    # Fig. 2 is the paper's experiment: its statistics only.
+    p.add_argument("--statistic", choices=("hoeffding", "utility"), default="utility")
+    p.add_argument(
+        "--true-episodes",
+        type=positive_int,
+        default=10_000,
+        help="episodes for each accepted model's value (default 10⁴)",
+    )
+    p.add_argument("--seed", type=seed, default=0)
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.set_defaults(func=fig2)
+
+
+def fig2(args: argparse.Namespace) -> int:
+    try:
+        fig2_settings(
+            n_dat=args.ndat, n_sam=args.nsam, epsilons=args.epsilon, statistic=args.statistic,
+            true_episodes=args.true_episodes, seed=args.seed,
+        )  # fmt: skip
+    except ValueError as exc:  # limits: before any work
+        print(f"abcrl experiment value-distribution: {exc}", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    summary = value_distribution(
+        env=args.env, n_dat=args.ndat, n_sam=args.nsam, epsilons=args.epsilon,
+        statistic=args.statistic, true_episodes=args.true_episodes, seed=args.seed, out=out,
+    )  # fmt: skip
+    summary["true_episodes"] = args.true_episodes
+    atomic.write_text(out / "fig2-summary.json", json.dumps(summary, indent=1))
+    plot_fig2(out, summary)
+    print(json.dumps(summary, indent=1))
+    return 0
+
+
+def offline(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    options = {
+        "abc": {"n_sam": args.nsam, "epsilon": args.epsilon},
+        "n_trj": args.ntrj,
+        "n_rol": args.nrol,
+        "eval_episodes": args.eval_episodes,
+        "lspi": {"select_episodes": args.lspi_select},
+    }
+    try:
+        check_experiment(
+            statistics=args.statistic, n_dats=args.ndat, runs=args.runs, seed=args.seed,
+            options=options,
+        )  # fmt: skip
+    except ValueError as exc:  # limits: before any work
+        print(f"abcrl experiment offline: {exc}", file=sys.stderr)
+        return 2
+
+    def go(solver) -> list[dict]:
+        return run_offline(
+            env=args.env, statistics=args.statistic, n_dats=args.ndat, runs=args.runs,
+            seed=args.seed, out=out, workers=args.workers, options=options,
+            progress=_progress_bar(), solver=solver,
+        )  # fmt: skip
+
+    try:
+        if args.samplers:
+            with LocalCluster(args.samplers, args.planners) as endpoint:
+                rows = go(ClusterSolver(endpoint))
+        else:
+            rows = go(ClusterSolver(args.connect) if args.connect else None)
+    except KeyboardInterrupt:
+        print(
+            f"\nabcrl experiment: interrupted; finished runs are kept in {out / 'runs.csv'}",
+            file=sys.stderr,
+        )
+        return 130
+    sys.stderr.write("\n")
+    summary = write_summary(out, rows)
+    if not args.no_plot:
+        fig3(summary, args.env, out / f"fig3-{args.env}.png")
+    for r in summary:
+        paper = "" if r["paper"] is None else f"  (paper {r['paper']:.1f})"
+        print(
+            f"{r['env']:13s} {r['statistic']:10s} N_dat={r['n_dat']:<5d} {r['method']:9s} "
+            f"{r['mean']:8.2f}  [{r['ci_low']:8.2f}, {r['ci_high']:8.2f}]  "
+            f"runs {r['runs']}{paper}"
+        )
+    print(
+        f"wrote {out / 'runs.csv'}, {out / 'summary.json'}"
+        + ("" if args.no_plot else f", {out / f'fig3-{args.env}.png'}")
+    )
+    return 0
+
+
+def _progress_bar():
+    """A progress(done, total) that draws a bar with an ETA (on a terminal, every update)."""
+    t0 = time.monotonic()
+    tty = sys.stderr.isatty()
+    first: list[int] = []  # runs already done when this invocation started (resume)
+
+    def progress(done: int, total: int) -> None:
+        if not first:
+            first.append(done)
+        if not tty and done not in (first[0], total):
+            return
+        frac = done / total if total else 1.0
+        bar = "#" * int(30 * frac) + "." * (30 - int(30 * frac))
+        rate = (time.monotonic() - t0) / max(done - first[0], 1)
+        eta = rate * (total - done) if done > first[0] else float("nan")
+        sys.stderr.write(f"\r[{bar}] {done}/{total} runs  ETA {eta / 60:5.1f} min ")
+        sys.stderr.flush()
+
+    return progress

@@ -1,0 +1,233 @@
+"""From a command line to a job: flags, or a job file with flags over it, or the journal.
+
+The job options default to SUPPRESS (abcrl.cli.options), so ``given(args)`` is
+exactly what the user typed: each given flag overrides one setting of the job
+file (or of the defaults) through :data:`OVERRIDES`, and with ``--resume`` a
+given flag must equal the journaled setting.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import os
+from dataclasses import dataclass, replace
+
+from abcrl import envs
+from abcrl.files.datafile import DataFileError, load_history
+from abcrl.files.jobfile import check_prior, load_job
+from abcrl.files.journal import Journal, JournaledJob, JournalError
+from abcrl.priors import prior_from_spec
+from abcrl.solve import SolveSettings
+from abcrl.tickets import check_model_work
+
+
+class UsageError(ValueError):
+    """A job that cannot start as asked (exit code 2)."""
+
+
+def given(args: argparse.Namespace, dest: str) -> bool:
+    return dest in vars(args)
+
+
+def _abc(**kw):
+    return lambda s: replace(s, abc=replace(s.abc, **kw))
+
+
+def _lspi(**kw):
+    return lambda s: replace(s, lspi=replace(s.lspi, **kw))
+
+
+#: dest → how its value changes the settings.
+OVERRIDES = {
+    "seed": lambda v: lambda s: replace(s, seed=v),
+    "ndat": lambda v: lambda s: replace(s, n_dat=v),
+    "nsam": lambda v: _abc(n_sam=v),
+    "epsilon": lambda v: _abc(epsilon=v),
+    "max_rounds": lambda v: _abc(max_rounds=v),
+    "no_early_rejection": lambda v: _abc(early_rejection=not v),
+    "accept": lambda v: _abc(accept=v),
+    "ntrj": lambda v: lambda s: replace(s, n_trj=v),
+    "nrol": lambda v: lambda s: replace(s, n_rol=v),
+    "delta": lambda v: lambda s: replace(s, delta=v),
+    "statistic": lambda v: lambda s: replace(s, statistic=v),
+    "geometric": lambda v: lambda s: replace(s, geometric=v),
+    "eval_episodes": lambda v: lambda s: replace(s, eval_episodes=v),
+    "lspi_select": lambda v: _lspi(select_episodes=v),
+    "lspi_select_iterates": lambda v: _lspi(select_iterates=v),
+}
+
+
+def with_flags(settings: SolveSettings, args: argparse.Namespace) -> SolveSettings:
+    """``settings`` with every job flag that was given applied."""
+    for dest, apply in OVERRIDES.items():
+        if given(args, dest):
+            settings = apply(getattr(args, dest))(settings)
+    return settings
+
+
+def check_job_source(args: argparse.Namespace, alternatives: str) -> None:
+    """A job comes from a file, or from --env with exactly one of --ndat and --data."""
+    ndat, data = given(args, "ndat"), given(args, "data")
+    if args.job:
+        if ndat and data:
+            args.error("give at most one of --ndat N and --data FILE")
+    elif not given(args, "env"):
+        args.error(f"the following arguments are required: --env (or {alternatives})")
+    elif ndat == data:
+        args.error("give exactly one of --ndat N (draw the data) and --data FILE")
+
+
+def resolve_job(args: argparse.Namespace):
+    """(simulator, settings, prior, data, data file) ready to run; N_dat from the data file.
+
+    Raises ValueError (a job-file field, a limit, a name, a data file) with one line.
+    """
+    if args.job:
+        job = load_job(args.job)
+        settings, prior, config = with_flags(job.settings, args), job.prior, job.simulator_config
+        env = args.env if given(args, "env") else job.simulator
+        data_file = args.data if given(args, "data") else None if given(args, "ndat") else job.data
+        data_file = str(data_file) if data_file else None
+    else:
+        # With --data the file's episode count replaces N_dat (below).
+        settings = with_flags(SolveSettings(n_dat=1), args)
+        env, prior, config, data_file = args.env, None, None, getattr(args, "data", None)
+    # A problem with what the job file named is said with the file and the field.
+    env_in_file = bool(args.job) and not given(args, "env")
+    data_in_file = bool(args.job) and not (given(args, "data") or given(args, "ndat"))
+    try:
+        sim = envs.make(env, config=config)
+    except ValueError as exc:
+        if not env_in_file:
+            raise
+        raise ValueError(f"{args.job}: simulator = {env!r}: {exc}") from None
+    prior = check_prior(prior, sim, str(args.job) if args.job else "the job")
+    where = f"{args.job}: " if args.job else ""
+    try:  # a prior that can draw a non-model, or tickets of unbounded work: before any work
+        check_model_work(sim, prior or sim.default_prior(), settings.n_trj, settings.horizon)
+    except ValueError as exc:
+        raise ValueError(f"{where}{exc}") from None
+    data = None
+    if data_file:
+        try:
+            data = load_history(data_file, sim, gamma=settings.gamma)
+        except ValueError as exc:
+            if not data_in_file:
+                raise
+            raise ValueError(
+                f"{args.job}: data: {exc} (the path is taken relative to the job file's folder)"
+            ) from None
+        settings = replace(settings, n_dat=int(data.utility.size))
+    return sim, settings, prior, data, data_file
+
+
+def _leaves(d: dict, prefix: str = "") -> dict[str, object]:
+    out: dict[str, object] = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_leaves(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def resume_conflict(args: argparse.Namespace, settings: SolveSettings) -> str | None:
+    """Why the job flags given with ``--resume`` cannot apply, or None if each equals the journal's.
+
+    A resumed job runs with its journaled settings: a flag that would change
+    one is refused rather than silently ignored (the cluster-side options,
+    ``--out`` and the like are not job settings and may differ).
+    """
+    old = _leaves(settings.to_dict())
+    for dest, apply in OVERRIDES.items():
+        if not given(args, dest):
+            continue
+        value = getattr(args, dest)
+        new = _leaves(apply(value)(settings).to_dict())
+        changed = [f"{k} = {old[k]!r}" for k in old if new.get(k) != old[k]]
+        if changed:
+            option = "--" + dest.replace("_", "-")
+            shown = option if isinstance(value, bool) else f"{option} {value}"
+            return (
+                f"{shown} differs from job {args.resume}'s journaled setting "
+                f"({', '.join(changed)}); --resume runs the job as journaled: drop the flag"
+            )
+    return None
+
+
+@dataclass
+class JobToRun:
+    sim: object
+    settings: SolveSettings | None
+    data: object
+    record: dict  # what the journal keeps to start it again
+    resume: JournaledJob | None = None
+    finished: dict | None = None  # the result, when a resumed job had already finished
+    prior: object = None  # None: the simulator's default
+
+
+def job_to_run(args: argparse.Namespace, journal: Journal | None) -> JobToRun:
+    """The job from the command line (flags, or a job file and flags), or the journal (--resume)."""
+    if args.resume:
+        return _resumed(args, journal)
+    try:
+        sim, settings, prior, data, data_path = resolve_job(args)
+    except ValueError as exc:  # job-file fields, limits, names, data files
+        raise UsageError(str(exc)) from None
+    data_file = None
+    if data_path:
+        data_file = {"path": os.path.abspath(data_path), "sha256": _sha256(data_path)}
+    record = {
+        "env": envs.spec_of(sim),
+        "settings": settings.to_dict(),
+        "data": data_file,
+        "prior": None if prior is None else prior.to_spec(),
+        "simulator_config": envs.config_of(sim),
+    }
+    return JobToRun(sim, settings, data, record, prior=prior)
+
+
+def _resumed(args: argparse.Namespace, journal: Journal | None) -> JobToRun:
+    if journal is None:
+        raise UsageError("--resume needs the journal; drop --no-journal")
+    jj = journal.load(args.resume)
+    try:
+        settings = SolveSettings.from_dict(jj.run["settings"])
+    except (KeyError, ValueError, TypeError, AttributeError) as exc:
+        raise JournalError(
+            f"job {args.resume}: its journaled settings are unusable: {exc!r}"
+        ) from None
+    if conflict := resume_conflict(args, settings):
+        raise UsageError(conflict)
+    if jj.finished:
+        return JobToRun(None, None, None, jj.run, jj, finished=jj.result)
+    try:
+        sim = envs.make(jj.run["env"], config=jj.run.get("simulator_config"))
+        prior = prior_from_spec(jj.run["prior"]) if jj.run.get("prior") else None
+        data_file = jj.run.get("data")
+        if data_file:
+            data_file = {"path": str(data_file["path"]), "sha256": str(data_file["sha256"])}
+    except (KeyError, ValueError, TypeError, AttributeError) as exc:
+        raise JournalError(f"job {args.resume}: its journaled run is unusable: {exc!r}") from None
+    journal.lock(args.resume)  # one coordinator per job; JobLocked says who has it
+    data = None
+    if data_file:
+        try:
+            data = load_history(data_file["path"], sim, gamma=settings.gamma)
+        except DataFileError as exc:
+            raise UsageError(str(exc)) from None
+        if _sha256(data_file["path"]) != data_file["sha256"]:
+            raise UsageError(
+                f"job {args.resume}: the data file {data_file['path']!r} changed since the "
+                "job started; it cannot be resumed"
+            )
+    return JobToRun(sim, settings, data, jj.run, jj, prior=prior)
+
+
+def _sha256(path: str) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()

@@ -1,0 +1,204 @@
+"""Option types and option groups shared by the commands, each declared once.
+
+A type parses the text, then checks the value with the same helper the
+settings use (:mod:`abcrl.checks`, :mod:`abcrl.limits`), so a flag and a job
+file refuse a value with the same words. Job options default to
+``argparse.SUPPRESS``: a flag that was not given is absent from the namespace,
+so a job file's value stands (see :mod:`abcrl.cli.jobs`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from collections.abc import Callable
+
+from abcrl import envs
+from abcrl.checks import BadValue, check_int, check_real
+from abcrl.limits import check_local_workers, check_timeout
+from abcrl.lspi import LspiSettings
+from abcrl.rejection import AbcSettings
+from abcrl.seeding import check_seed
+from abcrl.solve import SolveSettings
+from abcrl.statistics import STATISTICS
+
+SUPPRESS = argparse.SUPPRESS
+
+
+def typed(parse: Callable[[str], object], check: Callable[[object], object]):
+    """An argparse type: ``parse(text)``, then ``check(value)``; a ValueError is the usage error."""
+
+    def parse_and_check(text: str):
+        try:
+            value = parse(text)
+        except ValueError:
+            value = text  # said by check, which refuses a string
+        try:
+            out = check(value)
+        except BadValue as exc:
+            allowed = f"must be {exc.allowed}, got {text!r}{exc.note}"
+            raise argparse.ArgumentTypeError(allowed) from None
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+        return value if out is None else out
+
+    return parse_and_check
+
+
+def integer(low: int | None = None, high: int | None = None):
+    return typed(int, lambda v: check_int("value", v, low=low, high=high))
+
+
+def number(**bounds):
+    """A finite float within ``bounds`` (as :func:`abcrl.checks.check_real` takes them)."""
+    return typed(_float, lambda v: check_real("value", v, **bounds))
+
+
+def _float(text: str) -> float:
+    value = float(text)
+    return value if math.isfinite(value) else math.nan
+
+
+positive_int = integer(1)
+count = integer(0)
+seed = typed(int, check_seed)
+
+def _timeout(v: object) -> None:
+    check_timeout("a timeout", check_real("value", v, low=0, low_open=True))
+
+
+seconds = typed(_float, _timeout)
+epsilon = number(low=0, low_open=True, note=" (a threshold ≤ 0 never doubles into a positive one)")
+probability = number(low=0, high=1, low_open=True, high_open=True)
+
+
+def workers(role: str):
+    """A number of local processes of one role, capped per core."""
+    return typed(int, lambda n: check_local_workers(role, check_int("value", n, low=1)))
+
+
+def comma_list(item):
+    """A comma-separated list of ``item``s, at least one."""
+
+    def parse(text: str) -> list:
+        parts = [t.strip() for t in text.split(",") if t.strip()]
+        if not parts:
+            raise argparse.ArgumentTypeError(f"must be a comma-separated list, got {text!r}")
+        return [item(t) for t in parts]
+
+    return parse
+
+
+def statistic_list(text: str) -> list[str]:
+    names = [t.strip() for t in text.split(",") if t.strip()]
+    if not names or any(n not in STATISTICS for n in names):
+        raise argparse.ArgumentTypeError(
+            f"must be {' or '.join(STATISTICS)} (comma-separated), got {text!r}"
+        )
+    return names
+
+
+def simulator(text: str) -> str:
+    """A registered name, an entry point or ``package.module:Class`` (checked, not imported)."""
+    try:
+        envs.resolve(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
+def add_connect(p: argparse.ArgumentParser, *, required: bool, many: bool = True) -> None:
+    """``--connect`` (a router endpoint; repeatable when ``many``) and ``--config``."""
+    p.add_argument(
+        "--connect",
+        action="append" if many else "store",
+        required=required,
+        metavar="ENDPOINT",
+        help="router endpoint, e.g. tcp/127.0.0.1:7447" + (" (repeatable)" if many else ""),
+    )
+    p.add_argument("--config", metavar="FILE", help="zenoh JSON5 config to start from")
+
+
+def add_job(p: argparse.ArgumentParser) -> None:
+    """A job's options: a job file, or the simulator and data, and every setting.
+
+    Every setting defaults to SUPPRESS: absent unless given, so that it
+    overrides a job file only when it is on the command line.
+    """
+    d, abc, lspi = SolveSettings(), AbcSettings(), LspiSettings()
+    p.add_argument("job", nargs="?", metavar="JOB.toml", help="a job file (docs/job-files.md)")
+    p.add_argument(
+        "--env",
+        type=simulator,
+        metavar="SIMULATOR",
+        default=SUPPRESS,
+        help=f"{', '.join(envs.names())}, package.module:Class, or an abcrl.simulators entry point",
+    )
+    opt = _suppressed(p)
+    opt("--ndat", type=positive_int, help="observed episodes N_dat")
+    opt(
+        "--data",
+        metavar="FILE",
+        help="logged history (.npz or .jsonl, see docs/data-format.md) instead of --ndat",
+    )
+    opt("--seed", type=seed, help=f"job seed (default {d.seed})")
+    opt("--nsam", type=positive_int, help=f"draws per ε level (default {abc.n_sam})")
+    opt("--epsilon", type=epsilon, help=f"initial ε₀ (default {abc.epsilon:g})")
+    opt("--max-rounds", type=positive_int, help=f"ε levels (default {abc.max_rounds})")
+    opt(
+        "--accept",
+        type=positive_int,
+        metavar="K",
+        help="keep the K lowest accepted tickets of the deciding round (a posterior sample; "
+        f"default {abc.accept}, the paper's Algorithm 2)",
+    )
+    opt(
+        "--no-early-rejection",
+        action="store_true",
+        help="simulate every ticket to the end (same answer, slower; exact distances for all)",
+    )
+    opt("--ntrj", type=positive_int, help=f"episodes per θ (default {d.n_trj})")
+    opt("--nrol", type=positive_int, help=f"planner rollouts (default {d.n_rol})")
+    opt("--delta", type=probability, help=f"Hoeffding δ (default {d.delta:g})")
+    opt(
+        "--statistic",
+        choices=STATISTICS,
+        help=f"distance (docs/algorithm.md#statistics; default {d.statistic})",
+    )
+    opt(
+        "--geometric",
+        action="store_true",
+        help="geometric episode model: stop w.p. 1−γ per step, undiscounted sum",
+    )
+    opt("--eval-episodes", type=positive_int, help=f"evaluation (default {d.eval_episodes})")
+    opt(
+        "--lspi-select",
+        type=count,
+        metavar="EPISODES",
+        help="when LSPI ends without converging, keep the best of its last policies "
+        "(two unless --lspi-select-iterates says more), judged on this many episodes in the "
+        f"planning model (default {lspi.select_episodes}; 0 returns the last iterate, as in "
+        "the paper)",
+    )
+    opt(
+        "--lspi-select-iterates",
+        type=integer(2),
+        metavar="K",
+        help=f"how many of LSPI's final iterates --lspi-select judges (default "
+        f"{lspi.select_iterates}, a 2-cycle's members; the iteration budget, "
+        f"{lspi.max_iterations}, judges them all)",
+    )
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.add_argument(
+        "--out",
+        metavar="DIR",
+        help="also write result.json, tickets, posterior and policy (npz) into DIR, "
+        "for abcrl report DIR",
+    )
+
+
+def _suppressed(p: argparse.ArgumentParser):
+    def add(*flags: str, **kw) -> None:
+        p.add_argument(*flags, default=SUPPRESS, **kw)
+
+    return add

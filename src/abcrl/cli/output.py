@@ -1,0 +1,84 @@
+"""What the commands print and write: the result summary, progress lines, ``--out DIR``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from abcrl.files.outdir import OutDirError, check_out, write_out
+from abcrl.solve import posterior_shortfall
+
+
+def format_summary(result: dict, title: str = "abcrl solve") -> str:
+    acc = result["accepted"]
+    params = ", ".join(f"{k}={v:.4g}" for k, v in acc["params"].items())
+    star = ", ".join(f"{v:.4g}" for v in result["theta_star"])
+    v, s = result["values"], result["seconds"]
+    return "\n".join(
+        [
+            f"{title}  env={result['env']}  seed={result['seed']}  N_dat={result['n_dat']}",
+            f"  observed mean utility    {result['data_utility']:.3f}",
+            f"  statistic                {result['statistic']} "
+            f"(bound term {result['statistic_bound']:.3f})",
+            f"  accepted ticket          {acc['ticket']} at ε={result['epsilon']:g} "
+            f"after {result['rounds']} round(s), {result['tickets_simulated']} tickets simulated",
+            f"  accepted θ               {params}",
+            f"  θ*                       {star}",
+            f"  distance                 {acc['distance']:.4f}",
+            "  value in the real environment (mean discounted utility):",
+            f"    ABC-LSPI               {v['abc_lspi']:9.3f}",
+            f"    LSPI on the data       {v['lspi']:9.3f}",
+            f"    random policy          {v['random']:9.3f}",
+            f"  seconds: abc {s['abc']:.2f}, planning {s['planning']:.2f}, "
+            f"lspi {s['lspi']:.2f}, evaluation {s['evaluation']:.2f}, total {s['total']:.2f}",
+        ]
+    )
+
+
+def print_result(result: dict, args: argparse.Namespace, title: str) -> None:
+    """The shortfall note on stderr; the result as JSON (``--json``) or the summary."""
+    if note := posterior_shortfall(result):
+        print(note, file=sys.stderr)
+    if args.json:
+        json.dump(result, sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        print(format_summary(result, title))
+
+
+def keep_for_out(args: argparse.Namespace, sim, prior):
+    """An ``on_abc`` hook for solve and the result writer for ``--out DIR`` (or Nones).
+
+    A DIR the run may not replace is refused here, before any work (OutDirError,
+    a ValueError). The writer returns False after saying in one line on stderr
+    that the folder could not be written: the caller still prints the result.
+    """
+    if not getattr(args, "out", None):
+        return None, lambda result: True
+    check_out(args.out)
+    kept: dict = {}
+
+    def on_abc(abc, planned) -> None:
+        kept.update(abc=abc, planned=planned)
+
+    def write(result: dict) -> bool:
+        try:
+            write_out(args.out, result, kept["abc"], kept["planned"], sim,
+                      prior or sim.default_prior())  # fmt: skip
+        except OutDirError as exc:
+            print(f"abcrl {args.command}: {exc}; the result is on stdout only", file=sys.stderr)
+            return False
+        return True
+
+    return on_abc, write
+
+
+def round_progress(p) -> None:
+    """One self-overwriting line per update of a cluster job's ABC (a terminal's stderr)."""
+    sys.stderr.write(
+        f"\r  round {p.round}  ε={p.epsilon:<10.4g} tickets {p.tickets:>7d} "
+        f"({p.rate:7.0f}/s)  scanned {p.scan:>7d}  accepted so far {p.accepted}  "
+        f"samplers alive {p.samplers}   "
+    )
+    sys.stderr.flush()

@@ -1,0 +1,40 @@
+"""``abcrl report DIR``: a text summary of an ``--out`` folder, and its pictures."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from abcrl.experiments.report import ReportError, plots, summary
+
+
+def add(sub) -> None:
+    p = sub.add_parser(
+        "report",
+        help="summarise a job written with --out DIR, and draw its pictures",
+        description="Print a text summary of DIR and write PNGs into it: the posterior "
+        "sample against the prior and θ*, ε and acceptances per round, the distance "
+        "distribution, and the returned policy's greedy actions (needs matplotlib).",
+    )
+    p.add_argument("dir", metavar="DIR")
+    p.add_argument("--no-plots", action="store_true", help="the text summary only")
+    p.add_argument(
+        "--axes",
+        metavar="X,Y",
+        help="the two state variables of the policy map, by name (default: the first two; "
+        "the others are held at the middle of their bounds)",
+    )
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        print(summary(args.dir))
+        if not args.no_plots:
+            axes = tuple(args.axes.split(",")) if args.axes else None
+            for path in plots(args.dir, map_axes=axes):
+                print(f"  wrote {path}")
+    except ReportError as exc:
+        print(f"abcrl report: {exc}", file=sys.stderr)
+        return 2
+    return 0

@@ -1,0 +1,201 @@
+"""``abcrl run``: the job of ``abcrl solve`` on a cluster, a local one by default.
+
+Without ``--connect`` it starts a router, samplers and planners on loopback
+(abcrl.services.coordinator.cluster) and stops them after; the job itself goes
+through the coordinator's API (abcrl.services.coordinator.api).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import time
+
+from abcrl import envs
+from abcrl.cli import options
+from abcrl.cli.jobs import UsageError, check_job_source, given, job_to_run
+from abcrl.cli.output import keep_for_out, print_result, round_progress
+from abcrl.files.journal import Journal, JournalError, default_path
+from abcrl.net.session import ConnectError, client_config, open_session
+from abcrl.rejection import NoModelAccepted
+from abcrl.services.common import setup_logging
+from abcrl.services.coordinator.api import JobElsewhere, solve_on_cluster
+from abcrl.services.coordinator.cluster import LocalCluster
+from abcrl.services.coordinator.job import JobRefused, JobTimeout
+
+
+def add(sub) -> None:
+    p = sub.add_parser(
+        "run",
+        help="the same experiment on a cluster (a local one by default)",
+        description="Run ABC-LSPI with sampler and planner workers over zenoh. Without "
+        "--connect it starts a router, 2 samplers and 1 planner on loopback and stops them after. "
+        "A job file (TOML, docs/job-files.md) may give the job; flags override its values.",
+        allow_abbrev=False,
+    )
+    options.add_job(p)
+    p.add_argument(
+        "--samplers",
+        type=options.workers("samplers"),
+        default=2,
+        help="local cluster: sampler processes (default 2, one per core)",
+    )
+    p.add_argument(
+        "--planners",
+        type=options.workers("planners"),
+        default=1,
+        help="local cluster: planner processes (default 1)",
+    )
+    p.add_argument(
+        "--connect",
+        action="append",
+        metavar="ENDPOINT",
+        help="use the running cluster behind this router endpoint instead",
+    )
+    p.add_argument("--config", metavar="FILE", help="zenoh JSON5 config for --connect")
+    p.add_argument(
+        "--timeout",
+        type=options.seconds,
+        default=60.0,
+        help="give up after this many seconds with no sampler or planner alive",
+    )
+    p.add_argument(
+        "--plan-timeout",
+        type=options.seconds,
+        default=600.0,
+        help="seconds one planner may take before the next one is asked",
+    )
+    p.add_argument(
+        "--verbose", action="store_true", help="log the coordinator's and workers' steps"
+    )
+    p.add_argument(
+        "--journal",
+        metavar="FILE",
+        help="SQLite journal of job specs and ticket results "
+        "(default $ABCRL_JOURNAL or ~/.local/state/abcrl/journal.sqlite)",
+    )
+    p.add_argument("--no-journal", action="store_true", help="keep no journal (no --resume)")
+    p.add_argument(
+        "--resume",
+        metavar="JOB_ID",
+        help="finish an interrupted job from the journal (its own settings; no journaled "
+        "ticket is simulated again)",
+    )
+    p.set_defaults(func=run, error=p.error)
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.resume:
+        if args.job or any(given(args, d) for d in ("env", "ndat", "data")):
+            args.error(
+                "--resume JOB_ID takes the job's own settings: drop --env, --ndat, --data "
+                "and the job file"
+            )
+    else:
+        check_job_source(args, "a job file, or --resume")
+    # SIGINT too: Python installs no handler when it starts with SIGINT ignored
+    # (a background job of a shell script), and the run must stop on it anyway.
+    signal.signal(signal.SIGINT, _interrupt)
+    signal.signal(signal.SIGTERM, _interrupt)
+    log = setup_logging("coordinator", "run", args.verbose)
+    if not args.verbose:
+        log.setLevel("WARNING")
+    journal = None
+    try:
+        journal = None if args.no_journal else Journal(args.journal or default_path())
+        return _run(args, log, journal)
+    except (JournalError, UsageError, JobElsewhere) as exc:  # the job's lock, its journal
+        print(f"abcrl run: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        if journal is not None:
+            journal.close()  # releases the job's lock, whatever happened
+
+
+def _run(args: argparse.Namespace, log, journal: Journal | None) -> int:
+    job = job_to_run(args, journal)
+    if job.finished is not None:  # resuming a job that had already finished
+        print(f"abcrl run: job {args.resume} had already finished", file=sys.stderr)
+        print(json.dumps(job.finished) if args.json else json.dumps(job.finished, indent=1))
+        return 0
+    progress = round_progress if (sys.stderr.isatty() and not args.json) else None
+    try:
+        on_abc, write_out = keep_for_out(args, job.sim, job.prior)
+    except ValueError as exc:  # an --out DIR the run may not replace
+        raise UsageError(str(exc)) from None
+
+    def announce(job_id: str) -> None:  # not a warning: where to resume from, if need be
+        if journal is not None:
+            print(
+                f"abcrl run: job {job_id} journaled in {journal.path} "
+                f"(after a crash: abcrl run --resume {job_id})",
+                file=sys.stderr,
+                flush=True,
+            )
+
+    extra: dict = {}
+
+    def run_on(endpoints: list[str]) -> dict:
+        conf = client_config(endpoints, config_file=args.config, lease_ms=None)
+        with open_session(conf, ", ".join(endpoints)) as session:
+            result = solve_on_cluster(
+                session, job.sim, job.settings, log, data=job.data, timeout=args.timeout,
+                plan_timeout=args.plan_timeout, on_progress=progress, on_start=announce,
+                journal=journal, resume=job.resume, run_record=job.record, prior=job.prior,
+                on_abc=on_abc,
+            )  # fmt: skip
+        extra.update(
+            {k: result.pop(k) for k in ("job", "workers", "dropped", "refused", "journal")}
+        )
+        if journal is not None:
+            journal.finish(extra["job"], {**result, **extra})
+        return result
+
+    t0 = time.perf_counter()
+    try:
+        if args.connect:
+            result = run_on(args.connect)
+        else:
+            with LocalCluster(
+                args.samplers, args.planners, verbose=args.verbose, allow=_allow(job.sim)
+            ) as endpoint:
+                result = run_on([endpoint])
+    except (ConnectError, NoModelAccepted, JobTimeout, JobRefused) as exc:
+        print(f"abcrl run: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("abcrl run: interrupted; workers stopped", file=sys.stderr)
+        return 130
+    if progress is not None:
+        sys.stderr.write("\n")
+    result.update(extra)
+    result["seconds"]["wall"] = time.perf_counter() - t0
+    result["cluster"] = {
+        "connect": args.connect or None,
+        "samplers": None if args.connect else args.samplers,
+        "planners": None if args.connect else args.planners,
+    }
+    written = write_out(result)
+    print_result(result, args, "abcrl run")
+    if not args.json:
+        workers = ", ".join(f"{n}: {w['tickets']}" for n, w in result["workers"].items())
+        print(f"  tickets per sampler      {workers}")
+        if result["dropped"]:
+            print(f"  messages dropped         {result['dropped']}")
+        for name, why in result["refused"].items():
+            print(f"  refused by {name:13s} {why}")
+    return 0 if written else 1
+
+
+def _allow(sim) -> list[str]:
+    """What a local cluster's workers must allow: a user's simulator's module, or gymnasium."""
+    if envs.config_of(sim) is not None:
+        return ["gymnasium"]
+    path = envs.resolve(envs.spec_of(sim))
+    return [path.split(":")[0]] if path else []

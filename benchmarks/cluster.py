@@ -17,16 +17,14 @@ import statistics
 import subprocess
 import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import header
-from abcrl.services.coordinator.cluster import free_port, spawn, stop_all, wait_for_port
-from abcrl.services.coordinator.job import ClusterJob
 
 from abcrl import envs
 from abcrl.net.session import client_config, open_session
 from abcrl.rejection import AbcSettings
+from abcrl.services.coordinator.cluster import free_port, spawn, stop_all, wait_for_port
+from abcrl.services.coordinator.job import ClusterJob
 from abcrl.solve import SolveSettings, observe, ticket_job
 
 TICK = os.sysconf("SC_CLK_TCK")

@@ -17,19 +17,16 @@ import argparse
 import logging
 import signal
 import statistics
-import sys
 import threading
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import header
-from abcrl.services.coordinator.cluster import free_port, spawn, stop_all, wait_for_port
-from abcrl.services.coordinator.job import ClusterJob, JobCancelled
 
 from abcrl import envs
 from abcrl.net.session import client_config, open_session
 from abcrl.rejection import AbcSettings, NoModelAccepted
+from abcrl.services.coordinator.cluster import free_port, spawn, stop_all, wait_for_port
+from abcrl.services.coordinator.job import ClusterJob, JobCancelled
 from abcrl.solve import SolveSettings, observe, ticket_job
 
 

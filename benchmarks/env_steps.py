@@ -12,11 +12,8 @@ import argparse
 import math
 import random
 import statistics
-import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import header, pin_to_one_core
 
 pin_to_one_core()

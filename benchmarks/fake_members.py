@@ -17,10 +17,9 @@ import json
 import subprocess
 import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import header
+
 from abcrl.services.coordinator.cluster import free_port, spawn, stop_all, wait_for_port
 
 JOB = ["--env", "mountain-car", "--ndat", "10", "--statistic", "utility", "--epsilon", "0.00001"]

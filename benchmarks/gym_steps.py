@@ -8,11 +8,8 @@ domains step a whole batch with numpy. Same engine, same random policy, one core
 
 from __future__ import annotations
 
-import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 import numpy as np
 from _common import header, pin_to_one_core
 

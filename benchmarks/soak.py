@@ -19,19 +19,16 @@ from __future__ import annotations
 import argparse
 import logging
 import os
-import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 import numpy as np
 from _common import header
-from abcrl.services.coordinator.cluster import free_port, spawn, stop_all, wait_for_port
-from abcrl.services.coordinator.api import solve_on_cluster
 
 from abcrl import envs
 from abcrl.net.session import client_config, open_session
 from abcrl.rejection import AbcSettings
+from abcrl.services.coordinator.api import solve_on_cluster
+from abcrl.services.coordinator.cluster import free_port, spawn, stop_all, wait_for_port
 from abcrl.solve import SolveSettings, solve
 
 

@@ -11,13 +11,10 @@ from __future__ import annotations
 import argparse
 import math
 import statistics
-import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import header
 
 PAPER = {  # paper-results.md: (ABC-LSPI, LSPI) by N_dat

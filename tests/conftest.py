@@ -1,12 +1,7 @@
 import os
 import subprocess
-import sys
-from pathlib import Path
 
 import pytest
-
-# The test helpers (scalar references, toy simulators) live beside the tests.
-sys.path.insert(0, str(Path(__file__).parent))
 
 
 @pytest.fixture(autouse=True, scope="session")

@@ -146,8 +146,8 @@ def test_the_library_refuses_them_too(make, named):
 
 
 def test_a_local_cluster_or_a_cluster_job_refuses_them_before_starting_anything():
-    from abcrl.services.coordinator.cluster import LocalCluster
     from abcrl.services.coordinator.api import solve_on_cluster
+    from abcrl.services.coordinator.cluster import LocalCluster
 
     with pytest.raises(ValueError, match="per core"):
         LocalCluster(max_local_workers() + 1, 1)

@@ -2,15 +2,15 @@
 
 import numpy as np
 import pytest
-from abcrl.services.common import DropLog, Inbox
-from abcrl.services.coordinator.ledger import TicketLedger
-from abcrl.services.sampler.worker import compute_in_passes
 from test_net import result_msg
 
 from abcrl import envs
 from abcrl.net.codec import ProtocolError
 from abcrl.net.jobspec import job_to_wire
 from abcrl.net.messages import decode, encode
+from abcrl.services.common import DropLog, Inbox
+from abcrl.services.coordinator.ledger import TicketLedger
+from abcrl.services.sampler.worker import compute_in_passes
 from abcrl.solve import SolveSettings, ticket_job
 from abcrl.tickets import compute_tickets
 

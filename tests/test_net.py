@@ -6,7 +6,6 @@ import math
 import msgpack
 import numpy as np
 import pytest
-from abcrl.services.coordinator.ledger import TicketLedger
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -16,6 +15,7 @@ from abcrl.net.codec import ProtocolError, encode_array
 from abcrl.net.jobspec import job_from_wire, job_to_wire
 from abcrl.net.messages import SCHEMAS, decode, encode
 from abcrl.rejection import AbcSettings, NoModelAccepted, abc_rl
+from abcrl.services.coordinator.ledger import TicketLedger
 from abcrl.solve import SolveSettings, ticket_job
 from abcrl.tickets import compute_tickets
 

@@ -55,18 +55,14 @@ def test_a_plugin_by_entry_point_name(plugin_path):
 
 
 def test_a_module_not_on_the_allow_list_is_refused_before_import():
-    sys.path.insert(0, str(TESTS))
-    try:
-        with pytest.raises(
-            envs.SimulatorNotAllowed, match=r"start the worker with --allow plugins"
-        ):
-            envs.make(PLUGIN, envs.BUILT_INS)
-        assert "plugins.drift" not in sys.modules
-        assert envs.Allow(("plugins",)).permits("plugins.drift")
-        assert not envs.Allow(("plugins",)).permits("pluginsx.drift")
-        assert envs.make(PLUGIN, envs.Allow(("plugins.drift",))).name == "drift-walk"
-    finally:
-        sys.path.remove(str(TESTS))
+    # tests/ is on pytest's pythonpath: only the allow-list stands in the way.
+    sys.modules.pop("plugins.drift", None)
+    with pytest.raises(envs.SimulatorNotAllowed, match=r"start the worker with --allow plugins"):
+        envs.make(PLUGIN, envs.BUILT_INS)
+    assert "plugins.drift" not in sys.modules
+    assert envs.Allow(("plugins",)).permits("plugins.drift")
+    assert not envs.Allow(("plugins",)).permits("pluginsx.drift")
+    assert envs.make(PLUGIN, envs.Allow(("plugins.drift",))).name == "drift-walk"
 
 
 @pytest.mark.parametrize("role", ["sampler", "planner"])

@@ -12,8 +12,6 @@ import atexit
 import logging
 from collections.abc import Callable
 
-from abcrl.services.coordinator.job import ClusterJob
-
 from abcrl.files.journal import Journal, JournaledJob, check_resumable
 from abcrl.limits import check_timeout
 from abcrl.net import keys
@@ -21,6 +19,7 @@ from abcrl.net.jobspec import job_to_wire
 from abcrl.net.messages import encode
 from abcrl.net.session import client_config, open_session
 from abcrl.rejection import AbcSettings
+from abcrl.services.coordinator.job import ClusterJob
 from abcrl.solve import solve
 
 

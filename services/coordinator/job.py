@@ -17,8 +17,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import zenoh
-from abcrl.services.common import SILENT_AFTER_SECONDS, DropLog, Inbox
-from abcrl.services.coordinator.ledger import TicketLedger
 
 from abcrl import envs
 from abcrl.basis import RBFBasis
@@ -31,6 +29,8 @@ from abcrl.net.messages import PLAN_NOT_ALLOWED, RESULTS_LOST, UNKNOWN_SAMPLER, 
 from abcrl.net.session import payload_bytes, put
 from abcrl.policies import LinearGreedyPolicy
 from abcrl.rejection import AbcResult, AbcSettings, check_early_rejection
+from abcrl.services.common import SILENT_AFTER_SECONDS, DropLog, Inbox
+from abcrl.services.coordinator.ledger import TicketLedger
 from abcrl.tickets import TicketJob
 
 #: Waiting this long for a worker role is normal (processes starting up).

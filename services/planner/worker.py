@@ -19,7 +19,6 @@ import time
 
 import numpy as np
 import zenoh
-from abcrl.services.common import Heartbeat, Inbox, Worker
 
 from abcrl import envs
 from abcrl.lspi import LspiSettings, PlanCancelled
@@ -27,6 +26,7 @@ from abcrl.net import keys
 from abcrl.net.codec import ProtocolError
 from abcrl.net.messages import PLAN_NOT_ALLOWED, decode, encode
 from abcrl.net.session import payload_bytes
+from abcrl.services.common import Heartbeat, Inbox, Worker
 from abcrl.solve import plan
 
 #: Plan requests waiting beyond this are answered "busy" (the coordinator tries

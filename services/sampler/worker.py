@@ -19,7 +19,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import zenoh
-from abcrl.services.common import Heartbeat, Worker
 
 from abcrl import envs
 from abcrl.limits import MAX_FEATURE_CELLS, MAX_PASS_STEPS, MAX_ROWS_PER_PASS
@@ -28,6 +27,7 @@ from abcrl.net.codec import ProtocolError
 from abcrl.net.jobspec import job_from_wire
 from abcrl.net.messages import RESULTS_LOST, UNKNOWN_SAMPLER, decode, encode
 from abcrl.net.session import payload_bytes, publisher, put
+from abcrl.services.common import Heartbeat, Worker
 from abcrl.tickets import TicketJob, TicketResults, compute_tickets, prior_step_cost
 
 QUERY_TIMEOUT = 5.0

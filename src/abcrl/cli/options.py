@@ -63,6 +63,7 @@ positive_int = integer(1)
 count = integer(0)
 seed = typed(int, check_seed)
 
+
 def _timeout(v: object) -> None:
     check_timeout("a timeout", check_real("value", v, low=0, low_open=True))
 

@@ -7,6 +7,8 @@ import json
 import sys
 
 from abcrl.files.outdir import OutDirError, check_out, write_out
+from abcrl.net.jobspec import job_to_wire
+from abcrl.net.messages import encode
 from abcrl.solve import posterior_shortfall
 
 
@@ -65,13 +67,18 @@ def keep_for_out(args: argparse.Namespace, sim, prior):
     def write(result: dict) -> bool:
         try:
             write_out(args.out, result, kept["abc"], kept["planned"], sim,
-                      prior or sim.default_prior())  # fmt: skip
+                      prior or sim.default_prior(), encode_spec)  # fmt: skip
         except OutDirError as exc:
             print(f"abcrl {args.command}: {exc}; the result is on stdout only", file=sys.stderr)
             return False
         return True
 
     return on_abc, write
+
+
+def encode_spec(job_id: str, job) -> bytes:
+    """A job spec as the wire and the journal encode it."""
+    return encode("job_spec", job_to_wire(job_id, job))
 
 
 def round_progress(p) -> None:

@@ -29,18 +29,23 @@ import json
 import os
 import shutil
 import sqlite3
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 from abcrl.envs import Simulator, spec_of
 from abcrl.files import atomic
-from abcrl.files.journal import JournalError
+from abcrl.files.journal import Journal, JournalError
 from abcrl.lspi import LspiResult
 from abcrl.priors import Prior
 from abcrl.rejection import AbcResult, round_epsilon
+from abcrl.solve import SolveSettings, real_basis, ticket_job
 from abcrl.statistics import FeatureSummary
-from abcrl.tickets import TicketResults
+from abcrl.tickets import TicketJob, TicketResults
+
+#: (job id, job) → the job spec's bytes, as the journal keeps them.
+SpecEncoder = Callable[[str, TicketJob], bytes]
 
 
 def _save_npz(path: Path, **arrays: np.ndarray) -> None:
@@ -110,11 +115,14 @@ def write_out(
     planned: LspiResult,
     sim: Simulator,
     prior: Prior,
+    encode_spec: SpecEncoder,
 ) -> None:
     """Write the run's folder at ``out`` whole, replacing an earlier run's; OutDirError if not.
 
-    On failure ``out`` is as it was (the previous run's folder, or none) and
-    no temporary folder is left behind.
+    ``encode_spec(job_id, job)`` gives the job spec the folder's journal keeps
+    (the wire's encoding, abcrl.net, which this layer does not import). On
+    failure ``out`` is as it was (the previous run's folder, or none) and no
+    temporary folder is left behind.
     """
     out = Path(os.path.realpath(out))  # a symbolic link to a folder: replace the folder
     check_out(out)
@@ -124,7 +132,7 @@ def write_out(
         shutil.rmtree(tmp, ignore_errors=True)
         out.parent.mkdir(parents=True, exist_ok=True)
         tmp.mkdir()
-        _write_files(tmp, result, abc, planned, sim, prior)
+        _write_files(tmp, result, abc, planned, sim, prior, encode_spec)
         _fsync(tmp)
         _put_in_place(tmp, out)
     except (OSError, sqlite3.Error, JournalError) as exc:
@@ -213,6 +221,7 @@ def _write_files(
     planned: LspiResult,
     sim: Simulator,
     prior: Prior,
+    encode_spec: SpecEncoder,
 ) -> None:
     s = result["settings"]["abc"]
     e0, n_sam = s["epsilon"], s["n_sam"]
@@ -240,17 +249,19 @@ def _write_files(
         k=np.array(basis.k),
         weights=np.asarray(planned.policy.weights),
     )
-    _journal(out / "journal.sqlite", result, abc, sim, prior)
+    _journal(out / "journal.sqlite", result, abc, sim, prior, encode_spec)
     atomic.write_text(out / "result.json", json.dumps(result, indent=1))
 
 
-def _journal(path: Path, result: dict, abc: AbcResult, sim: Simulator, prior: Prior) -> None:
+def _journal(
+    path: Path,
+    result: dict,
+    abc: AbcResult,
+    sim: Simulator,
+    prior: Prior,
+    encode_spec: SpecEncoder,
+) -> None:
     """The job as a journal: its spec (rebuilt from the result's settings) and its tickets."""
-    from abcrl.files.journal import Journal
-    from abcrl.net.jobspec import job_to_wire
-    from abcrl.net.messages import encode
-    from abcrl.solve import SolveSettings, real_basis, ticket_job
-
     settings = SolveSettings.from_dict(result["settings"])
     job_id = result.get("job") or "job-local"
     features = None
@@ -259,7 +270,7 @@ def _journal(path: Path, result: dict, abc: AbcResult, sim: Simulator, prior: Pr
         basis = real_basis(sim, settings.lspi.rbf_per_dim)
         features = FeatureSummary(basis, sf["data"], sf["weights"])
     job = ticket_job(sim, result["data_utility"], settings, prior, features=features)
-    spec = encode("job_spec", job_to_wire(job_id, job))
+    spec = encode_spec(job_id, job)
     path.unlink(missing_ok=True)
     with Journal(path, pause_on_error=False) as journal:  # a copy: whole, or the folder fails
         journal.start(job_id, spec, {"env": spec_of(sim), "settings": settings.to_dict()},

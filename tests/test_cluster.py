@@ -251,7 +251,7 @@ def test_an_unreachable_endpoint_fails_fast_and_clearly():
         (["--env", "pendulum"], "give exactly one of --ndat N (draw the data) and --data FILE"),
         (
             ["--env", "pendulum", "--ndat", "5", "--samplers", "0"],
-            "--samplers: must be a positive integer",
+            "--samplers: must be an integer ≥ 1",
         ),
         (
             ["--env", "pendulum", "--ndat", "5", "--timeout", "soon"],

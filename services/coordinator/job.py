@@ -19,14 +19,22 @@ import numpy as np
 import zenoh
 
 from abcrl import envs
-from abcrl.basis import RBFBasis
 from abcrl.files.journal import Journal, JournaledJob
 from abcrl.lspi import LspiResult, LspiSettings
 from abcrl.net import keys
 from abcrl.net.codec import ProtocolError
 from abcrl.net.jobspec import job_to_wire
-from abcrl.net.messages import PLAN_NOT_ALLOWED, RESULTS_LOST, UNKNOWN_SAMPLER, decode, encode
+from abcrl.net.messages import (
+    PLAN_NOT_ALLOWED,
+    RESULTS_LOST,
+    UNKNOWN_SAMPLER,
+    decode,
+    encode,
+    policy_fields,
+    policy_of,
+)
 from abcrl.net.session import payload_bytes, put
+from abcrl.plain import to_plain
 from abcrl.policies import LinearGreedyPolicy
 from abcrl.rejection import AbcResult, AbcSettings, check_early_rejection
 from abcrl.services.common import SILENT_AFTER_SECONDS, DropLog, Inbox
@@ -491,15 +499,7 @@ class ClusterJob:
             "n_rol": n_rol,
             "horizon": horizon,
             "seed": seed,
-            "lspi": {
-                "gamma": settings.gamma,
-                "max_iterations": settings.max_iterations,
-                "tolerance": settings.tolerance,
-                "ridge": settings.ridge,
-                "rbf_per_dim": settings.rbf_per_dim,
-                "select_episodes": settings.select_episodes,
-                "select_iterates": settings.select_iterates,
-            },
+            "lspi": to_plain(settings),
         }
         config = envs.config_of(self.job.simulator)
         if config is not None:
@@ -600,7 +600,7 @@ class ClusterJob:
                 _, msg = decode(payload_bytes(reply.ok), "plan_reply")
                 if msg["job"] != self.job_id:
                     raise ProtocolError("job", f"plan for {msg['job']!r}")
-                policy = LinearGreedyPolicy(RBFBasis.from_dict(msg["basis"]), msg["weights"])
+                policy = policy_of(msg)
             except (ProtocolError, ValueError) as exc:
                 self.drop(getattr(exc, "reason", "field"), f"plan reply: {exc}")
                 continue
@@ -628,12 +628,7 @@ class ClusterJob:
             keys.policy(self.job_id),
             encode(
                 "policy",
-                {
-                    "job": self.job_id,
-                    "ticket": ticket,
-                    "basis": policy.basis.to_dict(),
-                    "weights": np.asarray(policy.weights),
-                },
+                {"job": self.job_id, "ticket": ticket, **policy_fields(policy)},
             ),
         )
 

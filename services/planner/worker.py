@@ -17,15 +17,15 @@ import queue
 import threading
 import time
 
-import numpy as np
 import zenoh
 
 from abcrl import envs
 from abcrl.lspi import LspiSettings, PlanCancelled
 from abcrl.net import keys
 from abcrl.net.codec import ProtocolError
-from abcrl.net.messages import PLAN_NOT_ALLOWED, decode, encode
+from abcrl.net.messages import PLAN_NOT_ALLOWED, decode, encode, policy_fields
 from abcrl.net.session import payload_bytes
+from abcrl.plain import from_plain
 from abcrl.services.common import Heartbeat, Inbox, Worker
 from abcrl.solve import plan
 
@@ -106,7 +106,7 @@ class Planner(Worker):
                 raise ProtocolError(
                     "field", f"θ has {req['theta'].size} entries, {sim.name} needs {sim.n_params}"
                 )
-            settings = LspiSettings(**req["lspi"])
+            settings = from_plain(LspiSettings, req["lspi"], "lspi")
         except ProtocolError as exc:
             self.drop(exc.reason, exc.detail)
             query.reply_err(f"refused: {exc}".encode())
@@ -147,13 +147,11 @@ class Planner(Worker):
             self.drop("field", f"plan request: {exc}")
             query.reply_err(f"refused: {exc}"[:1000].encode())
             return
-        pol = res.policy
         reply = encode(
             "plan_reply",
             {
                 "job": req["job"],
-                "basis": pol.basis.to_dict(),
-                "weights": np.asarray(pol.weights),
+                **policy_fields(res.policy),
                 "iterations": res.iterations,
                 "converged": res.converged,
             },

@@ -26,6 +26,10 @@ from abcrl.checks import check_int, check_real
 from abcrl.policies import LinearGreedyPolicy
 from abcrl.rollout import Transitions
 
+#: Bounds that keep one plan's work finite whatever a job file or request asks.
+MAX_LSPI_ITERATIONS = 10_000
+MAX_RBF_PER_DIM = 64
+
 
 @dataclass(frozen=True)
 class LspiSettings:
@@ -49,12 +53,12 @@ class LspiSettings:
 
     def __post_init__(self) -> None:
         check_real("gamma", self.gamma, low=0, high=1, low_open=True, high_open=True)
-        check_int("max_iterations", self.max_iterations, low=1)
+        check_int("max_iterations", self.max_iterations, low=1, high=MAX_LSPI_ITERATIONS)
         check_real("tolerance", self.tolerance, low=0, low_open=True)
         check_real("ridge", self.ridge, low=0, low_open=True, note=" (it keeps A invertible)")
         check_int("select_episodes", self.select_episodes, low=0)
-        check_int("select_iterates", self.select_iterates, low=2)
-        check_int("rbf_per_dim", self.rbf_per_dim, low=1)
+        check_int("select_iterates", self.select_iterates, low=2, high=MAX_LSPI_ITERATIONS)
+        check_int("rbf_per_dim", self.rbf_per_dim, low=1, high=MAX_RBF_PER_DIM)
 
 
 @dataclass

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -25,6 +25,7 @@ from abcrl.limits import (
     check_simulated_work,
 )
 from abcrl.lspi import LspiResult, LspiSettings, lspi
+from abcrl.plain import from_plain, to_plain
 from abcrl.policies import Policy, RandomPolicy
 from abcrl.priors import Prior
 from abcrl.rejection import AbcResult, AbcSettings, abc_rl
@@ -91,19 +92,18 @@ class SolveSettings:
         return horizon_for(self.gamma)
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        return to_plain(self)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> SolveSettings:
-        """The inverse of :meth:`to_dict` (a journaled run's settings); bad fields: ValueError."""
+        """The inverse of :meth:`to_dict` (a journaled run's settings, a result's, which
+        also says ``horizon``); bad fields: ValueError."""
         d = dict(d)
         d.pop("horizon", None)
-        try:
-            abc = AbcSettings(**d.pop("abc"))
-            lspi = LspiSettings(**d.pop("lspi"))
-            return cls(abc=abc, lspi=lspi, **d)
-        except (KeyError, TypeError) as exc:
-            raise ValueError(f"not a SolveSettings dict: {exc}") from None
+        for part in ("abc", "lspi"):  # written whole, always: a missing one is damage
+            if part not in d:
+                raise ValueError(f"not a SolveSettings dict: no {part!r}")
+        return from_plain(cls, d)
 
 
 def observe(sim: Simulator, n_dat: int, seed: int, *, horizon: int, gamma: float) -> Episodes:
@@ -389,8 +389,7 @@ def solve(
         "posterior": _posterior(accepted),
         "theta_star": list(sim.theta_star),
         "policy": {
-            "basis": planned.policy.basis.to_dict(),
-            "weights": planned.policy.weights.tolist(),
+            **_without_kind(planned.policy.to_dict()),
             "lspi_iterations": planned.iterations,
             "converged": planned.converged,
         },
@@ -446,7 +445,12 @@ def _posterior(accepted: AbcResult) -> dict[str, list]:
     }
 
 
+def _without_kind(policy: dict[str, Any]) -> dict[str, Any]:
+    """The returned policy is always linear-greedy: its record says so by its basis."""
+    return {k: v for k, v in policy.items() if k != "kind"}
+
+
 def _settings_dict(settings: SolveSettings) -> dict[str, Any]:
-    d = asdict(settings)
+    d = settings.to_dict()
     d["horizon"] = settings.horizon
     return d

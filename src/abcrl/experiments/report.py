@@ -14,9 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from abcrl.basis import RBFBasis
 from abcrl.experiments.plots import pyplot, save_png
-from abcrl.policies import LinearGreedyPolicy
+from abcrl.files.outdir import policy_from_npz
 from abcrl.priors import prior_from_spec
 from abcrl.solve import posterior_shortfall
 from abcrl.tickets import round_epsilon
@@ -207,8 +206,7 @@ def plots(out: str | Path, map_axes: tuple[str, ...] | None = None) -> list[Path
         plt.close(fig)
         written.append(out / "distances.png")
 
-    basis = RBFBasis(policy["low"], policy["high"], int(policy["k"]))
-    pol = LinearGreedyPolicy(basis, policy["weights"])
+    pol = policy_from_npz(policy)
     low, high = policy["low"], policy["high"]
     fig, ax = plt.subplots(figsize=(5, 4))
     if low.size == 1:

@@ -38,6 +38,7 @@ from abcrl.envs import Simulator, spec_of
 from abcrl.files import atomic
 from abcrl.files.journal import Journal, JournalError
 from abcrl.lspi import LspiResult
+from abcrl.policies import Policy, policy_from_dict
 from abcrl.priors import Prior
 from abcrl.rejection import AbcResult, round_epsilon
 from abcrl.solve import SolveSettings, real_basis, ticket_job
@@ -241,16 +242,23 @@ def _write_files(
         tried = abc.tickets.take(abc.tickets.ticket < abc.rounds * n_sam)
         _save_npz(out / "tickets.npz", **_tickets(tried, e0, n_sam))
     _save_npz(out / "posterior.npz", **_tickets(abc.posterior, e0, n_sam))
-    basis = planned.policy.basis
+    policy = planned.policy.to_dict()  # policy.npz holds its fields as arrays
+    basis = policy["basis"]
     _save_npz(
         out / "policy.npz",
-        low=basis.low,
-        high=basis.high,
-        k=np.array(basis.k),
-        weights=np.asarray(planned.policy.weights),
+        low=np.asarray(basis["low"]),
+        high=np.asarray(basis["high"]),
+        k=np.array(basis["k"]),
+        weights=np.asarray(policy["weights"]),
     )
     _journal(out / "journal.sqlite", result, abc, sim, prior, encode_spec)
     atomic.write_text(out / "result.json", json.dumps(result, indent=1))
+
+
+def policy_from_npz(arrays) -> Policy:
+    """policy.npz's arrays (low, high, k, weights) back to the policy."""
+    basis = {"kind": "rbf", "low": arrays["low"], "high": arrays["high"], "k": int(arrays["k"])}
+    return policy_from_dict({"kind": "linear-greedy", "basis": basis, "weights": arrays["weights"]})
 
 
 def _journal(

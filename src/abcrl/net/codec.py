@@ -18,6 +18,7 @@ import msgpack
 import numpy as np
 
 from abcrl.limits import MAX_MESSAGE_BYTES
+from abcrl.plain import field_types
 
 VERSION = 1
 #: Refuse anything larger before parsing it.
@@ -137,6 +138,20 @@ def mapping(
         return out
 
     return check
+
+
+def settings(cls: type) -> Validator:
+    """A settings dataclass as plain data (abcrl.plain): any of its fields, each of its
+    scalar type (a missing one keeps its default); the values are the class's to check,
+    when the receiver builds it."""
+    scalar = {bool: boolean(), int: integer(), float: number(), str: text()}
+    return mapping(
+        {},
+        optional={
+            name: scalar[kind] if kind in scalar else settings(kind)
+            for name, kind in field_types(cls).items()
+        },
+    )
 
 
 def str_to_number(max_items: int = 16) -> Validator:

@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from abcrl.limits import MAX_BLOCK, MAX_PLAN_TRANSITIONS, MAX_SEED, MAX_TICKET_STEPS
+from abcrl.lspi import LspiSettings
 from abcrl.net.codec import (
     ProtocolError,
     Validator,
@@ -25,10 +26,12 @@ from abcrl.net.codec import (
     number,
     one_of,
     pack,
+    settings,
     str_to_number,
     text,
     unpack,
 )
+from abcrl.policies import LinearGreedyPolicy, policy_from_dict
 from abcrl.priors import ALLOWED_DISTRIBUTIONS
 from abcrl.statistics import STATISTICS
 
@@ -175,17 +178,8 @@ SCHEMAS: dict[str, Validator] = {
             "n_rol": integer(1, 10**7),
             "horizon": integer(1, 10**7),
             "seed": _seed,
-            "lspi": mapping(
-                {
-                    "gamma": _gamma,
-                    "max_iterations": integer(1, 10_000),
-                    "tolerance": number(0.0, open_lo=True),
-                    "ridge": number(0.0),
-                    "rbf_per_dim": integer(1, 64),
-                    "select_episodes": integer(0, 10**7),
-                },
-                optional={"select_iterates": integer(2, 10_000)},
-            ),
+            # LspiSettings' fields, whatever they are; the planner's LspiSettings checks them
+            "lspi": settings(LspiSettings),
         },
     ),
     "plan_reply": mapping(
@@ -247,6 +241,19 @@ def _check_box(m: dict, key: str) -> None:
     p = m[key]
     if p.get("kind") == "box" and not len(p["low"]) == len(p["high"]) == len(p["names"]):
         raise _fail(key, "low, high and names differ in length")
+
+
+def policy_fields(policy: LinearGreedyPolicy) -> dict[str, Any]:
+    """The fields a plan reply and a published policy carry: :meth:`Policy.to_dict`'s, the
+    weights as a binary array (bit for bit) and no kind (on the wire it is always linear-greedy)."""
+    d = policy.to_dict()
+    return {"basis": d["basis"], "weights": np.asarray(d["weights"], dtype="<f8")}
+
+
+def policy_of(msg: Mapping[str, Any]) -> LinearGreedyPolicy:
+    """The inverse of :func:`policy_fields`, through :func:`policy_from_dict` (ValueError)."""
+    d = {"kind": "linear-greedy", "basis": msg["basis"], "weights": msg["weights"]}
+    return policy_from_dict(d)  # type: ignore[return-value]
 
 
 def _check_basis(m: dict) -> None:

@@ -65,7 +65,11 @@ seed = typed(int, check_seed)
 
 
 def _timeout(v: object) -> None:
-    check_timeout("a timeout", check_real("value", v, low=0, low_open=True))
+    try:
+        seconds = check_real("value", v, low=0, low_open=True)
+    except BadValue:
+        raise BadValue("value", v, "a number of seconds > 0") from None
+    check_timeout("a timeout", seconds)
 
 
 seconds = typed(_float, _timeout)

@@ -23,7 +23,7 @@ from abcrl.rejection import NoModelAccepted
 from abcrl.services.common import setup_logging
 from abcrl.services.coordinator.api import JobElsewhere, solve_on_cluster
 from abcrl.services.coordinator.cluster import LocalCluster
-from abcrl.services.coordinator.job import JobRefused, JobTimeout
+from abcrl.services.coordinator.errors import JobRefused, JobTimeout
 
 
 def add(sub) -> None:

@@ -1,0 +1,188 @@
+"""A job's planning step on the cluster: ask live planners in turn until one answers.
+
+A planner that fails, dies, hangs or outlives ``plan_timeout`` is not asked
+again for this job (unless it leaves and comes back); with none left to ask
+the job waits up to its timeout for one, then raises JobTimeout. Meanwhile the
+job keeps handling membership and heartbeats (``job._pump``), and a request
+given up for any reason is cancelled on the planner so that it stops computing.
+"""
+
+from __future__ import annotations
+
+import queue
+import time
+from typing import TYPE_CHECKING
+
+import numpy as np
+import zenoh
+
+from abcrl import envs
+from abcrl.lspi import LspiResult, LspiSettings
+from abcrl.net import keys
+from abcrl.net.codec import ProtocolError
+from abcrl.net.messages import PLAN_NOT_ALLOWED, decode, encode, policy_of
+from abcrl.net.session import payload_bytes, put
+from abcrl.plain import to_plain
+from abcrl.services.coordinator.errors import JobCancelled, JobRefused
+from abcrl.services.coordinator.members import WorkerWait
+
+if TYPE_CHECKING:
+    from abcrl.services.coordinator.job import ClusterJob
+
+#: How long to leave a planner that said "busy" before asking it again.
+BUSY_RETRY = 1.0
+
+
+def plan_request(
+    job: ClusterJob,
+    theta: np.ndarray,
+    *,
+    n_rol: int,
+    horizon: int,
+    seed: int,
+    settings: LspiSettings,
+    plan_timeout: float,
+) -> bytes:
+    body = {
+        "job": job.job_id,
+        "simulator": envs.spec_of(job.job.simulator),
+        "theta": np.asarray(theta, dtype=np.float64),
+        "n_rol": n_rol,
+        "horizon": horizon,
+        "seed": seed,
+        "lspi": to_plain(settings),
+        "deadline": min(float(plan_timeout), 86_400.0),
+    }
+    config = envs.config_of(job.job.simulator)
+    if config is not None:
+        body["simulator_config"] = config
+    return encode("plan_request", body)
+
+
+def plan(
+    job: ClusterJob,
+    theta: np.ndarray,
+    *,
+    n_rol: int,
+    horizon: int,
+    seed: int,
+    settings: LspiSettings,
+    plan_timeout: float = 600.0,
+) -> LspiResult:
+    """The plan in the model θ from the first live planner that answers (see the module)."""
+    request = plan_request(
+        job, theta, n_rol=n_rol, horizon=horizon, seed=seed, settings=settings,
+        plan_timeout=plan_timeout,
+    )  # fmt: skip
+    members = job.members
+    #: planner → why it will not be asked again for this job (failed, timed out, gone)
+    failed: dict[str, str] = {}
+    busy_until: dict[str, float] = {}
+    wait = WorkerWait("no planner available", job.timeout, job.log)
+    wait.none(time.monotonic(), str)  # the clock runs until a planner works on this plan
+
+    def give_up() -> str:
+        why = "; ".join(f"{n}: {r}" for n, r in sorted(failed.items()))
+        return f"no planner answered job {job.job_id} for {job.timeout:g} s" + (
+            f" ({why})" if why else " (none alive)"
+        )
+
+    while True:
+        now = job._pump(0.0)
+        if job._cancelled.is_set():
+            raise JobCancelled(f"job {job.job_id} cancelled")
+        for name in list(failed):  # a planner that left and came back is asked again
+            if name not in members.planners:
+                del failed[name]
+        live = members.planners - members.silent
+        if live and live <= set(job.refused):
+            reasons = "; ".join(f"{n}: {job.refused[n]}" for n in sorted(live))
+            raise JobRefused(f"every planner refused job {job.job_id}: {reasons}")
+        candidates = sorted(
+            n
+            for n in live - set(failed) - set(job.refused)
+            if busy_until.get(n, 0.0) <= now and ("planner", n) not in members.leaving
+        )
+        if not candidates:
+            wait.none(now, give_up)
+            job._pump(0.1)
+            continue
+        name = candidates[0]
+        outcome = _ask(job, name, request, plan_timeout)
+        if isinstance(outcome, LspiResult):
+            return outcome
+        kind, why = outcome
+        if kind == "busy":
+            busy_until[name] = time.monotonic() + BUSY_RETRY
+        else:
+            failed[name] = why
+            wait.found()  # its time to answer was not time without a planner
+            wait.none(time.monotonic(), give_up)
+
+
+def _ask(job: ClusterJob, name: str, request: bytes, plan_timeout: float):
+    """One request to one planner: its plan (an LspiResult), or (``busy``|``failed``, why)."""
+    job.log.info("asking planner %s", name)
+    replies: queue.SimpleQueue = queue.SimpleQueue()
+    job.session.get(
+        keys.plan(name, job.job_id),
+        handler=zenoh.handlers.Callback(replies.put, lambda: replies.put(None)),
+        payload=request,
+        timeout=plan_timeout,
+    )
+    deadline = time.monotonic() + plan_timeout
+    while True:
+        try:  # a short wait keeps this thread responsive to signals and members
+            reply = replies.get(timeout=0.1)
+        except queue.Empty:
+            reply = False
+        now = job._pump(0.0)
+        if reply is False:
+            why = _why_give_up(job, name, now > deadline, plan_timeout)
+            if why is None:
+                continue
+            _cancel(job, name)
+            job.log.warning("planner %s given up: %s", name, why)
+            return ("failed", why)
+        if reply is None:
+            why = f"no answer within --plan-timeout {plan_timeout:g} s (died?)"
+            _cancel(job, name)
+            job.log.warning("planner %s gave no answer (died or timed out)", name)
+            return ("failed", why)
+        if reply.ok is None:
+            why = payload_bytes(reply.err)[:1000].decode(errors="replace")
+            if why.startswith(PLAN_NOT_ALLOWED):  # it never will: do not ask it again
+                job.refused[name] = why[len(PLAN_NOT_ALLOWED) :].strip()
+                job.log.info("planner %s refused: %s", name, why[:200])  # said at the end
+                return ("failed", why)
+            if why.startswith("busy"):
+                return ("busy", why)
+            job.log.warning("planner %s failed: %s", name, why[:200])
+            return ("failed", why)
+        try:
+            _, msg = decode(payload_bytes(reply.ok), "plan_reply")
+            if msg["job"] != job.job_id:
+                raise ProtocolError("job", f"plan for {msg['job']!r}")
+            policy = policy_of(msg)
+        except (ProtocolError, ValueError) as exc:
+            job.drop(getattr(exc, "reason", "field"), f"plan reply: {exc}")
+            continue
+        return LspiResult(policy, msg["iterations"], msg["converged"])
+
+
+def _why_give_up(job: ClusterJob, name: str, late: bool, plan_timeout: float) -> str | None:
+    """Why to stop waiting for planner ``name`` now, or None to go on waiting."""
+    if name not in job.members.planners or ("planner", name) in job.members.leaving:
+        return "gone"
+    if name in job.members.silent:
+        return "silent (hung?)"
+    if late:
+        return f"no answer within --plan-timeout {plan_timeout:g} s"
+    if job._cancelled.is_set():
+        return "cancelled"
+    return None
+
+
+def _cancel(job: ClusterJob, name: str) -> None:
+    """Tell a planner nobody waits for this job's plan (it stops between LSPI iterations)."""
+    put(job.session, keys.cancel(name, job.job_id), encode("cancel", {"job": job.job_id}))

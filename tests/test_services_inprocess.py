@@ -1,0 +1,82 @@
+"""The services as objects in one process: a router session, a sampler and a planner on
+threads, and the coordinator's API on the test's thread, all on loopback.
+
+The same code as the processes of tests/test_cluster.py, without their start-up
+cost, and with the workers' state at hand to look at.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+
+import pytest
+import zenoh
+
+from abcrl import envs
+from abcrl.net.session import client_config, open_session, router_config
+from abcrl.services.coordinator.api import solve_on_cluster
+from abcrl.services.coordinator.cluster import free_port
+from abcrl.services.coordinator.errors import JobRefused
+from abcrl.services.planner.worker import Planner
+from abcrl.services.sampler.worker import Sampler
+from abcrl.solve import SolveSettings, solve
+
+LOG = logging.getLogger("test.inprocess")
+
+
+@pytest.fixture
+def cluster():
+    """A router in this process, and a function that starts a worker on a thread."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    stop = threading.Event()
+    threads: list[threading.Thread] = []
+    sessions: list[zenoh.Session] = []
+    router = open_session(router_config([endpoint]), endpoint)
+
+    def start(kind, name: str, allow: envs.Allow = envs.BUILT_INS):
+        session = open_session(client_config([endpoint]), endpoint)
+        sessions.append(session)
+        worker = kind(session, name, LOG, allow)
+        thread = threading.Thread(target=worker.run, args=(stop,), daemon=True)
+        thread.start()
+        threads.append(thread)
+        return worker
+
+    def coordinator() -> zenoh.Session:
+        session = open_session(client_config([endpoint], lease_ms=None), endpoint)
+        sessions.append(session)
+        return session
+
+    yield start, coordinator
+    stop.set()
+    for t in threads:
+        t.join(timeout=10)
+    for s in reversed(sessions):
+        s.close()
+    router.close()
+    assert not any(t.is_alive() for t in threads), "a worker did not stop"
+
+
+def test_a_sampler_and_a_planner_on_threads_answer_as_solve(cluster):
+    start, coordinator = cluster
+    start(Sampler, "s-1")
+    start(Planner, "p-1")
+    sim = envs.make("mountain-car")
+    settings = SolveSettings(n_dat=5, n_rol=200, eval_episodes=20, statistic="utility", seed=3)
+    result = solve_on_cluster(coordinator(), sim, settings, LOG, timeout=60)
+    alone = solve(sim, settings)
+    for key in ("accepted", "epsilon", "rounds", "policy", "values", "posterior"):
+        assert result[key] == alone[key], key
+    assert result["workers"]["s-1"]["tickets"] == result["tickets_simulated"] > 0
+
+
+def test_a_sampler_that_does_not_allow_the_simulator_refuses_and_the_job_says_why(cluster):
+    start, coordinator = cluster
+    sampler = start(Sampler, "s-strict")
+    start(Planner, "p-1", envs.Allow(("plugins",)))
+    sim = envs.make("plugins.drift:DriftWalk", envs.Allow(("plugins",)))
+    settings = SolveSettings(n_dat=5, n_rol=50, eval_episodes=10, statistic="utility")
+    with pytest.raises(JobRefused, match="every sampler refused job .*is not allowed here"):
+        solve_on_cluster(coordinator(), sim, settings, LOG, timeout=30)
+    assert all(state.refused for state in sampler.jobs.values())

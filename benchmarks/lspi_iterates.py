@@ -22,9 +22,10 @@ import numpy as np
 from _common import header
 
 from abcrl import envs
+from abcrl.planning import evaluate, plan
 from abcrl.rollout import episodes_in_model
 from abcrl.seeding import Purpose, stream
-from abcrl.solve import SolveSettings, evaluate, plan
+from abcrl.solve import SolveSettings
 
 
 def main() -> None:

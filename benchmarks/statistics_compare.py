@@ -30,10 +30,11 @@ from _common import header
 
 from abcrl import envs
 from abcrl.basis import RBFBasis
+from abcrl.planning import evaluate, plan
 from abcrl.policies import RandomPolicy
 from abcrl.rollout import simulate
 from abcrl.seeding import Purpose, stream
-from abcrl.solve import SolveSettings, evaluate, observe, plan
+from abcrl.solve import SolveSettings, observe
 from abcrl.statistics import (
     FeatureSummary,
     feature_expectations,

@@ -136,7 +136,7 @@ def test_hostile_or_broken_feature_inputs_are_refused_not_fatal():
 
 
 def test_passes_are_held_to_the_feature_cell_limit_and_give_the_same_tickets(monkeypatch):
-    from abcrl.services.sampler import worker
+    from abcrl.services.sampler import passes as worker
 
     job = _job()
     monkeypatch.setattr(worker, "MAX_FEATURE_CELLS", 18 * 10 * 3)  # three tickets a pass

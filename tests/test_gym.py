@@ -98,7 +98,7 @@ def test_judging_all_lspi_iterates_rescues_cartpole_planning_in_the_true_model()
 
     from abcrl import envs
     from abcrl.lspi import LspiSettings
-    from abcrl.solve import evaluate, plan
+    from abcrl.planning import evaluate, plan
 
     config = {"params": ["length"], "low": [-2.4, -3.0, -0.21, -3.5]}
     config |= {"high": [2.4, 3.0, 0.21, 3.5], "reward_range": [0.0, 1.0]}

@@ -4,9 +4,9 @@ import pytest
 from abcrl import envs
 from abcrl.basis import RBFBasis
 from abcrl.lspi import LspiSettings, lspi
+from abcrl.planning import evaluate, plan
 from abcrl.policies import LinearGreedyPolicy, RandomPolicy, policy_from_dict
 from abcrl.rollout import Transitions
-from abcrl.solve import evaluate, plan
 
 
 def chain_transitions(repeats=3):
@@ -108,9 +108,13 @@ def test_greedy_actions_do_not_depend_on_the_batch():
 def test_lspi_settings_are_checked():
     with pytest.raises(ValueError, match="ridge must be a finite number > 0"):
         LspiSettings(ridge=0.0)
-    with pytest.raises(ValueError, match=r"max_iterations must be an integer ≥ 1, got 2\.5"):
+    with pytest.raises(
+        ValueError, match=r"max_iterations must be an integer in 1 … 10000, got 2\.5"
+    ):
         LspiSettings(max_iterations=2.5)
-    with pytest.raises(ValueError, match=r"select_iterates must be an integer ≥ 2, got 1"):
+    with pytest.raises(ValueError, match=r"rbf_per_dim must be an integer in 1 … 64, got 65"):
+        LspiSettings(rbf_per_dim=65)
+    with pytest.raises(ValueError, match=r"select_iterates must be an integer in 2 … 10000, got 1"):
         LspiSettings(select_iterates=1)
 
 
@@ -121,7 +125,7 @@ def test_planning_is_identical_whatever_the_blas_thread_count():
     import sys
 
     code = (
-        "import json, numpy as np; from abcrl import envs; from abcrl.solve import plan; "
+        "import json, numpy as np; from abcrl import envs; from abcrl.planning import plan; "
         "s = envs.make('mountain-car'); "
         "r = plan(s, s.theta_star_array(), n_rol=300, horizon=459, seed=1); "
         "print(json.dumps(r.policy.weights.tolist()))"

@@ -71,7 +71,7 @@ def test_a_malformed_condition_names_the_simulator(text):
 
 
 def test_a_plan_in_an_invalid_model_is_refused_before_any_rollout():
-    from abcrl.solve import plan
+    from abcrl.planning import plan
 
     sim = envs.make("mountain-car")
     theta = sim.theta_star_array()
@@ -81,7 +81,7 @@ def test_a_plan_in_an_invalid_model_is_refused_before_any_rollout():
 
 
 def test_a_lease_of_a_job_that_is_gone_is_abandoned_between_passes():
-    from abcrl.services.sampler.worker import LeaseAbandoned, compute_in_passes
+    from abcrl.services.sampler.passes import LeaseAbandoned, compute_in_passes
     from abcrl.solve import SolveSettings, ticket_job
     from abcrl.tickets import compute_tickets
 

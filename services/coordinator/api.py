@@ -12,7 +12,8 @@ import atexit
 import logging
 from collections.abc import Callable
 
-from abcrl.files.journal import Journal, JournaledJob, check_resumable
+from abcrl.files.journal import Journal, JournaledJob
+from abcrl.files.resume import check_resumable
 from abcrl.limits import check_timeout
 from abcrl.net import keys
 from abcrl.net.jobspec import job_to_wire

@@ -2,7 +2,7 @@
 
 A request names a registered simulator, θ̂, the rollout and LSPI settings and a
 seed; the reply is the greedy policy (basis spec + weights). The same request
-gives the same policy: this is :func:`abcrl.solve.plan`.
+gives the same policy: this is :func:`abcrl.planning.plan`.
 
 No single request may take the planner away from others: a request that fails
 is answered with an error and counted, never fatal; a plan nobody waits for
@@ -26,8 +26,8 @@ from abcrl.net.codec import ProtocolError
 from abcrl.net.messages import PLAN_NOT_ALLOWED, decode, encode, policy_fields
 from abcrl.net.session import payload_bytes
 from abcrl.plain import from_plain
+from abcrl.planning import plan
 from abcrl.services.common import Heartbeat, Inbox, Worker
-from abcrl.solve import plan
 
 #: Plan requests waiting beyond this are answered "busy" (the coordinator tries
 #: the next planner); each one can take seconds.

@@ -14,29 +14,25 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 import zenoh
 
 from abcrl import envs
-from abcrl.limits import MAX_FEATURE_CELLS, MAX_PASS_STEPS, MAX_ROWS_PER_PASS
 from abcrl.net import keys
 from abcrl.net.codec import ProtocolError
 from abcrl.net.jobspec import job_from_wire
 from abcrl.net.messages import RESULTS_LOST, UNKNOWN_SAMPLER, decode, encode
 from abcrl.net.session import payload_bytes, publisher, put
 from abcrl.services.common import Heartbeat, Worker
-from abcrl.tickets import TicketJob, TicketResults, compute_tickets, prior_step_cost
+from abcrl.services.sampler.passes import LeaseAbandoned, compute_in_passes
+from abcrl.tickets import TicketJob
 
 QUERY_TIMEOUT = 5.0
 #: How long the coordinator may not know our token before that is worth an error line.
 UNKNOWN_WARNING_AFTER = 3.0
 IDLE_SLEEP = 0.02
-#: How long one pass of a lease aims to take: between passes, the other jobs get
-#: a lease each, so no job holds a sampler longer than about this (or one ticket).
-PASS_SECONDS = 0.3
 #: How long a sampler, between two passes of a lease, waits for other jobs'
 #: coordinators to answer queries it has just sent them.
 YIELD_WAIT = 0.1
@@ -369,44 +365,3 @@ class Sampler(Worker):
 def _backoff(silent: int) -> float:
     """Seconds before asking a coordinator again: 0.5 s, doubling while it stays silent."""
     return min(0.5 * 2.0 ** max(silent - 1, 0), MAX_BACKOFF)
-
-
-class LeaseAbandoned(RuntimeError):
-    """``keep_going`` said no between two passes: nobody wants this lease's results."""
-
-
-def compute_in_passes(
-    job: TicketJob,
-    k0: int,
-    k1: int,
-    max_rows: int = MAX_ROWS_PER_PASS,
-    keep_going: Callable[[], bool] | None = None,
-    pass_seconds: float = PASS_SECONDS,
-) -> TicketResults:
-    """A lease's tickets in passes of at most ``max_rows`` episodes (bounded memory).
-
-    With the features statistic each episode carries 1 + k^D sums, so passes
-    are also held to MAX_FEATURE_CELLS episode × feature cells, and to about
-    MAX_PASS_STEPS simulated steps (substeps included). Passes also aim at
-    ``pass_seconds`` each: the first is one ticket, the next are sized from its
-    pace. Between passes ``keep_going`` is asked, which is where a sampler
-    leaves a job that is gone and gives other jobs their turn. The results do
-    not depend on the split (tickets are pure).
-    """
-    if job.features is not None:
-        max_rows = min(max_rows, MAX_FEATURE_CELLS // job.features.data.size)
-    cost = prior_step_cost(job.simulator, job.prior)
-    most = max(
-        1, min(max_rows // job.n_trj, int(MAX_PASS_STEPS // (job.n_trj * job.horizon * cost)))
-    )
-    parts, a, size = [], k0, 1
-    while a < k1:
-        if parts and keep_going is not None and not keep_going():
-            raise LeaseAbandoned(f"[{k0}, {k1}) abandoned at ticket {a}")
-        b = min(a + size, k1)
-        started = time.perf_counter()
-        parts.append(compute_tickets(job, a, b))
-        per_ticket = (time.perf_counter() - started) / (b - a)
-        size = int(np.clip(pass_seconds / max(per_ticket, 1e-9), 1, most))
-        a = b
-    return parts[0] if len(parts) == 1 else TicketResults.concat(parts)

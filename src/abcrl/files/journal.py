@@ -8,7 +8,7 @@ numbers, JSON and our own msgpack job spec are stored; nothing is unpickled.
 
 Every ticket row carries a checksum, verified when a job is loaded, and a
 resumed job recomputes a sample of its journaled tickets before it trusts
-them (:func:`check_resumable`). One coordinator at a time runs a job: it
+them (:func:`abcrl.files.resume.check_resumable`). One coordinator at a time runs a job: it
 holds the job's row in ``locks`` (pid, host, process start time) until it
 finishes or exits. A full disk pauses journaling with one warning instead of
 ending the job; what was journaled stays resumable.
@@ -32,13 +32,11 @@ from pathlib import Path
 
 import numpy as np
 
-from abcrl.tickets import TicketJob, TicketResults, compute_tickets
+from abcrl.tickets import TicketResults
 
 #: PRAGMA user_version of the journals this abcrl writes. Version 0 (no
 #: checksums, no locks) is upgraded in place; a newer one is refused.
 SCHEMA_VERSION = 1
-#: Journaled tickets a resumed job recomputes before trusting the rest.
-RECHECKED_TICKETS = 8
 
 _SCHEMA = [
     """CREATE TABLE IF NOT EXISTS jobs (
@@ -419,57 +417,3 @@ def _checked_tickets(rows: list, job_id: str, p: int, bad: str) -> TicketResults
         ticket[i], utility[i], distance[i], complete[i] = k, u, d, bool(c)
         theta[i] = np.frombuffer(th, "<f8")
     return TicketResults(ticket, theta, utility, distance, complete)
-
-
-def check_resumable(jj: JournaledJob, job: TicketJob, spec: bytes, limit: int) -> None:
-    """Refuse (JournalError, one line) a journaled job this abcrl would not finish faithfully.
-
-    The job spec must be the one rebuilt from the journaled settings (another
-    version computes other tickets), every ticket must lie in 0 … ``limit``−1,
-    and a sample of the tickets, recomputed, must match bit for bit: the
-    :data:`RECHECKED_TICKETS` // 2 whose distance is lowest against their
-    round's ε (those that could decide the answer) and as many others, drawn
-    from a stream seeded by the job id. A row edited along with its checksum
-    is caught this way.
-    """
-    res = jj.results
-    if spec != jj.spec:
-        raise JournalError(
-            f"job {jj.id}: the journaled job spec differs from the one this abcrl rebuilds from "
-            "its settings (written by another version?); it cannot be resumed"
-        )
-    if len(res) == 0:
-        return
-    out = (res.ticket < 0) | (res.ticket >= limit)
-    if out.any():
-        raise JournalError(
-            f"job {jj.id}: journaled ticket {int(res.ticket[out][0])} is outside the job's "
-            f"0 … {limit - 1}; it cannot be resumed"
-        )
-    ratio = (
-        res.distance / job.early_rejection.threshold(res.ticket)
-        if (job.early_rejection is not None)
-        else res.distance
-    )
-    order = np.argsort(ratio, kind="stable")
-    half = RECHECKED_TICKETS // 2
-    picked = list(order[:half])
-    rest = np.setdiff1d(np.arange(len(res)), picked)
-    seed = int.from_bytes(hashlib.sha256(jj.id.encode()).digest()[:8], "little")
-    rng = np.random.default_rng(seed)
-    picked += list(rng.choice(rest, size=min(half, rest.size), replace=False))
-    for i in sorted(picked):
-        k = int(res.ticket[i])
-        fresh = compute_tickets(job, k, k + 1)
-        same = (
-            fresh.theta[0].tobytes() == np.asarray(res.theta[i], "<f8").tobytes()
-            and np.float64(fresh.utility[0]).tobytes() == np.float64(res.utility[i]).tobytes()
-            and np.float64(fresh.distance[0]).tobytes() == np.float64(res.distance[i]).tobytes()
-            and bool(fresh.complete[0]) == bool(res.complete[i])
-        )
-        if not same:
-            raise JournalError(
-                f"job {jj.id}: journaled ticket {k} differs from its recomputation (d = "
-                f"{res.distance[i]!r} journaled, {fresh.distance[0]!r} computed): the journal "
-                "was edited, or written by another version; it cannot be resumed"
-            )

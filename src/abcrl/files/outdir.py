@@ -38,10 +38,11 @@ from abcrl.envs import Simulator, spec_of
 from abcrl.files import atomic
 from abcrl.files.journal import Journal, JournalError
 from abcrl.lspi import LspiResult
+from abcrl.planning import real_basis
 from abcrl.policies import Policy, policy_from_dict
 from abcrl.priors import Prior
 from abcrl.rejection import AbcResult, round_epsilon
-from abcrl.solve import SolveSettings, real_basis, ticket_job
+from abcrl.solve import SolveSettings, ticket_job
 from abcrl.statistics import FeatureSummary
 from abcrl.tickets import TicketJob, TicketResults
 

@@ -1,4 +1,6 @@
-"""Mean utility against discounted feature expectations as ABC's statistic (SPEC §8).
+"""Mean utility against discounted feature expectations as ABC's statistic.
+
+See docs/algorithm.md#features.
 
 The measurement behind ``--statistic features``, done without ε: both
 statistics see the same draws: N_sam θ from the prior, N_trj

@@ -1,4 +1,4 @@
-"""ABC-LSPI and LSPI values over seeds, beside the paper's Fig. 3 (SPEC §7 settings).
+"""ABC-LSPI and LSPI values over seeds, beside the paper's Fig. 3 (docs/algorithm.md#defaults).
 
 Each run: N_dat random-policy episodes from the real environment, ABC-LSPI and
 the LSPI baseline on them, both evaluated on 1000 real episodes (H 1000).
@@ -17,7 +17,7 @@ from multiprocessing import get_context
 
 from _common import header
 
-PAPER = {  # paper-results.md: (ABC-LSPI, LSPI) by N_dat
+PAPER = {  # the paper's Fig. 3, read off: (ABC-LSPI, LSPI) by N_dat
     "mountain-car": {
         1: (-70.3, -75.5),
         2: (-64.3, -77.3),

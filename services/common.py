@@ -10,6 +10,12 @@ import threading
 import time
 from collections import Counter
 
+from abcrl.envs import BUILT_INS, Allow
+from abcrl.limits import MAX_INBOX, MAX_INBOX_PER_SENDER
+from abcrl.net import keys
+from abcrl.net.messages import encode
+from abcrl.net.session import client_config, open_session, put, router_config
+
 
 def setup_logging(role: str, name: str, verbose: bool = False) -> logging.Logger:
     logging.basicConfig(
@@ -54,10 +60,8 @@ class Worker:
     """What a sampler and a planner share: their session, checked name, log, allow-list."""
 
     def __init__(self, session, name: str, log: logging.Logger, allow=None) -> None:
-        from abcrl.envs import BUILT_INS
-        from abcrl.net.keys import check_name
 
-        self.session, self.name, self.log = session, check_name(name), log
+        self.session, self.name, self.log = session, keys.check_name(name), log
         self.allow = BUILT_INS if allow is None else allow
         self.drop = DropLog(log)
 
@@ -80,7 +84,6 @@ class Inbox:
         maxsize: int | None = None,
         per_sender: int | None = None,
     ) -> None:
-        from abcrl.limits import MAX_INBOX, MAX_INBOX_PER_SENDER
 
         self.maxsize = maxsize or MAX_INBOX
         self.per_sender = per_sender or MAX_INBOX_PER_SENDER
@@ -142,7 +145,6 @@ class Heartbeat:
     """
 
     def __init__(self, session, role: str, name: str) -> None:
-        from abcrl.net import keys
 
         self._session, self._name = session, name
         self._key = keys.heartbeat(role, name)
@@ -158,8 +160,6 @@ class Heartbeat:
         self._thread.join(timeout=2.0)
 
     def _beat(self) -> None:
-        from abcrl.net.messages import encode
-        from abcrl.net.session import put
 
         seq = 0
         while not self._stop.is_set():
@@ -183,9 +183,6 @@ def serve(
     ``make_worker(session, name, log, allow)`` returns an object with ``run(stop)``.
     Raises ConnectError (no router) or NameRefused (the router's ACL).
     """
-    from abcrl.envs import Allow
-    from abcrl.net import keys
-    from abcrl.net.session import client_config, open_session
 
     name = keys.check_name(name) if name else keys.default_name(role)
     log = setup_logging(role, name, verbose)
@@ -199,7 +196,6 @@ def serve(
 
 def serve_router(listen: list[str], config: str | None = None) -> None:
     """A zenoh router until SIGINT or SIGTERM (ConnectError: it cannot listen there)."""
-    from abcrl.net.session import open_session, router_config
 
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
@@ -230,9 +226,6 @@ def check_name_is_ours(session, conf, role: str, name: str, stop: threading.Even
     identity (the router never sends a put back to the session it came from),
     which only a router that lets this identity speak as ``name`` delivers.
     """
-    from abcrl.net import keys
-    from abcrl.net.messages import encode
-    from abcrl.net.session import open_session, put
 
     key = keys.heartbeat(role, name)
     with open_session(conf, "the router (a second session, to check the name)") as probe:

@@ -1,4 +1,4 @@
-"""Per-row scalar references written straight from SPEC §5, in plain Python.
+"""Per-row scalar references written straight from docs/algorithm.md#domains, in plain Python.
 
 They share no code with the vectorised simulators, so a test that compares the
 two checks the numpy implementation, not a copy of it.

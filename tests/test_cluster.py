@@ -112,7 +112,7 @@ def test_a_stopped_sampler_is_noticed_by_heartbeat_and_its_late_results_ignored(
     finally:
         a.signal(signal.SIGCONT)
     assert "lease(s) back to the pool" in line and "; 0 lease(s)" not in line
-    assert logged_at(line) - stopped_at < 3.0  # DESIGN: re-issued within 3 s
+    assert logged_at(line) - stopped_at < 3.0  # re-issued within 3 s (README: When things go wrong)
     run.wait_for_line("sampler s-a is beating again", timeout=10)
     result = run.json()
     same_answer(result, solve(job))

@@ -1,4 +1,7 @@
-"""The features statistic (SPEC §8): discounted feature expectations, weighted by a pilot."""
+"""The features statistic: discounted feature expectations, weighted by a pilot.
+
+See docs/algorithm.md#features.
+"""
 
 from __future__ import annotations
 

@@ -146,7 +146,7 @@ def test_planning_is_identical_whatever_the_blas_thread_count():
 
 
 def test_select_keeps_the_better_member_of_an_lspi_two_cycle():
-    """A model where SPEC §6 LSPI alternates 6 / 100 / 6 … and stops on a bad iterate."""
+    """A model where LSPI alternates 6 / 100 / 6 … and stops on a bad iterate."""
     sim = envs.make("pendulum")
     theta = np.array([1.141, 5.038, 0.724, 10.994, 0.009, 0.010])
 

@@ -146,7 +146,7 @@ def test_uniform_starts_cover_the_state_box():
 
 
 def test_random_policy_value_in_the_real_pendulum():
-    """SPEC §5.2 calibration: 7.8 ± 0.2 (paper Fig. 2 reads about 7.4)."""
+    """The pendulum's calibration: 7.8 ± 0.2 (paper Fig. 2 reads about 7.4)."""
     sim = envs.make("pendulum")
     ep = episodes_in_model(
         sim,

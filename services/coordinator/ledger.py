@@ -1,6 +1,6 @@
 """The coordinator's ticket ledger: leases out, results in, the decision.
 
-Pure bookkeeping, no transport, so that the rules of DESIGN §2 can be tested
+Pure bookkeeping, no transport, so that the rules of docs/algorithm.md#tickets can be tested
 directly:
 
 - a result is keyed by ticket; a duplicate is ignored (§2.3);

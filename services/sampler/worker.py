@@ -57,8 +57,8 @@ class JobState:
     refused: bool = False
     publisher: zenoh.Publisher | None = None
     #: When the spec arrived: leases are asked for once the coordinator hears our
-    #: results key (the first put after declaring can be missed, DESIGN §4) or
-    #: MATCH_SECONDS later.
+    #: results key (the first put after declaring can be missed:
+    #: docs/algorithm.md#transport-notes) or MATCH_SECONDS later.
     spec_at: float = 0.0
     wait_until: float = 0.0
     tickets: int = 0

@@ -1,4 +1,4 @@
-"""The RBF grid basis of SPEC §6, with a constant feature."""
+"""The RBF grid basis (docs/algorithm.md#the-rbf-basis), with a constant feature."""
 
 from __future__ import annotations
 

@@ -1,4 +1,6 @@
-"""Least-squares policy iteration (Lagoudakis & Parr 2003) as SPEC §6 fixes it.
+"""Least-squares policy iteration (Lagoudakis & Parr 2003), as abcrl plans.
+
+See docs/algorithm.md#planning-with-lspi.
 
 φ(s, a) has one block per action: block a holds f(s) = [1, ψ(s)], the others
 are zero. That structure is used directly: with F_a the features of the
@@ -38,7 +40,7 @@ class LspiSettings:
     tolerance: float = 1e-6  # on ‖w_new − w_old‖₂
     ridge: float = 1e-6
     rbf_per_dim: int = 4
-    #: SPEC §6 says when to stop, not which iterate to hand back. When LSPI
+    #: The stopping rule says when to stop, not which iterate to hand back. When LSPI
     #: runs out of iterations it has often settled in a 2-cycle whose members
     #: balance (≈100) and fall (≈6) in turn (measured: ~30 % of pendulum
     #: models), so the planner judges the last two policies on this many

@@ -1,4 +1,6 @@
-"""ABC-RL-Sample and ABC-RL with ε doubling (paper Algorithms 1–2, SPEC §3–4).
+"""ABC-RL-Sample and ABC-RL with ε doubling (paper Algorithms 1–2).
+
+See docs/algorithm.md#rounds-and-epsilon-doubling.
 
 Round r owns tickets [r·N_sam, (r+1)·N_sam) and threshold ε_r = ε₀·2^r. The
 accepted model is the lowest ticket of the earliest round with d_k < ε_r. Draws

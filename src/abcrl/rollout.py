@@ -107,8 +107,9 @@ def simulate(
 
     ``start="reset"`` uses the simulator's start distribution, ``"uniform"`` draws
     the start state uniformly over the model's state bounds (planner rollouts).
-    ``geometric=True`` is SPEC §2's optional episode model: stop after each step
-    with probability 1 − γ and sum rewards undiscounted.
+    ``geometric=True`` is the optional episode model
+    (docs/algorithm.md#utility-and-episodes): stop after each step with
+    probability 1 − γ and sum rewards undiscounted.
 
     ``stop_groups`` lets ABC skip the rest of a ticket whose verdict is already
     certain: every CHUNK_STEPS steps each group's mean utility is bounded using
@@ -118,7 +119,7 @@ def simulate(
 
     ``features`` (a basis's ψ) adds each row's discounted feature expectation
     (1 − γ) Σ_t γ^t ψ(s_t) over the states it visits, for statistics that
-    see more of an episode than its utility (SPEC §8).
+    see more of an episode than its utility (docs/algorithm.md#features).
     """
     theta = np.asfortranarray(theta, dtype=np.float64)
     n = theta.shape[0]

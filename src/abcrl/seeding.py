@@ -2,7 +2,7 @@
 
 Each use of randomness gets its own stream, so a ticket's θ and episodes never
 depend on what else was drawn before it, in which process, or in which block
-(DESIGN §2.1).
+(docs/algorithm.md#tickets).
 """
 
 from __future__ import annotations

@@ -42,7 +42,10 @@ from abcrl.tickets import EarlyRejection, TicketJob
 
 @dataclass(frozen=True)
 class SolveSettings:
-    """The experiment's knobs; defaults are the paper's Fig. 3 settings (SPEC §7)."""
+    """The experiment's knobs; the defaults are the paper's Fig. 3 settings.
+
+    See docs/algorithm.md#defaults.
+    """
 
     n_dat: int = 100
     seed: int = 0
@@ -216,7 +219,6 @@ def plan_locally(sim: Simulator, theta: np.ndarray, settings: SolveSettings) -> 
         seed=settings.seed,
         settings=settings.lspi,
     )
-
 
 
 def solve(

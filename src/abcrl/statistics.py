@@ -1,4 +1,4 @@
-"""Distances between observed and simulated utilities (SPEC §2).
+"""Distances between observed and simulated utilities (docs/algorithm.md#statistics).
 
 ``hoeffding`` is the paper's eq. 3.1: |Û_dat − Û_k| minus a Hoeffding bound, a
 lower bound on the true utility gap with probability ≥ 1 − δ. ``utility`` drops
@@ -7,7 +7,7 @@ exceeds the pendulum prior's whole spread of values, so ``hoeffding`` accepts
 the first draw there; ``utility`` grows more selective with data. Reports must
 say which one was used.
 
-``features`` goes beyond the paper (its proposed future work, SPEC §8): each
+``features`` goes beyond the paper (its proposed future work; docs/algorithm.md#features): each
 episode is summarised by its utility and its discounted feature expectation
 (1 − γ) Σ_t γ^t ψ(s_t) over the planner's RBF basis, and the distance is the
 Euclidean norm of the weighted differences of the means. The weights are one

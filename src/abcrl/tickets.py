@@ -3,7 +3,7 @@
 Ticket k draws θ_k from the prior and simulates N_trj episodes of the logged
 policy in μ_θk, all from the stream (seed, TICKET, k). :func:`compute_tickets`
 does a whole range of tickets in one lockstep pass and returns the same numbers
-whatever the split into blocks (DESIGN §2.1).
+whatever the split into blocks (docs/algorithm.md#tickets).
 
 Early rejection: ticket k is judged against its round's threshold
 ε_r = ε₀·2^r, r = k // N_sam, only. Once the reward range proves that d_k ≥ ε_r
@@ -43,7 +43,10 @@ def round_epsilon(epsilon0: float, r):
 
 @dataclass(frozen=True)
 class EarlyRejection:
-    """The thresholds tickets are judged against: ABC's ε₀ and N_sam (SPEC §3–4)."""
+    """The thresholds tickets are judged against: ABC's ε₀ and N_sam.
+
+    See docs/algorithm.md#early-rejection.
+    """
 
     epsilon0: float
     n_sam: int
@@ -71,7 +74,7 @@ class TicketJob:
     seed: int
     geometric: bool = False
     early_rejection: EarlyRejection | None = None
-    #: The ``features`` statistic's observed summary and weights (SPEC §8).
+    #: The ``features`` statistic's observed summary and weights (docs/algorithm.md#features).
     features: FeatureSummary | None = None
 
     def __post_init__(self) -> None:

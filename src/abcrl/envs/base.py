@@ -4,7 +4,7 @@ A simulator is stateless. Every call works on a batch of ``n`` rows, and every
 row carries its own parameter vector θ, so one call can step many candidate
 models in lockstep. Randomness is passed in as uniforms in [0, 1) drawn by the
 caller: that keeps a row's trajectory a pure function of its own random stream,
-whatever else shares the batch (DESIGN §2.1). Array shapes are batch-first;
+whatever else shares the batch (docs/algorithm.md#tickets). Array shapes are batch-first;
 the engine passes Fortran-ordered arrays so that each column is contiguous.
 """
 

@@ -8,7 +8,9 @@ from abcrl.envs.base import Simulator, columns
 
 
 class MountainCar(Simulator):
-    """Generalised mountain car (Sutton & Barto 1998; ABC-RL paper §4.1, SPEC §5.1).
+    """Generalised mountain car (Sutton & Barto 1998; ABC-RL paper §4.1).
+
+    See docs/algorithm.md#mountain-car.
 
     **Description.** An under-powered car in a valley must reach the top of the
     right hill by rocking back and forth. Every constant of the dynamics is a

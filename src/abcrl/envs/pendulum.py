@@ -13,7 +13,9 @@ _START_VELOCITY = 0.001
 
 
 class Pendulum(Simulator):
-    """Generalised pendulum on a cart, without boundaries (ABC-RL paper §4.1, SPEC §5.2).
+    """Generalised pendulum on a cart, without boundaries (ABC-RL paper §4.1).
+
+    See docs/algorithm.md#pendulum-on-a-cart.
 
     **Description.** Keep a pole upright on a cart by pushing the cart left or
     right; the controller switches every 0.1 s (Lagoudakis & Parr 2003 form).

@@ -1,4 +1,4 @@
-"""The paper's figures as numbers (../shared/paper-results.md), for plots and tables.
+"""The paper's figures as numbers, for plots and tables (docs/results.md compares).
 
 Fig. 3 read off the vector plots: mean discounted utility of the returned
 policy in the real environment over 100 runs; read-off error about ±0.3.

@@ -2,7 +2,7 @@
 
 Clients connect to explicit endpoints with multicast scouting off; everything
 that matters is sent RELIABLE with congestion control BLOCK (DROP loses data
-even on loopback, DESIGN §4). Sessions are always ``with``-managed.
+even on loopback, docs/algorithm.md#transport-notes). Sessions are always ``with``-managed.
 """
 
 from __future__ import annotations

@@ -69,7 +69,12 @@ def check_choice(name: str, value: object, choices: tuple[str, ...] | list[str])
     return str(value)
 
 
+def _shown(bound) -> str:
+    return "2⁶³ − 1" if bound == 2**63 - 1 else str(bound)  # the largest signed 64-bit integer
+
+
 def _range(kind: str, low, high, *, low_open: bool, high_open: bool) -> str:
+    low, high = (None if b is None else _shown(b) for b in (low, high))
     if low is not None and high is not None:
         if not low_open and not high_open and kind == "an integer":
             return f"{kind} in {low} … {high}"

@@ -22,15 +22,15 @@ Command-line flags override the file (see ``abcrl solve --help``).
 from __future__ import annotations
 
 import math
-import numbers
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from abcrl import envs
+from abcrl.checks import BadValue, check_choice, check_int, check_real
 from abcrl.limits import MAX_SEED
-from abcrl.lspi import LspiSettings
+from abcrl.lspi import MAX_LSPI_ITERATIONS, MAX_RBF_PER_DIM, LspiSettings
 from abcrl.priors import ALLOWED_DISTRIBUTIONS, IndependentPrior, ParamDistribution, Prior
 from abcrl.rejection import AbcSettings
 from abcrl.solve import SolveSettings
@@ -50,10 +50,6 @@ class JobFile:
     simulator_config: dict | None = None  # [gymnasium]: θ attributes, bounds, rewards
 
 
-def _int(v: Any, lo: int = 1) -> bool:
-    return isinstance(v, numbers.Integral) and not isinstance(v, bool) and v >= lo
-
-
 def _num(v: Any) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
@@ -66,45 +62,69 @@ def _names(v: Any) -> bool:
     return isinstance(v, list) and v and all(isinstance(x, str) and x.isidentifier() for x in v)
 
 
-# field → (check, what is allowed); top level and per table
-_CHECKS: dict[str, dict[str, tuple[Any, str]]] = {
+def _where(ok, allowed: str):
+    """A check from a predicate: BadValue saying ``allowed`` when ``ok(value)`` is false."""
+
+    def check(v: Any) -> None:
+        if not ok(v):
+            raise BadValue("value", v, allowed)
+
+    return check
+
+
+def _int(low: int = 1, high: int | None = None):
+    return lambda v: check_int("value", v, low=low, high=high)
+
+
+def _real(**bounds):
+    return lambda v: check_real("value", v, **bounds)
+
+
+_BOOL = _where(lambda v: isinstance(v, bool), "true or false")
+_LIST = _where(_numbers, "a list of numbers")
+
+# field → a check that raises BadValue (abcrl.checks, as the settings and flags use);
+# top level and per table. The settings check the values again, and the limits.
+_CHECKS: dict[str, dict[str, Any]] = {
     "": {
-        "simulator": (lambda v: isinstance(v, str), "a simulator name"),
-        "seed": (lambda v: _int(v, 0) and v <= MAX_SEED, "an integer in 0 … 2⁶³ − 1"),
-        "n_dat": (_int, "an integer ≥ 1"),
-        "data": (lambda v: isinstance(v, str) and v != "", "a path to a .npz or .jsonl file"),
+        "simulator": _where(lambda v: isinstance(v, str), "a simulator name"),
+        "seed": _int(0, MAX_SEED),
+        "n_dat": _int(),
+        "data": _where(lambda v: isinstance(v, str) and v != "", "a path to a .npz or .jsonl file"),
     },
     "statistic": {
-        "name": (lambda v: v in STATISTICS, f"one of {', '.join(STATISTICS)}"),
-        "delta": (lambda v: _num(v) and 0 < v < 1, "a number in (0, 1)"),
-        "n_trj": (_int, "an integer ≥ 1"),
-        "geometric": (lambda v: isinstance(v, bool), "true or false"),
+        "name": lambda v: check_choice("value", v, STATISTICS),
+        "delta": _real(low=0, high=1, low_open=True, high_open=True),
+        "n_trj": _int(),
+        "geometric": _BOOL,
     },
     "abc": {
-        "n_sam": (_int, "an integer ≥ 1"),
-        "epsilon": (lambda v: _num(v) and v > 0, "a number > 0"),
-        "max_rounds": (_int, "an integer ≥ 1"),
-        "early_rejection": (lambda v: isinstance(v, bool), "true or false"),
-        "accept": (_int, "an integer ≥ 1"),
+        "n_sam": _int(),
+        "epsilon": _real(low=0, low_open=True),
+        "max_rounds": _int(),
+        "early_rejection": _BOOL,
+        "accept": _int(),
     },
     "lspi": {
-        "n_rol": (_int, "an integer ≥ 1"),
-        "select_episodes": (lambda v: _int(v, 0), "an integer ≥ 0"),
-        "select_iterates": (lambda v: _int(v, 2), "an integer ≥ 2"),
-        "max_iterations": (_int, "an integer ≥ 1"),
-        "rbf_per_dim": (_int, "an integer ≥ 1"),
+        "n_rol": _int(),
+        "select_episodes": _int(0),
+        "select_iterates": _int(2, MAX_LSPI_ITERATIONS),
+        "max_iterations": _int(1, MAX_LSPI_ITERATIONS),
+        "rbf_per_dim": _int(1, MAX_RBF_PER_DIM),
     },
     "evaluation": {
-        "episodes": (_int, "an integer ≥ 1"),
-        "horizon": (_int, "an integer ≥ 1"),
+        "episodes": _int(),
+        "horizon": _int(),
     },
     "gymnasium": {
-        "params": (_names, "a non-empty list of attribute names"),
-        "theta_star": (_numbers, "a list of numbers"),
-        "low": (_numbers, "a list of numbers"),
-        "high": (_numbers, "a list of numbers"),
-        "reward_range": (lambda v: _numbers(v) and len(v) == 2 and v[0] < v[1], "[r_min, r_max]"),
-        "state_names": (_names, "a list of names, one per observation component"),
+        "params": _where(_names, "a non-empty list of attribute names"),
+        "theta_star": _LIST,
+        "low": _LIST,
+        "high": _LIST,
+        "reward_range": _where(
+            lambda v: _numbers(v) and len(v) == 2 and v[0] < v[1], "[r_min, r_max]"
+        ),
+        "state_names": _where(_names, "a list of names, one per observation component"),
     },
 }
 _TABLES = ("prior", *(t for t in _CHECKS if t))
@@ -148,9 +168,10 @@ def load_job(path: str | Path) -> JobFile:
                     f"{where}: unknown field {full!r}; allowed in [{table}]: "
                     f"{', '.join(_CHECKS[table])}"
                 )
-            check, allowed = _CHECKS[table][key]
-            if not check(value):
-                raise fail(full, value, allowed)
+            try:
+                _CHECKS[table][key](value)
+            except BadValue as exc:
+                raise fail(full, value, exc.allowed) from None
 
     if "simulator" not in top:
         raise JobFileError(f'{where}: simulator is missing (e.g. simulator = "pendulum")')

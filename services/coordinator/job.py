@@ -362,9 +362,11 @@ class ClusterJob:
 
     # -- planning -----------------------------------------------------------
 
-    def plan(self, theta: np.ndarray, **kw) -> LspiResult:
-        """Ask live planners in turn until one answers (see :func:`planning.plan`)."""
-        return planning.plan(self, theta, **kw)
+    def plan(self, theta: np.ndarray, *, plan_timeout: float = 600.0, **rollouts) -> LspiResult:
+        """Ask live planners in turn until one answers (see :mod:`planning`); ``rollouts``:
+        n_rol, horizon, seed and the LSPI settings, as :func:`planning.plan_request` takes them."""
+        request = planning.plan_request(self, theta, plan_timeout=plan_timeout, **rollouts)
+        return planning.plan(self, request, plan_timeout)
 
     def publish_policy(self, ticket: int, policy: LinearGreedyPolicy) -> None:
         body = {"job": self.job_id, "ticket": ticket, **policy_fields(policy)}

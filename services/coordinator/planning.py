@@ -59,21 +59,8 @@ def plan_request(
     return encode("plan_request", body)
 
 
-def plan(
-    job: ClusterJob,
-    theta: np.ndarray,
-    *,
-    n_rol: int,
-    horizon: int,
-    seed: int,
-    settings: LspiSettings,
-    plan_timeout: float = 600.0,
-) -> LspiResult:
-    """The plan in the model θ from the first live planner that answers (see the module)."""
-    request = plan_request(
-        job, theta, n_rol=n_rol, horizon=horizon, seed=seed, settings=settings,
-        plan_timeout=plan_timeout,
-    )  # fmt: skip
+def plan(job: ClusterJob, request: bytes, plan_timeout: float) -> LspiResult:
+    """The plan :func:`plan_request` asks for, from the first live planner that answers."""
     members = job.members
     #: planner → why it will not be asked again for this job (failed, timed out, gone)
     failed: dict[str, str] = {}

@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from abcrl.files.outdir import OutDirError, check_out, write_out
+from abcrl.files.outdir import FinishedRun, OutDirError, check_out, write_out
 from abcrl.net.jobspec import job_to_wire
 from abcrl.net.messages import encode
 from abcrl.solve import posterior_shortfall
@@ -66,8 +66,9 @@ def keep_for_out(args: argparse.Namespace, sim, prior):
 
     def write(result: dict) -> bool:
         try:
-            write_out(args.out, result, kept["abc"], kept["planned"], sim,
-                      prior or sim.default_prior(), encode_spec)  # fmt: skip
+            prior_ = prior or sim.default_prior()
+            write_out(args.out, FinishedRun(result, kept["abc"], kept["planned"], sim, prior_),
+                      encode_spec)  # fmt: skip
         except OutDirError as exc:
             print(f"abcrl {args.command}: {exc}; the result is on stdout only", file=sys.stderr)
             return False

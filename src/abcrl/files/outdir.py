@@ -30,6 +30,7 @@ import os
 import shutil
 import sqlite3
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -110,15 +111,18 @@ def _atomic_leftover(name: str) -> bool:
     return False
 
 
-def write_out(
-    out: str | Path,
-    result: dict,
-    abc: AbcResult,
-    planned: LspiResult,
-    sim: Simulator,
-    prior: Prior,
-    encode_spec: SpecEncoder,
-) -> None:
+@dataclass
+class FinishedRun:
+    """What a finished solve or run leaves for its folder: the result, ABC's and LSPI's."""
+
+    result: dict
+    abc: AbcResult
+    planned: LspiResult
+    sim: Simulator
+    prior: Prior
+
+
+def write_out(out: str | Path, run: FinishedRun, encode_spec: SpecEncoder) -> None:
     """Write the run's folder at ``out`` whole, replacing an earlier run's; OutDirError if not.
 
     ``encode_spec(job_id, job)`` gives the job spec the folder's journal keeps
@@ -134,7 +138,7 @@ def write_out(
         shutil.rmtree(tmp, ignore_errors=True)
         out.parent.mkdir(parents=True, exist_ok=True)
         tmp.mkdir()
-        _write_files(tmp, result, abc, planned, sim, prior, encode_spec)
+        _write_files(tmp, run, encode_spec)
         _fsync(tmp)
         _put_in_place(tmp, out)
     except (OSError, sqlite3.Error, JournalError) as exc:
@@ -216,15 +220,8 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def _write_files(
-    out: Path,
-    result: dict,
-    abc: AbcResult,
-    planned: LspiResult,
-    sim: Simulator,
-    prior: Prior,
-    encode_spec: SpecEncoder,
-) -> None:
+def _write_files(out: Path, finished: FinishedRun, encode_spec: SpecEncoder) -> None:
+    result, abc, sim = finished.result, finished.abc, finished.sim
     s = result["settings"]["abc"]
     e0, n_sam = s["epsilon"], s["n_sam"]
     run = {
@@ -234,7 +231,7 @@ def _write_files(
         "theta_star": list(sim.theta_star),
         "state_names": list(sim.state_names),
         "n_actions": sim.n_actions,
-        "prior": prior.to_spec(),
+        "prior": finished.prior.to_spec(),
         "n_sam": n_sam,
         "epsilon0": e0,
     }
@@ -243,7 +240,7 @@ def _write_files(
         tried = abc.tickets.take(abc.tickets.ticket < abc.rounds * n_sam)
         _save_npz(out / "tickets.npz", **_tickets(tried, e0, n_sam))
     _save_npz(out / "posterior.npz", **_tickets(abc.posterior, e0, n_sam))
-    policy = planned.policy.to_dict()  # policy.npz holds its fields as arrays
+    policy = finished.planned.policy.to_dict()  # policy.npz holds its fields as arrays
     basis = policy["basis"]
     _save_npz(
         out / "policy.npz",
@@ -252,7 +249,7 @@ def _write_files(
         k=np.array(basis["k"]),
         weights=np.asarray(policy["weights"]),
     )
-    _journal(out / "journal.sqlite", result, abc, sim, prior, encode_spec)
+    _journal(out / "journal.sqlite", finished, encode_spec)
     atomic.write_text(out / "result.json", json.dumps(result, indent=1))
 
 
@@ -262,15 +259,9 @@ def policy_from_npz(arrays) -> Policy:
     return policy_from_dict({"kind": "linear-greedy", "basis": basis, "weights": arrays["weights"]})
 
 
-def _journal(
-    path: Path,
-    result: dict,
-    abc: AbcResult,
-    sim: Simulator,
-    prior: Prior,
-    encode_spec: SpecEncoder,
-) -> None:
+def _journal(path: Path, finished: FinishedRun, encode_spec: SpecEncoder) -> None:
     """The job as a journal: its spec (rebuilt from the result's settings) and its tickets."""
+    result, abc, sim, prior = finished.result, finished.abc, finished.sim, finished.prior
     settings = SolveSettings.from_dict(result["settings"])
     job_id = result.get("job") or "job-local"
     features = None

@@ -11,6 +11,7 @@ from pathlib import Path
 
 from abcrl import envs
 from abcrl.cli.options import (
+    add_connect,
     comma_list,
     count,
     epsilon,
@@ -92,11 +93,8 @@ def _add_offline(exp) -> None:
         help="run ABC and planning on a local cluster of N samplers (and "
         "--planners planners) instead of in the worker processes",
     )
-    where.add_argument(
-        "--connect",
-        metavar="ENDPOINT",
-        help="run ABC and planning on the cluster behind this router",
-    )
+    why = "run ABC and planning on the cluster behind this router"
+    add_connect(where, many=False, config=False, why=why)
     p.add_argument(
         "--planners",
         type=workers("planners"),

@@ -112,16 +112,25 @@ def simulator(text: str) -> str:
     return text
 
 
-def add_connect(p: argparse.ArgumentParser, *, required: bool, many: bool = True) -> None:
-    """``--connect`` (a router endpoint; repeatable when ``many``) and ``--config``."""
+def add_connect(
+    p,
+    *,
+    required: bool = False,
+    many: bool = True,
+    config: bool = True,
+    why: str = "router endpoint",
+) -> None:
+    """``--connect`` (a router endpoint; repeatable when ``many``) and, with ``config``,
+    ``--config``; ``p`` may be a parser or an argument group."""
     p.add_argument(
         "--connect",
         action="append" if many else "store",
         required=required,
         metavar="ENDPOINT",
-        help="router endpoint, e.g. tcp/127.0.0.1:7447" + (" (repeatable)" if many else ""),
+        help=f"{why}, e.g. tcp/127.0.0.1:7447" + (" (repeatable)" if many else ""),
     )
-    p.add_argument("--config", metavar="FILE", help="zenoh JSON5 config to start from")
+    if config:
+        p.add_argument("--config", metavar="FILE", help="zenoh JSON5 config to start from")
 
 
 def add_job(p: argparse.ArgumentParser) -> None:

@@ -48,13 +48,7 @@ def add(sub) -> None:
         default=1,
         help="local cluster: planner processes (default 1)",
     )
-    p.add_argument(
-        "--connect",
-        action="append",
-        metavar="ENDPOINT",
-        help="use the running cluster behind this router endpoint instead",
-    )
-    p.add_argument("--config", metavar="FILE", help="zenoh JSON5 config for --connect")
+    options.add_connect(p, why="use the running cluster behind this router endpoint instead")
     p.add_argument(
         "--timeout",
         type=options.seconds,

@@ -91,15 +91,12 @@ def _best_of_last(
     return LspiResult(candidates[best], res.iterations, res.converged, others)
 
 
-def real_basis(sim: Simulator, rbf_per_dim: int) -> RBFBasis:
-    """The RBF grid over the real environment's state box (θ*'s bounds)."""
-    low, high = sim.state_bounds(sim.theta_star_array())
-    return RBFBasis(low, high, rbf_per_dim)
-
-
-def baseline(sim: Simulator, data: Episodes, settings: LspiSettings = LspiSettings()) -> LspiResult:
-    """LSPI on the observed episodes alone, over the real environment's state box."""
-    return lspi(data.transitions, real_basis(sim, settings.rbf_per_dim), sim.n_actions, settings)
+def baseline(
+    sim: Simulator, data: Episodes, basis: RBFBasis, settings: LspiSettings = LspiSettings()
+) -> LspiResult:
+    """LSPI on the observed episodes alone, over ``basis`` (abcrl.solve.prior_basis: from
+    the prior, never from θ*)."""
+    return lspi(data.transitions, basis, sim.n_actions, settings)
 
 
 def evaluate(

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from abcrl.basis import RBFBasis
 from abcrl.checks import check_choice, check_int, check_real
 from abcrl.envs.base import Simulator
 from abcrl.limits import (
@@ -23,7 +24,7 @@ from abcrl.limits import (
 )
 from abcrl.lspi import LspiResult, LspiSettings
 from abcrl.plain import from_plain, to_plain
-from abcrl.planning import baseline, evaluate, plan, real_basis
+from abcrl.planning import baseline, evaluate, plan
 from abcrl.policies import RandomPolicy
 from abcrl.priors import Prior
 from abcrl.rejection import AbcResult, AbcSettings, abc_rl
@@ -121,8 +122,21 @@ def observe(sim: Simulator, n_dat: int, seed: int, *, horizon: int, gamma: float
     )
 
 
-#: Prior draws (N_trj episodes each) that set the features statistic's weights.
+#: Prior draws (N_trj episodes each) that set the features statistic's weights, and
+#: whose state boxes bound the bases that are not a model's own.
 PILOT_DRAWS = 200
+
+
+def prior_basis(sim: Simulator, prior: Prior, settings: SolveSettings) -> RBFBasis:
+    """The RBF grid over the union of the state boxes of the PILOT_DRAWS prior draws.
+
+    The features statistic's summary and the LSPI baseline need a basis before
+    any model is accepted; its bounds come from the prior (the draws of the
+    pilot's streams), never from θ*, which only the real environment knows.
+    """
+    rngs = [stream(settings.seed, Purpose.PILOT, i) for i in range(PILOT_DRAWS)]
+    low, high = sim.state_bounds(np.vstack([prior.sample(r, 1) for r in rngs]))
+    return RBFBasis(low.min(axis=0), high.max(axis=0), settings.lspi.rbf_per_dim)
 
 
 def feature_summary(
@@ -136,7 +150,7 @@ def feature_summary(
     if data.transitions is None:
         raise ValueError("the features statistic needs the observed episodes' states")
     prior = prior or sim.default_prior()
-    basis = real_basis(sim, settings.lspi.rbf_per_dim)
+    basis = prior_basis(sim, prior, settings)
     n = data.utility.size
     observed = np.column_stack(
         [data.utility, feature_expectations(data.transitions, n, basis, settings.gamma)]
@@ -256,7 +270,9 @@ def solve(
     if on_abc is not None:  # e.g. abcrl.files.outdir keeps every ticket and the policy
         on_abc(accepted, planned)
     t2 = time.perf_counter()
-    base = baseline(sim, data, settings.lspi)
+    base = baseline(
+        sim, data, prior_basis(sim, prior or sim.default_prior(), settings), settings.lspi
+    )
     t3 = time.perf_counter()
     ev = {
         "episodes": settings.eval_episodes,
@@ -315,6 +331,7 @@ def _features_record(job: TicketJob) -> dict[str, Any]:
         return {}
     return {
         "statistic_features": {
+            "basis": job.features.basis.to_dict(),
             "data": job.features.data.tolist(),
             "weights": job.features.weights.tolist(),
             "pilot_draws": PILOT_DRAWS,

@@ -35,11 +35,11 @@ from pathlib import Path
 
 import numpy as np
 
+from abcrl.basis import RBFBasis
 from abcrl.envs import Simulator, spec_of
 from abcrl.files import atomic
 from abcrl.files.journal import Journal, JournalError
 from abcrl.lspi import LspiResult
-from abcrl.planning import real_basis
 from abcrl.policies import Policy, policy_from_dict
 from abcrl.priors import Prior
 from abcrl.rejection import AbcResult, round_epsilon
@@ -267,8 +267,7 @@ def _journal(path: Path, finished: FinishedRun, encode_spec: SpecEncoder) -> Non
     features = None
     if "statistic_features" in result:  # rebuilt from the result, not from a second pilot
         sf = result["statistic_features"]
-        basis = real_basis(sim, settings.lspi.rbf_per_dim)
-        features = FeatureSummary(basis, sf["data"], sf["weights"])
+        features = FeatureSummary(RBFBasis.from_dict(sf["basis"]), sf["data"], sf["weights"])
     job = ticket_job(sim, result["data_utility"], settings, prior, features=features)
     spec = encode_spec(job_id, job)
     path.unlink(missing_ok=True)

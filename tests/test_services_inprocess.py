@@ -15,7 +15,7 @@ import zenoh
 
 from abcrl import envs
 from abcrl.net.session import client_config, open_session, router_config
-from abcrl.services.coordinator.api import solve_on_cluster
+from abcrl.services.coordinator.api import solve_on_cluster, submit
 from abcrl.services.coordinator.cluster import free_port
 from abcrl.services.coordinator.errors import JobRefused
 from abcrl.services.planner.worker import Planner
@@ -80,3 +80,23 @@ def test_a_sampler_that_does_not_allow_the_simulator_refuses_and_the_job_says_wh
     with pytest.raises(JobRefused, match=r"every sampler refused job .*is not allowed here"):
         solve_on_cluster(coordinator(), sim, settings, LOG, timeout=30)
     assert all(state.refused for state in sampler.jobs.values())
+
+
+def test_two_jobs_submitted_on_one_session_each_get_their_own_answer(cluster):
+    start, coordinator = cluster
+    start(Sampler, "s-1")
+    start(Sampler, "s-2")
+    start(Planner, "p-1")
+    session = coordinator()
+    runs = {}
+    for name, seed in (("pendulum", 5), ("mountain-car", 6)):
+        settings = SolveSettings(
+            n_dat=5, n_rol=200, eval_episodes=20, statistic="utility", seed=seed
+        )
+        sim = envs.make(name)
+        runs[name] = (sim, settings, submit(session, sim, settings, LOG, timeout=60))
+    for sim, settings, future in runs.values():
+        result, alone = future.result(timeout=300), solve(sim, settings)
+        assert result["env"] == sim.name
+        for key in ("accepted", "epsilon", "policy", "values"):
+            assert result[key] == alone[key], (sim.name, key)

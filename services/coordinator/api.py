@@ -1,9 +1,9 @@
 """The coordinator as a Python API: run one job on a cluster, get solve()'s result.
 
 No argument parsing and no printing: :func:`solve_on_cluster` takes an open
-zenoh session and returns the result dict (or raises); ``abcrl run``
-(abcrl.cli.run) and the experiments' cluster backend (:class:`ClusterSolver`)
-are two callers.
+zenoh session and returns the result dict (or raises); :func:`submit` does the
+same on a thread and hands back a Future. ``abcrl run`` (abcrl.cli.run) and
+the experiments' cluster backend (:class:`ClusterSolver`) are two callers.
 """
 
 from __future__ import annotations
@@ -11,6 +11,7 @@ from __future__ import annotations
 import atexit
 import logging
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 
 from abcrl.files.journal import Journal, JournaledJob
 from abcrl.files.resume import check_resumable
@@ -100,6 +101,15 @@ def solve_on_cluster(
         "resimulated_tickets": cj.ledger.released_preloaded,
     }
     return result
+
+
+def submit(session, sim, settings, log: logging.Logger, **options) -> Future:
+    """:func:`solve_on_cluster` on a thread of its own: submit a job, ``result()`` waits for
+    its answer (or raises what the job raised). Several may share one session."""
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="abcrl-job")
+    future = pool.submit(solve_on_cluster, session, sim, settings, log, **options)
+    pool.shutdown(wait=False)  # the thread ends with its job
+    return future
 
 
 def job_alive(session, job_id: str, timeout: float = 2.0) -> bool:

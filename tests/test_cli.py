@@ -131,3 +131,72 @@ def test_envs_lists_parameters():
     out = abcrl("envs").stdout
     assert "x_min    θ*=-1.2     prior U(-1.8, -0.6)" in out
     assert "pendulum" in out
+
+
+# -- bad input found by a new user's trial: one line, the right exit code, no traceback
+
+
+def _one_line(proc) -> str:
+    lines = [x for x in proc.stderr.splitlines() if x.strip()]
+    assert "Traceback" not in proc.stderr, proc.stderr
+    assert len(lines) == 1, proc.stderr
+    return lines[0]
+
+
+@pytest.mark.parametrize(
+    "args,says",
+    [
+        (["run", "--env", "pendulum", "--ndat", "5", "--connect", "bogus"], "'bogus' is not"),
+        (["sampler", "--connect", "bogus"], "endpoint 'bogus' is not PROTOCOL/ADDRESS:PORT"),
+        (["router", "--listen", "bogus"], "endpoint 'bogus' is not PROTOCOL/ADDRESS:PORT"),
+        (["run", "--env", "pendulum", "--ndat", "5", "--config", "BAD"], "line:column 1:1"),
+        (["sampler", "--connect", "tcp/127.0.0.1:1", "--config", "/nonexistent"], "not exist"),
+        (
+            [
+                "run",
+                "--env",
+                "pendulum",
+                "--ndat",
+                "5",
+                "--samplers",
+                "1",
+                "--connect",
+                "tcp/127.0.0.1:1",
+            ],
+            "not with --connect",
+        ),
+        (["solve", "--env", "pendulum", "--ndat", "0"], "--ndat: must be an integer ≥ 1"),
+        (["run", "--resume", "job-1", "--journal", "MISSING"], "no journal at"),
+    ],
+)
+def test_bad_endpoints_configs_and_flags_are_one_line_and_exit_2(args, says, tmp_path):
+    bad = tmp_path / "bad.json5"
+    bad.write_text("{ bad json5")
+    args = [str(bad) if a == "BAD" else str(tmp_path / "j.sqlite") if a == "MISSING" else a
+            for a in args]  # fmt: skip
+    proc = abcrl(*args, check=False)
+    assert proc.returncode == 2, proc.stderr
+    assert says in _one_line(proc)
+    assert not (tmp_path / "j.sqlite").exists()  # --resume made no empty journal
+
+
+def test_unwritable_outputs_are_one_line_and_exit_1(tmp_path):
+    proc = abcrl("data", "generate", "--env", "pendulum", "--ndat", "2",
+                 "--out", str(tmp_path / "no" / "x.npz"), check=False)  # fmt: skip
+    assert proc.returncode == 1
+    assert "cannot write" in _one_line(proc)
+    proc = abcrl("experiment", "offline", "--env", "pendulum", "--ndat", "2", "--runs", "1",
+                 "--out", "/proc/abcrl-exp", "--no-plot", check=False)  # fmt: skip
+    assert proc.returncode == 1
+    assert "cannot write /proc/abcrl-exp" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_an_experiment_folder_refuses_runs_with_other_options(tmp_path):
+    out = str(tmp_path / "exp")
+    small = ["experiment", "offline", "--env", "pendulum", "--ndat", "2", "--runs", "1",
+             "--out", out, "--no-plot", "--nrol", "20", "--eval-episodes", "5"]  # fmt: skip
+    assert abcrl(*small, "--nsam", "20").returncode == 0
+    again = abcrl(*small, "--nsam", "30", check=False)
+    assert again.returncode == 2
+    assert "holds runs with seed 0 and options" in again.stderr
+    assert abcrl(*small, "--nsam", "20", "--runs", "2").returncode == 0  # more runs: fine

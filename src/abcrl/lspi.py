@@ -63,6 +63,7 @@ class LspiSettings:
         check_int("rbf_per_dim", self.rbf_per_dim, low=1, high=MAX_RBF_PER_DIM)
 
 
+
 @dataclass
 class LspiResult:
     policy: LinearGreedyPolicy

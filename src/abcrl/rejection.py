@@ -50,7 +50,8 @@ class NoModelAccepted(RuntimeError):
         return cls(
             f"no model accepted in {max_rounds} rounds of {n_sam} draws "
             f"(ε went from {epsilon0:g} to {last:g}); "
-            "raise max_rounds or epsilon, or check that the prior covers the data"
+            "raise --max-rounds or --epsilon ([abc] max_rounds, epsilon in a job file), or check "
+            "that the prior covers the data"
         )
 
 

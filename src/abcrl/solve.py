@@ -314,6 +314,7 @@ def solve(
         },
         "values": values,
         "settings": _settings_dict(settings),
+        "prior": (prior or sim.default_prior()).to_spec(),
         "seconds": {
             "data": t0 - t_start,
             "abc": t1 - t0,

@@ -28,12 +28,13 @@ import sys
 from collections.abc import Sequence
 
 from abcrl.cli import data, envs, experiment, report, run, solve, workers
+from abcrl.cli.options import Parser
 
 COMMANDS = (solve, run, experiment, data, report, workers, envs)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="abcrl", description="Likelihood-free Bayesian reinforcement learning (ABC-RL)."
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")

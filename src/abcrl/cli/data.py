@@ -28,7 +28,7 @@ def add(sub) -> None:
     )
     p.add_argument("--env", required=True, type=simulator, metavar="SIMULATOR")
     p.add_argument("--ndat", type=positive_int, required=True, help="episodes")
-    p.add_argument("--seed", type=seed, default=0)
+    p.add_argument("--seed", type=seed, default=0, help="as solve --seed draws it (default 0)")
     p.add_argument("--out", required=True, metavar="FILE", help="FILE.npz or FILE.jsonl")
     p.set_defaults(func=generate)
     p = data.add_parser(
@@ -56,7 +56,11 @@ def generate(args: argparse.Namespace) -> int:
         print(f"abcrl data generate: {exc}", file=sys.stderr)
         return 2
     episodes = observe(sim, args.ndat, args.seed, horizon=defaults.horizon, gamma=defaults.gamma)
-    save_history(out, episodes)
+    try:
+        save_history(out, episodes)
+    except OSError as exc:
+        print(f"abcrl data generate: cannot write {out}: {exc.strerror or exc}", file=sys.stderr)
+        return 1
     print(f"{out}: {args.ndat} episodes of {sim.name}, Û_dat = {episodes.utility.mean():.4f}")
     return 0
 

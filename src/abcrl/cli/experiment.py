@@ -21,11 +21,12 @@ from abcrl.cli.options import (
     statistic_list,
     workers,
 )
-from abcrl.experiments.offline import check_experiment, run_offline, write_summary
+from abcrl.experiments.offline import OtherSetup, check_experiment, run_offline, write_summary
 from abcrl.experiments.plots import fig3
 from abcrl.experiments.value_distribution import fig2_settings, plot_fig2, value_distribution
 from abcrl.files import atomic
 from abcrl.lspi import LspiSettings
+from abcrl.net.session import client_config
 from abcrl.rejection import AbcSettings
 from abcrl.services.coordinator.api import ClusterSolver
 from abcrl.services.coordinator.cluster import LocalCluster
@@ -35,7 +36,7 @@ PAPER_NDATS = "1,2,5,10,20,50,100,200,500,1000"
 
 
 def add(sub) -> None:
-    p = sub.add_parser("experiment", help="the paper's experiments (Fig. 3 offline performance)")
+    p = sub.add_parser("experiment", help="the paper's experiments (Fig. 3 and Fig. 2)")
     exp = p.add_subparsers(dest="experiment", required=True, metavar="EXPERIMENT")
     _add_offline(exp)
     _add_value_distribution(exp)
@@ -57,12 +58,12 @@ def _add_offline(exp) -> None:
         help="comma-separated N_dat values (default: the paper's ten)",
     )
     p.add_argument("--runs", type=positive_int, default=100, help="runs per N_dat (default 100)")
-    p.add_argument("--seed", type=seed, default=0, help="experiment seed")
+    p.add_argument("--seed", type=seed, default=0, help="experiment seed (default 0)")
     p.add_argument(
         "--statistic",
         type=statistic_list,
         default=["hoeffding"],
-        help="hoeffding, utility, or both as hoeffding,utility",
+        help="hoeffding, utility, features, or several as hoeffding,utility (default hoeffding)",
     )
     p.add_argument(
         "--workers",
@@ -73,11 +74,22 @@ def _add_offline(exp) -> None:
     p.add_argument(
         "--out", required=True, metavar="DIR", help="runs.csv, summary.json, fig3-ENV.png"
     )
-    p.add_argument("--nsam", type=positive_int, default=abc.n_sam)
-    p.add_argument("--epsilon", type=epsilon, default=abc.epsilon)
-    p.add_argument("--ntrj", type=positive_int, default=d.n_trj)
-    p.add_argument("--nrol", type=positive_int, default=d.n_rol)
-    p.add_argument("--eval-episodes", type=positive_int, default=d.eval_episodes)
+    p.add_argument(
+        "--nsam", type=positive_int, default=abc.n_sam, help="as solve's (default %(default)s)"
+    )
+    p.add_argument(
+        "--epsilon", type=epsilon, default=abc.epsilon, help="as solve's (default %(default)s)"
+    )
+    p.add_argument(
+        "--ntrj", type=positive_int, default=d.n_trj, help="as solve's (default %(default)s)"
+    )
+    p.add_argument(
+        "--nrol", type=positive_int, default=d.n_rol, help="as solve's (default %(default)s)"
+    )
+    p.add_argument(
+        "--eval-episodes", type=positive_int, default=d.eval_episodes,
+        help="as solve's (default %(default)s)",
+    )  # fmt: skip
     p.add_argument(
         "--lspi-select",
         type=count,
@@ -109,10 +121,12 @@ def _add_value_distribution(exp) -> None:
     p = exp.add_parser(
         "value-distribution",
         help="Fig. 2: the logged policy's value in accepted pendulum models",
+        description="The paper's Fig. 2: the distribution of the logged (random) policy's value "
+        "in the models ABC accepts at each ε, against its value in the real environment.",
     )
-    p.add_argument("--env", choices=envs.names(), default="pendulum")
-    p.add_argument("--ndat", type=positive_int, default=1000)
-    p.add_argument("--nsam", type=positive_int, default=10_000)
+    p.add_argument("--env", choices=envs.names(), default="pendulum", help="(default pendulum)")
+    p.add_argument("--ndat", type=positive_int, default=1000, help="(default 1000)")
+    p.add_argument("--nsam", type=positive_int, default=10_000, help="(default 10000)")
     p.add_argument(
         "--epsilon",
         type=comma_list(number(low=0, low_open=True)),
@@ -127,7 +141,7 @@ def _add_value_distribution(exp) -> None:
         default=10_000,
         help="episodes for each accepted model's value (default 10⁴)",
     )
-    p.add_argument("--seed", type=seed, default=0)
+    p.add_argument("--seed", type=seed, default=0, help="(default 0)")
     p.add_argument("--out", required=True, metavar="DIR")
     p.set_defaults(func=fig2)
 
@@ -142,13 +156,18 @@ def fig2(args: argparse.Namespace) -> int:
         print(f"abcrl experiment value-distribution: {exc}", file=sys.stderr)
         return 2
     out = Path(args.out)
-    summary = value_distribution(
-        env=args.env, n_dat=args.ndat, n_sam=args.nsam, epsilons=args.epsilon,
-        statistic=args.statistic, true_episodes=args.true_episodes, seed=args.seed, out=out,
-    )  # fmt: skip
-    summary["true_episodes"] = args.true_episodes
-    atomic.write_text(out / "fig2-summary.json", json.dumps(summary, indent=1))
-    plot_fig2(out, summary)
+    try:
+        summary = value_distribution(
+            env=args.env, n_dat=args.ndat, n_sam=args.nsam, epsilons=args.epsilon,
+            statistic=args.statistic, true_episodes=args.true_episodes, seed=args.seed, out=out,
+        )  # fmt: skip
+        summary["true_episodes"] = args.true_episodes
+        atomic.write_text(out / "fig2-summary.json", json.dumps(summary, indent=1))
+        plot_fig2(out, summary)
+    except OSError as exc:
+        print(f"abcrl experiment value-distribution: cannot write {out}: {exc.strerror or exc}",
+              file=sys.stderr)  # fmt: skip
+        return 1
     print(json.dumps(summary, indent=1))
     return 0
 
@@ -167,7 +186,9 @@ def offline(args: argparse.Namespace) -> int:
             statistics=args.statistic, n_dats=args.ndat, runs=args.runs, seed=args.seed,
             options=options,
         )  # fmt: skip
-    except ValueError as exc:  # limits: before any work
+        if args.connect:
+            client_config([args.connect])  # a bad endpoint: ConfigError, before any work
+    except ValueError as exc:  # limits, the endpoint: before any work
         print(f"abcrl experiment offline: {exc}", file=sys.stderr)
         return 2
 
@@ -184,6 +205,14 @@ def offline(args: argparse.Namespace) -> int:
                 rows = go(ClusterSolver(endpoint))
         else:
             rows = go(ClusterSolver(args.connect) if args.connect else None)
+    except OtherSetup as exc:
+        print(f"abcrl experiment offline: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(
+            f"abcrl experiment offline: cannot write {out}: {exc.strerror or exc}", file=sys.stderr
+        )
+        return 1
     except KeyboardInterrupt:
         print(
             f"\nabcrl experiment: interrupted; finished runs are kept in {out / 'runs.csv'}",
@@ -222,8 +251,8 @@ def _progress_bar():
         frac = done / total if total else 1.0
         bar = "#" * int(30 * frac) + "." * (30 - int(30 * frac))
         rate = (time.monotonic() - t0) / max(done - first[0], 1)
-        eta = rate * (total - done) if done > first[0] else float("nan")
-        sys.stderr.write(f"\r[{bar}] {done}/{total} runs  ETA {eta / 60:5.1f} min ")
+        eta = f"{rate * (total - done) / 60:5.1f}" if done > first[0] else "   --"
+        sys.stderr.write(f"\r[{bar}] {done}/{total} runs  ETA {eta} min ")
         sys.stderr.flush()
 
     return progress

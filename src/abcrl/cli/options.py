@@ -25,6 +25,13 @@ from abcrl.statistics import STATISTICS
 SUPPRESS = argparse.SUPPRESS
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse, with a usage error said in one line (the value, what is allowed), exit 2."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: {message} (see {self.prog} --help)\n")
+
+
 def typed(parse: Callable[[str], object], check: Callable[[object], object]):
     """An argparse type: ``parse(text)``, then ``check(value)``; a ValueError is the usage error."""
 
@@ -73,7 +80,23 @@ def _timeout(v: object) -> None:
 
 
 seconds = typed(_float, _timeout)
-epsilon = number(low=0, low_open=True, note=" (a threshold ≤ 0 never doubles into a positive one)")
+
+
+def _epsilon(v: object) -> None:
+    check_real("value", v, low=0, low_open=True)
+
+
+def _threshold(text: str) -> float:
+    value = _float(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(
+            f"must be a finite number > 0, got {text!r} (a threshold ≤ 0 never doubles into a "
+            "positive one)"
+        )
+    return value
+
+
+epsilon = typed(_threshold, _epsilon)
 probability = number(low=0, high=1, low_open=True, high_open=True)
 
 

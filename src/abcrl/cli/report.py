@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from abcrl.experiments.report import ReportError, plots, summary
+from abcrl.experiments.report import ReportError, check_axes, plots, summary
 
 
 def add(sub) -> None:
@@ -28,10 +28,12 @@ def add(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    axes = tuple(args.axes.split(",")) if args.axes else None
     try:
+        if not args.no_plots:
+            check_axes(args.dir, axes)  # a bad name says so before anything is printed
         print(summary(args.dir))
         if not args.no_plots:
-            axes = tuple(args.axes.split(",")) if args.axes else None
             for path in plots(args.dir, map_axes=axes):
                 print(f"  wrote {path}")
     except ReportError as exc:

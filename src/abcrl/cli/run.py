@@ -8,22 +8,26 @@ through the coordinator's API (abcrl.services.coordinator.api).
 from __future__ import annotations
 
 import argparse
-import json
 import signal
 import sys
 import time
+from pathlib import Path
 
 from abcrl import envs
 from abcrl.cli import options
 from abcrl.cli.jobs import UsageError, check_job_source, given, job_to_run
 from abcrl.cli.output import keep_for_out, print_result, round_progress
 from abcrl.files.journal import Journal, JournalError, default_path
-from abcrl.net.session import ConnectError, client_config, open_session
+from abcrl.net.session import ConfigError, ConnectError, client_config, open_session
 from abcrl.rejection import NoModelAccepted
 from abcrl.services.common import setup_logging
 from abcrl.services.coordinator.api import JobElsewhere, solve_on_cluster
 from abcrl.services.coordinator.cluster import LocalCluster
 from abcrl.services.coordinator.errors import JobRefused, JobTimeout
+
+#: A local cluster's processes by default: one sampler per core of a 2-core laptop.
+SAMPLERS, PLANNERS = 2, 1
+SUPPRESS = argparse.SUPPRESS
 
 
 def add(sub) -> None:
@@ -39,27 +43,28 @@ def add(sub) -> None:
     p.add_argument(
         "--samplers",
         type=options.workers("samplers"),
-        default=2,
-        help="local cluster: sampler processes (default 2, one per core)",
+        default=SUPPRESS,
+        help=f"local cluster: sampler processes (default {SAMPLERS}, one per core)",
     )
     p.add_argument(
         "--planners",
         type=options.workers("planners"),
-        default=1,
-        help="local cluster: planner processes (default 1)",
+        default=SUPPRESS,
+        help=f"local cluster: planner processes (default {PLANNERS})",
     )
     options.add_connect(p, why="use the running cluster behind this router endpoint instead")
     p.add_argument(
         "--timeout",
         type=options.seconds,
         default=60.0,
-        help="give up after this many seconds with no sampler or planner alive",
+        help="give up after this many seconds with no sampler or planner alive, or no "
+        "progress (default 60)",
     )
     p.add_argument(
         "--plan-timeout",
         type=options.seconds,
         default=600.0,
-        help="seconds one planner may take before the next one is asked",
+        help="seconds one planner may take before the next one is asked (default 600)",
     )
     p.add_argument(
         "--verbose", action="store_true", help="log the coordinator's and workers' steps"
@@ -85,6 +90,8 @@ def _interrupt(signum, frame):
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.connect and (given(args, "samplers") or given(args, "planners")):
+        args.error("--samplers and --planners size a local cluster: not with --connect")
     if args.resume:
         if args.job or any(given(args, d) for d in ("env", "ndat", "data")):
             args.error(
@@ -102,9 +109,12 @@ def run(args: argparse.Namespace) -> int:
         log.setLevel("WARNING")
     journal = None
     try:
-        journal = None if args.no_journal else Journal(args.journal or default_path())
+        path = Path(args.journal or default_path())
+        if args.resume and not args.no_journal and not path.is_file():
+            raise UsageError(f"--resume {args.resume}: no journal at {path} (see --journal)")
+        journal = None if args.no_journal else Journal(path)
         return _run(args, log, journal)
-    except (JournalError, UsageError, JobElsewhere) as exc:  # the job's lock, its journal
+    except (JournalError, UsageError, JobElsewhere, ConfigError) as exc:  # lock, journal, config
         print(f"abcrl run: {exc}", file=sys.stderr)
         return 2
     finally:
@@ -113,10 +123,11 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace, log, journal: Journal | None) -> int:
+    client_config(args.connect or [], config_file=args.config)  # ConfigError before any work
     job = job_to_run(args, journal)
     if job.finished is not None:  # resuming a job that had already finished
         print(f"abcrl run: job {args.resume} had already finished", file=sys.stderr)
-        print(json.dumps(job.finished) if args.json else json.dumps(job.finished, indent=1))
+        print_result(job.finished, args, "abcrl run")
         return 0
     progress = round_progress if (sys.stderr.isatty() and not args.json) else None
     try:
@@ -124,7 +135,10 @@ def _run(args: argparse.Namespace, log, journal: Journal | None) -> int:
     except ValueError as exc:  # an --out DIR the run may not replace
         raise UsageError(str(exc)) from None
 
+    started: list[str] = []
+
     def announce(job_id: str) -> None:  # not a warning: where to resume from, if need be
+        started.append(job_id)
         if journal is not None:
             print(
                 f"abcrl run: job {job_id} journaled in {journal.path} "
@@ -151,20 +165,26 @@ def _run(args: argparse.Namespace, log, journal: Journal | None) -> int:
             journal.finish(extra["job"], {**result, **extra})
         return result
 
+    samplers = getattr(args, "samplers", SAMPLERS)
+    planners = getattr(args, "planners", PLANNERS)
     t0 = time.perf_counter()
     try:
         if args.connect:
             result = run_on(args.connect)
         else:
             with LocalCluster(
-                args.samplers, args.planners, verbose=args.verbose, allow=_allow(job.sim)
+                samplers, planners, verbose=args.verbose, allow=_allow(job.sim)
             ) as endpoint:
                 result = run_on([endpoint])
     except (ConnectError, NoModelAccepted, JobTimeout, JobRefused) as exc:
         print(f"abcrl run: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        print("abcrl run: interrupted; workers stopped", file=sys.stderr)
+        if progress is not None:
+            sys.stderr.write("\n")  # off the progress line
+        where = "the cluster's workers go on" if args.connect else "the local workers stopped"
+        again = f"; abcrl run --resume {started[0]} finishes it" if started and journal else ""
+        print(f"abcrl run: interrupted; {where}{again}", file=sys.stderr)
         return 130
     if progress is not None:
         sys.stderr.write("\n")
@@ -172,8 +192,8 @@ def _run(args: argparse.Namespace, log, journal: Journal | None) -> int:
     result["seconds"]["wall"] = time.perf_counter() - t0
     result["cluster"] = {
         "connect": args.connect or None,
-        "samplers": None if args.connect else args.samplers,
-        "planners": None if args.connect else args.planners,
+        "samplers": None if args.connect else samplers,
+        "planners": None if args.connect else planners,
     }
     written = write_out(result)
     print_result(result, args, "abcrl run")

@@ -10,9 +10,9 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from abcrl.cli.options import add_connect
+from abcrl.cli.options import Parser, add_connect
 from abcrl.net import keys
-from abcrl.net.session import ConnectError
+from abcrl.net.session import ConfigError, ConnectError
 from abcrl.services.common import NameRefused, serve, serve_router
 from abcrl.services.planner.worker import Planner
 from abcrl.services.sampler.worker import Sampler
@@ -21,7 +21,11 @@ ROLES = {"sampler": Sampler, "planner": Planner}
 
 
 def add(sub) -> None:
-    p = sub.add_parser("router", help="a zenoh router for the cluster")
+    p = sub.add_parser(
+        "router",
+        help="a zenoh router for the cluster",
+        description="A zenoh router for the cluster.",
+    )
     p.add_argument(
         "--listen",
         action="append",
@@ -32,7 +36,11 @@ def add(sub) -> None:
     p.add_argument("--config", metavar="FILE", help="zenoh JSON5 config to start from")
     p.set_defaults(func=router)
     for role in ROLES:
-        p = sub.add_parser(role, help=f"a {role} worker (also abcrl-{role})")
+        p = sub.add_parser(
+            role,
+            help=f"a {role} worker (also abcrl-{role})",
+            description=f"One abcrl {role} process.",
+        )
         add_worker_options(p, role)
         p.set_defaults(func=lambda args, role=role: worker(role, args))
 
@@ -57,6 +65,9 @@ def worker(role: str, args: argparse.Namespace) -> int:
             role, ROLES[role], connect=args.connect, config=args.config, name=args.name,
             allow=tuple(args.allow), verbose=args.verbose,
         )  # fmt: skip
+    except ConfigError as exc:
+        print(f"abcrl-{role}: {exc}", file=sys.stderr)
+        return 2
     except (ConnectError, NameRefused) as exc:
         print(f"abcrl-{role}: {exc}", file=sys.stderr)
         return 1
@@ -66,6 +77,9 @@ def worker(role: str, args: argparse.Namespace) -> int:
 def router(args: argparse.Namespace) -> int:
     try:
         serve_router(args.listen, args.config)
+    except ConfigError as exc:
+        print(f"abcrl router: {exc}", file=sys.stderr)
+        return 2
     except ConnectError as exc:
         print(f"abcrl router: {exc}", file=sys.stderr)
         return 1
@@ -73,7 +87,7 @@ def router(args: argparse.Namespace) -> int:
 
 
 def _main(role: str, argv: Sequence[str] | None) -> int:
-    p = argparse.ArgumentParser(prog=f"abcrl-{role}", description=f"One abcrl {role} process.")
+    p = Parser(prog=f"abcrl-{role}", description=f"One abcrl {role} process.")
     add_worker_options(p, role)
     return worker(role, p.parse_args(argv))
 

@@ -109,7 +109,7 @@ def make(name: str, allow: Allow = ANY, config: dict | None = None) -> Simulator
         if not config or not config.get("params"):
             raise ValueError(
                 f"{name}: a gymnasium simulator needs its θ attributes: a job file with "
-                '[gymnasium] params = ["gravity", …] (docs/job-files.md)'
+                '[gymnasium] params = ["gravity", …] (docs/gymnasium.md)'
             )
         from abcrl.envs.gym_adapter import GymSimulator
 

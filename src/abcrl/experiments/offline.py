@@ -239,6 +239,33 @@ def _one_run(
     return row_from_result(RunKey(env, statistic, n_dat, run), seed, result)
 
 
+class OtherSetup(ValueError):
+    """``out`` holds runs of another experiment (other options or seed): not reused."""
+
+
+def check_same_setup(out: Path, *, env: str, seed: int, options: dict) -> None:
+    """Record the experiment's setup in ``out/experiment.json``; refuse a different one.
+
+    runs.csv is keyed by (env, statistic, N_dat, run) only, so a rerun with
+    other options would otherwise take the old rows as its own. More runs,
+    N_dat values or statistics of the same setup extend the folder.
+    """
+    path = out / "experiment.json"
+    setup = json.loads(json.dumps({"env": env, "seed": seed, "options": options}))
+    if path.exists():
+        try:
+            old = json.loads(path.read_text())
+        except ValueError:
+            raise OtherSetup(f"{path}: not JSON; remove it, or use another --out") from None
+        if old.get("seed") != setup["seed"] or old.get("options") != setup["options"]:
+            raise OtherSetup(
+                f"{out} holds runs with seed {old.get('seed')} and options {old.get('options')}, "
+                f"not seed {seed} and {options}: give another --out, or the same options"
+            )
+        return
+    atomic.write_text(path, json.dumps(setup, indent=1))
+
+
 def run_offline(
     *,
     env: str,
@@ -262,6 +289,7 @@ def run_offline(
 
     check_experiment(statistics=statistics, n_dats=n_dats, runs=runs, seed=seed, options=options)
     out.mkdir(parents=True, exist_ok=True)
+    check_same_setup(out, env=env, seed=seed, options=options)
     book = RunsFile(out / "runs.csv")
     todo = [RunKey(env, st, n, r) for st in statistics for n in n_dats for r in range(runs)]
     mine = set(todo)

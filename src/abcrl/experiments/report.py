@@ -98,6 +98,13 @@ def _axes(names: list[str], axes: tuple[str, ...] | None) -> tuple[int, int]:
     return names.index(axes[0]), names.index(axes[1])
 
 
+def check_axes(out: str | Path, map_axes: tuple[str, ...] | None) -> None:
+    """ReportError unless ``map_axes`` names two of DIR's state variables (before any output)."""
+    state_names = list(_load(Path(out))[1]["state_names"])
+    if len(state_names) > 1:
+        _axes(state_names, map_axes)
+
+
 def plots(out: str | Path, map_axes: tuple[str, ...] | None = None) -> list[Path]:
     out = Path(out)
     result, run, post, tickets, policy = _load(out)

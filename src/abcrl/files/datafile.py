@@ -86,11 +86,13 @@ def _read_npz(path: Path) -> list[tuple]:
     with path.open("rb") as f:
         if f.read(4) != b"PK\x03\x04":  # np.load would try it as a pickle
             raise DataFileError(f"{path}: not an npz file (an npz is a zip archive)")
+    names = ("states", "actions", "rewards", "lengths", "terminal")
     try:
         with np.load(path, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in ("states", "actions", "rewards", "lengths", "terminal")}
-    except KeyError as exc:
-        raise DataFileError(f"{path}: missing array {exc.args[0]!r}") from None
+            missing = [k for k in names if k not in z.files]
+            if missing:
+                raise DataFileError(f"{path}: missing array {missing[0]!r}")
+            arrays = {k: z[k] for k in names}
     except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
         raise DataFileError(f"{path}: not a readable npz file ({exc})") from None
     lengths = arrays["lengths"]

@@ -146,7 +146,8 @@ def load_job(path: str | Path) -> JobFile:
         hint = ""
         if "integer" in allowed and isinstance(value, float) and value.is_integer():
             hint = f" (TOML reads 1e3 and 1000.0 as floats: write {int(value)})"
-        return JobFileError(f"{where}: {field} = {value!r}: must be {allowed}{hint}")
+        shown = ("true" if value else "false") if isinstance(value, bool) else repr(value)
+        return JobFileError(f"{where}: {field} = {shown}: must be {allowed}{hint}")
 
     top = {k: v for k, v in doc.items() if not isinstance(v, dict)}
     tables = {k: v for k, v in doc.items() if isinstance(v, dict)}
@@ -203,6 +204,11 @@ def load_job(path: str | Path) -> JobFile:
     data = (path.parent / top["data"]).resolve() if "data" in top else None
     prior = _prior(where, tables.get("prior"))
     gym = values["gymnasium"] or None
+    if gym and not top["simulator"].startswith(envs.GYM_PREFIX):
+        raise JobFileError(
+            f"{where}: a [gymnasium] table configures a gymnasium:ID simulator, not "
+            f"{top['simulator']!r}: remove it"
+        )
     if top["simulator"].startswith(envs.GYM_PREFIX) and not gym:
         raise JobFileError(
             f"{where}: simulator = {top['simulator']!r} needs a [gymnasium] table with "

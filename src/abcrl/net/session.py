@@ -24,12 +24,28 @@ class ConnectError(RuntimeError):
     """The session could not reach any endpoint."""
 
 
+class ConfigError(ValueError):
+    """An endpoint or a zenoh config file that zenoh refuses (a usage error: exit 2)."""
+
+
+def _zenoh_says(exc: zenoh.ZError) -> str:
+    """zenoh's error on one line: a JSON5 parser's position and message, no source location."""
+    lines = [ln.strip() for ln in str(exc).strip().splitlines()]
+    where = lines[0].lstrip("-> ").strip() if lines and lines[0].startswith("-->") else ""
+    said = next((ln[1:].strip() for ln in lines if ln.startswith("=")), lines[-1] if lines else "")
+    said = said.split(" at /")[0]
+    return (f"line:column {where}: {said}" if where else said)[:300]
+
+
 def _base(config_file: str | None) -> zenoh.Config:
     if config_file:
         path = Path(config_file)
         if not path.is_file():
-            raise ConnectError(f"zenoh config file {config_file!r} does not exist")
-        conf = zenoh.Config.from_file(str(path))
+            raise ConfigError(f"zenoh config file {config_file!r} does not exist")
+        try:
+            conf = zenoh.Config.from_file(str(path))
+        except zenoh.ZError as exc:
+            raise ConfigError(f"zenoh config file {config_file!r}: {_zenoh_says(exc)}") from None
     else:
         conf = zenoh.Config()
     _cap_receive_size(conf)
@@ -53,7 +69,7 @@ def client_config(
     conf = _base(config_file)
     conf.insert_json5("mode", json.dumps("client"))
     if connect:
-        conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+        _endpoints(conf, "connect/endpoints", connect)
     conf.insert_json5("scouting/multicast/enabled", "false")
     if lease_ms is not None:
         conf.insert_json5("transport/link/tx/lease", str(int(lease_ms)))
@@ -64,9 +80,19 @@ def router_config(listen: list[str], *, config_file: str | None = None) -> zenoh
     conf = _base(config_file)
     conf.insert_json5("mode", json.dumps("router"))
     if listen:
-        conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+        _endpoints(conf, "listen/endpoints", listen)
     conf.insert_json5("scouting/multicast/enabled", "false")
     return conf
+
+
+def _endpoints(conf: zenoh.Config, key: str, endpoints: list[str]) -> None:
+    try:
+        conf.insert_json5(key, json.dumps(list(endpoints)))
+    except zenoh.ZError:
+        raise ConfigError(
+            f"endpoint {', '.join(map(repr, endpoints))} is not PROTOCOL/ADDRESS:PORT "
+            "(e.g. tcp/127.0.0.1:7447)"
+        ) from None
 
 
 def open_session(conf: zenoh.Config, what: str) -> zenoh.Session:

@@ -150,13 +150,16 @@ def test_a_crashed_coordinator_resumes_without_simulating_journaled_tickets(clus
     assert again["accepted"] == result["accepted"]  # a finished job answers from the journal
 
 
-def test_resume_of_an_unknown_job_exits_2(tmp_path):
-    proc = subprocess.run(
-        [*ABCRL, "run", "--resume", "job-000000000000", "--journal", str(tmp_path / "j.sqlite")],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+def test_resume_of_an_unknown_job_or_a_missing_journal_exits_2(tmp_path):
+    from abcrl.files.journal import Journal
+
+    path = tmp_path / "j.sqlite"
+    resume = [*ABCRL, "run", "--resume", "job-000000000000", "--journal", str(path)]
+    proc = subprocess.run(resume, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert "no journal at" in proc.stderr and not path.exists()  # none made as a side effect
+    Journal(path).close()
+    proc = subprocess.run(resume, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
     assert "no job 'job-000000000000' in the journal" in proc.stderr
 

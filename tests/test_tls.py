@@ -80,9 +80,10 @@ def tls(pki, tmp_path):
 
 
 def test_a_two_sampler_job_over_mtls_gives_the_answer_of_solve(tls):
-    tls.worker("sampler", "s-1")
-    tls.worker("sampler", "s-2")
-    tls.worker("planner", "p-1")
+    workers = [tls.worker("sampler", "s-1"), tls.worker("sampler", "s-2")]
+    workers.append(tls.worker("planner", "p-1"))
+    for w in workers:  # both samplers serve from the start, however slowly the host runs
+        w.wait_for_line("ready", timeout=60)
     job = EQUALITY_JOBS["mountain-car"]
     result = tls.run(job).json()
     same_answer(result, solve(job))

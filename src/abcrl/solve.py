@@ -270,9 +270,10 @@ def solve(
     if on_abc is not None:  # e.g. abcrl.files.outdir keeps every ticket and the policy
         on_abc(accepted, planned)
     t2 = time.perf_counter()
-    base = baseline(
-        sim, data, prior_basis(sim, prior or sim.default_prior(), settings), settings.lspi
-    )
+    # The features statistic already made this basis from the same prior draws.
+    basis = job.features.basis if job.features is not None else None
+    basis = basis or prior_basis(sim, prior or sim.default_prior(), settings)
+    base = baseline(sim, data, basis, settings.lspi)
     t3 = time.perf_counter()
     ev = {
         "episodes": settings.eval_episodes,

@@ -27,7 +27,6 @@ from abcrl.services.coordinator.errors import JobRefused, JobTimeout
 
 #: A local cluster's processes by default: one sampler per core of a 2-core laptop.
 SAMPLERS, PLANNERS = 2, 1
-SUPPRESS = argparse.SUPPRESS
 
 
 def add(sub) -> None:
@@ -43,13 +42,13 @@ def add(sub) -> None:
     p.add_argument(
         "--samplers",
         type=options.workers("samplers"),
-        default=SUPPRESS,
+        default=options.SUPPRESS,
         help=f"local cluster: sampler processes (default {SAMPLERS}, one per core)",
     )
     p.add_argument(
         "--planners",
         type=options.workers("planners"),
-        default=SUPPRESS,
+        default=options.SUPPRESS,
         help=f"local cluster: planner processes (default {PLANNERS})",
     )
     options.add_connect(p, why="use the running cluster behind this router endpoint instead")

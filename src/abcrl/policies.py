@@ -1,7 +1,22 @@
-"""Policies: the logged uniformly random policy and LSPI's linear greedy policy.
+"""Policies: the uniformly random one, LSPI's linear greedy one, ε-greedy mixes, users' own.
 
 A policy maps a batch of states, plus ``n_uniforms`` uniforms per row, to
 actions. Taking its randomness as uniforms keeps episodes reproducible per row.
+
+Every policy is plain data through :meth:`Policy.to_dict` and
+:func:`policy_from_dict`, by ``kind``:
+
+================  ==========================================================
+kind              fields
+================  ==========================================================
+``random``        ``n_actions``
+``linear-greedy`` ``basis`` (RBFBasis.to_dict), ``weights`` (n_actions × features)
+``epsilon-greedy`` ``epsilon`` in [0, 1], ``base`` (a random or linear-greedy policy)
+``pkg.mod:Class`` ``params``: a user's Policy subclass, built by its ``from_params``
+================  ==========================================================
+
+A user's class is imported only where ``allow`` permits its module (workers:
+``--allow``), and only its ``params`` travel: plain data, never code.
 """
 
 from __future__ import annotations
@@ -12,7 +27,9 @@ from typing import Any
 
 import numpy as np
 
+from abcrl.allow import ANY, Allow, load_class
 from abcrl.basis import RBFBasis
+from abcrl.checks import check_int, check_real
 
 
 class Policy(ABC):
@@ -88,12 +105,87 @@ class LinearGreedyPolicy(Policy):
         }
 
 
-def policy_from_dict(d: dict[str, Any]) -> Policy:
+@dataclass(frozen=True)
+class EpsilonGreedyPolicy(Policy):
+    """With probability ε a uniformly random action, else ``base``'s (ε-greedy exploration).
+
+    Its uniforms per row and step: one decides, one picks the random action,
+    then ``base``'s own.
+    """
+
+    base: Policy
+    epsilon: float
+
+    def __post_init__(self) -> None:
+        check_real("epsilon", self.epsilon, low=0, high=1)
+        if isinstance(self.base, EpsilonGreedyPolicy):
+            raise ValueError("an ε-greedy policy's base is random or linear-greedy, not ε-greedy")
+
+    @property
+    def n_actions(self) -> int:  # type: ignore[override]
+        return self.base.n_actions
+
+    @property
+    def n_uniforms(self) -> int:  # type: ignore[override]
+        return 2 + self.base.n_uniforms
+
+    def act(self, states: np.ndarray, u: np.ndarray) -> np.ndarray:
+        greedy = self.base.act(states, u[:, 2:])
+        other = np.minimum((u[:, 1] * self.n_actions).astype(np.int64), self.n_actions - 1)
+        return np.where(u[:, 0] < self.epsilon, other, greedy)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"kind": "epsilon-greedy", "epsilon": self.epsilon, "base": self.base.to_dict()}
+
+
+class UserPolicy(Policy):
+    """The base of a user's policy class, named in data as ``package.module:Class``.
+
+    Implement ``act`` and ``n_actions``/``n_uniforms`` as any policy, a
+    classmethod ``from_params(params: dict)`` and ``params() -> dict`` (plain
+    numbers, strings, lists: they are what a log and the wire carry).
+    """
+
+    @classmethod
+    def from_params(cls, params: dict[str, Any]) -> UserPolicy:
+        raise NotImplementedError
+
+    def params(self) -> dict[str, Any]:
+        raise NotImplementedError
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "kind": f"{type(self).__module__}:{type(self).__qualname__}",
+            "params": self.params(),
+        }
+
+
+def policy_from_dict(d: dict[str, Any], allow: Allow = ANY) -> Policy:
+    """The inverse of :meth:`Policy.to_dict`; a user's class only where ``allow`` permits it.
+
+    Raises ValueError (NotAllowed for a module not allowed) naming the problem.
+    """
+    if not isinstance(d, dict):
+        raise ValueError(f"a policy must be a table with a kind, got {d!r}")
     kind = d.get("kind")
-    if kind == "random":
-        return RandomPolicy(int(d["n_actions"]))
-    if kind == "linear-greedy":
-        return LinearGreedyPolicy(
-            RBFBasis.from_dict(d["basis"]), np.asarray(d["weights"], dtype=np.float64)
-        )
-    raise ValueError(f"unknown policy kind {kind!r}; allowed: random, linear-greedy")
+    try:
+        if kind == "random":
+            return RandomPolicy(check_int("n_actions", d["n_actions"], low=1))
+        if kind == "linear-greedy":
+            return LinearGreedyPolicy(
+                RBFBasis.from_dict(d["basis"]), np.asarray(d["weights"], dtype=np.float64)
+            )
+        if kind == "epsilon-greedy":
+            return EpsilonGreedyPolicy(policy_from_dict(d["base"], allow), d["epsilon"])
+    except KeyError as exc:
+        raise ValueError(f"a {kind} policy needs the field {exc.args[0]!r}") from None
+    if isinstance(kind, str) and ":" in kind:
+        cls = load_class(kind, allow, UserPolicy, "policy")
+        params = d.get("params", {})
+        if not isinstance(params, dict):
+            raise ValueError(f"policy {kind!r}: params must be a table, got {params!r}")
+        return cls.from_params(params)
+    raise ValueError(
+        f"unknown policy kind {kind!r}; allowed: random, linear-greedy, epsilon-greedy, "
+        "package.module:Class"
+    )

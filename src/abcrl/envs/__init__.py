@@ -15,10 +15,9 @@ plus what their ``--allow`` options add.
 
 from __future__ import annotations
 
-import importlib
 import re
-from dataclasses import dataclass
 
+from abcrl.allow import ANY, BUILT_INS, Allow, NotAllowed, load_class
 from abcrl.envs.base import Simulator
 from abcrl.envs.mountain_car import MountainCar
 from abcrl.envs.pendulum import Pendulum
@@ -28,32 +27,8 @@ _REGISTRY: dict[str, type[Simulator]] = {}
 _PATH = re.compile(r"(?P<module>[A-Za-z_]\w*(\.[A-Za-z_]\w*)*):(?P<cls>[A-Za-z_]\w*)")
 
 
-class SimulatorNotAllowed(ValueError):
+class SimulatorNotAllowed(NotAllowed):
     """A job named a simulator module that this process does not allow."""
-
-
-@dataclass(frozen=True)
-class Allow:
-    """Which simulator modules may be imported: ``modules`` and their submodules."""
-
-    modules: tuple[str, ...] = ()
-    everything: bool = False
-
-    def permits(self, module: str) -> bool:
-        return self.everything or any(
-            module == m or module.startswith(m + ".") for m in self.modules
-        )
-
-    def describe(self) -> str:
-        if self.everything:
-            return "any module"
-        return "built-ins" + "".join(f", {m}" for m in self.modules)
-
-
-#: What a local command line allows: the user names the module themselves.
-ANY = Allow(everything=True)
-#: What a worker allows unless told otherwise.
-BUILT_INS = Allow()
 
 
 def register(cls: type[Simulator]) -> type[Simulator]:
@@ -116,19 +91,13 @@ def make(name: str, allow: Allow = ANY, config: dict | None = None) -> Simulator
         return GymSimulator(name[len(GYM_PREFIX) :], **config)
     if path is None:
         return _REGISTRY[name]()
-    module, cls_name = path.split(":")
-    if not allow.permits(module):
+    if not allow.permits(path.split(":")[0]):  # said with the name given (an entry point)
+        module = path.split(":")[0]
         raise SimulatorNotAllowed(
             f"simulator {name!r} (module {module}) is not allowed here "
             f"(allowed: {allow.describe()}); start the worker with --allow {module}"
         )
-    try:
-        cls = getattr(importlib.import_module(module), cls_name)
-    except (ImportError, AttributeError) as exc:
-        raise ValueError(f"cannot load simulator {path!r}: {exc}") from None
-    if not (isinstance(cls, type) and issubclass(cls, Simulator)):
-        raise ValueError(f"{path} is not a subclass of abcrl.envs.Simulator")
-    return cls()
+    return load_class(path, allow, Simulator, "simulator", SimulatorNotAllowed)()
 
 
 def config_of(sim: Simulator) -> dict | None:

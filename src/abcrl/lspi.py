@@ -63,7 +63,6 @@ class LspiSettings:
         check_int("rbf_per_dim", self.rbf_per_dim, low=1, high=MAX_RBF_PER_DIM)
 
 
-
 @dataclass
 class LspiResult:
     policy: LinearGreedyPolicy

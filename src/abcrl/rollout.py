@@ -82,6 +82,10 @@ class Episodes:
     stopped: np.ndarray | None = None
     #: (n, F) with ``features``: (1 − γ) Σ_t γ^t ψ(s_t) per row.
     feature_sums: np.ndarray | None = None
+    #: For a logged history: the policies that produced it, and per episode the index
+    #: of its policy among them (abcrl.files.datafile; empty/None: not recorded).
+    policies: tuple = ()
+    policy: np.ndarray | None = None
 
 
 #: Decides, from each group's bounds (lo, hi) on its mean utility, which groups

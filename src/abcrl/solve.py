@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -25,7 +25,7 @@ from abcrl.limits import (
 from abcrl.lspi import LspiResult, LspiSettings
 from abcrl.plain import from_plain, to_plain
 from abcrl.planning import baseline, evaluate, plan
-from abcrl.policies import RandomPolicy
+from abcrl.policies import Policy, RandomPolicy
 from abcrl.priors import Prior
 from abcrl.rejection import AbcResult, AbcSettings, abc_rl
 from abcrl.rollout import Episodes, episodes_in_model, horizon_for, simulate, utility_range
@@ -108,18 +108,47 @@ class SolveSettings:
         return from_plain(cls, d)
 
 
-def observe(sim: Simulator, n_dat: int, seed: int, *, horizon: int, gamma: float) -> Episodes:
-    """N_dat episodes of the uniformly random policy in the real environment θ*."""
-    return episodes_in_model(
+def observe(
+    sim: Simulator,
+    n_dat: int,
+    seed: int,
+    *,
+    horizon: int,
+    gamma: float,
+    policy: Policy | None = None,
+) -> Episodes:
+    """N_dat episodes of ``policy`` (default: the uniformly random one) in the real environment θ*.
+
+    The episodes record which policy made them, as a logged history does.
+    """
+    policy = policy or RandomPolicy(sim.n_actions)
+    episodes = episodes_in_model(
         sim,
         sim.theta_star_array(),
         n_dat,
-        RandomPolicy(sim.n_actions),
+        policy,
         stream(seed, Purpose.DATA),
         horizon=horizon,
         gamma=gamma,
         record=True,
     )
+    return replace(episodes, policies=(policy,), policy=np.zeros(n_dat, dtype=np.int64))
+
+
+def check_simulable(data: Episodes) -> None:
+    """ValueError unless every logged episode is of the uniformly random policy.
+
+    ABC simulates the logged policy to compare like with like; simulating other
+    logged policies (and comparing policy by policy) is not built yet, and
+    treating their episodes as random ones would be silently wrong.
+    """
+    for i, pol in enumerate(data.policies):
+        if not isinstance(pol, RandomPolicy):
+            n = int(np.sum(data.policy == i)) if data.policy is not None else 0
+            raise ValueError(
+                f"{n} episodes of the history come from a {pol.to_dict()['kind']} policy "
+                f"(policy {i}); ABC so far simulates the uniformly random logged policy only"
+            )
 
 
 #: Prior draws (N_trj episodes each) that set the features statistic's weights, and
@@ -184,6 +213,8 @@ def ticket_job(
     The features statistic also needs the observed episodes (``data``) or a
     summary already made from them (``features``).
     """
+    if data is not None:
+        check_simulable(data)
     if settings.statistic == "features" and features is None:
         if data is None:
             raise ValueError("the features statistic needs the observed episodes")

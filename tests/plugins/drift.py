@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from abcrl.envs.base import Simulator, columns
+from abcrl.policies import UserPolicy
 
 if os.environ.get("ABCRL_TEST_IMPORT_MARKER"):
     Path(os.environ["ABCRL_TEST_IMPORT_MARKER"]).touch()
@@ -67,3 +68,23 @@ class SlowWalk(DriftWalk):
     def step(self, theta, state, action, u):
         time.sleep(0.02)
         return super().step(theta, state, action, u)
+
+
+class PushRight(UserPolicy):
+    """A user's logged policy: push right (action 2) with probability ``p``, else stay."""
+
+    n_actions = 3
+    n_uniforms = 1
+
+    def __init__(self, p: float) -> None:
+        self.p = float(p)
+
+    @classmethod
+    def from_params(cls, params):
+        return cls(params["p"])
+
+    def params(self):
+        return {"p": self.p}
+
+    def act(self, states, u):
+        return np.where(u[:, 0] < self.p, 2, 1)

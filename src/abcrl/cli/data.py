@@ -10,9 +10,11 @@ from pathlib import Path
 import numpy as np
 
 from abcrl import envs
-from abcrl.cli.options import positive_int, seed, simulator
+from abcrl.cli.options import number, positive_int, seed, simulator
 from abcrl.files.datafile import DataFileError, load_history, save_history
+from abcrl.files.outdir import policy_from_npz
 from abcrl.limits import check_data_size
+from abcrl.policies import EpsilonGreedyPolicy, Policy, policy_from_dict
 from abcrl.solve import SolveSettings, observe
 
 
@@ -30,6 +32,18 @@ def add(sub) -> None:
     p.add_argument("--ndat", type=positive_int, required=True, help="episodes")
     p.add_argument("--seed", type=seed, default=0, help="as solve --seed draws it (default 0)")
     p.add_argument("--out", required=True, metavar="FILE", help="FILE.npz or FILE.jsonl")
+    p.add_argument(
+        "--policy",
+        metavar="FILE",
+        help="log this policy instead of the random one: a policy.npz that solve/run --out "
+        "wrote, or a JSON policy (docs/data-format.md)",
+    )
+    p.add_argument(
+        "--policy-epsilon",
+        type=number(low=0, high=1),
+        metavar="X",
+        help="with --policy: take a uniformly random action with probability X (ε-greedy)",
+    )
     p.set_defaults(func=generate)
     p = data.add_parser(
         "check",
@@ -52,17 +66,51 @@ def generate(args: argparse.Namespace) -> int:
         return 2
     try:
         check_data_size(n_dat=args.ndat, horizon=defaults.horizon)
+        policy = _policy(args, sim)
     except ValueError as exc:
         print(f"abcrl data generate: {exc}", file=sys.stderr)
         return 2
-    episodes = observe(sim, args.ndat, args.seed, horizon=defaults.horizon, gamma=defaults.gamma)
+    episodes = observe(
+        sim, args.ndat, args.seed, horizon=defaults.horizon, gamma=defaults.gamma, policy=policy
+    )
     try:
         save_history(out, episodes)
     except OSError as exc:
         print(f"abcrl data generate: cannot write {out}: {exc.strerror or exc}", file=sys.stderr)
         return 1
-    print(f"{out}: {args.ndat} episodes of {sim.name}, Û_dat = {episodes.utility.mean():.4f}")
+    kind = episodes.policies[0].to_dict()["kind"]
+    print(
+        f"{out}: {args.ndat} episodes of {sim.name} (policy: {kind}), "
+        f"Û_dat = {episodes.utility.mean():.4f}"
+    )
     return 0
+
+
+def _policy(args: argparse.Namespace, sim) -> Policy | None:
+    """The --policy to log (ValueError naming the file and the problem), ε-greedy with
+    --policy-epsilon; None for the random one."""
+    if args.policy is None:
+        if args.policy_epsilon is not None:
+            raise ValueError("--policy-epsilon mixes a --policy with random actions: give --policy")
+        return None
+    path = Path(args.policy)
+    try:
+        if path.suffix == ".npz":
+            with np.load(path, allow_pickle=False) as z:
+                policy = policy_from_npz({k: z[k] for k in z.files})
+        elif path.suffix == ".json":
+            policy = policy_from_dict(json.loads(path.read_text()))
+        else:
+            raise ValueError("must be a policy.npz (from --out) or a .json policy")
+    except (OSError, KeyError, ValueError) as exc:
+        raise ValueError(f"--policy {path}: {exc}") from None
+    if policy.n_actions != sim.n_actions:
+        raise ValueError(
+            f"--policy {path}: {policy.n_actions} actions; {sim.name} has {sim.n_actions}"
+        )
+    if args.policy_epsilon is not None:
+        policy = EpsilonGreedyPolicy(policy, args.policy_epsilon)
+    return policy
 
 
 def check(args: argparse.Namespace) -> int:
@@ -74,6 +122,10 @@ def check(args: argparse.Namespace) -> int:
         print(f"abcrl data check: {exc}", file=sys.stderr)
         return 2
     length = episodes.length
+    per_policy = [
+        {"policy": p.to_dict()["kind"], "episodes": int(np.sum(episodes.policy == i))}
+        for i, p in enumerate(episodes.policies)
+    ]
     report = {
         "file": args.file,
         "env": sim.name,
@@ -87,6 +139,7 @@ def check(args: argparse.Namespace) -> int:
         },
         "mean_utility": float(episodes.utility.mean()),
         "gamma": gamma,
+        "policies": per_policy,
     }
     if args.json:
         print(json.dumps(report))
@@ -95,6 +148,7 @@ def check(args: argparse.Namespace) -> int:
             f"{args.file}: {report['episodes']} episodes of {sim.name} ({report['terminal']} ended "
             f"in the environment), {report['steps']} steps, lengths {length.min()}–"
             f"{length.max()} (median {np.median(length):g}), mean discounted utility "
-            f"Û_dat = {report['mean_utility']:.4f} (γ = {gamma})"
+            f"Û_dat = {report['mean_utility']:.4f} (γ = {gamma}); episodes per policy: "
+            + ", ".join(f"{p['episodes']} {p['policy']}" for p in per_policy)
         )
     return 0

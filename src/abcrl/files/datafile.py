@@ -11,28 +11,46 @@ taken and the rewards received (see docs/data-format.md):
 
 ``terminal`` says the episode ended inside the environment (its last
 transition does not bootstrap); false means the log was cut.
+
+Version 2 also says which known policy produced each episode: a list of
+policies (as :meth:`abcrl.policies.Policy.to_dict` writes them) and, per
+episode, the index of its policy. In ``.jsonl`` the first line is the header
+``{"abcrl_history": 2, "policies": [...]}`` and episodes carry ``"policy": i``;
+in ``.npz`` the arrays ``version`` (2), ``policies`` (the list as JSON text)
+and ``policy`` (N). A file without them (version 1) is of the uniformly
+random policy, as every file before version 2 was.
 """
 
 from __future__ import annotations
 
 import json
 import zipfile
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
+from abcrl.allow import ANY, Allow
 from abcrl.envs.base import Simulator
 from abcrl.files.atomic import atomic_path
+from abcrl.policies import LinearGreedyPolicy, Policy, RandomPolicy, policy_from_dict
 from abcrl.rollout import Episodes, Transitions
 
 MAX_EPISODES = 1_000_000
+#: The format written; version 1 files (no policies) still load.
+VERSION = 2
+MAX_POLICIES = 1024
 
 
 class DataFileError(ValueError):
     """A data file that cannot be used; the message names the place and the problem."""
 
 
-def load_history(path: str | Path, sim: Simulator, *, gamma: float) -> Episodes:
+def load_history(path: str | Path, sim: Simulator, *, gamma: float, allow: Allow = ANY) -> Episodes:
+    """The file's episodes, checked against ``sim``, with their policies (DataFileError).
+
+    A user's policy class is imported only where ``allow`` permits its module.
+    """
     path = Path(path)
     if path.is_dir():
         raise DataFileError(f"{path}: is a directory, not a data file")
@@ -41,18 +59,51 @@ def load_history(path: str | Path, sim: Simulator, *, gamma: float) -> Episodes:
     if path.suffix not in (".npz", ".jsonl", ".ndjson"):
         raise DataFileError(f"{path}: unknown format {path.suffix!r}; allowed: .npz, .jsonl")
     try:
-        episodes = _read_npz(path) if path.suffix == ".npz" else _read_jsonl(path)
+        episodes, policies = _read_npz(path) if path.suffix == ".npz" else _read_jsonl(path)
     except PermissionError:
         raise DataFileError(f"{path}: cannot read it (permission denied)") from None
     except UnicodeDecodeError as exc:
         raise DataFileError(f"{path}: not UTF-8 text (byte {exc.start})") from None
     if not episodes:
         raise DataFileError(f"{path}: no episodes")
-    return _to_episodes(path, episodes, sim, gamma)
+    pols = _policies(path, policies, sim, allow)
+    index = np.array([e[5] for e in episodes], dtype=np.int64)
+    bad = np.flatnonzero((index < 0) | (index >= len(pols)))
+    if bad.size:
+        where = episodes[bad[0]][0]
+        raise DataFileError(f"{where}: policy {index[bad[0]]}; the file lists {len(pols)}")
+    data = _to_episodes(path, [e[:5] for e in episodes], sim, gamma)
+    return replace(data, policies=pols, policy=index)
 
 
-def _read_jsonl(path: Path) -> list[tuple]:
-    episodes = []
+def _policies(path: Path, policies: object, sim: Simulator, allow: Allow) -> tuple[Policy, ...]:
+    """The file's policies (version 1: the uniformly random one), each checked against ``sim``."""
+    if policies is None:
+        return (RandomPolicy(sim.n_actions),)
+    if not isinstance(policies, list) or not 1 <= len(policies) <= MAX_POLICIES:
+        raise DataFileError(f"{path}: policies must be a list of 1 … {MAX_POLICIES} policies")
+    out = []
+    for i, d in enumerate(policies):
+        try:
+            pol = policy_from_dict(d, allow)
+        except ValueError as exc:
+            raise DataFileError(f"{path}: policy {i}: {exc}") from None
+        if pol.n_actions != sim.n_actions:
+            raise DataFileError(
+                f"{path}: policy {i} has {pol.n_actions} actions; {sim.name} has {sim.n_actions}"
+            )
+        base = getattr(pol, "base", pol)
+        if isinstance(base, LinearGreedyPolicy) and base.basis.dim != sim.state_dim:
+            raise DataFileError(
+                f"{path}: policy {i}'s basis is over {base.basis.dim} state variables; "
+                f"{sim.name} has {sim.state_dim}"
+            )
+        out.append(pol)
+    return tuple(out)
+
+
+def _read_jsonl(path: Path) -> tuple[list[tuple], list | None]:
+    episodes, policies = [], None
     with path.open() as f:
         for lineno, line in enumerate(f, 1):
             if not line.strip():
@@ -64,6 +115,16 @@ def _read_jsonl(path: Path) -> list[tuple]:
                 raise DataFileError(f"{where}: not JSON ({exc.msg})") from None
             if not isinstance(ep, dict):
                 raise DataFileError(f"{where}: expected an object per line")
+            if "abcrl_history" in ep:
+                if episodes or policies is not None:
+                    raise DataFileError(f"{where}: the header must be the first line")
+                if ep["abcrl_history"] != VERSION:
+                    raise DataFileError(
+                        f"{where}: abcrl_history = {ep['abcrl_history']!r}; this abcrl reads "
+                        f"versions 1 and {VERSION}"
+                    )
+                policies = ep.get("policies")
+                continue
             missing = {"states", "actions", "rewards"} - set(ep)
             if missing:
                 raise DataFileError(f"{where}: missing field {sorted(missing)[0]!r}")
@@ -76,13 +137,16 @@ def _read_jsonl(path: Path) -> list[tuple]:
             terminal = ep.get("terminal", False)
             if not isinstance(terminal, bool):
                 raise DataFileError(f"{where}: terminal must be true or false, got {terminal!r}")
-            episodes.append((where, states, actions, rewards, terminal))
+            policy = ep.get("policy", 0)
+            if isinstance(policy, bool) or not isinstance(policy, int):
+                raise DataFileError(f"{where}: policy must be an index, got {policy!r}")
+            episodes.append((where, states, actions, rewards, terminal, policy))
             if len(episodes) > MAX_EPISODES:
                 raise DataFileError(f"{path}: more than {MAX_EPISODES} episodes")
-    return episodes
+    return episodes, policies
 
 
-def _read_npz(path: Path) -> list[tuple]:
+def _read_npz(path: Path) -> tuple[list[tuple], list | None]:
     with path.open("rb") as f:
         if f.read(4) != b"PK\x03\x04":  # np.load would try it as a pickle
             raise DataFileError(f"{path}: not an npz file (an npz is a zip archive)")
@@ -93,6 +157,7 @@ def _read_npz(path: Path) -> list[tuple]:
             if missing:
                 raise DataFileError(f"{path}: missing array {missing[0]!r}")
             arrays = {k: z[k] for k in names}
+            extra = {k: z[k] for k in ("version", "policies", "policy") if k in z.files}
     except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
         raise DataFileError(f"{path}: not a readable npz file ({exc})") from None
     lengths = arrays["lengths"]
@@ -111,6 +176,7 @@ def _read_npz(path: Path) -> list[tuple]:
         raise DataFileError(
             f"{path}: states must have sum(lengths) + episodes = {lengths.sum() + n} rows"
         )
+    policies, index = _npz_policies(path, extra, n)
     episodes = []
     s0 = a0 = 0
     for i, t in enumerate(lengths.tolist()):
@@ -121,10 +187,31 @@ def _read_npz(path: Path) -> list[tuple]:
                 arrays["actions"][a0 : a0 + t],
                 arrays["rewards"][a0 : a0 + t],
                 bool(arrays["terminal"][i]),
+                int(index[i]),
             )
         )
         s0, a0 = s0 + t + 1, a0 + t
-    return episodes
+    return episodes, policies
+
+
+def _npz_policies(path: Path, extra: dict, n: int) -> tuple[list | None, np.ndarray]:
+    """Version 2's policies and per-episode indices; version 1: none, all zero."""
+    if "version" not in extra:
+        return None, np.zeros(n, dtype=np.int64)
+    if extra["version"].shape != () or int(extra["version"]) != VERSION:
+        raise DataFileError(f"{path}: version {extra['version']}; this abcrl reads 1 and {VERSION}")
+    if "policies" not in extra or "policy" not in extra:
+        raise DataFileError(
+            f"{path}: a version {VERSION} file needs the arrays policies and policy"
+        )
+    index = extra["policy"]
+    if index.shape != (n,) or index.dtype.kind not in "iu":
+        raise DataFileError(f"{path}: policy must be {n} integers, one per episode")
+    try:
+        policies = json.loads(str(extra["policies"]))
+    except ValueError:
+        raise DataFileError(f"{path}: policies must be JSON text") from None
+    return policies, index.astype(np.int64)
 
 
 def _to_episodes(path: Path, episodes: list[tuple], sim: Simulator, gamma: float) -> Episodes:
@@ -179,11 +266,14 @@ def _to_episodes(path: Path, episodes: list[tuple], sim: Simulator, gamma: float
 
 
 def save_history(path: str | Path, episodes: Episodes) -> None:
-    """Write recorded episodes (``record=True``) in the format the suffix names."""
+    """Write recorded episodes (``record=True``) in the format the suffix names, with the
+    policies that made them (``episodes.policies``: abcrl.solve.observe sets them)."""
     path = Path(path)
     tr = episodes.transitions
     if tr is None:
         raise ValueError("save_history needs episodes simulated with record=True")
+    if not episodes.policies or episodes.policy is None:
+        raise ValueError("save_history needs the episodes' policies (abcrl.solve.observe)")
     per = []
     for e in range(episodes.utility.size):
         rows = np.flatnonzero(tr.episode == e)
@@ -191,11 +281,12 @@ def save_history(path: str | Path, episodes: Episodes) -> None:
         per.append((states, tr.action[rows], tr.reward[rows], bool(episodes.terminated[e])))
     if path.suffix not in (".npz", ".jsonl"):
         raise ValueError(f"{path}: unknown suffix {path.suffix!r}; allowed: .npz, .jsonl")
+    policies = [p.to_dict() for p in episodes.policies]
     with atomic_path(path) as tmp:
-        _write_history(tmp, path.suffix, per)
+        _write_history(tmp, path.suffix, per, policies, episodes.policy)
 
 
-def _write_history(path: Path, suffix: str, per: list) -> None:
+def _write_history(path: Path, suffix: str, per: list, policies: list, index) -> None:
     if suffix == ".npz":
         with path.open("wb") as f:  # a file object: savez would append ".npz" to a name
             np.savez(
@@ -205,14 +296,19 @@ def _write_history(path: Path, suffix: str, per: list) -> None:
                 rewards=np.concatenate([p[2] for p in per]),
                 lengths=np.array([p[1].size for p in per], dtype=np.int64),
                 terminal=np.array([p[3] for p in per], dtype=bool),
+                version=np.array(VERSION),
+                policies=np.array(json.dumps(policies)),
+                policy=np.asarray(index, dtype=np.int64),
             )
         return
     with path.open("w") as f:
-        for states, actions, rewards, term in per:
+        f.write(json.dumps({"abcrl_history": VERSION, "policies": policies}) + "\n")
+        for (states, actions, rewards, term), i in zip(per, index.tolist(), strict=True):
             record = {
                 "states": states.tolist(),
                 "actions": actions.tolist(),
                 "rewards": rewards.tolist(),
                 "terminal": term,
+                "policy": i,
             }
             f.write(json.dumps(record) + "\n")

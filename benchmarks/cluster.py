@@ -51,7 +51,7 @@ def scaling(n_samplers: int, abc: AbcSettings, log: logging.Logger) -> dict:
         sim = envs.make("mountain-car")
         settings = SolveSettings(n_dat=10, seed=1, statistic="utility", abc=abc)
         data = observe(sim, 10, 1, horizon=459, gamma=0.99)
-        job = ticket_job(sim, float(data.utility.mean()), settings)
+        job = ticket_job(sim, data, settings)
         with open_session(client_config([endpoint], lease_ms=None), endpoint) as session:
             cj = ClusterJob(session, job, abc, log)
             while _alive_samplers(session) < n_samplers:  # start the clock once all are up

@@ -49,7 +49,7 @@ def trial(session, endpoint, victim, sig: int, released: Released, log, seed: in
     abc = AbcSettings(n_sam=1000, epsilon=1e-9, max_rounds=200, early_rejection=False)
     st = SolveSettings(n_dat=10, seed=seed, statistic="utility", abc=abc)
     data = observe(sim, 10, seed, horizon=st.horizon, gamma=st.gamma)
-    cj = ClusterJob(session, ticket_job(sim, float(data.utility.mean()), st), abc, log)
+    cj = ClusterJob(session, ticket_job(sim, data, st), abc, log)
     done = threading.Event()
 
     def run() -> None:

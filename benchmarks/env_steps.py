@@ -24,7 +24,7 @@ from abcrl import envs  # noqa: E402
 from abcrl.policies import RandomPolicy  # noqa: E402
 from abcrl.rollout import utility_range  # noqa: E402
 from abcrl.statistics import UtilityStatistic  # noqa: E402
-from abcrl.tickets import TicketJob, compute_tickets  # noqa: E402
+from abcrl.tickets import LoggedPolicy, TicketJob, compute_tickets  # noqa: E402
 
 
 class ScalarMountainCar:
@@ -85,11 +85,8 @@ def engine_rate(name: str, tickets: int, repeats: int) -> tuple[float, int]:
     job = TicketJob(
         simulator=sim,
         prior=sim.default_prior(),
-        policy=RandomPolicy(3),
-        data_utility=0.0,
-        statistic=UtilityStatistic(
-            "utility", 100, 100, 0.5, utility_range(sim.reward_range, 0.99, 459)
-        ),
+        logged=(LoggedPolicy(RandomPolicy(3), 100, 0.0, 100),),
+        statistic=UtilityStatistic("utility", 0.5, utility_range(sim.reward_range, 0.99, 459)),
         n_trj=100,
         horizon=459,
         gamma=0.99,
@@ -115,7 +112,7 @@ def count_steps(sim, job, res) -> int:
     streams = [stream(job.seed, Purpose.TICKET, int(k)) for k in res.ticket]
     for rng in streams:  # the prior draw comes first on each stream
         job.prior.sample(rng, 1)
-    ep = simulate(sim, rows, job.policy, streams, horizon=job.horizon, gamma=job.gamma)
+    ep = simulate(sim, rows, job.policies, streams, horizon=job.horizon, gamma=job.gamma)
     return int(ep.length.sum())
 
 

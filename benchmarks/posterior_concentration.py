@@ -66,7 +66,7 @@ def main() -> None:
             )
             t0 = time.perf_counter()
             data = observe(sim, n_dat, seed, horizon=settings.horizon, gamma=settings.gamma)
-            job = ticket_job(sim, float(data.utility.mean()), settings, prior, data=data)
+            job = ticket_job(sim, data, settings, prior)
             res = abc_rl(job, settings.abc)
             secs.append(time.perf_counter() - t0)
             theta = res.posterior.theta

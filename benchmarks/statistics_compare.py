@@ -39,6 +39,7 @@ from abcrl.seeding import Purpose, stream
 from abcrl.solve import SolveSettings, observe
 from abcrl.statistics import (
     FeatureSummary,
+    episode_summaries,
     feature_expectations,
     mean_summaries,
     summary_weights,
@@ -77,7 +78,7 @@ def main() -> None:
         for seed in range(1, args.seeds + 1):
             data = observe(sim, n_dat, seed, horizon=horizon, gamma=gamma)
             psi = feature_expectations(data.transitions, n_dat, basis, gamma)
-            data_s = mean_summaries(data.utility, psi, 1)[0]
+            data_s = mean_summaries(episode_summaries(data.utility, psi), 1)[0]
             theta = np.empty((args.nsam, sim.n_params))
             sim_s = np.empty((args.nsam, data_s.size))
             block = 50
@@ -88,8 +89,8 @@ def main() -> None:
                 ep = simulate(sim, np.repeat(th, args.ntrj, axis=0), policy, rngs,
                               horizon=horizon, gamma=gamma, features=basis.features)  # fmt: skip
                 theta[k0 : k0 + th.shape[0]] = th
-                sim_s[k0 : k0 + th.shape[0]] = mean_summaries(ep.utility, ep.feature_sums,
-                                                              th.shape[0])  # fmt: skip
+                per_episode = episode_summaries(ep.utility, ep.feature_sums)
+                sim_s[k0 : k0 + th.shape[0]] = mean_summaries(per_episode, th.shape[0])
             # Weights from these same draws (the product uses a separate pilot).
             features = FeatureSummary(basis, data_s, summary_weights(sim_s))
             distance = {

@@ -6,7 +6,7 @@ from toy import BernoulliBandit
 from abcrl.policies import RandomPolicy
 from abcrl.rejection import AbcSettings, NoModelAccepted, abc_rl, abc_rl_sample, round_range
 from abcrl.statistics import UtilityStatistic
-from abcrl.tickets import TicketJob, compute_tickets
+from abcrl.tickets import LoggedPolicy, TicketJob, compute_tickets
 
 
 def bandit_job(data_utility, n_trj, low=0.0, high=1.0, seed=2013):
@@ -14,9 +14,8 @@ def bandit_job(data_utility, n_trj, low=0.0, high=1.0, seed=2013):
     return TicketJob(
         simulator=sim,
         prior=sim.default_prior(),
-        policy=RandomPolicy(1),
-        data_utility=data_utility,
-        statistic=UtilityStatistic("utility", 1, n_trj, 0.5, 1.0),
+        logged=(LoggedPolicy(RandomPolicy(1), 1, data_utility, n_trj),),
+        statistic=UtilityStatistic("utility", 0.5, 1.0),
         n_trj=n_trj,
         horizon=1,
         gamma=0.99,
@@ -113,7 +112,7 @@ def test_early_rejection_never_changes_the_answer(env):
         abc = AbcSettings(n_sam=100, epsilon=0.005, early_rejection=early)
         s = SolveSettings(n_dat=20, seed=3, statistic="utility", abc=abc)
         data = observe(sim, 20, 3, horizon=s.horizon, gamma=s.gamma)
-        job = ticket_job(sim, float(data.utility.mean()), s)
+        job = ticket_job(sim, data, s)
         assert (job.early_rejection is not None) == early
         r = abc_rl(job, abc)
         answers.append((r.ticket, r.theta.tobytes(), r.distance, r.utility, r.rounds, r.epsilon))

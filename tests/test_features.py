@@ -63,7 +63,7 @@ def _job(**changes):
     sim = envs.make("pendulum")
     settings = replace(SolveSettings(n_dat=20, seed=3, statistic="features", n_trj=10), **changes)
     data = observe(sim, 20, 3, horizon=settings.horizon, gamma=settings.gamma)
-    return ticket_job(sim, float(data.utility.mean()), settings, data=data)
+    return ticket_job(sim, data, settings)
 
 
 def test_tickets_give_the_same_distances_whatever_the_block_split():
@@ -99,7 +99,7 @@ def test_the_features_statistic_refuses_what_it_cannot_do():
     job = _job()
     with pytest.raises(ValueError, match="without early rejection"):
         replace(job, early_rejection=EarlyRejection(0.01, 100))
-    with pytest.raises(ValueError, match="needs a feature summary, and only it"):
+    with pytest.raises(ValueError, match="need a feature summary; none other"):
         replace(job, features=None)
     with pytest.raises(ValueError, match="drop --geometric"):
         SolveSettings(statistic="features", geometric=True)

@@ -117,7 +117,7 @@ def test_abc_refuses_a_history_it_would_simulate_under_the_wrong_policy():
     sim = envs.make("mountain-car")
     data = observe(sim, 4, 3, horizon=H, gamma=GAMMA, policy=greedy(sim))
     with pytest.raises(ValueError, match="4 episodes of the history come from a linear-greedy"):
-        ticket_job(sim, float(data.utility.mean()), SolveSettings(n_dat=4), data=data)
+        ticket_job(sim, data, SolveSettings(n_dat=4))
 
 
 def test_data_generate_logs_a_solved_policy_and_check_counts_episodes_per_policy(tmp_path):

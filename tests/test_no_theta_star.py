@@ -32,7 +32,7 @@ def test_the_features_summary_and_the_baseline_never_read_theta_star(name):
     data = observe(sim, 10, 11, horizon=settings.horizon, gamma=settings.gamma)
     prior = sim.default_prior()  # given explicitly: the liar's default prior would move too
     told, lied = (
-        ticket_job(s, float(data.utility.mean()), settings, prior, data=data) for s in (sim, liar)
+        ticket_job(s, data, settings, prior) for s in (sim, liar)
     )
     assert np.array_equal(told.features.data, lied.features.data)
     assert np.array_equal(told.features.weights, lied.features.weights)

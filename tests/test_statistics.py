@@ -26,19 +26,30 @@ def test_hoeffding_bound_worked_numbers():
 
 
 def test_distance_by_name():
-    hoeff = UtilityStatistic("hoeffding", 100, 100, 0.5, 99.0079)
-    plain = UtilityStatistic("utility", 100, 100, 0.5, 99.0079)
-    sims = np.array([7.0, 8.5, 20.0])
-    assert plain.distance(8.0, sims).tolist() == [1.0, 0.5, 12.0]
+    hoeff = UtilityStatistic("hoeffding", 0.5, 99.0079)
+    plain = UtilityStatistic("utility", 0.5, 99.0079)
+    sims = np.array([[7.0], [8.5], [20.0]])
+    b = hoeff.bound(100, 100)
+    assert plain.distance([8.0], sims, [0.0]).tolist() == [1.0, 0.5, 12.0]
     np.testing.assert_allclose(
-        hoeff.distance(8.0, sims), [1.0 - 11.657, 0.5 - 11.657, 12.0 - 11.657], atol=1e-3
+        hoeff.distance([8.0], sims, [b]), [1.0 - 11.657, 0.5 - 11.657, 12.0 - 11.657], atol=1e-3
     )
-    assert plain.bound == 0.0 and math.isclose(hoeff.bound, 11.657, abs_tol=1e-3)
+    assert plain.bound(100, 100) == 0.0 and math.isclose(b, 11.657, abs_tol=1e-3)
+
+
+def test_several_policies_are_judged_each_against_its_own_and_the_worst_counts():
+    st = UtilityStatistic("utility", 0.5, 10.0)
+    sims = np.array([[1.0, 5.0], [1.5, 2.0]])
+    # policy 0 observed 1.0, policy 1 observed 2.0: the first row's policy 1 is off by 3
+    assert st.distance([1.0, 2.0], sims, [0.0, 0.0]).tolist() == [3.0, 0.5]
+    # a bound term per policy: from its own episode counts
+    h = UtilityStatistic("hoeffding", 0.5, 10.0)
+    assert h.bound(10, 10) > h.bound(90, 90)
 
 
 def test_bad_inputs():
     with pytest.raises(ValueError, match="unknown statistic 'ks'; allowed: hoeffding, utility"):
-        UtilityStatistic("ks", 1, 1, 0.5, 1.0)
+        UtilityStatistic("ks", 0.5, 1.0)
     with pytest.raises(ValueError, match="delta"):
         hoeffding_bound(1, 1, 1.5, 1.0)
     with pytest.raises(ValueError, match="n_dat"):

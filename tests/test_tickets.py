@@ -6,7 +6,7 @@ from abcrl.policies import RandomPolicy
 from abcrl.rollout import horizon_for, utility_range
 from abcrl.seeding import Purpose, stream
 from abcrl.statistics import UtilityStatistic
-from abcrl.tickets import TicketJob, TicketResults, compute_tickets
+from abcrl.tickets import LoggedPolicy, TicketJob, TicketResults, compute_tickets
 
 
 def make_job(name, seed=11, n_trj=100, statistic="hoeffding", data_utility=None):
@@ -15,13 +15,15 @@ def make_job(name, seed=11, n_trj=100, statistic="hoeffding", data_utility=None)
     return TicketJob(
         simulator=sim,
         prior=sim.default_prior(),
-        policy=RandomPolicy(3),
-        data_utility=data_utility
-        if data_utility is not None
-        else (7.5 if name == "pendulum" else -80.0),
-        statistic=UtilityStatistic(
-            statistic, 100, n_trj, 0.5, utility_range(sim.reward_range, 0.99, h)
+        logged=(
+            LoggedPolicy(
+                RandomPolicy(3),
+                100,
+                (7.5 if name == "pendulum" else -80.0) if data_utility is None else data_utility,
+                n_trj,
+            ),
         ),
+        statistic=UtilityStatistic(statistic, 0.5, utility_range(sim.reward_range, 0.99, h)),
         n_trj=n_trj,
         horizon=h,
         gamma=0.99,
@@ -63,7 +65,7 @@ def test_distance_is_the_statistic_of_the_simulated_mean():
     np.testing.assert_allclose(
         hoeff.distance,
         res.distance
-        - job.statistic.__class__("hoeffding", 100, 100, 0.5, job.statistic.u_range).bound,
+        - job.statistic.__class__("hoeffding", 0.5, job.statistic.u_range).bound(100, 100),
     )
 
 
@@ -75,8 +77,7 @@ def test_bad_ranges_and_jobs():
         TicketJob(
             simulator=envs.make("pendulum"),
             prior=envs.make("mountain-car").default_prior(),
-            policy=RandomPolicy(3),
-            data_utility=1.0,
+            logged=(LoggedPolicy(RandomPolicy(3), 100, 1.0, 5),),
             statistic=job.statistic,
             n_trj=5,
             horizon=5,
@@ -91,7 +92,7 @@ def test_solve_settings_refuse_bad_values_before_any_work():
 
     with pytest.raises(ValueError, match=r"lspi.gamma \(0.99\) must equal gamma \(0.95\)"):
         SolveSettings(gamma=0.95)
-    allowed = "'hoeffding' or 'utility' or 'features'"
+    allowed = "'hoeffding' or 'utility' or 'features' or 'ends'"
     with pytest.raises(ValueError, match=f"statistic must be {allowed}, got 'ks'"):
         SolveSettings(statistic="ks")
     with pytest.raises(ValueError, match=r"delta must be a finite number in \(0, 1\)"):

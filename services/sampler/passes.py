@@ -42,7 +42,7 @@ def compute_in_passes(
     not depend on the split (tickets are pure).
     """
     if job.features is not None:
-        max_rows = min(max_rows, MAX_FEATURE_CELLS // job.features.data.size)
+        max_rows = min(max_rows, MAX_FEATURE_CELLS // (1 + job.features.basis.n_features))
     cost = prior_step_cost(job.simulator, job.prior)
     most = max(
         1, min(max_rows // job.n_trj, int(MAX_PASS_STEPS // (job.n_trj * job.horizon * cost)))

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import zenoh
 
-from abcrl import envs
+from abcrl.allow import BUILT_INS, Allow, NotAllowed
 from abcrl.net import keys
 from abcrl.net.codec import ProtocolError
 from abcrl.net.jobspec import job_from_wire
@@ -86,7 +86,7 @@ class Sampler(Worker):
         session: zenoh.Session,
         name: str,
         log: logging.Logger,
-        allow: envs.Allow = envs.BUILT_INS,
+        allow: Allow = BUILT_INS,
     ) -> None:
         super().__init__(session, name, log, allow)
         self.jobs: dict[str, JobState] = {}
@@ -237,7 +237,7 @@ class Sampler(Worker):
             if spec["job"] != job_id:
                 raise ProtocolError("job", f"spec for {spec['job']!r} under {job_id!r}")
             state.job = job_from_wire(spec, self.allow)
-        except (ProtocolError, envs.SimulatorNotAllowed) as exc:
+        except (ProtocolError, NotAllowed) as exc:
             reason = exc.detail if isinstance(exc, ProtocolError) else str(exc)
             if isinstance(exc, ProtocolError):
                 self.drop(exc.reason, exc.detail)

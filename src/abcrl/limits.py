@@ -54,6 +54,10 @@ MAX_PASS_STEPS = 1 << 23
 #: each at the peak), and its number of summary coordinates 1 + k^D.
 MAX_FEATURE_CELLS = 1 << 23
 MAX_FEATURES = 1 + 4096
+#: Distinct policies of one log (each is simulated and compared on its own), and the
+#: summary coordinates of the features statistic over all of them (a job spec's size).
+MAX_LOGGED_POLICIES = 128
+MAX_SUMMARY = 1 << 16
 #: Messages waiting in a service's inbox; beyond this, new ones are refused.
 MAX_INBOX = 10_000
 #: Messages of one sender waiting in an inbox: no sender crowds out the others.

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from abcrl.envs.base import Simulator
-from abcrl.policies import Policy
+from abcrl.policies import Policy, PolicyMix
 
 #: Steps of uniforms drawn per stream at a time. Part of the reproducibility
 #: contract: changing it changes every simulated number.
@@ -76,27 +76,32 @@ class Episodes:
     length: np.ndarray  # steps taken
     terminated: np.ndarray  # ended inside the model, not cut by the horizon
     transitions: Transitions | None = None
-    #: Per group, when ``stop_groups`` was given: the bounds [lo, hi] on the
-    #: group's mean utility at the moment it was stopped (NaN for groups that
-    #: ran to the end; their rows' utilities are then exact).
+    #: (groups, 2, policies), when ``stop_groups`` was given: per group and policy of
+    #: the mix, the bounds [lo, hi] on the mean utility of the policy's rows at the
+    #: moment the group was stopped (NaN for groups that ran to the end; their rows'
+    #: utilities are then exact).
     stopped: np.ndarray | None = None
     #: (n, F) with ``features``: (1 − γ) Σ_t γ^t ψ(s_t) per row.
     feature_sums: np.ndarray | None = None
+    #: (n, D) with ``ends``: the state each row's episode ended in (its terminal
+    #: state, or the state the horizon cut it at).
+    end_state: np.ndarray | None = None
     #: For a logged history: the policies that produced it, and per episode the index
     #: of its policy among them (abcrl.files.datafile; empty/None: not recorded).
     policies: tuple = ()
     policy: np.ndarray | None = None
 
 
-#: Decides, from each group's bounds (lo, hi) on its mean utility, which groups
-#: need not be simulated further. Called every CHUNK_STEPS steps.
+#: Decides, from each group's bounds (lo, hi) on the mean utility of each policy's rows
+#: (arrays of shape (groups, policies)), which groups need not be simulated further.
+#: Called every CHUNK_STEPS steps.
 StopGroups = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
 def simulate(
     sim: Simulator,
     theta: np.ndarray,
-    policy: Policy,
+    policy: Policy | PolicyMix,
     streams: Sequence[np.random.Generator],
     *,
     horizon: int,
@@ -106,6 +111,7 @@ def simulate(
     record: bool = False,
     stop_groups: StopGroups | None = None,
     features: Callable[[np.ndarray], np.ndarray] | None = None,
+    ends: bool = False,
 ) -> Episodes:
     """Run one episode per row of ``theta`` (shape ``(n, P)``).
 
@@ -115,15 +121,20 @@ def simulate(
     (docs/algorithm.md#utility-and-episodes): stop after each step with
     probability 1 − γ and sum rewards undiscounted.
 
+    ``policy`` is one policy for every row or a PolicyMix, which splits every group's
+    rows between several (a ticket re-simulating each logged policy).
+
     ``stop_groups`` lets ABC skip the rest of a ticket whose verdict is already
-    certain: every CHUNK_STEPS steps each group's mean utility is bounded using
+    certain: every CHUNK_STEPS steps the mean utility of each policy's rows in each
+    group is bounded using
     the simulator's reward range for the steps still to come, and the groups it
     returns are stopped. The bounds of a group depend on its own rows only and
     are summed in a fixed order, so the decision is the same in any batch.
 
     ``features`` (a basis's ψ) adds each row's discounted feature expectation
     (1 − γ) Σ_t γ^t ψ(s_t) over the states it visits, for statistics that
-    see more of an episode than its utility (docs/algorithm.md#features).
+    see more of an episode than its utility (docs/algorithm.md#features); ``ends``
+    the state each episode ended in.
     """
     theta = np.asfortranarray(theta, dtype=np.float64)
     n = theta.shape[0]
@@ -135,7 +146,10 @@ def simulate(
     if start not in ("reset", "uniform"):
         raise ValueError(f"start must be 'reset' or 'uniform', got {start!r}")
     g = n // n_groups
-    pa, ps = policy.n_uniforms, sim.step_uniforms
+    mix = policy if isinstance(policy, PolicyMix) else PolicyMix((policy,), (g,))
+    if mix.group_size != g:
+        raise ValueError(f"the policy mix splits {mix.group_size} rows per group, not {g}")
+    pa, ps = mix.n_uniforms, sim.step_uniforms
     n_u = pa + ps + int(geometric)
 
     n_reset = sim.reset_uniforms if start == "reset" else sim.state_dim
@@ -161,11 +175,15 @@ def simulate(
     acc = np.zeros(n)
     steps = np.zeros(n, dtype=np.int64)
     ended_inside = np.zeros(n, dtype=bool)
+    end_state = np.zeros((n, sim.state_dim)) if ends else None
+    eacc = np.zeros((n, sim.state_dim)) if ends else None
     compacted = False
     stop_p = 1.0 - gamma
     disc = 1.0
     recorded: list[tuple[np.ndarray, ...]] = []
-    stopped = np.full((n_groups, 2), np.nan) if stop_groups is not None else None
+    n_seg = len(mix.counts)
+    seg_start, seg_rows = mix.starts(), np.asarray(mix.counts, dtype=np.float64)
+    stopped = np.full((n_groups, 2, n_seg), np.nan) if stop_groups is not None else None
 
     def flush(mask: np.ndarray) -> None:
         utility[rows[mask]] = acc[mask]
@@ -173,6 +191,8 @@ def simulate(
             feature_sums[rows[mask]] = facc[mask]
         length[rows[mask]] = steps[mask]
         terminated[rows[mask]] = ended_inside[mask]
+        if end_state is not None:
+            end_state[rows[mask]] = eacc[mask]
 
     # An episode that ends early adds nothing more, so 0 is always in reach.
     r_min, r_max = min(0.0, sim.reward_range[0]), max(0.0, sim.reward_range[1])
@@ -181,15 +201,24 @@ def simulate(
         """Rows of the groups ``stop_groups`` stops now (their bounds go into ``stopped``)."""
         partial = utility.copy()  # rows already flushed hold their final utility
         partial[rows] = acc
-        total = partial.reshape(n_groups, g).sum(axis=1)
-        running = np.bincount(rows[live] // g, minlength=n_groups)
+        per_group = partial.reshape(n_groups, g)
+        total = np.column_stack(
+            [
+                per_group[:, a : a + c].sum(axis=1)
+                for a, c in zip(seg_start, mix.counts, strict=True)
+            ]
+        )
+        alive = rows[live]
+        running = np.bincount(
+            (alive // g) * n_seg + mix.segment_of_rows(alive), minlength=n_groups * n_seg
+        ).reshape(n_groups, n_seg)
         if geometric:  # undiscounted, at most horizon − t more rewards
             left = float(horizon - t)
         else:  # Σ_{τ=t}^{H−1} γ^τ
             left = disc * (1.0 - gamma ** (horizon - t)) / (1.0 - gamma)
-        lo = (total + running * (r_min * left)) / g
-        hi = (total + running * (r_max * left)) / g
-        now = np.asarray(stop_groups(lo, hi), dtype=bool) & (running > 0)
+        lo = (total + running * (r_min * left)) / seg_rows
+        hi = (total + running * (r_max * left)) / seg_rows
+        now = np.asarray(stop_groups(lo, hi), dtype=bool) & (running.sum(axis=1) > 0)
         stopped[now, 0], stopped[now, 1] = lo[now], hi[now]
         return now[rows // g]
 
@@ -210,7 +239,7 @@ def simulate(
             uniforms = draws.next(rows if compacted else None)
             for tc in range(min(CHUNK_STEPS, horizon - t)):
                 u = uniforms[tc].T
-                action = policy.act(state, u[:, :pa])
+                action = mix.act(state, u[:, :pa], rows)
                 if features is not None:  # ψ of the state the step starts from (live rows)
                     w = (1.0 - gamma) * disc
                     if n_live == live.size:
@@ -234,6 +263,8 @@ def simulate(
                     hit = np.flatnonzero(newly)
                     steps[hit] = t + 1
                     ended_inside[hit] = term[hit]
+                    if eacc is not None:
+                        eacc[hit] = nxt[hit]
                     live[hit] = False
                 if not geometric:
                     disc *= gamma
@@ -245,6 +276,7 @@ def simulate(
                     rows, th, acc, steps = rows[live], th[live], acc[live], steps[live]
                     facc = facc[live]
                     ended_inside = ended_inside[live]
+                    eacc = eacc[live] if eacc is not None else None
                     th, state = np.asfortranarray(th), np.asfortranarray(state[live])
                     uniforms = uniforms[:, :, live]  # the rest of this chunk
                     live = np.ones(rows.size, dtype=bool)
@@ -252,6 +284,8 @@ def simulate(
                     if not rows.size:
                         break
     steps[live] = t  # rows the horizon cut
+    if eacc is not None:
+        eacc[live] = state[live]
     flush(np.ones(rows.size, dtype=bool))
 
     transitions = None
@@ -268,7 +302,9 @@ def simulate(
                 np.empty(0, bool),
                 np.empty(0, np.int64),
             )
-    return Episodes(utility, length, terminated, transitions, stopped, feature_sums)
+    return Episodes(
+        utility, length, terminated, transitions, stopped, feature_sums, end_state=end_state
+    )
 
 
 class _UniformChunks:

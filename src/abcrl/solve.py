@@ -8,12 +8,13 @@ policy. Every stage draws from its own stream of the one seed.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
+from abcrl.allow import ANY, Allow
 from abcrl.basis import RBFBasis
 from abcrl.checks import check_choice, check_int, check_real
 from abcrl.envs.base import Simulator
@@ -25,20 +26,24 @@ from abcrl.limits import (
 from abcrl.lspi import LspiResult, LspiSettings
 from abcrl.plain import from_plain, to_plain
 from abcrl.planning import baseline, evaluate, plan
-from abcrl.policies import Policy, RandomPolicy
+from abcrl.policies import Policy, PolicyMix, RandomPolicy, policy_from_dict
 from abcrl.priors import Prior
 from abcrl.rejection import AbcResult, AbcSettings, abc_rl
 from abcrl.rollout import Episodes, episodes_in_model, horizon_for, simulate, utility_range
 from abcrl.seeding import Purpose, check_seed, stream
 from abcrl.statistics import (
     STATISTICS,
+    SUMMARY_STATISTICS,
     FeatureSummary,
     UtilityStatistic,
+    end_states,
+    ends_scale,
+    episode_summaries,
     feature_expectations,
     mean_summaries,
     summary_weights,
 )
-from abcrl.tickets import EarlyRejection, TicketJob
+from abcrl.tickets import EarlyRejection, LoggedPolicy, TicketJob, split_episodes
 
 
 @dataclass(frozen=True)
@@ -72,9 +77,10 @@ class SolveSettings:
                 "planning and evaluation share one discount"
             )
         check_choice("statistic", self.statistic, STATISTICS)
-        if self.statistic == "features" and self.geometric:
+        if self.statistic in SUMMARY_STATISTICS and self.geometric:
             raise ValueError(
-                "the features statistic goes with the discounted episode model: drop --geometric"
+                f"the {self.statistic} statistic goes with the discounted episode model: "
+                "drop --geometric"
             )
         check_real("delta", self.delta, low=0, high=1, low_open=True, high_open=True)
         check_job_size(
@@ -135,20 +141,27 @@ def observe(
     return replace(episodes, policies=(policy,), policy=np.zeros(n_dat, dtype=np.int64))
 
 
-def check_simulable(data: Episodes) -> None:
-    """ValueError unless every logged episode is of the uniformly random policy.
+def logged_policies(sim: Simulator, data: Episodes, n_trj: int) -> tuple[LoggedPolicy, ...]:
+    """The data's policies with their episodes' count and mean utility, and each one's share
+    of a ticket's N_trj simulated episodes (in the logged proportions).
 
-    ABC simulates the logged policy to compare like with like; simulating other
-    logged policies (and comparing policy by policy) is not built yet, and
-    treating their episodes as random ones would be silently wrong.
+    Episodes that do not say their policy (``data.policies`` empty) are of the uniformly
+    random one, as every log before format version 2.
     """
-    for i, pol in enumerate(data.policies):
-        if not isinstance(pol, RandomPolicy):
-            n = int(np.sum(data.policy == i)) if data.policy is not None else 0
-            raise ValueError(
-                f"{n} episodes of the history come from a {pol.to_dict()['kind']} policy "
-                f"(policy {i}); ABC so far simulates the uniformly random logged policy only"
-            )
+    policies, index, used = _policy_index(sim, data)
+    counts = tuple(int(np.sum(index == i)) for i in used)
+    shares = split_episodes(n_trj, counts)
+    return tuple(
+        LoggedPolicy(policies[i], n, float(data.utility[index == i].mean()), m)
+        for i, n, m in zip(used, counts, shares, strict=True)
+    )
+
+
+def _policy_index(sim: Simulator, data: Episodes) -> tuple[tuple[Policy, ...], np.ndarray, list]:
+    """The data's policies, each episode's index among them, and the indices in use."""
+    policies = data.policies or (RandomPolicy(sim.n_actions),)
+    index = data.policy if data.policy is not None else np.zeros(data.utility.size, np.int64)
+    return policies, index, [i for i in range(len(policies)) if np.any(index == i)]
 
 
 #: Prior draws (N_trj episodes each) that set the features statistic's weights, and
@@ -171,70 +184,91 @@ def prior_basis(sim: Simulator, prior: Prior, settings: SolveSettings) -> RBFBas
 def feature_summary(
     sim: Simulator, data: Episodes, settings: SolveSettings, prior: Prior | None = None
 ) -> FeatureSummary:
-    """The features statistic's inputs: the data's mean summary, weights from a pilot.
+    """The features statistic's inputs: each logged policy's mean summary, weights from a pilot.
 
-    The pilot is PILOT_DRAWS prior draws from their own streams (seed, PILOT, i),
-    so the weights, and with them every distance, depend on the job alone.
+    The pilot is PILOT_DRAWS prior draws from their own streams (seed, PILOT, i), each
+    simulated under the logged policies as a ticket is, so the weights, and with them
+    every distance, depend on the job alone.
     """
     if data.transitions is None:
-        raise ValueError("the features statistic needs the observed episodes' states")
+        raise ValueError(f"the {settings.statistic} statistic needs the observed episodes' states")
+    ends = settings.statistic == "ends"
     prior = prior or sim.default_prior()
     basis = prior_basis(sim, prior, settings)
+    logged = logged_policies(sim, data, settings.n_trj)
     n = data.utility.size
-    observed = np.column_stack(
-        [data.utility, feature_expectations(data.transitions, n, basis, settings.gamma)]
-    ).mean(axis=0)
+    per_episode = episode_summaries(
+        data.utility,
+        feature_expectations(data.transitions, n, basis, settings.gamma),
+        data.terminated if ends else None,
+        end_states(data.transitions, n, sim.state_dim) if ends else None,
+    )
+    _, index, used = _policy_index(sim, data)
+    observed = np.concatenate([per_episode[index == i].mean(axis=0) for i in used])
+    mix = PolicyMix(tuple(lp.policy for lp in logged), tuple(lp.n_trj for lp in logged))
     rngs = [stream(settings.seed, Purpose.PILOT, i) for i in range(PILOT_DRAWS)]
     theta = np.vstack([prior.sample(r, 1) for r in rngs])
     ep = simulate(
         sim,
         np.repeat(theta, settings.n_trj, axis=0),
-        RandomPolicy(sim.n_actions),
+        mix,
         rngs,
         horizon=settings.horizon,
         gamma=settings.gamma,
         features=basis.features,
+        ends=ends,
     )
-    pilot = mean_summaries(ep.utility, ep.feature_sums, PILOT_DRAWS)
-    return FeatureSummary(basis, observed, summary_weights(pilot))
+    pilot = mean_summaries(
+        episode_summaries(
+            ep.utility, ep.feature_sums, ep.terminated if ends else None, ep.end_state
+        ),
+        PILOT_DRAWS,
+        mix.counts,
+    )
+    weights = summary_weights(pilot)
+    if ends:
+        weights *= np.tile(ends_scale(basis.n_features, basis.dim), len(logged))
+    return FeatureSummary(basis, observed, weights, ends=ends)
 
 
 def ticket_job(
     sim: Simulator,
-    data_utility: float,
+    data: Episodes | Sequence[LoggedPolicy] | float,
     settings: SolveSettings,
     prior: Prior | None = None,
     *,
-    data: Episodes | None = None,
     features: FeatureSummary | None = None,
 ) -> TicketJob:
-    """The ABC job for observed data with mean utility ``data_utility``.
+    """The ABC job for the observed episodes ``data``, for their logged policies (as a
+    result's ``logged`` record holds them, :func:`logged_from_record`), or for a number:
+    the mean utility of ``settings.n_dat`` episodes of the uniformly random policy.
 
-    The features statistic also needs the observed episodes (``data``) or a
-    summary already made from them (``features``).
+    The features statistic needs the episodes themselves, or a summary already made
+    from them (``features``).
     """
-    if data is not None:
-        check_simulable(data)
-    if settings.statistic == "features" and features is None:
-        if data is None:
-            raise ValueError("the features statistic needs the observed episodes")
+    if isinstance(data, Episodes):
+        logged = logged_policies(sim, data, settings.n_trj)
+    elif isinstance(data, (int, float)):
+        random = RandomPolicy(sim.n_actions)
+        logged = (LoggedPolicy(random, settings.n_dat, float(data), settings.n_trj),)
+    else:
+        logged = tuple(data)
+    if settings.statistic in SUMMARY_STATISTICS and features is None:
+        if not isinstance(data, Episodes):
+            raise ValueError(f"the {settings.statistic} statistic needs the observed episodes")
         features = feature_summary(sim, data, settings, prior)
-    elif settings.statistic != "features":
+    elif settings.statistic not in SUMMARY_STATISTICS:
         features = None
     horizon = settings.horizon
     if settings.geometric:  # undiscounted sums of up to H rewards
         u_range = (sim.reward_range[1] - sim.reward_range[0]) * horizon
     else:
         u_range = utility_range(sim.reward_range, settings.gamma, horizon)
-    statistic = UtilityStatistic(
-        settings.statistic, settings.n_dat, settings.n_trj, settings.delta, u_range
-    )
     return TicketJob(
         simulator=sim,
         prior=prior or sim.default_prior(),
-        policy=RandomPolicy(sim.n_actions),
-        data_utility=data_utility,
-        statistic=statistic,
+        logged=logged,
+        statistic=UtilityStatistic(settings.statistic, settings.delta, u_range),
         n_trj=settings.n_trj,
         horizon=horizon,
         gamma=settings.gamma,
@@ -292,7 +326,7 @@ def solve(
             f"settings.n_dat is {settings.n_dat} but the data has {data.utility.size} episodes"
         )
     data_utility = float(data.utility.mean())
-    job = ticket_job(sim, data_utility, settings, prior, data=data)
+    job = ticket_job(sim, data, settings, prior)
 
     t0 = time.perf_counter()
     accepted = sampler(job, settings.abc)
@@ -324,7 +358,9 @@ def solve(
         "n_dat": settings.n_dat,
         "data_utility": data_utility,
         "statistic": settings.statistic,
-        "statistic_bound": job.statistic.bound,
+        # The largest per-policy bound term (hoeffding's; 0 for the others).
+        "statistic_bound": float(job.bounds.max()),
+        "logged": logged_record(job.logged, job.bounds),
         **_features_record(job),
         "epsilon": accepted.epsilon,
         "rounds": accepted.rounds,
@@ -367,9 +403,41 @@ def _features_record(job: TicketJob) -> dict[str, Any]:
             "basis": job.features.basis.to_dict(),
             "data": job.features.data.tolist(),
             "weights": job.features.weights.tolist(),
+            "ends": job.features.ends,
             "pilot_draws": PILOT_DRAWS,
         }
     }
+
+
+def logged_record(logged: Sequence[LoggedPolicy], bounds: np.ndarray) -> list[dict[str, Any]]:
+    """The result's ``logged``: per logged policy, the policy (plain data), its episodes,
+    their mean utility, its simulated episodes per ticket and its bound term."""
+    return [
+        {
+            "policy": lp.policy.to_dict(),
+            "episodes": lp.n_dat,
+            "data_utility": lp.data_utility,
+            "simulated": lp.n_trj,
+            "bound": float(b),
+        }
+        for lp, b in zip(logged, bounds, strict=True)
+    ]
+
+
+def logged_from_record(record: Any, allow: Allow = ANY) -> tuple[LoggedPolicy, ...]:
+    """The inverse of :func:`logged_record` (ValueError naming what is wrong)."""
+    if not isinstance(record, list) or not record:
+        raise ValueError("'logged' must be a non-empty list of logged policies")
+    try:
+        return tuple(
+            LoggedPolicy(
+                policy_from_dict(r["policy"], allow), r["episodes"], r["data_utility"],
+                r["simulated"],
+            )
+            for r in record
+        )  # fmt: skip
+    except (KeyError, TypeError) as exc:
+        raise ValueError(f"a logged policy record lacks {exc}") from None
 
 
 def posterior_shortfall(result: dict[str, Any]) -> str | None:

@@ -1,7 +1,9 @@
 """Distances between observed and simulated utilities (docs/algorithm.md#statistics).
 
 ``hoeffding`` is the paper's eq. 3.1: |Û_dat − Û_k| minus a Hoeffding bound, a
-lower bound on the true utility gap with probability ≥ 1 − δ. ``utility`` drops
+lower bound on the true utility gap with probability ≥ 1 − δ. A log of several
+policies is compared policy by policy: each logged policy's episodes against
+the same policy simulated in the model, never the mixture as one. ``utility`` drops
 the bound term. With the paper's U_range the bound (≈ 11.7 at N_dat = N_trj = 100)
 exceeds the pendulum prior's whole spread of values, so ``hoeffding`` accepts
 the first draw there; ``utility`` grows more selective with data. Reports must
@@ -10,7 +12,8 @@ say which one was used.
 ``features`` goes beyond the paper (its proposed future work; docs/algorithm.md#features): each
 episode is summarised by its utility and its discounted feature expectation
 (1 − γ) Σ_t γ^t ψ(s_t) over the planner's RBF basis, and the distance is the
-Euclidean norm of the weighted differences of the means. The weights are one
+Euclidean norm of the weighted differences of the means, each logged policy's
+means side by side. The weights are one
 over each coordinate's spread across a pilot sample of prior draws, so that
 every coordinate counts in units of how much the prior moves it.
 """
@@ -23,13 +26,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from abcrl.basis import RBFBasis
-from abcrl.limits import MAX_FEATURES
+from abcrl.limits import MAX_FEATURES, MAX_SUMMARY
 
 #: Bound on summary means and weights: far beyond any real one, and it keeps
 #: every distance finite.
 _LARGE = 1e100
 
-STATISTICS = ("hoeffding", "utility", "features")
+STATISTICS = ("hoeffding", "utility", "features", "ends")
+#: The statistics that compare episode summaries (FeatureSummary), not utilities alone.
+SUMMARY_STATISTICS = ("features", "ends")
 
 
 def hoeffding_bound(n_dat: int, n_trj: int, delta: float, u_range: float) -> float:
@@ -45,37 +50,37 @@ def hoeffding_bound(n_dat: int, n_trj: int, delta: float, u_range: float) -> flo
 
 @dataclass(frozen=True)
 class UtilityStatistic:
-    """d_k = |Û_dat − Û_k| − bound, with every input of the bound explicit."""
+    """The utility statistics' distance, policy by policy.
+
+    For each logged policy i, d_i = |Û_dat,i − Û_k,i| − bound_i, where bound_i is
+    ``hoeffding``'s term for that policy's N_dat,i observed and N_trj,i simulated
+    episodes (0 for ``utility``); a ticket's distance is the largest d_i, so a
+    model is accepted only when every logged policy's utility matches. With one
+    logged policy this is the paper's eq. 3.1.
+    """
 
     name: str
-    n_dat: int
-    n_trj: int
     delta: float
     u_range: float
 
     def __post_init__(self) -> None:
         if self.name not in STATISTICS:
             raise ValueError(f"unknown statistic {self.name!r}; allowed: {', '.join(STATISTICS)}")
-        hoeffding_bound(self.n_dat, self.n_trj, self.delta, self.u_range)  # validates the inputs
+        hoeffding_bound(1, 1, self.delta, self.u_range)  # validates the inputs
 
-    @property
-    def bound(self) -> float:
+    def bound(self, n_dat: int, n_trj: int) -> float:
+        """The term subtracted for N_dat observed and N_trj simulated episodes of one policy."""
         if self.name != "hoeffding":
             return 0.0
-        return hoeffding_bound(self.n_dat, self.n_trj, self.delta, self.u_range)
+        return hoeffding_bound(n_dat, n_trj, self.delta, self.u_range)
 
-    def distance(self, data_mean: float, sim_mean: np.ndarray) -> np.ndarray:
-        return np.abs(data_mean - np.asarray(sim_mean, dtype=np.float64)) - self.bound
+    def distance(self, data: np.ndarray, simulated: np.ndarray, bounds: np.ndarray) -> np.ndarray:
+        """max_i |data_i − simulated_ki| − bounds_i for rows k of ``simulated`` (n, policies)."""
+        sim = np.asarray(simulated, dtype=np.float64)
+        return np.max(np.abs(np.asarray(data) - sim) - np.asarray(bounds), axis=-1)
 
     def to_dict(self) -> dict:
-        return {
-            "name": self.name,
-            "n_dat": self.n_dat,
-            "n_trj": self.n_trj,
-            "delta": self.delta,
-            "u_range": self.u_range,
-            "bound": self.bound,
-        }
+        return {"name": self.name, "delta": self.delta, "u_range": self.u_range}
 
 
 def feature_expectations(transitions, n_episodes: int, basis: RBFBasis, gamma: float) -> np.ndarray:
@@ -90,35 +95,62 @@ def feature_expectations(transitions, n_episodes: int, basis: RBFBasis, gamma: f
     return out
 
 
+def end_states(transitions, n_episodes: int, state_dim: int) -> np.ndarray:
+    """Per episode, the state its last recorded transition led to (zeros for none)."""
+    out = np.zeros((n_episodes, state_dim))
+    order = np.argsort(transitions.episode, kind="stable")  # step order within an episode
+    ep = transitions.episode[order]
+    if ep.size:
+        last = np.r_[np.flatnonzero(np.diff(ep)), ep.size - 1]
+        out[ep[last]] = transitions.next_state[order][last]
+    return out
+
+
 @dataclass(frozen=True)
 class FeatureSummary:
-    """What the ``features`` statistic compares: observed means and each coordinate's weight.
+    """What ``features`` and ``ends`` compare: observed means and each coordinate's weight.
 
-    Coordinates are [utility, ψ_0 … ψ_F]; a weight of 0 leaves a coordinate out
-    (one the pilot never saw move).
+    Coordinates are, for each logged policy in turn, [utility, ψ_1 … ψ_F] and with
+    ``ends`` also [ended, ended·s_T]: whether the episode ended inside the
+    environment, and the state s_T it ended in (0 for an episode the horizon cut).
+    A weight of 0 leaves a coordinate out (one the pilot never saw move).
     """
 
     basis: RBFBasis
-    data: np.ndarray  # (1 + F,) observed mean summary
-    weights: np.ndarray  # (1 + F,) ≥ 0
+    data: np.ndarray  # (per_policy × policies,) observed mean summaries
+    weights: np.ndarray  # the same shape, ≥ 0
+    ends: bool = False
 
     def __post_init__(self) -> None:
         data = np.asarray(self.data, dtype=np.float64).reshape(-1)
         weights = np.asarray(self.weights, dtype=np.float64).reshape(-1)
-        if data.size != 1 + self.basis.n_features or weights.size != data.size:
+        per_policy = self.per_policy
+        if data.size % per_policy or not data.size or weights.size != data.size:
             raise ValueError(
-                f"a feature summary needs {1 + self.basis.n_features} data means and weights, "
+                f"a feature summary needs {per_policy} data means and weights per logged policy, "
                 f"got {data.size} and {weights.size}"
             )
-        if data.size > MAX_FEATURES:
-            raise ValueError(f"{data.size} summary coordinates, more than {MAX_FEATURES}")
+        if per_policy > MAX_FEATURES or data.size > MAX_SUMMARY:
+            raise ValueError(
+                f"{per_policy} summary coordinates per policy, {data.size} in all: more than "
+                f"{MAX_FEATURES} or {MAX_SUMMARY}"
+            )
         if not (np.all(np.abs(data) <= _LARGE) and weights.min() >= 0 and weights.max() <= _LARGE):
             raise ValueError(f"feature summary means must be finite and weights in [0, {_LARGE:g}]")
         object.__setattr__(self, "data", data)
         object.__setattr__(self, "weights", weights)
 
+    @property
+    def per_policy(self) -> int:
+        """Summary coordinates per logged policy."""
+        return 1 + self.basis.n_features + (1 + self.basis.dim if self.ends else 0)
+
+    @property
+    def n_policies(self) -> int:
+        return self.data.size // self.per_policy
+
     def distance(self, means: np.ndarray) -> np.ndarray:
-        """Distances of rows of simulated mean summaries ``(n, 1 + F)``."""
+        """Distances of rows of simulated mean summaries ``(n, data.size)``."""
         z = (np.asarray(means, dtype=np.float64) - self.data) * self.weights
         top = np.max(np.abs(z), axis=1, keepdims=True)  # scaled: no overflow in the squares
         top[top == 0] = 1.0
@@ -126,10 +158,31 @@ class FeatureSummary:
         return top[:, 0] * np.sqrt(np.einsum("ij,ij->i", z, z))
 
 
-def mean_summaries(utility: np.ndarray, feature_sums: np.ndarray, n_groups: int) -> np.ndarray:
-    """Per group of consecutive episodes (a ticket's N_trj): the mean [utility, ψ-sums]."""
-    per_episode = np.column_stack([utility, feature_sums])
-    return per_episode.reshape(n_groups, utility.size // n_groups, -1).mean(axis=1)
+def episode_summaries(
+    utility: np.ndarray,
+    feature_sums: np.ndarray,
+    ended: np.ndarray | None = None,
+    end_state: np.ndarray | None = None,
+) -> np.ndarray:
+    """Per episode [utility, ψ-sums], and with ``ended``/``end_state`` (``ends``) also
+    [ended, ended·s_T]."""
+    if ended is None:
+        return np.column_stack([utility, feature_sums])
+    ended = np.asarray(ended, dtype=np.float64)
+    return np.column_stack([utility, feature_sums, ended, ended[:, None] * end_state])
+
+
+def mean_summaries(
+    per_episode: np.ndarray, n_groups: int, counts: tuple[int, ...] | None = None
+) -> np.ndarray:
+    """Per group of consecutive episodes (a ticket's N_trj): the mean summary of each
+    policy's rows (``counts`` rows each, in order; None: one policy), side by side."""
+    grouped = per_episode.reshape(n_groups, per_episode.shape[0] // n_groups, -1)
+    counts = counts or (grouped.shape[1],)
+    starts = np.r_[0, np.cumsum(counts)[:-1]]
+    return np.concatenate(
+        [grouped[:, a : a + c].mean(axis=1) for a, c in zip(starts, counts, strict=True)], axis=1
+    )
 
 
 def summary_weights(pilot_means: np.ndarray) -> np.ndarray:
@@ -139,3 +192,11 @@ def summary_weights(pilot_means: np.ndarray) -> np.ndarray:
     moved = spread > 1e-12 * max(1.0, float(np.abs(pilot_means).max()))
     weights[moved] = 1.0 / spread[moved]
     return weights
+
+
+def ends_scale(n_features: int, state_dim: int) -> np.ndarray:
+    """``ends``' extra factor per coordinate of one policy's summary: the F overlapping
+    RBF coordinates, one picture of where the episode went, count as one coordinate
+    together (1/√F each); the utility, the end rate and each coordinate of the end
+    state count as one each. Without it the ψ block outweighs the ends F to D + 1."""
+    return np.r_[1.0, np.full(n_features, 1.0 / math.sqrt(n_features)), np.ones(1 + state_dim)]

@@ -1,16 +1,19 @@
 """Tickets: the unit of ABC work, and a pure function of (job, ticket).
 
-Ticket k draws θ_k from the prior and simulates N_trj episodes of the logged
-policy in μ_θk, all from the stream (seed, TICKET, k). :func:`compute_tickets`
+Ticket k draws θ_k from the prior and simulates N_trj episodes in μ_θk under
+the logged policies, in the logged proportions (each policy's share of the N_trj
+is fixed by the job), all from the stream (seed, TICKET, k). Its distance
+compares each logged policy's simulated episodes with its observed ones. :func:`compute_tickets`
 does a whole range of tickets in one lockstep pass and returns the same numbers
 whatever the split into blocks (docs/algorithm.md#tickets).
 
 Early rejection: ticket k is judged against its round's threshold
 ε_r = ε₀·2^r, r = k // N_sam, only. Once the reward range proves that d_k ≥ ε_r
-whatever the remaining steps bring, the ticket is stopped and reported with
-the proven lower bound as its distance (``complete`` False). The accepted
-ticket is never stopped, so ABC's answer does not change; rejected tickets of
-mountain car need about a third of their steps.
+whatever the remaining steps bring (one logged policy's mismatch is enough), the
+ticket is stopped and reported with the proven lower bound as its distance
+(``complete`` False). The accepted ticket is never stopped, so ABC's answer
+does not change; rejected tickets of mountain car need about a third of their
+steps.
 """
 
 from __future__ import annotations
@@ -22,12 +25,18 @@ import numpy as np
 
 from abcrl.checks import check_int, check_real
 from abcrl.envs.base import Simulator
-from abcrl.limits import MAX_TICKET_STEPS, check_simulated_work
-from abcrl.policies import Policy
+from abcrl.limits import MAX_LOGGED_POLICIES, MAX_TICKET_STEPS, check_simulated_work
+from abcrl.policies import Policy, PolicyMix
 from abcrl.priors import Prior
 from abcrl.rollout import StopGroups, simulate
 from abcrl.seeding import Purpose, check_seed, stream
-from abcrl.statistics import FeatureSummary, UtilityStatistic, mean_summaries
+from abcrl.statistics import (
+    SUMMARY_STATISTICS,
+    FeatureSummary,
+    UtilityStatistic,
+    episode_summaries,
+    mean_summaries,
+)
 
 
 def round_epsilon(epsilon0: float, r):
@@ -60,13 +69,50 @@ class EarlyRejection:
 
 
 @dataclass(frozen=True)
+class LoggedPolicy:
+    """One policy of the log: what it is, its episodes' count and mean utility Û_dat,i,
+    and how many of each ticket's N_trj simulated episodes follow it."""
+
+    policy: Policy
+    n_dat: int
+    data_utility: float
+    n_trj: int
+
+    def __post_init__(self) -> None:
+        check_int("logged episodes", self.n_dat, low=1)
+        check_int("simulated episodes", self.n_trj, low=1)
+        if not np.isfinite(self.data_utility):
+            raise ValueError(f"the observed mean utility must be finite, got {self.data_utility}")
+
+
+def split_episodes(n_trj: int, counts: tuple[int, ...]) -> tuple[int, ...]:
+    """N_trj shared out in proportion to ``counts`` (largest remainders, ties to the
+    earlier policy), at least one each: how many simulated episodes each logged policy gets."""
+    p, total = len(counts), sum(counts)
+    if not 1 <= p <= n_trj:
+        raise ValueError(
+            f"N_trj = {n_trj} cannot give each of the {p} logged policies a simulated "
+            f"episode; raise --ntrj to at least {p}"
+        )
+    share = [n_trj * c // total for c in counts]
+    left = n_trj - sum(share)
+    for i in sorted(range(p), key=lambda i: (-(n_trj * counts[i] % total), i))[:left]:
+        share[i] += 1
+    while 0 in share:  # a rare policy still gets one, taken from the largest share
+        share[share.index(max(share))] -= 1
+        share[share.index(0)] = 1
+    return tuple(share)
+
+
+@dataclass(frozen=True)
 class TicketJob:
     """Everything a ticket's result depends on."""
 
     simulator: Simulator
     prior: Prior
-    policy: Policy  # the logged policy, re-simulated in each sampled model
-    data_utility: float  # Û_dat, mean utility of the observed episodes
+    #: The logged policies, each re-simulated in every sampled model and compared with
+    #: its own episodes; their ``n_trj`` add up to N_trj.
+    logged: tuple[LoggedPolicy, ...]
     statistic: UtilityStatistic
     n_trj: int
     horizon: int
@@ -79,8 +125,31 @@ class TicketJob:
 
     def __post_init__(self) -> None:
         check_seed(self.seed)
-        if (self.statistic.name == "features") != (self.features is not None):
-            raise ValueError("the features statistic needs a feature summary, and only it")
+        object.__setattr__(self, "logged", tuple(self.logged))
+        if not 1 <= len(self.logged) <= MAX_LOGGED_POLICIES:
+            raise ValueError(
+                f"a job needs 1 … {MAX_LOGGED_POLICIES} logged policies, got {len(self.logged)}"
+            )
+        if sum(lp.n_trj for lp in self.logged) != self.n_trj:
+            raise ValueError(
+                f"the logged policies' simulated episodes add up to "
+                f"{sum(lp.n_trj for lp in self.logged)}, not N_trj = {self.n_trj}"
+            )
+        for i, lp in enumerate(self.logged):
+            if lp.policy.n_actions != self.simulator.n_actions:
+                raise ValueError(
+                    f"logged policy {i} has {lp.policy.n_actions} actions, "
+                    f"{self.simulator.name} has {self.simulator.n_actions}"
+                )
+        if self.features is not None and self.features.n_policies != len(self.logged):
+            raise ValueError(
+                f"the feature summary covers {self.features.n_policies} policies, "
+                f"the job logs {len(self.logged)}"
+            )
+        if (self.statistic.name in SUMMARY_STATISTICS) != (self.features is not None):
+            raise ValueError("the features and ends statistics need a feature summary; none other")
+        if self.features is not None and self.features.ends != (self.statistic.name == "ends"):
+            raise ValueError("the ends statistic's summary has the ends coordinates, and only it")
         if self.features is not None and (self.geometric or self.early_rejection is not None):
             raise ValueError(
                 "the features statistic goes with the discounted episode model and without "
@@ -98,9 +167,30 @@ class TicketJob:
             )
         if self.n_trj < 1 or self.horizon < 1:
             raise ValueError(f"n_trj and horizon must be ≥ 1, got {self.n_trj}, {self.horizon}")
-        if not np.isfinite(self.data_utility):
-            raise ValueError(f"the observed mean utility must be finite, got {self.data_utility}")
         check_model_work(self.simulator, self.prior, self.n_trj, self.horizon)
+
+    @property
+    def policies(self) -> PolicyMix:
+        """The logged policies as one ticket simulates them: N_trj rows, split in order."""
+        return PolicyMix(
+            tuple(lp.policy for lp in self.logged), tuple(lp.n_trj for lp in self.logged)
+        )
+
+    @property
+    def data_means(self) -> np.ndarray:
+        """Û_dat,i per logged policy."""
+        return np.array([lp.data_utility for lp in self.logged])
+
+    @property
+    def data_utility(self) -> float:
+        """Û_dat, the mean utility of all observed episodes (for reports)."""
+        n = np.array([lp.n_dat for lp in self.logged], dtype=np.float64)
+        return float(np.dot(n, self.data_means) / n.sum())
+
+    @property
+    def bounds(self) -> np.ndarray:
+        """The statistic's bound term per logged policy (0 but for ``hoeffding``)."""
+        return np.array([self.statistic.bound(lp.n_dat, lp.n_trj) for lp in self.logged])
 
 
 def prior_step_cost(sim: Simulator, prior: Prior) -> float:
@@ -163,41 +253,57 @@ def compute_tickets(job: TicketJob, k0: int, k1: int) -> TicketResults:
     stop = None
     if job.early_rejection is not None:
         stop = _certainly_rejected(job, job.early_rejection.threshold(tickets))
+    mix = job.policies
     episodes = simulate(
         sim,
         rows,
-        job.policy,
+        mix,
         streams,
         horizon=job.horizon,
         gamma=job.gamma,
         geometric=job.geometric,
         stop_groups=stop,
         features=job.features.basis.features if job.features is not None else None,
+        ends=job.features is not None and job.features.ends,
     )
-    utility = episodes.utility.reshape(tickets.size, job.n_trj).mean(axis=1)
+    per_ticket = episodes.utility.reshape(tickets.size, job.n_trj)
+    utility = per_ticket.mean(axis=1)
     if job.features is not None:
-        means = mean_summaries(episodes.utility, episodes.feature_sums, tickets.size)
+        ends = job.features.ends
+        per_episode = episode_summaries(
+            episodes.utility,
+            episodes.feature_sums,
+            episodes.terminated if ends else None,
+            episodes.end_state if ends else None,
+        )
+        means = mean_summaries(per_episode, tickets.size, mix.counts)
         return TicketResults(tickets, theta, utility, job.features.distance(means))
+    starts = mix.starts()
+    by_policy = np.column_stack(
+        [per_ticket[:, a : a + c].mean(axis=1) for a, c in zip(starts, mix.counts, strict=True)]
+    )
     complete = np.ones(tickets.size, dtype=bool)
     if episodes.stopped is not None:
-        complete = np.isnan(episodes.stopped[:, 0])
-        lo, hi = episodes.stopped[~complete].T
-        utility[~complete] = np.clip(job.data_utility, lo, hi)  # nearest Û_dat in [lo, hi]
-    distance = job.statistic.distance(job.data_utility, utility)
+        complete = np.isnan(episodes.stopped[:, 0, 0])
+        lo, hi = episodes.stopped[~complete, 0], episodes.stopped[~complete, 1]
+        by_policy[~complete] = np.clip(job.data_means, lo, hi)  # nearest Û_dat,i in [lo, hi]
+        share = np.asarray(mix.counts, dtype=np.float64) / job.n_trj
+        utility[~complete] = (by_policy[~complete] * share).sum(axis=1)
+    distance = job.statistic.distance(job.data_means, by_policy, job.bounds)
     return TicketResults(tickets, theta, utility, distance, complete)
 
 
 def _certainly_rejected(job: TicketJob, threshold: np.ndarray) -> StopGroups:
-    """Groups whose distance is ≥ their threshold for any Û_k in [lo, hi].
+    """Groups whose distance is ≥ their threshold for any Û_k,i in [lo_i, hi_i].
 
     The margin covers the rounding between these partial sums and the final
     mean; it is far below any ε a user would set.
     """
-    u_dat = job.data_utility
-    margin = 1e-9 * max(1.0, abs(u_dat), job.statistic.u_range)
+    u_dat, bounds = job.data_means, job.bounds
+    margin = 1e-9 * max(1.0, float(np.abs(u_dat).max()), job.statistic.u_range)
 
     def stop(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
         nearest = np.clip(u_dat, lo, hi)
-        return job.statistic.distance(u_dat, nearest) >= threshold + margin
+        return job.statistic.distance(u_dat, nearest, bounds) >= threshold + margin
 
     return stop

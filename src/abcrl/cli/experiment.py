@@ -63,7 +63,7 @@ def _add_offline(exp) -> None:
         "--statistic",
         type=statistic_list,
         default=["hoeffding"],
-        help="hoeffding, utility, features, or several as hoeffding,utility (default hoeffding)",
+        help="hoeffding, utility, features, ends, or several: utility,ends (default hoeffding)",
     )
     p.add_argument(
         "--workers",

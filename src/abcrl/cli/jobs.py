@@ -18,7 +18,7 @@ from abcrl.files.datafile import DataFileError, load_history
 from abcrl.files.jobfile import check_prior, load_job
 from abcrl.files.journal import Journal, JournaledJob, JournalError
 from abcrl.priors import prior_from_spec
-from abcrl.solve import SolveSettings, check_simulable
+from abcrl.solve import SolveSettings, logged_policies
 from abcrl.tickets import check_model_work
 
 
@@ -119,8 +119,8 @@ def resolve_job(args: argparse.Namespace):
                 f"{args.job}: data: {exc} (the path is taken relative to the job file's folder)"
             ) from None
         settings = replace(settings, n_dat=int(data.utility.size))
-        try:
-            check_simulable(data)
+        try:  # e.g. fewer simulated episodes per ticket than logged policies
+            logged_policies(sim, data, settings.n_trj)
         except ValueError as exc:
             raise ValueError(f"{data_file}: {exc}") from None
     return sim, settings, prior, data, data_file

@@ -52,7 +52,7 @@ def value_distribution(
         true_episodes=true_episodes, seed=seed,
     )  # fmt: skip
     data = observe(sim, n_dat, seed, horizon=settings.horizon, gamma=settings.gamma)
-    job = ticket_job(sim, float(data.utility.mean()), settings)
+    job = ticket_job(sim, data, settings)
     real = episodes_in_model(
         sim,
         sim.theta_star_array(),

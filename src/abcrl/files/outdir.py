@@ -43,7 +43,7 @@ from abcrl.lspi import LspiResult
 from abcrl.policies import Policy, policy_from_dict
 from abcrl.priors import Prior
 from abcrl.rejection import AbcResult, round_epsilon
-from abcrl.solve import SolveSettings, ticket_job
+from abcrl.solve import SolveSettings, logged_from_record, ticket_job
 from abcrl.statistics import FeatureSummary
 from abcrl.tickets import TicketJob, TicketResults
 
@@ -267,8 +267,10 @@ def _journal(path: Path, finished: FinishedRun, encode_spec: SpecEncoder) -> Non
     features = None
     if "statistic_features" in result:  # rebuilt from the result, not from a second pilot
         sf = result["statistic_features"]
-        features = FeatureSummary(RBFBasis.from_dict(sf["basis"]), sf["data"], sf["weights"])
-    job = ticket_job(sim, result["data_utility"], settings, prior, features=features)
+        features = FeatureSummary(
+            RBFBasis.from_dict(sf["basis"]), sf["data"], sf["weights"], sf.get("ends", False)
+        )
+    job = ticket_job(sim, logged_from_record(result["logged"]), settings, prior, features=features)
     spec = encode_spec(job_id, job)
     path.unlink(missing_ok=True)
     with Journal(path, pause_on_error=False) as journal:  # a copy: whole, or the folder fails

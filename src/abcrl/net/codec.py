@@ -154,6 +154,36 @@ def settings(cls: type) -> Validator:
     )
 
 
+def plain(max_items: int = 1 << 20, max_depth: int = 8) -> Validator:
+    """Any plain data — maps with text keys, lists, finite numbers, text, booleans — of
+    at most ``max_items`` values in all, nested at most ``max_depth`` deep: what a
+    user's policy parameters may be (its class checks the values)."""
+    key = text(128)
+
+    def check(v: Any, path: str) -> Any:
+        budget = [max_items]
+
+        def walk(x: Any, where: str, depth: int) -> Any:
+            budget[0] -= 1
+            if budget[0] < 0:
+                raise _fail(path, f"more than {max_items} values")
+            if depth > max_depth:
+                raise _fail(where, f"nested deeper than {max_depth}")
+            if isinstance(x, dict):
+                return {key(k, where): walk(y, f"{where}.{k}", depth + 1) for k, y in x.items()}
+            if isinstance(x, list):
+                return [walk(y, f"{where}[{i}]", depth + 1) for i, y in enumerate(x)]
+            if isinstance(x, (bool, str)):
+                return text(1 << 16)(x, where) if isinstance(x, str) else x
+            if isinstance(x, (int, float)):
+                return number()(x, where)
+            raise _fail(where, f"expected plain data, got {type(x).__name__}")
+
+        return walk(v, path, 0)
+
+    return check
+
+
 def str_to_number(max_items: int = 16) -> Validator:
     """A small map of names to finite numbers (scipy.stats arguments)."""
     key = text(32, r"[A-Za-z_][A-Za-z0-9_]*")

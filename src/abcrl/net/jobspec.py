@@ -6,12 +6,13 @@ The spec names a simulator registered on the worker; it never carries code.
 from __future__ import annotations
 
 from abcrl import envs
+from abcrl.allow import NotAllowed
 from abcrl.basis import RBFBasis
 from abcrl.net.codec import ProtocolError, encode_array
-from abcrl.policies import RandomPolicy
+from abcrl.policies import policy_from_dict
 from abcrl.priors import prior_from_spec
 from abcrl.statistics import FeatureSummary, UtilityStatistic
-from abcrl.tickets import EarlyRejection, TicketJob
+from abcrl.tickets import EarlyRejection, LoggedPolicy, TicketJob
 
 
 def job_to_wire(job_id: str, job: TicketJob) -> dict:
@@ -20,15 +21,17 @@ def job_to_wire(job_id: str, job: TicketJob) -> dict:
         "job": job_id,
         "simulator": envs.spec_of(job.simulator),
         "prior": job.prior.to_spec(),
-        "policy": {"kind": "random", "n_actions": job.policy.n_actions},
-        "data_utility": float(job.data_utility),
-        "statistic": {
-            "name": st.name,
-            "n_dat": st.n_dat,
-            "n_trj": st.n_trj,
-            "delta": float(st.delta),
-            "u_range": float(st.u_range),
-        },
+        # Each logged policy as plain data (a user's class by its import path and params).
+        "logged": [
+            {
+                "policy": lp.policy.to_dict(),
+                "n_dat": lp.n_dat,
+                "data_utility": float(lp.data_utility),
+                "n_trj": lp.n_trj,
+            }
+            for lp in job.logged
+        ],
+        "statistic": {"name": st.name, "delta": float(st.delta), "u_range": float(st.u_range)},
         "n_trj": job.n_trj,
         "horizon": job.horizon,
         "gamma": float(job.gamma),
@@ -47,6 +50,7 @@ def job_to_wire(job_id: str, job: TicketJob) -> dict:
             "basis": f.basis.to_dict(),
             "data": encode_array(f.data, "<f8"),  # nested: encode() does the top level only
             "weights": encode_array(f.weights, "<f8"),
+            "ends": f.ends,
         }
     return wire
 
@@ -54,24 +58,27 @@ def job_to_wire(job_id: str, job: TicketJob) -> dict:
 def _features(spec: dict | None) -> FeatureSummary | None:
     if spec is None:
         return None
-    return FeatureSummary(RBFBasis.from_dict(spec["basis"]), spec["data"], spec["weights"])
+    basis = RBFBasis.from_dict(spec["basis"])
+    return FeatureSummary(basis, spec["data"], spec["weights"], spec["ends"])
 
 
 def job_from_wire(spec: dict, allow: envs.Allow = envs.BUILT_INS) -> TicketJob:
     """Rebuild a validated spec; an unknown simulator or an inconsistent job is a ProtocolError.
 
-    A simulator module ``allow`` does not permit raises SimulatorNotAllowed, unimported.
+    A simulator or policy module ``allow`` does not permit raises NotAllowed, unimported.
     """
     try:
         sim = envs.make(spec["simulator"], allow, spec.get("simulator_config"))
         prior = prior_from_spec(spec["prior"])
-        if spec["policy"]["n_actions"] != sim.n_actions:
-            raise ValueError(f"{sim.name} has {sim.n_actions} actions")
+        logged = tuple(
+            LoggedPolicy(policy_from_dict(lp["policy"], allow), lp["n_dat"], lp["data_utility"],
+                         lp["n_trj"])
+            for lp in spec["logged"]
+        )  # fmt: skip
         return TicketJob(
             simulator=sim,
             prior=prior,
-            policy=RandomPolicy(spec["policy"]["n_actions"]),
-            data_utility=spec["data_utility"],
+            logged=logged,
             statistic=UtilityStatistic(**spec["statistic"]),
             n_trj=spec["n_trj"],
             horizon=spec["horizon"],
@@ -83,7 +90,7 @@ def job_from_wire(spec: dict, allow: envs.Allow = envs.BUILT_INS) -> TicketJob:
             ),
             features=_features(spec.get("features")),
         )
-    except envs.SimulatorNotAllowed:
+    except NotAllowed:
         raise
     except ValueError as exc:
         raise ProtocolError("field", f"job_spec: {exc}") from None

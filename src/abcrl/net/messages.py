@@ -11,7 +11,14 @@ from typing import Any
 
 import numpy as np
 
-from abcrl.limits import MAX_BLOCK, MAX_PLAN_TRANSITIONS, MAX_SEED, MAX_TICKET_STEPS
+from abcrl.limits import (
+    MAX_BLOCK,
+    MAX_LOGGED_POLICIES,
+    MAX_PLAN_TRANSITIONS,
+    MAX_SEED,
+    MAX_SUMMARY,
+    MAX_TICKET_STEPS,
+)
 from abcrl.lspi import LspiSettings
 from abcrl.net.codec import (
     ProtocolError,
@@ -26,6 +33,7 @@ from abcrl.net.codec import (
     number,
     one_of,
     pack,
+    plain,
     settings,
     str_to_number,
     text,
@@ -71,6 +79,17 @@ _gamma = number(0.0, 1.0, open_lo=True, open_hi=True)
 _numbers = listof(number(), MAX_PARAMS)
 
 
+#: The fields of a policy's plain form besides its kind (abcrl.policies' table).
+_POLICY_FIELDS: dict[str, Validator] = {
+    "n_actions": integer(1, 4096),
+    "basis": plain(4096, 3),
+    "weights": plain(MAX_SUMMARY, 2),
+    "epsilon": number(0.0, 1.0),
+    "base": plain(MAX_SUMMARY, 4),
+    "params": plain(MAX_SUMMARY),
+}
+
+
 def _prior(v: Any, path: str) -> dict:
     kind = v.get("kind") if isinstance(v, dict) else None
     if kind == "box":
@@ -102,13 +121,21 @@ SCHEMAS: dict[str, Validator] = {
             "job": _job,
             "simulator": _sim,
             "prior": _prior,
-            "policy": mapping({"kind": one_of("random"), "n_actions": integer(1, 4096)}),
-            "data_utility": number(),
+            "logged": listof(
+                mapping(
+                    {
+                        # a policy as Policy.to_dict writes it; policy_from_dict checks it
+                        "policy": mapping({"kind": text(256)}, optional=_POLICY_FIELDS),
+                        "n_dat": _count,
+                        "data_utility": number(),
+                        "n_trj": _count,
+                    }
+                ),
+                MAX_LOGGED_POLICIES,
+            ),
             "statistic": mapping(
                 {
                     "name": one_of(*STATISTICS),
-                    "n_dat": _count,
-                    "n_trj": _count,
                     "delta": number(0.0, 1.0, open_lo=True, open_hi=True),
                     "u_range": number(0.0),
                 }
@@ -134,8 +161,9 @@ SCHEMAS: dict[str, Validator] = {
                             "k": integer(1, 64),
                         }
                     ),
-                    "data": array("<f8", 1, 1 + 64**4),
-                    "weights": array("<f8", 1, 1 + 64**4),
+                    "data": array("<f8", 1, MAX_SUMMARY),
+                    "weights": array("<f8", 1, MAX_SUMMARY),
+                    "ends": boolean(),
                 }
             ),
         },

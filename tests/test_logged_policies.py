@@ -1,22 +1,26 @@
-"""Logs from known policies: the policy kinds, the data format's version 2, the commands.
-
-ABC still simulates only the random logged policy; a history of another is
-refused with one line rather than treated as random.
-"""
+"""Logs from known policies: the policy kinds, the data format's version 2, the commands,
+and ABC simulating each logged policy and comparing it with its own episodes."""
 
 from __future__ import annotations
 
 import json
 import subprocess
 import sys
+from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
+from cluster import Cluster, same_answer, solve
+from plugins.drift import PushRight
 
 from abcrl import envs
 from abcrl.allow import Allow, NotAllowed
 from abcrl.basis import RBFBasis
 from abcrl.files.datafile import DataFileError, load_history, save_history
+from abcrl.history import join
+from abcrl.net.jobspec import job_from_wire, job_to_wire
+from abcrl.net.messages import decode, encode
 from abcrl.policies import (
     EpsilonGreedyPolicy,
     LinearGreedyPolicy,
@@ -24,6 +28,7 @@ from abcrl.policies import (
     policy_from_dict,
 )
 from abcrl.solve import SolveSettings, observe, ticket_job
+from abcrl.tickets import EarlyRejection, TicketResults, compute_tickets, split_episodes
 
 ABCRL = [sys.executable, "-m", "abcrl"]
 H, GAMMA = SolveSettings().horizon, SolveSettings().gamma
@@ -113,11 +118,74 @@ def test_a_bad_policy_in_a_history_is_one_line(tmp_path):
         load_history(path, sim, gamma=GAMMA)
 
 
-def test_abc_refuses_a_history_it_would_simulate_under_the_wrong_policy():
+def test_n_trj_is_shared_in_the_logged_proportions_with_one_episode_each_at_least():
+    assert split_episodes(100, (10, 90)) == (10, 90)
+    assert split_episodes(100, (1, 1, 1)) == (34, 33, 33)
+    assert split_episodes(10, (1, 999)) == (1, 9)
+    assert sum(split_episodes(100, (10,) * 11)) == 100
+    with pytest.raises(ValueError, match="N_trj = 2 cannot give each of the 3 logged policies"):
+        split_episodes(2, (5, 5, 5))
+
+
+def mixed_log(sim, n_random=30, n_greedy=30, seed=3):
+    """Episodes of the random policy and of a greedy one, joined as one log."""
+    a = observe(sim, n_random, seed, horizon=H, gamma=GAMMA)
+    b = observe(sim, n_greedy, seed + 1, horizon=H, gamma=GAMMA, policy=greedy(sim))
+    return join([a, b])
+
+
+def test_each_logged_policy_is_simulated_and_compared_with_its_own_episodes():
     sim = envs.make("mountain-car")
-    data = observe(sim, 4, 3, horizon=H, gamma=GAMMA, policy=greedy(sim))
-    with pytest.raises(ValueError, match="4 episodes of the history come from a linear-greedy"):
-        ticket_job(sim, data, SolveSettings(n_dat=4))
+    data = mixed_log(sim)
+    settings = SolveSettings(n_dat=60, n_trj=20, statistic="utility")
+    job = ticket_job(sim, data, settings)
+    assert [(lp.n_dat, lp.n_trj) for lp in job.logged] == [(30, 10), (30, 10)]
+    assert [type(lp.policy).__name__ for lp in job.logged] == ["RandomPolicy", "LinearGreedyPolicy"]
+    a, b = job.logged
+    # The same pooled data with the policies' means swapped: a statistic that pooled the
+    # log would not see the difference; compared policy by policy, θ near θ* fits the
+    # true assignment far better.
+    swapped = replace(
+        job,
+        logged=(replace(a, data_utility=b.data_utility), replace(b, data_utility=a.data_utility)),
+    )
+    assert swapped.data_utility == job.data_utility
+    right, wrong = (compute_tickets(j, 0, 40).distance for j in (job, swapped))
+    assert np.median(right) < 0.7 * np.median(wrong)
+    assert abs(a.data_utility - b.data_utility) > 10  # the policies do differ
+
+
+def test_a_mixed_log_gives_the_same_tickets_in_any_split_and_with_early_rejection():
+    sim = envs.make("mountain-car")
+    settings = SolveSettings(n_dat=60, n_trj=20, statistic="utility")
+    job = replace(ticket_job(sim, mixed_log(sim), settings), early_rejection=None)
+    whole = compute_tickets(job, 0, 30)
+    assert whole.complete.all()
+    parts = TicketResults.concat([compute_tickets(job, 0, 7), compute_tickets(job, 7, 30)])
+    for f in ("theta", "utility", "distance"):
+        assert np.array_equal(getattr(whole, f), getattr(parts, f))
+    early = replace(job, early_rejection=EarlyRejection(5.0, 10))
+    cut = compute_tickets(early, 0, 30)
+    assert 0 < np.count_nonzero(~cut.complete) < 30
+    done = cut.complete
+    assert np.array_equal(cut.distance[done], whole.distance[done])
+    assert np.all(cut.distance[~done] >= 5.0 * 2.0 ** (np.arange(30)[~done] // 10))
+    assert np.all(cut.distance[~done] <= whole.distance[~done] + 1e-9)
+
+
+def test_the_ends_statistic_sees_where_and_whether_episodes_ended():
+    sim = envs.make("mountain-car")
+    data = mixed_log(sim, 10, 10)
+    job = ticket_job(sim, data, SolveSettings(n_dat=20, n_trj=10, statistic="ends"))
+    f = job.features
+    assert f.ends and f.n_policies == 2 and f.per_policy == 1 + f.basis.n_features + 1 + 2
+    per = f.data.reshape(2, -1)
+    ended = [data.terminated[data.policy == i].mean() for i in range(2)]
+    assert per[:, 1 + f.basis.n_features].tolist() == ended
+    res = compute_tickets(job, 0, 5)
+    assert np.all(np.isfinite(res.distance)) and np.all(res.distance >= 0)
+    wire = job_from_wire(decode(encode("job_spec", job_to_wire("j", job)), "job_spec")[1])
+    assert np.array_equal(compute_tickets(wire, 0, 5).distance, res.distance)
 
 
 def test_data_generate_logs_a_solved_policy_and_check_counts_episodes_per_policy(tmp_path):
@@ -133,7 +201,42 @@ def test_data_generate_logs_a_solved_policy_and_check_counts_episodes_per_policy
     assert made.returncode == 0, made.stderr
     check = abcrl("data", "check", "log.npz", "--env", "mountain-car", "--json")
     assert json.loads(check.stdout)["policies"] == [{"policy": "epsilon-greedy", "episodes": 7}]
-    refused = abcrl("solve", "--env", "mountain-car", "--data", "log.npz")
-    assert refused.returncode == 2
-    assert "simulates the uniformly random logged policy only" in refused.stderr
-    assert len(refused.stderr.strip().splitlines()) == 1
+    solved = abcrl("solve", "--env", "mountain-car", "--data", "log.npz", "--nsam", "50",
+                   "--nrol", "200", "--eval-episodes", "5", "--json")  # fmt: skip
+    assert solved.returncode == 0, solved.stderr
+    logged = json.loads(solved.stdout)["logged"]
+    assert [(r["policy"]["kind"], r["episodes"], r["simulated"]) for r in logged] == [
+        ("epsilon-greedy", 7, 100)
+    ]
+    save_history(tmp_path / "mixed.npz", mixed_log(envs.make("mountain-car"), 3, 3))
+    few = abcrl("solve", "--env", "mountain-car", "--data", "mixed.npz", "--ntrj", "1")
+    assert few.returncode == 2 and len(few.stderr.strip().splitlines()) == 1, few.stderr
+    assert "N_trj = 1 cannot give each of the 2 logged policies" in few.stderr
+
+
+def test_a_cluster_simulates_a_users_logged_policy_only_where_it_is_allowed(
+    tmp_path, monkeypatch
+):
+    """A log of the random policy and of a user's class: the samplers that allow the class
+    give solve's answer; one that does not refuses the job, naming the module."""
+    monkeypatch.setenv("PYTHONPATH", str(Path(__file__).resolve().parent))  # plugins.drift
+    sim = envs.make("mountain-car")
+    push = observe(sim, 12, 5, horizon=H, gamma=GAMMA, policy=PushRight(0.7))
+    save_history(tmp_path / "mixed.npz", join([observe(sim, 8, 4, horizon=H, gamma=GAMMA), push]))
+    job = ["--env", "mountain-car", "--data", str(tmp_path / "mixed.npz"), "--statistic",
+           "utility", "--nsam", "200", "--nrol", "300", "--eval-episodes", "50"]  # fmt: skip
+    solved = solve(job)
+    assert [r["policy"]["kind"] for r in solved["logged"]] == ["random", "plugins.drift:PushRight"]
+    c = Cluster(tmp_path)
+    try:
+        c.sampler("s-strict")
+        c.sampler("s-open", "--allow", "plugins")
+        c.planner("p-1")
+        out = c.run([*job, "--no-journal", "--timeout", "30"]).json(timeout=240)
+    finally:
+        c.stop()
+    same_answer(solved, out)
+    assert list(out["refused"]) == ["s-strict"]
+    assert "policy 'plugins.drift:PushRight' (module plugins.drift) is not allowed here" in (
+        out["refused"]["s-strict"]
+    )

@@ -45,10 +45,12 @@ def solve_on_cluster(
     run_record: dict | None = None,
     prior=None,
     on_abc=None,
+    job_id: str | None = None,
 ) -> dict:
     """:func:`abcrl.solve.solve` with ABC on the cluster's samplers and planning on its planners.
 
-    ``on_start(job_id)`` is called once the job is announced. The result has
+    ``on_start(job_id)`` is called once the job is announced; ``job_id`` names a new job
+    (default: a fresh random id). The result has
     solve's fields plus ``job``, ``workers``, ``dropped``, ``refused`` and
     ``journal`` (its path, and the tickets resumed from it and simulated again).
     """
@@ -68,7 +70,7 @@ def solve_on_cluster(
                 )
         cj = ClusterJob(
             session, job, abc, log, timeout=timeout, on_progress=on_progress, journal=journal,
-            resume=resume, run_record=run_record or {},
+            resume=resume, run_record=run_record or {}, job_id=job_id,
         )  # fmt: skip
         jobs.append(cj)
         if on_start is not None:

@@ -22,6 +22,7 @@ import numpy as np
 
 from abcrl.limits import MAX_LEASES_PER_WORKER
 from abcrl.rejection import NoModelAccepted, round_epsilon
+from abcrl.services.pacing import next_batch
 from abcrl.tickets import TicketResults
 
 
@@ -52,6 +53,9 @@ class WorkerStats:
     tickets: int = 0
     blocks: int = 0
     rate: float = 0.0  # tickets per second, smoothed
+    #: The next lease's size (abcrl.services.pacing), and the pace of the last block.
+    next_size: int = 0
+    pace: float | None = None
     #: Leases that timed out without a result; with no block ever answered, the
     #: worker gets no more until one arrives (results that never arrive, e.g. an
     #: ACL denying its results key, must not stall the job lease after lease).
@@ -141,9 +145,9 @@ class TicketLedger:
 
     def block_size(self, worker: str) -> int:
         stats = self.workers.get(worker)
-        if stats is None or stats.rate <= 0:
+        if stats is None or stats.next_size <= 0:
             return self.first_block
-        return int(np.clip(round(stats.rate * self.target_block_seconds), 1, self.max_block))
+        return int(np.clip(stats.next_size, 1, self.max_block))
 
     def issue(self, worker: str, now: float) -> Lease | None:
         """The next lease for ``worker``, or None when nothing may be handed out now."""
@@ -264,8 +268,11 @@ class TicketLedger:
         stats.tickets += int(fresh.sum())
         stats.blocks += 1
         if lease is not None and lease.worker == worker and now > lease.issued:
-            rate = (k1 - k0) / (now - lease.issued)
+            elapsed = now - lease.issued
+            rate = (k1 - k0) / elapsed
             stats.rate = rate if stats.rate == 0 else 0.5 * stats.rate + 0.5 * rate
+            stats.next_size = next_batch(k1 - k0, elapsed, stats.pace, self.target_block_seconds)
+            stats.pace = elapsed / (k1 - k0)
         self.results_in += int(fresh.sum())
         self._advance()
         return int(fresh.sum()), int((~fresh).sum())

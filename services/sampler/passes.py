@@ -12,6 +12,7 @@ from collections.abc import Callable
 import numpy as np
 
 from abcrl.limits import MAX_FEATURE_CELLS, MAX_PASS_STEPS, MAX_ROWS_PER_PASS
+from abcrl.services.pacing import next_batch
 from abcrl.tickets import TicketJob, TicketResults, compute_tickets, prior_step_cost
 
 #: How long one pass of a lease aims to take: between passes, the other jobs get
@@ -36,8 +37,8 @@ def compute_in_passes(
     With the features statistic each episode carries 1 + k^D sums, so passes
     are also held to MAX_FEATURE_CELLS episode × feature cells, and to about
     MAX_PASS_STEPS simulated steps (substeps included). Passes also aim at
-    ``pass_seconds`` each: the first is one ticket, the next are sized from its
-    pace. Between passes ``keep_going`` is asked, which is where a sampler
+    ``pass_seconds`` each: the first is one ticket, the next are sized from the
+    pace (abcrl.services.pacing). Between passes ``keep_going`` is asked, which is where a sampler
     leaves a job that is gone and gives other jobs their turn. The results do
     not depend on the split (tickets are pure).
     """
@@ -47,14 +48,15 @@ def compute_in_passes(
     most = max(
         1, min(max_rows // job.n_trj, int(MAX_PASS_STEPS // (job.n_trj * job.horizon * cost)))
     )
-    parts, a, size = [], k0, 1
+    parts, a, size, last_pace = [], k0, 1, None
     while a < k1:
         if parts and keep_going is not None and not keep_going():
             raise LeaseAbandoned(f"[{k0}, {k1}) abandoned at ticket {a}")
         b = min(a + size, k1)
         started = time.perf_counter()
         parts.append(compute_tickets(job, a, b))
-        per_ticket = (time.perf_counter() - started) / (b - a)
-        size = int(np.clip(pass_seconds / max(per_ticket, 1e-9), 1, most))
+        elapsed = time.perf_counter() - started
+        size, last_pace = next_batch(b - a, elapsed, last_pace, pass_seconds), elapsed / (b - a)
+        size = int(np.clip(size, 1, most))
         a = b
     return parts[0] if len(parts) == 1 else TicketResults.concat(parts)

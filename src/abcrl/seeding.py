@@ -23,6 +23,7 @@ class Purpose(IntEnum):
     PLAN = 2  # the planner's rollouts in the accepted simulator
     EVAL = 3  # evaluation episodes in the real environment
     PILOT = 4  # the features statistic's pilot draws, keyed by draw i
+    ONLINE = 5  # the online loop's round seeds, keyed by round r
 
 
 def check_seed(seed: int) -> int:

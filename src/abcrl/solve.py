@@ -228,6 +228,9 @@ def feature_summary(
     weights = summary_weights(pilot)
     if ends:
         weights *= np.tile(ends_scale(basis.n_features, basis.dim), len(logged))
+    if len(logged) > 1:  # each policy's block by its share of the log (the squares average)
+        share = np.array([lp.n_dat for lp in logged], dtype=np.float64) / n
+        weights *= np.repeat(np.sqrt(share), weights.size // len(logged))
     return FeatureSummary(basis, observed, weights, ends=ends)
 
 

@@ -13,7 +13,9 @@ say which one was used.
 episode is summarised by its utility and its discounted feature expectation
 (1 − γ) Σ_t γ^t ψ(s_t) over the planner's RBF basis, and the distance is the
 Euclidean norm of the weighted differences of the means, each logged policy's
-means side by side. The weights are one
+means side by side (a policy's block weighted by the square root of its share
+of the log, so that the squares average over episodes and ε keeps its scale
+as a log gains policies). The weights are one
 over each coordinate's spread across a pilot sample of prior draws, so that
 every coordinate counts in units of how much the prior moves it.
 """

@@ -9,6 +9,7 @@ module             commands
 =================  =====================================================
 ``solve``          ``abcrl solve``
 ``run``            ``abcrl run`` (a local cluster by default)
+``online``         ``abcrl online``: the ABC-Thompson loop (a local cluster by default)
 ``experiment``     ``abcrl experiment offline|value-distribution``
 ``data``           ``abcrl data generate|check``
 ``report``         ``abcrl report DIR``
@@ -27,10 +28,10 @@ import os
 import sys
 from collections.abc import Sequence
 
-from abcrl.cli import data, envs, experiment, report, run, solve, workers
+from abcrl.cli import data, envs, experiment, online, report, run, solve, workers
 from abcrl.cli.options import Parser
 
-COMMANDS = (solve, run, experiment, data, report, workers, envs)
+COMMANDS = (solve, run, online, experiment, data, report, workers, envs)
 
 
 def build_parser() -> argparse.ArgumentParser:

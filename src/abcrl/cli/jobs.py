@@ -181,7 +181,7 @@ def job_to_run(args: argparse.Namespace, journal: Journal | None) -> JobToRun:
         raise UsageError(str(exc)) from None
     data_file = None
     if data_path:
-        data_file = {"path": os.path.abspath(data_path), "sha256": _sha256(data_path)}
+        data_file = {"path": os.path.abspath(data_path), "sha256": file_sha256(data_path)}
     record = {
         "env": envs.spec_of(sim),
         "settings": settings.to_dict(),
@@ -221,7 +221,7 @@ def _resumed(args: argparse.Namespace, journal: Journal | None) -> JobToRun:
             data = load_history(data_file["path"], sim, gamma=settings.gamma)
         except DataFileError as exc:
             raise UsageError(str(exc)) from None
-        if _sha256(data_file["path"]) != data_file["sha256"]:
+        if file_sha256(data_file["path"]) != data_file["sha256"]:
             raise UsageError(
                 f"job {args.resume}: the data file {data_file['path']!r} changed since the "
                 "job started; it cannot be resumed"
@@ -229,7 +229,7 @@ def _resumed(args: argparse.Namespace, journal: Journal | None) -> JobToRun:
     return JobToRun(sim, settings, data, jj.run, jj, prior=prior)
 
 
-def _sha256(path: str) -> str:
+def file_sha256(path: str) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for chunk in iter(lambda: f.read(1 << 20), b""):

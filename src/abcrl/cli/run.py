@@ -39,6 +39,12 @@ def add(sub) -> None:
         allow_abbrev=False,
     )
     options.add_job(p)
+    add_cluster(p, "job")
+    p.set_defaults(func=run, error=p.error)
+
+
+def add_cluster(p, what: str) -> None:
+    """The options of a command that runs on a cluster: ``run``'s and ``online``'s."""
     p.add_argument(
         "--samplers",
         type=options.workers("samplers"),
@@ -77,11 +83,10 @@ def add(sub) -> None:
     p.add_argument("--no-journal", action="store_true", help="keep no journal (no --resume)")
     p.add_argument(
         "--resume",
-        metavar="JOB_ID",
-        help="finish an interrupted job from the journal (its own settings; no journaled "
+        metavar=f"{what.upper()}_ID",
+        help=f"finish an interrupted {what} from the journal (its own settings; no journaled "
         "ticket is simulated again)",
     )
-    p.set_defaults(func=run, error=p.error)
 
 
 def _interrupt(signum, frame):
@@ -172,7 +177,7 @@ def _run(args: argparse.Namespace, log, journal: Journal | None) -> int:
             result = run_on(args.connect)
         else:
             with LocalCluster(
-                samplers, planners, verbose=args.verbose, allow=_allow(job.sim)
+                samplers, planners, verbose=args.verbose, allow=allow_for(job.sim, job.data)
             ) as endpoint:
                 result = run_on([endpoint])
     except (ConnectError, NoModelAccepted, JobTimeout, JobRefused) as exc:
@@ -206,9 +211,18 @@ def _run(args: argparse.Namespace, log, journal: Journal | None) -> int:
     return 0 if written else 1
 
 
-def _allow(sim) -> list[str]:
-    """What a local cluster's workers must allow: a user's simulator's module, or gymnasium."""
+def allow_for(sim, data=None) -> list[str]:
+    """What a local cluster's workers must allow: a user's simulator's module (or
+    gymnasium), and the modules of users' policies in the log."""
     if envs.config_of(sim) is not None:
-        return ["gymnasium"]
-    path = envs.resolve(envs.spec_of(sim))
-    return [path.split(":")[0]] if path else []
+        modules = ["gymnasium"]
+    else:
+        path = envs.resolve(envs.spec_of(sim))
+        modules = [path.split(":")[0]] if path else []
+    for policy in getattr(data, "policies", ()):
+        d = policy.to_dict()
+        while d.get("kind") == "epsilon-greedy":
+            d = d["base"]
+        if ":" in d.get("kind", "") and d["kind"].split(":")[0] not in modules:
+            modules.append(d["kind"].split(":")[0])
+    return modules

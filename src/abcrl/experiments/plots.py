@@ -81,3 +81,26 @@ def fig3(summary: list[dict], env: str, path: Path) -> None:
     fig.tight_layout()
     save_png(fig, path)
     plt.close(fig)
+
+
+def online(summary: dict, path: Path) -> None:
+    """``abcrl online``'s figure: the deployed policy's value per round beside LSPI on the
+    same log, and the posterior's sd per parameter per round (relative to round 1)."""
+    plt = pyplot()
+    rounds = summary["rounds"]
+    r = [x["round"] for x in rounds]
+    fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4.2))
+    left.plot(r, [x["value"] for x in rounds], "-o", ms=3, label="ABC-LSPI (Thompson)")
+    left.plot(r, [x["lspi"] for x in rounds], "-o", ms=3, label="LSPI on the same log")
+    left.plot(r, [x["realised"] for x in rounds], ":", label="realised (the round's episodes)")
+    left.set(xlabel="round", ylabel="value in the real environment", title=summary["env"])
+    left.legend(fontsize=8)
+    sd = [x["posterior"]["sd"] for x in rounds]
+    for i, name in enumerate(summary["params"]):
+        first = sd[0][i] or 1.0
+        right.plot(r, [s[i] / first for s in sd], "-o", ms=3, label=name)
+    right.set(xlabel="round", ylabel="posterior sd / round 1's", yscale="log")
+    right.legend(fontsize=8, ncol=2)
+    fig.tight_layout()
+    save_png(fig, path)
+    plt.close(fig)

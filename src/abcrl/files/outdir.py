@@ -74,6 +74,7 @@ OUR_FILES = frozenset(
     | {"journal.sqlite-wal", "journal.sqlite-shm"}
     | {f"{n}.png" for n in ("posterior-marginals", "posterior-pairs", "rounds", "distances")}
     | {"policy.png"}
+    | {"online.json", "history.npz", "online.png"}  # abcrl online's
 )
 
 
@@ -130,6 +131,11 @@ def write_out(out: str | Path, run: FinishedRun, encode_spec: SpecEncoder) -> No
     failure ``out`` is as it was (the previous run's folder, or none) and no
     temporary folder is left behind.
     """
+    write_folder(out, lambda tmp: _write_files(tmp, run, encode_spec))
+
+
+def write_folder(out: str | Path, fill: Callable[[Path], None]) -> None:
+    """Make ``out`` the folder ``fill(tmp)`` writes, whole or not at all (OutDirError)."""
     out = Path(os.path.realpath(out))  # a symbolic link to a folder: replace the folder
     check_out(out)
     _remove_leftovers(out)
@@ -138,7 +144,7 @@ def write_out(out: str | Path, run: FinishedRun, encode_spec: SpecEncoder) -> No
         shutil.rmtree(tmp, ignore_errors=True)
         out.parent.mkdir(parents=True, exist_ok=True)
         tmp.mkdir()
-        _write_files(tmp, run, encode_spec)
+        fill(tmp)
         _fsync(tmp)
         _put_in_place(tmp, out)
     except (OSError, sqlite3.Error, JournalError) as exc:
@@ -240,17 +246,22 @@ def _write_files(out: Path, finished: FinishedRun, encode_spec: SpecEncoder) -> 
         tried = abc.tickets.take(abc.tickets.ticket < abc.rounds * n_sam)
         _save_npz(out / "tickets.npz", **_tickets(tried, e0, n_sam))
     _save_npz(out / "posterior.npz", **_tickets(abc.posterior, e0, n_sam))
-    policy = finished.planned.policy.to_dict()  # policy.npz holds its fields as arrays
-    basis = policy["basis"]
+    save_policy(out / "policy.npz", finished.planned.policy)
+    _journal(out / "journal.sqlite", finished, encode_spec)
+    atomic.write_text(out / "result.json", json.dumps(result, indent=1))
+
+
+def save_policy(path: Path, policy: Policy) -> None:
+    """policy.npz: a linear-greedy policy's basis low/high/k and weights."""
+    d = policy.to_dict()
+    basis = d["basis"]
     _save_npz(
-        out / "policy.npz",
+        path,
         low=np.asarray(basis["low"]),
         high=np.asarray(basis["high"]),
         k=np.array(basis["k"]),
-        weights=np.asarray(policy["weights"]),
+        weights=np.asarray(d["weights"]),
     )
-    _journal(out / "journal.sqlite", finished, encode_spec)
-    atomic.write_text(out / "result.json", json.dumps(result, indent=1))
 
 
 def policy_from_npz(arrays) -> Policy:

@@ -1,0 +1,260 @@
+"""``abcrl online``: the ABC-Thompson loop (abcrl.online) on a cluster, a local one by default.
+
+Each round is a cluster job of its own, journaled as ``LOOP-rR``. ``--resume LOOP``
+runs the loop again from its journaled record: a finished round gives its
+journaled result (and its acted episodes again, which depend on that result and
+the seed alone), the interrupted round resumes its tickets, the rest run anew.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import time
+import uuid
+from pathlib import Path
+
+from abcrl import envs
+from abcrl.cli import options
+from abcrl.cli.jobs import UsageError, check_job_source, file_sha256, given, resolve_job
+from abcrl.cli.run import PLANNERS, SAMPLERS, _interrupt, add_cluster, allow_for
+from abcrl.files.datafile import DataFileError, load_history, save_history
+from abcrl.files.journal import Journal, JournalError, default_path
+from abcrl.files.outdir import OutDirError, check_out, save_policy, write_folder
+from abcrl.net.session import ConfigError, ConnectError, client_config, open_session
+from abcrl.online import OnlineLoop, OnlineSettings, policy_of
+from abcrl.priors import prior_from_spec
+from abcrl.rejection import NoModelAccepted
+from abcrl.services.common import setup_logging
+from abcrl.services.coordinator.api import JobElsewhere, solve_on_cluster
+from abcrl.services.coordinator.cluster import LocalCluster
+from abcrl.services.coordinator.errors import JobRefused, JobTimeout
+from abcrl.solve import SolveSettings
+
+
+def add(sub) -> None:
+    p = sub.add_parser(
+        "online",
+        help="the online loop: ABC, plan, act, append, round after round (on a cluster)",
+        description="ABC-Thompson sampling: each round runs ABC-RL on every episode so far "
+        "(each under its own policy), plans in the accepted model, acts --episodes episodes "
+        "in the real environment with that policy and appends them. Runs on a local cluster "
+        "unless --connect is given; every round is journaled (--resume LOOP_ID).",
+        allow_abbrev=False,
+    )
+    options.add_job(p)
+    p.add_argument("--rounds", type=options.integer(1, 10_000), default=options.SUPPRESS,
+                   help="rounds R")  # fmt: skip
+    p.add_argument("--episodes", type=options.positive_int, default=options.SUPPRESS,
+                   help="episodes M acted in the real environment per round")  # fmt: skip
+    p.add_argument(
+        "--explore", type=options.number(low=0, high=1), default=options.SUPPRESS,
+        help="act ε-greedily with this ε (default 0: the planned policy itself)",
+    )  # fmt: skip
+    p.add_argument(
+        "--optimum", type=options.number(), default=options.SUPPRESS,
+        help="the optimal value per episode, if known: regret is counted against it",
+    )  # fmt: skip
+    add_cluster(p, "loop")
+    p.set_defaults(func=online, error=p.error)
+
+
+def online(args: argparse.Namespace) -> int:
+    if args.connect and (given(args, "samplers") or given(args, "planners")):
+        args.error("--samplers and --planners size a local cluster: not with --connect")
+    loop_flags = ("rounds", "episodes", "explore", "optimum")
+    if args.resume:
+        if args.job or any(given(args, d) for d in ("env", "ndat", "data", *loop_flags)):
+            args.error("--resume LOOP_ID takes the loop's own settings: drop the job's flags")
+    else:
+        check_job_source(args, "a job file")
+        if not (given(args, "rounds") and given(args, "episodes")):
+            args.error("the following arguments are required: --rounds, --episodes")
+    signal.signal(signal.SIGINT, _interrupt)
+    signal.signal(signal.SIGTERM, _interrupt)
+    log = setup_logging("coordinator", "online", args.verbose)
+    if not args.verbose:
+        log.setLevel("WARNING")
+    journal = None
+    try:
+        path = Path(args.journal or default_path())
+        if args.resume and (args.no_journal or not path.is_file()):
+            raise UsageError(f"--resume {args.resume}: no journal at {path} (see --journal)")
+        journal = None if args.no_journal else Journal(path)
+        return _online(args, log, journal)
+    except (JournalError, UsageError, JobElsewhere, ConfigError, OutDirError) as exc:
+        print(f"abcrl online: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        if journal is not None:
+            journal.close()
+
+
+def _new_loop(args: argparse.Namespace) -> tuple[OnlineLoop, dict]:
+    """The loop the flags describe, and the record every round's journal entry keeps."""
+    try:
+        sim, settings, prior, data, data_path = resolve_job(args)
+        on = OnlineSettings(
+            rounds=args.rounds, episodes=args.episodes,
+            explore=getattr(args, "explore", 0.0), optimum=getattr(args, "optimum", None),
+        )  # fmt: skip
+        loop = OnlineLoop(sim, settings, on, prior=prior, data=data)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    record = {
+        "loop": f"loop-{uuid.uuid4().hex[:12]}",
+        "env": envs.spec_of(sim),
+        "simulator_config": envs.config_of(sim),
+        "settings": settings.to_dict(),
+        "prior": None if prior is None else prior.to_spec(),
+        "data": None,
+        "online": {
+            "rounds": on.rounds,
+            "episodes": on.episodes,
+            "explore": on.explore,
+            "optimum": on.optimum,
+        },
+    }
+    if data_path:
+        record["data"] = {"path": str(Path(data_path).resolve()), "sha256": file_sha256(data_path)}
+    return loop, record
+
+
+def _resumed_loop(args: argparse.Namespace, journal: Journal) -> tuple[OnlineLoop, dict]:
+    first = journal.load(f"{args.resume}-r1")  # JournalError names a loop it does not hold
+    record = first.run.get("online_loop")
+    try:
+        sim = envs.make(record["env"], config=record.get("simulator_config"))
+        settings = SolveSettings.from_dict(record["settings"])
+        prior = prior_from_spec(record["prior"]) if record.get("prior") else None
+        on = OnlineSettings(**record["online"])
+        data = None
+        if record.get("data"):
+            path = record["data"]["path"]
+            data = load_history(path, sim, gamma=settings.gamma)
+            if file_sha256(path) != record["data"]["sha256"]:
+                raise UsageError(f"loop {args.resume}: the data file {path!r} changed since")
+    except DataFileError as exc:
+        raise UsageError(str(exc)) from None
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        raise JournalError(
+            f"loop {args.resume}: its journaled record is unusable: {exc!r}"
+        ) from None
+    return OnlineLoop(sim, settings, on, prior=prior, data=data), record
+
+
+def _online(args: argparse.Namespace, log, journal: Journal | None) -> int:
+    client_config(args.connect or [], config_file=args.config)  # ConfigError before any work
+    if getattr(args, "out", None):
+        check_out(args.out)
+    loop, record = _resumed_loop(args, journal) if args.resume else _new_loop(args)
+    loop_id = record["loop"]
+    if journal is not None and not args.resume:
+        print(f"abcrl online: loop {loop_id} journaled in {journal.path} (after a crash: "
+              f"abcrl online --resume {loop_id})", file=sys.stderr, flush=True)  # fmt: skip
+    known = {j["id"] for j in journal.jobs()} if journal is not None else set()
+    extra = {"workers": {}, "refused": {}}
+
+    def solver(sim, st, prior, data, r):
+        job_id = f"{loop_id}-r{r}"
+        resume = None
+        if job_id in known:
+            jj = journal.load(job_id)
+            if jj.finished:
+                return jj.result
+            journal.lock(job_id)
+            resume = jj
+        result = solve_on_cluster(
+            session, sim, st, log, data=data, prior=prior, journal=journal, resume=resume,
+            job_id=job_id, timeout=args.timeout, plan_timeout=args.plan_timeout,
+            run_record={"env": envs.spec_of(sim), "settings": st.to_dict(),
+                        "online_loop": record, "round": r},
+        )  # fmt: skip
+        for k in ("workers", "refused"):
+            extra[k].update(result.pop(k))
+        for k in ("job", "dropped", "journal"):
+            result.pop(k)
+        if journal is not None:
+            journal.finish(job_id, result)
+        return result
+
+    loop.solver = solver
+    samplers = getattr(args, "samplers", SAMPLERS)
+    planners = getattr(args, "planners", PLANNERS)
+    t0 = time.perf_counter()
+    session = None
+    try:
+        if args.connect:
+            endpoints = args.connect
+            cluster = None
+        else:
+            cluster = LocalCluster(samplers, planners, verbose=args.verbose,
+                                   allow=allow_for(loop.sim, loop.data))  # fmt: skip
+            endpoints = [cluster.__enter__()]
+        try:
+            conf = client_config(endpoints, config_file=args.config, lease_ms=None)
+            with open_session(conf, ", ".join(endpoints)) as session:
+                while not loop.done:
+                    rnd = loop.step()
+                    print(_progress(rnd, loop), file=sys.stderr, flush=True)
+        finally:
+            if cluster is not None:
+                cluster.__exit__(None, None, None)
+    except (ConnectError, NoModelAccepted, JobTimeout, JobRefused) as exc:
+        print(f"abcrl online: round {len(loop.rounds) + 1}: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        again = f"; abcrl online --resume {loop_id} goes on" if journal is not None else ""
+        print(f"abcrl online: interrupted in round {len(loop.rounds) + 1}{again}",
+              file=sys.stderr)  # fmt: skip
+        return 130
+    summary = loop.summary()
+    summary["loop"] = loop_id
+    summary["seconds"] = time.perf_counter() - t0
+    summary.update(extra)
+    if getattr(args, "out", None):
+        _write_out(args.out, loop, summary)
+    if args.json:
+        json.dump(summary, sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        print(f"abcrl online  env={summary['env']}  seed={summary['seed']}  loop={loop_id}: "
+              f"{len(loop.rounds)} rounds in {summary['seconds']:.1f} s")  # fmt: skip
+    return 0
+
+
+def _progress(rnd: dict, loop: OnlineLoop) -> str:
+    names = loop.sim.param_names
+    post = ", ".join(
+        f"{n} {m:.4g}±{s:.2g}"
+        for n, m, s in zip(names, rnd["posterior"]["mean"], rnd["posterior"]["sd"], strict=True)
+    )
+    return (
+        f"  round {rnd['round']}/{loop.online.rounds}: {rnd['episodes']} episodes, "
+        f"ε {rnd['epsilon']:g}, value {rnd['value']:.2f} (LSPI {rnd['lspi']:.2f}), realised "
+        f"{rnd['realised']:.2f}, {rnd['seconds']:.1f} s; posterior of {rnd['posterior']['size']}: "
+        f"{post}"
+    )
+
+
+def _write_out(out: str, loop: OnlineLoop, summary: dict) -> None:
+    """DIR/online.json, history.npz (every episode with its policy: the log to go on
+    from), policy.npz (the last round's planned policy), online.png."""
+    from abcrl.experiments import plots  # matplotlib only when a folder is asked for
+
+    def fill(tmp: Path) -> None:
+        (tmp / "online.json").write_text(json.dumps(summary, indent=1))
+        save_history(tmp / "history.npz", loop.data)
+        save_policy(tmp / "policy.npz", policy_of(loop.results[-1]))
+        try:
+            plots.online(summary, tmp / "online.png")
+        except RuntimeError as exc:  # no matplotlib: the rest is still worth having
+            print(f"abcrl online: no online.png: {exc}", file=sys.stderr)
+
+    try:
+        write_folder(out, fill)
+    except OutDirError as exc:
+        print(f"abcrl online: {exc}; the result is on stdout only", file=sys.stderr)
+

@@ -1,0 +1,196 @@
+"""ABC-Thompson sampling round by round: the online loop the paper frames ABC-RL as.
+
+Round r (1 … R):
+
+1. ABC-RL on every episode so far, each logged policy simulated and compared
+   with its own episodes (abcrl.tickets);
+2. plan in the accepted model (Thompson's draw from the approximate posterior);
+3. act M episodes in the real environment with that policy (ε-greedy with
+   ``explore``), and append them to the log with the policy that made them.
+
+Each round is an ordinary ``solve`` job with seed :func:`round_seed` (job seed,
+r), so a round's answer depends on the loop's seed and its data alone, on a
+cluster as in one process; a notebook can call :meth:`OnlineLoop.step` round by
+round. The real environment here is the simulator at θ* (a gymnasium
+environment at its own constants); a real system is driven by hand instead
+(docs/online.md).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from abcrl.checks import check_int, check_real
+from abcrl.envs.base import Simulator
+from abcrl.history import join
+from abcrl.limits import check_data_size
+from abcrl.policies import EpsilonGreedyPolicy, LinearGreedyPolicy, Policy, policy_from_dict
+from abcrl.priors import Prior
+from abcrl.rollout import Episodes
+from abcrl.seeding import Purpose, check_seed, stream
+from abcrl.solve import SolveSettings, observe, solve
+
+
+@dataclass(frozen=True)
+class OnlineSettings:
+    """The loop's own knobs; every other setting is the rounds' SolveSettings."""
+
+    rounds: int  # R
+    episodes: int  # M, acted per round in the real environment
+    explore: float = 0.0  # ε of the deployed ε-greedy policy (0: greedy)
+    #: The optimal value per episode, when known: regret is counted against it.
+    optimum: float | None = None
+
+    def __post_init__(self) -> None:
+        check_int("rounds", self.rounds, low=1, high=10_000)
+        check_int("episodes", self.episodes, low=1)
+        check_real("explore", self.explore, low=0, high=1)
+        if self.optimum is not None:
+            check_real("optimum", self.optimum)
+
+
+def round_seed(seed: int, r: int) -> int:
+    """Round r's job seed: drawn from (seed, ONLINE, r), so no two rounds share streams."""
+    return int(stream(check_seed(seed), Purpose.ONLINE, r).integers(2**63))
+
+
+#: Runs one round's job: (simulator, the round's settings, prior, data, round) → solve's result.
+Solver = Callable[[Simulator, SolveSettings, "Prior | None", Episodes, int], dict]
+
+
+def solve_locally(
+    sim: Simulator, settings: SolveSettings, prior: Prior | None, data: Episodes, r: int
+) -> dict:
+    return solve(sim, settings, prior, data=data)
+
+
+def policy_of(result: dict[str, Any]) -> LinearGreedyPolicy:
+    """The policy a solve result returned (its ``policy`` record)."""
+    d = {"kind": "linear-greedy", **{k: result["policy"][k] for k in ("basis", "weights")}}
+    return policy_from_dict(d)  # type: ignore[return-value]
+
+
+class OnlineLoop:
+    """The loop, one :meth:`step` per round; :attr:`data` is the log so far.
+
+    ``data`` is the starting log (default: ``settings.n_dat`` episodes of the
+    uniformly random policy, drawn as ``solve`` draws them); ``solver`` runs a
+    round's job (default: in this process; abcrl.cli.online passes a cluster's).
+    """
+
+    def __init__(
+        self,
+        sim: Simulator,
+        settings: SolveSettings,
+        online: OnlineSettings,
+        *,
+        prior: Prior | None = None,
+        data: Episodes | None = None,
+        solver: Solver = solve_locally,
+    ) -> None:
+        self.sim, self.settings, self.online, self.prior = sim, settings, online, prior
+        self.solver = solver
+        final = (data.utility.size if data is not None else settings.n_dat) + (
+            online.rounds * online.episodes
+        )
+        check_data_size(n_dat=final, horizon=settings.horizon)  # the log's final size
+        if data is None:
+            data = observe(
+                sim, settings.n_dat, settings.seed, horizon=settings.horizon, gamma=settings.gamma
+            )
+        self.data = data
+        self.rounds: list[dict[str, Any]] = []
+        self.results: list[dict[str, Any]] = []
+        self.policy: Policy | None = None
+        self._regret = 0.0
+        self._seconds = 0.0
+
+    @property
+    def done(self) -> bool:
+        return len(self.rounds) >= self.online.rounds
+
+    def round_settings(self, r: int) -> SolveSettings:
+        """Round r's job: the loop's settings on the log so far, with round r's seed."""
+        return replace(
+            self.settings, n_dat=int(self.data.utility.size), seed=round_seed(self.settings.seed, r)
+        )
+
+    def step(self) -> dict[str, Any]:
+        """Run the next round; returns its record (as ``rounds`` in :meth:`summary` holds it)."""
+        if self.done:
+            raise RuntimeError(f"the loop has run its {self.online.rounds} rounds")
+        r = len(self.rounds) + 1
+        t0 = time.perf_counter()
+        st = self.round_settings(r)
+        result = self.solver(self.sim, st, self.prior, self.data, r)
+        planned = policy_of(result)
+        explore = self.online.explore
+        deployed = EpsilonGreedyPolicy(planned, explore) if explore > 0 else planned
+        acted = observe(
+            self.sim, self.online.episodes, st.seed, horizon=st.horizon, gamma=st.gamma,
+            policy=deployed,
+        )  # fmt: skip
+        episodes_before = int(self.data.utility.size)
+        self.data = join([self.data, acted])
+        self.policy = deployed
+        seconds = time.perf_counter() - t0
+        self._seconds += seconds
+        record = self._record(r, episodes_before, result, acted, seconds)
+        self.rounds.append(record)
+        self.results.append(result)
+        return record
+
+    def _record(
+        self, r: int, before: int, result: dict, acted: Episodes, seconds: float
+    ) -> dict[str, Any]:
+        theta = np.asarray(result["posterior"]["theta"], dtype=np.float64)
+        record: dict[str, Any] = {
+            "round": r,
+            "episodes": before,  # what the round's ABC saw
+            "seed": result["seed"],
+            "accepted": result["accepted"],
+            "posterior": {
+                "mean": theta.mean(axis=0).tolist(),
+                "sd": theta.std(axis=0).tolist(),
+                "size": int(theta.shape[0]),
+            },
+            "epsilon": result["epsilon"],
+            "value": result["values"]["abc_lspi"],  # the planned policy's, greedy
+            "lspi": result["values"]["lspi"],  # LSPI on the same log
+            "realised": float(acted.utility.mean()),  # the round's own M episodes
+            "seconds": seconds,
+            "timing": {k: v for k, v in result["seconds"].items() if k != "total"},
+        }
+        if self.online.optimum is not None:
+            self._regret += float(np.sum(self.online.optimum - acted.utility))
+            record["regret"] = self._regret
+        return record
+
+    def run(self) -> dict[str, Any]:
+        """Every round left; returns :meth:`summary`."""
+        while not self.done:
+            self.step()
+        return self.summary()
+
+    def summary(self) -> dict[str, Any]:
+        """``{"env", "seed", "rounds", "policy", "seconds"}`` plus the loop's settings."""
+        return {
+            "env": self.sim.name,
+            "seed": self.settings.seed,
+            "params": list(self.sim.param_names),
+            "theta_star": list(self.sim.theta_star),
+            "online": {
+                "rounds": self.online.rounds,
+                "episodes": self.online.episodes,
+                "explore": self.online.explore,
+                "optimum": self.online.optimum,
+            },
+            "rounds": self.rounds,
+            "policy": None if self.policy is None else self.policy.to_dict(),
+            "seconds": self._seconds,
+        }

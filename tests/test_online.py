@@ -1,0 +1,139 @@
+"""The online loop: rounds of ABC, planning, acting and appending, in process and on a cluster.
+
+The cluster tests use real processes on loopback: the loop gives the rounds of
+the in-process loop for one or two samplers, and after a SIGKILL of the
+coordinator mid-loop ``--resume`` finishes it with the same rounds.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import re
+import signal
+import sqlite3
+import subprocess
+import time
+
+import numpy as np
+import pytest
+from cluster import ABCRL, Cluster
+
+from abcrl import envs
+from abcrl.online import OnlineLoop, OnlineSettings, round_seed
+from abcrl.rejection import AbcSettings
+from abcrl.solve import SolveSettings
+
+LOOP = ["--env", "mountain-car", "--ndat", "5", "--rounds", "3", "--episodes", "5"]
+LOOP += ["--statistic", "utility", "--nsam", "100", "--nrol", "200", "--eval-episodes", "20"]
+LOOP += ["--ntrj", "20"]
+SETTINGS = SolveSettings(
+    n_dat=5, statistic="utility", abc=AbcSettings(n_sam=100), n_rol=200, eval_episodes=20,
+    n_trj=20,
+)  # fmt: skip
+ONLINE = OnlineSettings(rounds=3, episodes=5)
+#: What two runs of one loop must agree on, round by round (not timings or workers).
+SAME = ("round", "episodes", "seed", "accepted", "posterior", "epsilon", "value", "lspi",
+        "realised")  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def reference() -> dict:
+    return OnlineLoop(envs.make("mountain-car"), SETTINGS, ONLINE).run()
+
+
+def same_rounds(a: dict, b: dict) -> None:
+    assert len(a["rounds"]) == len(b["rounds"]) == ONLINE.rounds
+    for x, y in zip(a["rounds"], b["rounds"], strict=True):
+        assert {k: x[k] for k in SAME} == {k: y[k] for k in SAME}, x["round"]
+    assert a["policy"] == b["policy"]
+
+
+def test_each_round_learns_from_every_episode_so_far_under_its_own_policy(reference):
+    rounds = reference["rounds"]
+    assert [r["episodes"] for r in rounds] == [5, 10, 15]
+    assert len({r["seed"] for r in rounds}) == 3
+    assert rounds[0]["seed"] == round_seed(SETTINGS.seed, 1)
+    loop = OnlineLoop(envs.make("mountain-car"), SETTINGS, ONLINE)
+    first = loop.step()
+    assert first == {**rounds[0], "seconds": first["seconds"], "timing": first["timing"]}
+    # the log now holds the random start and the round's own policy, 5 episodes each
+    assert loop.data.utility.size == 10 and len(loop.data.policies) == 2
+    assert np.bincount(loop.data.policy).tolist() == [5, 5]
+    post = rounds[-1]["posterior"]
+    assert len(post["mean"]) == len(post["sd"]) == 7
+
+
+def test_bad_loop_settings_are_one_line_and_exit_2(tmp_path):
+    for args, text in (
+        (["--env", "mountain-car", "--ndat", "5", "--episodes", "5"], "--rounds, --episodes"),
+        ([*LOOP, "--explore", "2"], "--explore"),
+        ([*LOOP, "--resume", "loop-0"], "--resume LOOP_ID takes the loop's own settings"),
+    ):
+        proc = subprocess.run([*ABCRL, "online", *args, "--no-journal"], capture_output=True,
+                              text=True, timeout=60, cwd=tmp_path)  # fmt: skip
+        assert proc.returncode == 2, proc.stderr
+        assert len(proc.stderr.strip().splitlines()) == 1 and text in proc.stderr, proc.stderr
+
+
+def test_online_on_one_or_two_samplers_gives_the_rounds_of_the_loop_in_process(
+    tmp_path, reference
+):
+    c = Cluster(tmp_path)
+    try:
+        c.sampler("s-1")
+        c.planner("p-1")
+        one = c._start(["online", "--connect", c.endpoint, "--json", *LOOP, "--no-journal"], "o1")
+        same_rounds(reference, one.json(timeout=300))
+        c.sampler("s-2")
+        two = c._start(["online", "--connect", c.endpoint, "--json", *LOOP, "--no-journal",
+                        "--out", str(tmp_path / "out")], "o2")  # fmt: skip
+        out = two.json(timeout=300)
+    finally:
+        c.stop()
+    same_rounds(reference, out)
+    assert set(out["workers"]) == {"s-1", "s-2"}
+    written = json.loads((tmp_path / "out" / "online.json").read_text())
+    same_rounds(reference, written)
+    assert {p.name for p in (tmp_path / "out").iterdir()} >= {
+        "online.json", "history.npz", "policy.npz", "online.png",
+    }  # fmt: skip
+
+
+def test_a_loop_killed_mid_round_resumes_to_the_same_rounds(tmp_path, reference):
+    journal = str(tmp_path / "journal.sqlite")
+    c = Cluster(tmp_path)
+    try:
+        c.sampler("s-1")
+        c.sampler("s-2")
+        c.planner("p-1")
+        first = c._start(["online", "--connect", c.endpoint, "--json", "--verbose", *LOOP,
+                          "--journal", journal], "online-1")  # fmt: skip
+        line = first.wait_for_line("journaled in", timeout=60)
+        loop_id = re.search(r"loop (loop-[0-9a-f]+) journaled", line).group(1)
+        first.wait_for_line("round 1/3", timeout=180)
+        journaled = _wait_for_tickets(journal, f"{loop_id}-r2")  # round 2 is under way
+        first.signal(signal.SIGKILL)
+        assert first.finish(timeout=30) == -signal.SIGKILL
+        again = c._start(["online", "--connect", c.endpoint, "--json", "--resume", loop_id,
+                          "--journal", journal], "online-2")  # fmt: skip
+        out = again.json(timeout=300)
+    finally:
+        c.stop()
+    same_rounds(reference, out)
+    assert out["loop"] == loop_id
+    assert journaled > 0
+    assert "resumed: 0 journaled tickets" not in "".join(again.lines)
+
+
+def _wait_for_tickets(journal: str, job_id: str, timeout: float = 120.0) -> int:
+    """Tickets of ``job_id`` in the journal, once there are some and the job is unfinished."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        with contextlib.suppress(sqlite3.Error), sqlite3.connect(journal, timeout=1) as db:
+            (n,) = db.execute("SELECT COUNT(*) FROM tickets WHERE job = ?", (job_id,)).fetchone()
+            row = db.execute("SELECT finished FROM jobs WHERE id = ?", (job_id,)).fetchone()
+            if n and row is not None and row[0] is None:
+                return n
+        time.sleep(0.005)
+    raise TimeoutError(f"no tickets of {job_id} journaled within {timeout} s")

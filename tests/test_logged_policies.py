@@ -27,6 +27,7 @@ from abcrl.policies import (
     RandomPolicy,
     policy_from_dict,
 )
+from abcrl.policy_mix import PolicyMix
 from abcrl.solve import SolveSettings, observe, ticket_job
 from abcrl.tickets import EarlyRejection, TicketResults, compute_tickets, split_episodes
 
@@ -240,3 +241,33 @@ def test_a_cluster_simulates_a_users_logged_policy_only_where_it_is_allowed(
     assert "policy 'plugins.drift:PushRight' (module plugins.drift) is not allowed here" in (
         out["refused"]["s-strict"]
     )
+
+
+def test_a_mix_acts_bit_for_bit_as_its_policies_one_by_one():
+    """Stacked linear-greedy evaluation (per-row basis and weights) is only faster."""
+    sim = envs.make("mountain-car")
+    rng = np.random.default_rng(5)
+
+    def other_greedy(seed, k=4):
+        low, high = sim.state_bounds(sim.default_prior().sample(np.random.default_rng(seed), 1))
+        basis = RBFBasis(low[0], high[0], k)
+        return LinearGreedyPolicy(basis, rng.normal(size=(3, basis.n_features)))
+
+    policies = (RandomPolicy(3), other_greedy(1), EpsilonGreedyPolicy(other_greedy(2), 0.3),
+                PushRight(0.6), other_greedy(3), other_greedy(4, k=3))  # fmt: skip
+    for pols, counts in ((policies[:5], (3, 4, 5, 2, 6)), (policies, (3, 4, 5, 2, 6, 1))):
+        mix = PolicyMix(pols, counts)
+        g = sum(counts)
+        rows = np.arange(40 * g)
+        rows = rows[rng.random(rows.size) < 0.7]  # as after compaction
+        states = rng.uniform([-1.5, -0.08], [0.6, 0.08], (rows.size, 2))
+        u = rng.random((rows.size, mix.n_uniforms))
+        which = mix.segment_of_rows(rows)
+        alone = np.zeros(rows.size, dtype=np.int64)
+        for i, pol in enumerate(pols):
+            m = which == i
+            alone[m] = pol.act(states[m], u[m, : pol.n_uniforms])
+        assert np.array_equal(mix.act(states, u, rows), alone)
+    # one basis shape: the linear ones act together; two shapes: each alone
+    assert PolicyMix(policies[:5], (1,) * 5)._plan.stacked.tolist() == [1, 2, 4]
+    assert PolicyMix(policies, (1,) * 6)._plan.stacked.size == 0

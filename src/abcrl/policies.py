@@ -160,59 +160,6 @@ class UserPolicy(Policy):
         }
 
 
-@dataclass(frozen=True)
-class PolicyMix:
-    """Several policies sharing a batch: in every group of rows (a ticket's N_trj episodes),
-    the first ``counts[0]`` rows follow ``policies[0]``, the next ``counts[1]``
-    ``policies[1]``, and so on.
-
-    Each policy reads the first ``n_uniforms`` of the mix's ``n_uniforms`` columns,
-    so a row's episode depends on its own policy and stream alone.
-    """
-
-    policies: tuple[Policy, ...]
-    counts: tuple[int, ...]
-
-    def __post_init__(self) -> None:
-        if not self.policies or len(self.policies) != len(self.counts):
-            raise ValueError(
-                f"a policy mix needs one row count per policy, got {len(self.policies)} "
-                f"policies and {len(self.counts)} counts"
-            )
-        for c in self.counts:
-            check_int("rows per policy", c, low=1)
-        if len({p.n_actions for p in self.policies}) != 1:
-            raise ValueError("the policies of a mix must have the same number of actions")
-
-    @property
-    def group_size(self) -> int:
-        return sum(self.counts)
-
-    @property
-    def n_uniforms(self) -> int:
-        return max(p.n_uniforms for p in self.policies)
-
-    def act(self, states: np.ndarray, u: np.ndarray, rows: np.ndarray) -> np.ndarray:
-        """Actions for ``states`` of batch rows ``rows`` (their index decides their policy)."""
-        if len(self.policies) == 1:
-            return self.policies[0].act(states, u[:, : self.policies[0].n_uniforms])
-        which = self.segment_of_rows(rows)
-        action = np.zeros(rows.size, dtype=np.int64)
-        for i, pol in enumerate(self.policies):
-            mine = which == i
-            if mine.any():
-                action[mine] = pol.act(states[mine], u[mine, : pol.n_uniforms])
-        return action
-
-    def segment_of_rows(self, rows: np.ndarray) -> np.ndarray:
-        """The index of the policy each batch row follows."""
-        return np.repeat(np.arange(len(self.counts)), self.counts)[rows % self.group_size]
-
-    def starts(self) -> np.ndarray:
-        """Where each policy's rows start inside a group."""
-        return np.r_[0, np.cumsum(self.counts)[:-1]].astype(np.int64)
-
-
 def policy_from_dict(d: dict[str, Any], allow: Allow = ANY) -> Policy:
     """The inverse of :meth:`Policy.to_dict`; a user's class only where ``allow`` permits it.
 

@@ -20,7 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from abcrl.envs.base import Simulator
-from abcrl.policies import Policy, PolicyMix
+from abcrl.policies import Policy
+from abcrl.policy_mix import PolicyMix
 
 #: Steps of uniforms drawn per stream at a time. Part of the reproducibility
 #: contract: changing it changes every simulated number.

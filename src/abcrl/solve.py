@@ -26,7 +26,8 @@ from abcrl.limits import (
 from abcrl.lspi import LspiResult, LspiSettings
 from abcrl.plain import from_plain, to_plain
 from abcrl.planning import baseline, evaluate, plan
-from abcrl.policies import Policy, PolicyMix, RandomPolicy, policy_from_dict
+from abcrl.policies import Policy, RandomPolicy, policy_from_dict
+from abcrl.policy_mix import PolicyMix
 from abcrl.priors import Prior
 from abcrl.rejection import AbcResult, AbcSettings, abc_rl
 from abcrl.rollout import Episodes, episodes_in_model, horizon_for, simulate, utility_range

@@ -26,7 +26,8 @@ import numpy as np
 from abcrl.checks import check_int, check_real
 from abcrl.envs.base import Simulator
 from abcrl.limits import MAX_LOGGED_POLICIES, MAX_TICKET_STEPS, check_simulated_work
-from abcrl.policies import Policy, PolicyMix
+from abcrl.policies import Policy
+from abcrl.policy_mix import PolicyMix
 from abcrl.priors import Prior
 from abcrl.rollout import StopGroups, simulate
 from abcrl.seeding import Purpose, check_seed, stream

@@ -1,4 +1,5 @@
-"""``abcrl data generate|check``: draw a logged history, or validate and summarise one."""
+"""``abcrl data generate|check|join``: draw a logged history, validate and summarise one, or
+append logs to each other."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ from abcrl import envs
 from abcrl.cli.options import number, positive_int, seed, simulator
 from abcrl.files.datafile import DataFileError, load_history, save_history
 from abcrl.files.outdir import policy_from_npz
+from abcrl.history import join
 from abcrl.limits import check_data_size
 from abcrl.policies import EpsilonGreedyPolicy, Policy, policy_from_dict
 from abcrl.solve import SolveSettings, observe
@@ -55,6 +57,17 @@ def add(sub) -> None:
     p.add_argument("--env", required=True, type=simulator, metavar="SIMULATOR")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=check)
+    p = data.add_parser(
+        "join",
+        help="append logs: one history of all their episodes, each with its policy",
+        description="The episodes of FILE… in order, as one history with each episode's policy "
+        "(a policy in several files is listed once): a round's episodes appended to the log so "
+        "far (docs/online.md). Each file is checked against the simulator first.",
+    )
+    p.add_argument("files", nargs="+", metavar="FILE")
+    p.add_argument("--env", required=True, type=simulator, metavar="SIMULATOR")
+    p.add_argument("--out", required=True, metavar="FILE", help="FILE.npz or FILE.jsonl")
+    p.set_defaults(func=join_logs)
 
 
 def generate(args: argparse.Namespace) -> int:
@@ -151,4 +164,22 @@ def check(args: argparse.Namespace) -> int:
             f"Û_dat = {report['mean_utility']:.4f} (γ = {gamma}); episodes per policy: "
             + ", ".join(f"{p['episodes']} {p['policy']}" for p in per_policy)
         )
+    return 0
+
+
+def join_logs(args: argparse.Namespace) -> int:
+    sim = envs.make(args.env)
+    gamma = SolveSettings().gamma
+    try:
+        parts = [load_history(f, sim, gamma=gamma) for f in args.files]
+        joined = join(parts)
+        check_data_size(n_dat=int(joined.utility.size), horizon=SolveSettings().horizon)
+        save_history(args.out, joined)
+    except ValueError as exc:  # a bad file, a bad suffix, too many episodes
+        print(f"abcrl data join: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"abcrl data join: cannot write {args.out}: {exc.strerror or exc}", file=sys.stderr)
+        return 1
+    print(f"{args.out}: {joined.utility.size} episodes of {len(joined.policies)} policies")
     return 0

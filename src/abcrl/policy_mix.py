@@ -1,0 +1,172 @@
+"""Several policies sharing one lockstep batch: a ticket re-simulating every logged policy.
+
+In every group of rows (a ticket's N_trj episodes) the first ``counts[0]`` rows
+follow ``policies[0]``, the next ``counts[1]`` ``policies[1]``, and so on. Each
+policy reads the first ``n_uniforms`` of the mix's columns, so a row's episode
+depends on its own policy and stream alone.
+
+Acting policy by policy costs a fixed overhead per policy and step, and a log
+of an online loop holds a policy per round, each acting on a few rows. So the
+linear-greedy policies (alone or as the base of an ε-greedy one) that share a
+basis shape are evaluated together, with each row's basis and weights gathered
+per row, in the same operations and order as LinearGreedyPolicy itself: the
+actions are bit for bit those of the policies one by one.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from abcrl.checks import check_int
+from abcrl.policies import EpsilonGreedyPolicy, LinearGreedyPolicy, Policy
+
+
+@dataclass(frozen=True)
+class PolicyMix:
+    """The logged policies as one ticket simulates them: ``counts[i]`` rows of each group
+    follow ``policies[i]``, in order."""
+
+    policies: tuple[Policy, ...]
+    counts: tuple[int, ...]
+    _plan: _Plan | None = field(default=None, init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if not self.policies or len(self.policies) != len(self.counts):
+            raise ValueError(
+                f"a policy mix needs one row count per policy, got {len(self.policies)} "
+                f"policies and {len(self.counts)} counts"
+            )
+        for c in self.counts:
+            check_int("rows per policy", c, low=1)
+        if len({p.n_actions for p in self.policies}) != 1:
+            raise ValueError("the policies of a mix must have the same number of actions")
+        if len(self.policies) > 1:
+            object.__setattr__(self, "_plan", _Plan.of(self.policies))
+
+    @property
+    def group_size(self) -> int:
+        return sum(self.counts)
+
+    @property
+    def n_uniforms(self) -> int:
+        return max(p.n_uniforms for p in self.policies)
+
+    def segment_of_rows(self, rows: np.ndarray) -> np.ndarray:
+        """The index of the policy each batch row follows."""
+        return np.repeat(np.arange(len(self.counts)), self.counts)[rows % self.group_size]
+
+    def starts(self) -> np.ndarray:
+        """Where each policy's rows start inside a group."""
+        return np.r_[0, np.cumsum(self.counts)[:-1]].astype(np.int64)
+
+    def act(self, states: np.ndarray, u: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """Actions for ``states`` of batch rows ``rows`` (their index decides their policy)."""
+        if self._plan is None:
+            return self.policies[0].act(states, u[:, : self.policies[0].n_uniforms])
+        which = self.segment_of_rows(rows)
+        action = np.zeros(rows.size, dtype=np.int64)
+        plan = self._plan
+        if plan.stacked.size:
+            mine = plan.is_stacked[which]
+            if mine.any():
+                action[mine] = plan.act_stacked(states[mine], u[mine], which[mine])
+        for i in plan.alone:
+            mine = which == i
+            if mine.any():
+                pol = self.policies[i]
+                action[mine] = pol.act(states[mine], u[mine, : pol.n_uniforms])
+        return action
+
+
+@dataclass
+class _Plan:
+    """Which policies act together (stacked linear-greedy ones) and which one by one."""
+
+    is_stacked: np.ndarray  # (P,) bool
+    stacked: np.ndarray  # indices of the stacked policies
+    alone: list[int]
+    k: int = 0
+    low: np.ndarray | None = None  # (P, D) per policy (rows of unstacked ones unused)
+    inv_beta: np.ndarray | None = None  # (P, D)
+    centres: np.ndarray | None = None  # (P, D, K)
+    weights: np.ndarray | None = None  # (P, A, F)
+    epsilon: np.ndarray | None = None  # (P,) NaN for a plain linear-greedy policy
+
+    @classmethod
+    def of(cls, policies: tuple[Policy, ...]) -> _Plan:
+        bases = [_linear_core(p) for p in policies]
+        shapes = {(b.basis.dim, b.basis.k, b.n_actions) for b in bases if b is not None}
+        if len(shapes) != 1:  # none, or several shapes: act one by one
+            none = np.zeros(len(policies), dtype=bool)
+            return cls(none, np.zeros(0, np.int64), list(range(len(policies))))
+        ((dim, k, n_actions),) = shapes
+        is_stacked = np.array([b is not None for b in bases])
+        alone = [i for i, s in enumerate(is_stacked) if not s]
+        plan = cls(is_stacked, np.flatnonzero(is_stacked), alone, k)
+        p, f = len(policies), 1 + k**dim
+        plan.low, plan.inv_beta = np.zeros((p, dim)), np.ones((p, dim))
+        plan.centres, plan.weights = np.zeros((p, dim, k)), np.zeros((p, n_actions, f))
+        plan.epsilon = np.full(p, np.nan)
+        for i, (pol, b) in enumerate(zip(policies, bases, strict=True)):
+            if b is None:
+                continue
+            beta = 0.5 * (b.basis.high - b.basis.low) / k
+            plan.inv_beta[i] = 1.0 / beta  # as RBFBasis.features: z *= 1.0 / beta[d]
+            plan.centres[i] = b.basis.centres()
+            plan.weights[i] = b.weights
+            if isinstance(pol, EpsilonGreedyPolicy):
+                plan.epsilon[i] = pol.epsilon
+        return plan
+
+    def act_stacked(self, states: np.ndarray, u: np.ndarray, which: np.ndarray) -> np.ndarray:
+        """The stacked policies' actions, each row with its own policy's basis and weights."""
+        s = np.asarray(states, dtype=np.float64)
+        n, k = s.shape[0], self.k
+        eps = self.epsilon[which]  # NaN: plain linear-greedy (its base reads no uniforms)
+        factors = []
+        for d in range(s.shape[1]):
+            col = np.ascontiguousarray(s[:, d])
+            inv = self.inv_beta[which, d]
+            per_centre = []
+            for i in range(k):
+                z = col - self.centres[which, d, i]
+                z *= inv
+                z *= z
+                z *= -0.5
+                per_centre.append(np.exp(z, out=z))
+            factors.append(per_centre)
+        dim = s.shape[1]
+        feats = [np.ones(n)]
+        for idx in itertools.product(range(k), repeat=dim):
+            if dim == 1:
+                feats.append(factors[0][idx[0]].copy())
+                continue
+            column = factors[0][idx[0]] * factors[1][idx[1]]
+            for d in range(2, dim):
+                column *= factors[d][idx[d]]
+            feats.append(column)
+        w = self.weights[which]  # (n, A, F)
+        q = np.zeros((n, w.shape[1]))
+        for a in range(w.shape[1]):
+            col = q[:, a]
+            for j, feat in enumerate(feats):
+                col += w[:, a, j] * feat
+        action = np.argmax(q, axis=1)
+        mixed = ~np.isnan(eps)
+        if mixed.any():  # as EpsilonGreedyPolicy.act
+            n_actions = w.shape[1]
+            other = np.minimum((u[mixed, 1] * n_actions).astype(np.int64), n_actions - 1)
+            action[mixed] = np.where(u[mixed, 0] < eps[mixed], other, action[mixed])
+        return action
+
+
+def _linear_core(policy: Policy) -> LinearGreedyPolicy | None:
+    """The linear-greedy policy a stacked evaluation can stand in for, or None."""
+    if isinstance(policy, LinearGreedyPolicy):
+        return policy
+    if isinstance(policy, EpsilonGreedyPolicy) and isinstance(policy.base, LinearGreedyPolicy):
+        return policy.base
+    return None

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import sys
 import time
 import uuid
@@ -19,16 +18,15 @@ from pathlib import Path
 from abcrl import envs
 from abcrl.cli import options
 from abcrl.cli.jobs import UsageError, check_job_source, file_sha256, given, resolve_job
-from abcrl.cli.run import PLANNERS, SAMPLERS, _interrupt, add_cluster, allow_for
+from abcrl.cli.run import PLANNERS, SAMPLERS, add_cluster, allow_for, as_coordinator
 from abcrl.files.datafile import DataFileError, load_history, save_history
-from abcrl.files.journal import Journal, JournalError, default_path
+from abcrl.files.journal import Journal, JournalError
 from abcrl.files.outdir import OutDirError, check_out, save_policy, write_folder
-from abcrl.net.session import ConfigError, ConnectError, client_config, open_session
+from abcrl.net.session import ConnectError, client_config, open_session
 from abcrl.online import OnlineLoop, OnlineSettings, policy_of
 from abcrl.priors import prior_from_spec
 from abcrl.rejection import NoModelAccepted
-from abcrl.services.common import setup_logging
-from abcrl.services.coordinator.api import JobElsewhere, solve_on_cluster
+from abcrl.services.coordinator.api import solve_on_cluster
 from abcrl.services.coordinator.cluster import LocalCluster
 from abcrl.services.coordinator.errors import JobRefused, JobTimeout
 from abcrl.solve import SolveSettings
@@ -72,24 +70,7 @@ def online(args: argparse.Namespace) -> int:
         check_job_source(args, "a job file")
         if not (given(args, "rounds") and given(args, "episodes")):
             args.error("the following arguments are required: --rounds, --episodes")
-    signal.signal(signal.SIGINT, _interrupt)
-    signal.signal(signal.SIGTERM, _interrupt)
-    log = setup_logging("coordinator", "online", args.verbose)
-    if not args.verbose:
-        log.setLevel("WARNING")
-    journal = None
-    try:
-        path = Path(args.journal or default_path())
-        if args.resume and (args.no_journal or not path.is_file()):
-            raise UsageError(f"--resume {args.resume}: no journal at {path} (see --journal)")
-        journal = None if args.no_journal else Journal(path)
-        return _online(args, log, journal)
-    except (JournalError, UsageError, JobElsewhere, ConfigError, OutDirError) as exc:
-        print(f"abcrl online: {exc}", file=sys.stderr)
-        return 2
-    finally:
-        if journal is not None:
-            journal.close()
+    return as_coordinator(args, "online", _online)
 
 
 def _new_loop(args: argparse.Namespace) -> tuple[OnlineLoop, dict]:
@@ -147,6 +128,8 @@ def _resumed_loop(args: argparse.Namespace, journal: Journal) -> tuple[OnlineLoo
 
 def _online(args: argparse.Namespace, log, journal: Journal | None) -> int:
     client_config(args.connect or [], config_file=args.config)  # ConfigError before any work
+    if args.resume and journal is None:
+        raise UsageError("--resume needs the journal; drop --no-journal")
     if getattr(args, "out", None):
         check_out(args.out)
     loop, record = _resumed_loop(args, journal) if args.resume else _new_loop(args)

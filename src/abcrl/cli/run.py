@@ -18,6 +18,7 @@ from abcrl.cli import options
 from abcrl.cli.jobs import UsageError, check_job_source, given, job_to_run
 from abcrl.cli.output import keep_for_out, print_result, round_progress
 from abcrl.files.journal import Journal, JournalError, default_path
+from abcrl.files.outdir import OutDirError
 from abcrl.net.session import ConfigError, ConnectError, client_config, open_session
 from abcrl.rejection import NoModelAccepted
 from abcrl.services.common import setup_logging
@@ -104,11 +105,17 @@ def run(args: argparse.Namespace) -> int:
             )
     else:
         check_job_source(args, "a job file, or --resume")
+    return as_coordinator(args, "run", _run)
+
+
+def as_coordinator(args: argparse.Namespace, command: str, body) -> int:
+    """A command that coordinates jobs (run, online): its signals, its log and its journal
+    around ``body(args, log, journal)``; a journal, lock, config or usage problem exits 2."""
     # SIGINT too: Python installs no handler when it starts with SIGINT ignored
     # (a background job of a shell script), and the run must stop on it anyway.
     signal.signal(signal.SIGINT, _interrupt)
     signal.signal(signal.SIGTERM, _interrupt)
-    log = setup_logging("coordinator", "run", args.verbose)
+    log = setup_logging("coordinator", command, args.verbose)
     if not args.verbose:
         log.setLevel("WARNING")
     journal = None
@@ -117,13 +124,13 @@ def run(args: argparse.Namespace) -> int:
         if args.resume and not args.no_journal and not path.is_file():
             raise UsageError(f"--resume {args.resume}: no journal at {path} (see --journal)")
         journal = None if args.no_journal else Journal(path)
-        return _run(args, log, journal)
-    except (JournalError, UsageError, JobElsewhere, ConfigError) as exc:  # lock, journal, config
-        print(f"abcrl run: {exc}", file=sys.stderr)
+        return body(args, log, journal)
+    except (JournalError, UsageError, JobElsewhere, ConfigError, OutDirError) as exc:
+        print(f"abcrl {command}: {exc}", file=sys.stderr)
         return 2
     finally:
         if journal is not None:
-            journal.close()  # releases the job's lock, whatever happened
+            journal.close()  # releases the jobs' locks, whatever happened
 
 
 def _run(args: argparse.Namespace, log, journal: Journal | None) -> int:

@@ -69,6 +69,7 @@ def test_bad_loop_settings_are_one_line_and_exit_2(tmp_path):
         (["--env", "mountain-car", "--ndat", "5", "--episodes", "5"], "--rounds, --episodes"),
         ([*LOOP, "--explore", "2"], "--explore"),
         ([*LOOP, "--resume", "loop-0"], "--resume LOOP_ID takes the loop's own settings"),
+        (["--resume", "loop-0", "--nsam", "5"], "--resume LOOP_ID takes the loop's own settings"),
     ):
         proc = subprocess.run([*ABCRL, "online", *args, "--no-journal"], capture_output=True,
                               text=True, timeout=60, cwd=tmp_path)  # fmt: skip

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from abcrl import envs
 from abcrl.cli import options
-from abcrl.cli.jobs import UsageError, check_job_source, file_sha256, given, resolve_job
+from abcrl.cli.jobs import OVERRIDES, UsageError, check_job_source, file_sha256, given, resolve_job
 from abcrl.cli.run import PLANNERS, SAMPLERS, add_cluster, allow_for, as_coordinator
 from abcrl.files.datafile import DataFileError, load_history, save_history
 from abcrl.files.journal import Journal, JournalError
@@ -64,7 +64,8 @@ def online(args: argparse.Namespace) -> int:
         args.error("--samplers and --planners size a local cluster: not with --connect")
     loop_flags = ("rounds", "episodes", "explore", "optimum")
     if args.resume:
-        if args.job or any(given(args, d) for d in ("env", "ndat", "data", *loop_flags)):
+        job_flags = ("env", "ndat", "data", *loop_flags, *OVERRIDES)
+        if args.job or any(given(args, d) for d in job_flags):
             args.error("--resume LOOP_ID takes the loop's own settings: drop the job's flags")
     else:
         check_job_source(args, "a job file")

@@ -271,3 +271,23 @@ def test_a_mix_acts_bit_for_bit_as_its_policies_one_by_one():
     # one basis shape: the linear ones act together; two shapes: each alone
     assert PolicyMix(policies[:5], (1,) * 5)._plan.stacked.tolist() == [1, 2, 4]
     assert PolicyMix(policies, (1,) * 6)._plan.stacked.size == 0
+
+
+def test_data_generate_refuses_a_policy_file_it_cannot_use_in_one_line(tmp_path):
+    three_d = {"kind": "linear-greedy", "basis": {"kind": "rbf", "low": [0, 0, 0],
+               "high": [1, 1, 1], "k": 4}, "weights": [[0.0] * 65] * 3}  # fmt: skip
+    (tmp_path / "lg3d.json").write_text(json.dumps(three_d))
+    (tmp_path / "junk.npz").write_text("not an archive")
+    np.savez(tmp_path / "partial.npz", low=np.zeros(2))
+    for name, text in (
+        ("lg3d.json", "has a basis over 3 state variables; mountain-car has 2"),
+        ("junk.npz", "not an npz file"),
+        ("partial.npz", "no array 'high'"),
+    ):
+        proc = subprocess.run(
+            [*ABCRL, "data", "generate", "--env", "mountain-car", "--ndat", "2", "--policy",
+             str(tmp_path / name), "--out", str(tmp_path / "o.npz")],
+            capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+        assert proc.returncode == 2, proc.stderr
+        assert len(proc.stderr.strip().splitlines()) == 1 and text in proc.stderr, proc.stderr

@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 import pytest
-from cluster import ABCRL, Cluster
+from cluster import ABCRL, Cluster, free_port
 
 from abcrl import envs
 from abcrl.online import OnlineLoop, OnlineSettings, round_seed
@@ -66,15 +66,37 @@ def test_each_round_learns_from_every_episode_so_far_under_its_own_policy(refere
 
 def test_bad_loop_settings_are_one_line_and_exit_2(tmp_path):
     for args, text in (
-        (["--env", "mountain-car", "--ndat", "5", "--episodes", "5"], "--rounds, --episodes"),
+        (["--env", "mountain-car", "--ndat", "5", "--episodes", "5"], "required: --rounds ("),
         ([*LOOP, "--explore", "2"], "--explore"),
         ([*LOOP, "--resume", "loop-0"], "--resume LOOP_ID takes the loop's own settings"),
         (["--resume", "loop-0", "--nsam", "5"], "--resume LOOP_ID takes the loop's own settings"),
+        ([*LOOP, "--ntrj", "2"], "raise --ntrj to at least 3"),  # a policy per round
+        (["--env", "mountain-car", "--ndat", "5", "--rounds", "2"], "required: --episodes"),
     ):
         proc = subprocess.run([*ABCRL, "online", *args, "--no-journal"], capture_output=True,
                               text=True, timeout=60, cwd=tmp_path)  # fmt: skip
         assert proc.returncode == 2, proc.stderr
         assert len(proc.stderr.strip().splitlines()) == 1 and text in proc.stderr, proc.stderr
+
+
+def test_a_loop_that_never_journaled_a_round_does_not_offer_a_resume(tmp_path):
+    dead = f"tcp/127.0.0.1:{free_port()}"
+    proc = subprocess.run(
+        [*ABCRL, "online", *LOOP, "--connect", dead, "--timeout", "2", "--journal",
+         str(tmp_path / "j.sqlite")], capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert proc.returncode == 1, proc.stderr
+    assert "--resume" not in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_an_out_folder_that_cannot_be_written_exits_1_with_the_result_on_stdout(tmp_path):
+    proc = subprocess.run(
+        [*ABCRL, "online", *LOOP[:5], "1", *LOOP[6:], "--no-journal", "--json", "--samplers",
+         "1", "--out", "/proc/abcrl-cannot-write"], capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert proc.returncode == 1, proc.stderr
+    assert "cannot write --out /proc/abcrl-cannot-write" in proc.stderr
+    assert len(json.loads(proc.stdout)["rounds"]) == 1
 
 
 def test_online_on_one_or_two_samplers_gives_the_rounds_of_the_loop_in_process(
@@ -96,6 +118,7 @@ def test_online_on_one_or_two_samplers_gives_the_rounds_of_the_loop_in_process(
     assert set(out["workers"]) == {"s-1", "s-2"}
     written = json.loads((tmp_path / "out" / "online.json").read_text())
     same_rounds(reference, written)
+    assert "Warning" not in "".join(two.lines)  # online.png with one-point posteriors
     assert {p.name for p in (tmp_path / "out").iterdir()} >= {
         "online.json", "history.npz", "policy.npz", "online.png",
     }  # fmt: skip

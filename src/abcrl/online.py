@@ -33,7 +33,7 @@ from abcrl.policies import EpsilonGreedyPolicy, LinearGreedyPolicy, Policy, poli
 from abcrl.priors import Prior
 from abcrl.rollout import Episodes
 from abcrl.seeding import Purpose, check_seed, stream
-from abcrl.solve import SolveSettings, observe, solve
+from abcrl.solve import SolveSettings, logged_policies, observe, solve
 
 
 @dataclass(frozen=True)
@@ -99,6 +99,16 @@ class OnlineLoop:
             online.rounds * online.episodes
         )
         check_data_size(n_dat=final, horizon=settings.horizon)  # the log's final size
+        if data is not None and data.transitions is not None:
+            if data.transitions.state.shape[1] != sim.state_dim:
+                raise ValueError(f"the log's states are not {sim.name}'s ({sim.state_dim}-D)")
+        start = len(logged_policies(sim, data, 10**9)) if data is not None else 1
+        if start + online.rounds - 1 > settings.n_trj:  # each round logs a policy of its own
+            raise ValueError(
+                f"N_trj = {settings.n_trj} cannot give each of the up to "
+                f"{start + online.rounds - 1} logged policies of round {online.rounds} a "
+                f"simulated episode; raise --ntrj to at least {start + online.rounds - 1}"
+            )
         if data is None:
             data = observe(
                 sim, settings.n_dat, settings.seed, horizon=settings.horizon, gamma=settings.gamma

@@ -178,7 +178,7 @@ def policy_from_dict(d: dict[str, Any], allow: Allow = ANY) -> Policy:
         if kind == "epsilon-greedy":
             return EpsilonGreedyPolicy(policy_from_dict(d["base"], allow), d["epsilon"])
     except KeyError as exc:
-        raise ValueError(f"a {kind} policy needs the field {exc.args[0]!r}") from None
+        raise ValueError(f"policy kind {kind!r} needs the field {exc.args[0]!r}") from None
     if isinstance(kind, str) and ":" in kind:
         cls = load_class(kind, allow, UserPolicy, "policy")
         params = d.get("params", {})

@@ -6,13 +6,14 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import zipfile
 from pathlib import Path
 
 import numpy as np
 
 from abcrl import envs
 from abcrl.cli.options import number, positive_int, seed, simulator
-from abcrl.files.datafile import DataFileError, load_history, save_history
+from abcrl.files.datafile import DataFileError, check_policy, load_history, save_history
 from abcrl.files.outdir import policy_from_npz
 from abcrl.history import join
 from abcrl.limits import check_data_size
@@ -21,14 +22,14 @@ from abcrl.solve import SolveSettings, observe
 
 
 def add(sub) -> None:
-    p = sub.add_parser("data", help="logged histories: generate one, check one")
+    p = sub.add_parser("data", help="logged histories: generate one, check one, join them")
     data = p.add_subparsers(dest="data", required=True, metavar="ACTION")
     p = data.add_parser(
         "generate",
-        help="random-policy episodes of the real environment, written as a history",
-        description="N_dat episodes of the uniformly random policy at θ*, seeded as abcrl solve "
-        "--seed S draws its data, written in the format the suffix names (.npz or .jsonl; "
-        "docs/data-format.md).",
+        help="episodes of the real environment under a policy, written as a history",
+        description="N_dat episodes at θ* of the uniformly random policy (or of --policy), "
+        "seeded as abcrl solve --seed S draws its data, written in the format the suffix names "
+        "(.npz or .jsonl; docs/data-format.md).",
     )
     p.add_argument("--env", required=True, type=simulator, metavar="SIMULATOR")
     p.add_argument("--ndat", type=positive_int, required=True, help="episodes")
@@ -109,21 +110,37 @@ def _policy(args: argparse.Namespace, sim) -> Policy | None:
     path = Path(args.policy)
     try:
         if path.suffix == ".npz":
-            with np.load(path, allow_pickle=False) as z:
-                policy = policy_from_npz({k: z[k] for k in z.files})
+            policy = _policy_npz(path)
         elif path.suffix == ".json":
             policy = policy_from_dict(json.loads(path.read_text()))
         else:
             raise ValueError("must be a policy.npz (from --out) or a .json policy")
-    except (OSError, KeyError, ValueError) as exc:
+        check_policy(policy, sim)
+    except OSError as exc:
+        raise ValueError(f"--policy {path}: {exc.strerror or exc}") from None
+    except ValueError as exc:
         raise ValueError(f"--policy {path}: {exc}") from None
-    if policy.n_actions != sim.n_actions:
-        raise ValueError(
-            f"--policy {path}: {policy.n_actions} actions; {sim.name} has {sim.n_actions}"
-        )
     if args.policy_epsilon is not None:
         policy = EpsilonGreedyPolicy(policy, args.policy_epsilon)
     return policy
+
+
+def _policy_npz(path: Path) -> Policy:
+    """A policy.npz as --out writes it (ValueError saying what is missing or wrong)."""
+    try:
+        z = np.load(path, allow_pickle=False)
+    except (ValueError, OSError, zipfile.BadZipFile, EOFError):
+        raise ValueError("not an npz file (a policy.npz holds low, high, k, weights)") from None
+    with z:
+        missing = [k for k in ("low", "high", "k", "weights") if k not in z.files]
+        if missing:
+            raise ValueError(
+                f"no array {missing[0]!r}: a policy.npz holds low, high, k and weights"
+            )
+        try:
+            return policy_from_npz({k: z[k] for k in z.files})
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"its arrays are not a policy: {exc}") from None
 
 
 def check(args: argparse.Namespace) -> int:
@@ -181,5 +198,6 @@ def join_logs(args: argparse.Namespace) -> int:
     except OSError as exc:
         print(f"abcrl data join: cannot write {args.out}: {exc.strerror or exc}", file=sys.stderr)
         return 1
-    print(f"{args.out}: {joined.utility.size} episodes of {len(joined.policies)} policies")
+    n = len(joined.policies)
+    print(f"{args.out}: {joined.utility.size} episodes of {n} polic{'y' if n == 1 else 'ies'}")
     return 0

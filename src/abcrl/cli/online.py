@@ -56,6 +56,11 @@ def add(sub) -> None:
         help="the optimal value per episode, if known: regret is counted against it",
     )  # fmt: skip
     add_cluster(p, "loop")
+    for action in p._actions:  # add_job's --out says what solve writes
+        if action.dest == "out":
+            action.help = "also write online.json, history.npz, policy.npz, online.png into DIR"
+        if action.dest in ("rounds", "episodes"):
+            action.help += " (required)"
     p.set_defaults(func=online, error=p.error)
 
 
@@ -69,8 +74,9 @@ def online(args: argparse.Namespace) -> int:
             args.error("--resume LOOP_ID takes the loop's own settings: drop the job's flags")
     else:
         check_job_source(args, "a job file")
-        if not (given(args, "rounds") and given(args, "episodes")):
-            args.error("the following arguments are required: --rounds, --episodes")
+        missing = [f"--{d}" for d in ("rounds", "episodes") if not given(args, d)]
+        if missing:
+            args.error(f"the following arguments are required: {', '.join(missing)}")
     return as_coordinator(args, "online", _online)
 
 
@@ -105,7 +111,9 @@ def _new_loop(args: argparse.Namespace) -> tuple[OnlineLoop, dict]:
 
 
 def _resumed_loop(args: argparse.Namespace, journal: Journal) -> tuple[OnlineLoop, dict]:
-    first = journal.load(f"{args.resume}-r1")  # JournalError names a loop it does not hold
+    if f"{args.resume}-r1" not in {j["id"] for j in journal.jobs()}:
+        raise UsageError(f"--resume {args.resume}: no loop of that id in {journal.path}")
+    first = journal.load(f"{args.resume}-r1")
     record = first.run.get("online_loop")
     try:
         sim = envs.make(record["env"], config=record.get("simulator_config"))
@@ -120,6 +128,8 @@ def _resumed_loop(args: argparse.Namespace, journal: Journal) -> tuple[OnlineLoo
                 raise UsageError(f"loop {args.resume}: the data file {path!r} changed since")
     except DataFileError as exc:
         raise UsageError(str(exc)) from None
+    except UsageError:
+        raise
     except (KeyError, TypeError, ValueError, AttributeError) as exc:
         raise JournalError(
             f"loop {args.resume}: its journaled record is unusable: {exc!r}"
@@ -135,10 +145,14 @@ def _online(args: argparse.Namespace, log, journal: Journal | None) -> int:
         check_out(args.out)
     loop, record = _resumed_loop(args, journal) if args.resume else _new_loop(args)
     loop_id = record["loop"]
-    if journal is not None and not args.resume:
-        print(f"abcrl online: loop {loop_id} journaled in {journal.path} (after a crash: "
-              f"abcrl online --resume {loop_id})", file=sys.stderr, flush=True)  # fmt: skip
     known = {j["id"] for j in journal.jobs()} if journal is not None else set()
+    journaled = [f"{loop_id}-r1" in known]
+
+    def announce(job_id: str) -> None:  # round 1's job holds the loop's record: resumable
+        if journal is not None and not journaled[0]:
+            journaled[0] = True
+            print(f"abcrl online: loop {loop_id} journaled in {journal.path} (after a crash: "
+                  f"abcrl online --resume {loop_id})", file=sys.stderr, flush=True)  # fmt: skip
     extra = {"workers": {}, "refused": {}}
 
     def solver(sim, st, prior, data, r):
@@ -152,7 +166,7 @@ def _online(args: argparse.Namespace, log, journal: Journal | None) -> int:
             resume = jj
         result = solve_on_cluster(
             session, sim, st, log, data=data, prior=prior, journal=journal, resume=resume,
-            job_id=job_id, timeout=args.timeout, plan_timeout=args.plan_timeout,
+            job_id=job_id, timeout=args.timeout, plan_timeout=args.plan_timeout, on_start=announce,
             run_record={"env": envs.spec_of(sim), "settings": st.to_dict(),
                         "online_loop": record, "round": r},
         )  # fmt: skip
@@ -190,7 +204,7 @@ def _online(args: argparse.Namespace, log, journal: Journal | None) -> int:
         print(f"abcrl online: round {len(loop.rounds) + 1}: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        again = f"; abcrl online --resume {loop_id} goes on" if journal is not None else ""
+        again = f"; abcrl online --resume {loop_id} goes on" if journaled[0] else ""
         print(f"abcrl online: interrupted in round {len(loop.rounds) + 1}{again}",
               file=sys.stderr)  # fmt: skip
         return 130
@@ -198,15 +212,14 @@ def _online(args: argparse.Namespace, log, journal: Journal | None) -> int:
     summary["loop"] = loop_id
     summary["seconds"] = time.perf_counter() - t0
     summary.update(extra)
-    if getattr(args, "out", None):
-        _write_out(args.out, loop, summary)
+    written = _write_out(args.out, loop, summary) if getattr(args, "out", None) else True
     if args.json:
         json.dump(summary, sys.stdout)
         sys.stdout.write("\n")
     else:
         print(f"abcrl online  env={summary['env']}  seed={summary['seed']}  loop={loop_id}: "
               f"{len(loop.rounds)} rounds in {summary['seconds']:.1f} s")  # fmt: skip
-    return 0
+    return 0 if written else 1
 
 
 def _progress(rnd: dict, loop: OnlineLoop) -> str:
@@ -223,7 +236,7 @@ def _progress(rnd: dict, loop: OnlineLoop) -> str:
     )
 
 
-def _write_out(out: str, loop: OnlineLoop, summary: dict) -> None:
+def _write_out(out: str, loop: OnlineLoop, summary: dict) -> bool:
     """DIR/online.json, history.npz (every episode with its policy: the log to go on
     from), policy.npz (the last round's planned policy), online.png."""
     from abcrl.experiments import plots  # matplotlib only when a folder is asked for
@@ -240,5 +253,7 @@ def _write_out(out: str, loop: OnlineLoop, summary: dict) -> None:
     try:
         write_folder(out, fill)
     except OutDirError as exc:
-        print(f"abcrl online: {exc}; the result is on stdout only", file=sys.stderr)
+        print(f"abcrl online: {exc}", file=sys.stderr)
+        return False
+    return True
 

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 from abcrl.experiments.paper import FIG3, N_DAT
 from abcrl.files.atomic import atomic_path
 
@@ -95,12 +97,14 @@ def online(summary: dict, path: Path) -> None:
     left.plot(r, [x["realised"] for x in rounds], ":", label="realised (the round's episodes)")
     left.set(xlabel="round", ylabel="value in the real environment", title=summary["env"])
     left.legend(fontsize=8)
-    sd = [x["posterior"]["sd"] for x in rounds]
+    sd = np.array([x["posterior"]["sd"] for x in rounds])
+    scale = sd.max(axis=0)  # each parameter's largest sd over the rounds
     for i, name in enumerate(summary["params"]):
-        first = sd[0][i] or 1.0
-        right.plot(r, [s[i] / first for s in sd], "-o", ms=3, label=name)
-    right.set(xlabel="round", ylabel="posterior sd / round 1's", yscale="log")
+        right.plot(r, sd[:, i] / (scale[i] or 1.0), "-o", ms=3, label=name)
+    right.set(xlabel="round", ylabel="posterior sd / its largest", ylim=(0, 1.05))
     right.legend(fontsize=8, ncol=2)
+    for ax in (left, right):
+        ax.xaxis.get_major_locator().set_params(integer=True)
     fig.tight_layout()
     save_png(fig, path)
     plt.close(fig)

@@ -88,18 +88,23 @@ def _policies(path: Path, policies: object, sim: Simulator, allow: Allow) -> tup
             pol = policy_from_dict(d, allow)
         except ValueError as exc:
             raise DataFileError(f"{path}: policy {i}: {exc}") from None
-        if pol.n_actions != sim.n_actions:
-            raise DataFileError(
-                f"{path}: policy {i} has {pol.n_actions} actions; {sim.name} has {sim.n_actions}"
-            )
-        base = getattr(pol, "base", pol)
-        if isinstance(base, LinearGreedyPolicy) and base.basis.dim != sim.state_dim:
-            raise DataFileError(
-                f"{path}: policy {i}'s basis is over {base.basis.dim} state variables; "
-                f"{sim.name} has {sim.state_dim}"
-            )
+        try:
+            check_policy(pol, sim)
+        except ValueError as exc:
+            raise DataFileError(f"{path}: policy {i} {exc}") from None
         out.append(pol)
     return tuple(out)
+
+
+def check_policy(policy: Policy, sim: Simulator) -> None:
+    """ValueError unless ``policy`` can act in ``sim`` (its actions, its basis's states)."""
+    if policy.n_actions != sim.n_actions:
+        raise ValueError(f"has {policy.n_actions} actions; {sim.name} has {sim.n_actions}")
+    base = getattr(policy, "base", policy)
+    if isinstance(base, LinearGreedyPolicy) and base.basis.dim != sim.state_dim:
+        raise ValueError(
+            f"has a basis over {base.basis.dim} state variables; {sim.name} has {sim.state_dim}"
+        )
 
 
 def _read_jsonl(path: Path) -> tuple[list[tuple], list | None]:

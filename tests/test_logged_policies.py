@@ -268,6 +268,12 @@ def test_a_mix_acts_bit_for_bit_as_its_policies_one_by_one():
             m = which == i
             alone[m] = pol.act(states[m], u[m, : pol.n_uniforms])
         assert np.array_equal(mix.act(states, u, rows), alone)
+        moved = states[::-1].copy()  # the same rows a step later: the tables are reused
+        again = np.zeros(rows.size, dtype=np.int64)
+        for i, pol in enumerate(pols):
+            m = which == i
+            again[m] = pol.act(moved[m], u[m, : pol.n_uniforms])
+        assert np.array_equal(mix.act(moved, u, rows), again)
     # one basis shape: the linear ones act together; two shapes: each alone
     assert PolicyMix(policies[:5], (1,) * 5)._plan.stacked.tolist() == [1, 2, 4]
     assert PolicyMix(policies, (1,) * 6)._plan.stacked.size == 0

@@ -32,6 +32,7 @@ class PolicyMix:
     policies: tuple[Policy, ...]
     counts: tuple[int, ...]
     _plan: _Plan | None = field(default=None, init=False, repr=False, compare=False)
+    _tables: list = field(default_factory=list, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if not self.policies or len(self.policies) != len(self.counts):
@@ -63,21 +64,22 @@ class PolicyMix:
         return np.r_[0, np.cumsum(self.counts)[:-1]].astype(np.int64)
 
     def act(self, states: np.ndarray, u: np.ndarray, rows: np.ndarray) -> np.ndarray:
-        """Actions for ``states`` of batch rows ``rows`` (their index decides their policy)."""
+        """Actions for ``states`` of batch rows ``rows`` (their index decides their policy).
+
+        The per-row tables are built once per ``rows`` array (the batch changes its rows
+        only when it compacts) and reused at every step until then.
+        """
         if self._plan is None:
             return self.policies[0].act(states, u[:, : self.policies[0].n_uniforms])
-        which = self.segment_of_rows(rows)
+        if not self._tables or self._tables[0].rows is not rows:
+            self._tables[:] = [_RowTables.of(self._plan, self.segment_of_rows(rows), rows)]
+        t = self._tables[0]
         action = np.zeros(rows.size, dtype=np.int64)
-        plan = self._plan
-        if plan.stacked.size:
-            mine = plan.is_stacked[which]
-            if mine.any():
-                action[mine] = plan.act_stacked(states[mine], u[mine], which[mine])
-        for i in plan.alone:
-            mine = which == i
-            if mine.any():
-                pol = self.policies[i]
-                action[mine] = pol.act(states[mine], u[mine, : pol.n_uniforms])
+        if t.stacked.size:
+            action[t.stacked] = t.act(states[t.stacked], u[t.stacked])
+        for i, idx in t.alone:
+            pol = self.policies[i]
+            action[idx] = pol.act(states[idx], u[idx, : pol.n_uniforms])
         return action
 
 
@@ -121,45 +123,76 @@ class _Plan:
                 plan.epsilon[i] = pol.epsilon
         return plan
 
-    def act_stacked(self, states: np.ndarray, u: np.ndarray, which: np.ndarray) -> np.ndarray:
-        """The stacked policies' actions, each row with its own policy's basis and weights."""
+
+@dataclass
+class _RowTables:
+    """For one batch of rows: which rows act stacked, and their policies' bases and weights
+    gathered per row (contiguous columns, so a step does no gathering)."""
+
+    rows: np.ndarray  # the batch rows these are for (compared by identity)
+    stacked: np.ndarray  # positions of the stacked rows in ``rows``
+    alone: list[tuple[int, np.ndarray]]  # (policy, positions of its rows)
+    k: int
+    centres: list[list[np.ndarray]]  # [d][i]: centre i of dimension d, per stacked row
+    inv_beta: list[np.ndarray]  # [d]
+    weights: list[list[np.ndarray]]  # [a][j]: weight of feature j for action a, per row
+    epsilon: np.ndarray  # per stacked row; NaN: plain linear-greedy
+    mixed: np.ndarray  # positions (among the stacked rows) of ε-greedy ones
+
+    @classmethod
+    def of(cls, plan: _Plan, which: np.ndarray, rows: np.ndarray) -> _RowTables:
+        stacked = np.flatnonzero(plan.is_stacked[which])
+        alone = [(i, np.flatnonzero(which == i)) for i in plan.alone]
+        w = which[stacked]
+        if not stacked.size:
+            return cls(rows, stacked, alone, plan.k, [], [], [], np.zeros(0), np.zeros(0, int))
+        dim = plan.centres.shape[1]
+        centres = [[np.ascontiguousarray(plan.centres[w, d, i]) for i in range(plan.k)]
+                   for d in range(dim)]  # fmt: skip
+        inv_beta = [np.ascontiguousarray(plan.inv_beta[w, d]) for d in range(dim)]
+        n_actions, n_features = plan.weights.shape[1:]
+        weights = [[np.ascontiguousarray(plan.weights[w, a, j]) for j in range(n_features)]
+                   for a in range(n_actions)]  # fmt: skip
+        eps = plan.epsilon[w]
+        return cls(rows, stacked, alone, plan.k, centres, inv_beta, weights, eps,
+                   np.flatnonzero(~np.isnan(eps)))  # fmt: skip
+
+    def act(self, states: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """The stacked rows' actions: RBFBasis.features and LinearGreedyPolicy.q_values's
+        operations in their order, with per-row bases and weights."""
         s = np.asarray(states, dtype=np.float64)
-        n, k = s.shape[0], self.k
-        eps = self.epsilon[which]  # NaN: plain linear-greedy (its base reads no uniforms)
+        n, k, dim = s.shape[0], self.k, s.shape[1]
         factors = []
-        for d in range(s.shape[1]):
+        for d in range(dim):
             col = np.ascontiguousarray(s[:, d])
-            inv = self.inv_beta[which, d]
             per_centre = []
             for i in range(k):
-                z = col - self.centres[which, d, i]
-                z *= inv
+                z = col - self.centres[d][i]
+                z *= self.inv_beta[d]
                 z *= z
                 z *= -0.5
                 per_centre.append(np.exp(z, out=z))
             factors.append(per_centre)
-        dim = s.shape[1]
         feats = [np.ones(n)]
         for idx in itertools.product(range(k), repeat=dim):
             if dim == 1:
-                feats.append(factors[0][idx[0]].copy())
+                feats.append(factors[0][idx[0]])
                 continue
             column = factors[0][idx[0]] * factors[1][idx[1]]
             for d in range(2, dim):
                 column *= factors[d][idx[d]]
             feats.append(column)
-        w = self.weights[which]  # (n, A, F)
-        q = np.zeros((n, w.shape[1]))
-        for a in range(w.shape[1]):
+        q = np.zeros((n, len(self.weights)))
+        for a, per_feature in enumerate(self.weights):
             col = q[:, a]
-            for j, feat in enumerate(feats):
-                col += w[:, a, j] * feat
+            for w, feat in zip(per_feature, feats, strict=True):
+                col += w * feat
         action = np.argmax(q, axis=1)
-        mixed = ~np.isnan(eps)
-        if mixed.any():  # as EpsilonGreedyPolicy.act
-            n_actions = w.shape[1]
-            other = np.minimum((u[mixed, 1] * n_actions).astype(np.int64), n_actions - 1)
-            action[mixed] = np.where(u[mixed, 0] < eps[mixed], other, action[mixed])
+        m = self.mixed
+        if m.size:  # as EpsilonGreedyPolicy.act
+            n_actions = q.shape[1]
+            other = np.minimum((u[m, 1] * n_actions).astype(np.int64), n_actions - 1)
+            action[m] = np.where(u[m, 0] < self.epsilon[m], other, action[m])
         return action
 
 

@@ -31,6 +31,9 @@ class PolicyMix:
 
     policies: tuple[Policy, ...]
     counts: tuple[int, ...]
+    #: Evaluate the linear-greedy policies together (False: one by one; the same actions,
+    #: for benchmarks/policy_mix.py to compare).
+    stack: bool = True
     _plan: _Plan | None = field(default=None, init=False, repr=False, compare=False)
     _tables: list = field(default_factory=list, init=False, repr=False, compare=False)
 
@@ -45,7 +48,7 @@ class PolicyMix:
         if len({p.n_actions for p in self.policies}) != 1:
             raise ValueError("the policies of a mix must have the same number of actions")
         if len(self.policies) > 1:
-            object.__setattr__(self, "_plan", _Plan.of(self.policies))
+            object.__setattr__(self, "_plan", _Plan.of(self.policies, self.stack))
 
     @property
     def group_size(self) -> int:
@@ -98,10 +101,10 @@ class _Plan:
     epsilon: np.ndarray | None = None  # (P,) NaN for a plain linear-greedy policy
 
     @classmethod
-    def of(cls, policies: tuple[Policy, ...]) -> _Plan:
+    def of(cls, policies: tuple[Policy, ...], stack: bool = True) -> _Plan:
         bases = [_linear_core(p) for p in policies]
         shapes = {(b.basis.dim, b.basis.k, b.n_actions) for b in bases if b is not None}
-        if len(shapes) != 1:  # none, or several shapes: act one by one
+        if len(shapes) != 1 or not stack:  # none, or several shapes: act one by one
             none = np.zeros(len(policies), dtype=bool)
             return cls(none, np.zeros(0, np.int64), list(range(len(policies))))
         ((dim, k, n_actions),) = shapes

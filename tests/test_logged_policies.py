@@ -63,6 +63,8 @@ def test_every_kind_round_trips_through_plain_data():
         assert again.to_dict() == pol.to_dict()
     with pytest.raises(ValueError, match="unknown policy kind 'lookup'"):
         policy_from_dict({"kind": "lookup"})
+    with pytest.raises(ValueError, match="policy kind 'random' has no field 'extra'"):
+        policy_from_dict({"kind": "random", "n_actions": 3, "extra": 1})
 
 
 def test_a_users_policy_class_loads_only_where_its_module_is_allowed():

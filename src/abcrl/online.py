@@ -98,7 +98,13 @@ class OnlineLoop:
         final = (data.utility.size if data is not None else settings.n_dat) + (
             online.rounds * online.episodes
         )
-        check_data_size(n_dat=final, horizon=settings.horizon)  # the log's final size
+        try:
+            check_data_size(n_dat=final, horizon=settings.horizon)  # the log's final size
+        except ValueError as exc:
+            raise ValueError(
+                f"the log after {online.rounds} rounds of {online.episodes} episodes holds "
+                f"{final:,} episodes: {exc}"
+            ) from None
         if data is not None and data.transitions is not None:
             if data.transitions.state.shape[1] != sim.state_dim:
                 raise ValueError(f"the log's states are not {sim.name}'s ({sim.state_dim}-D)")

@@ -160,6 +160,14 @@ class UserPolicy(Policy):
         }
 
 
+#: Each built-in kind's fields besides ``kind`` (a user's class has ``params``).
+_FIELDS = {
+    "random": ("n_actions",),
+    "linear-greedy": ("basis", "weights"),
+    "epsilon-greedy": ("epsilon", "base"),
+}
+
+
 def policy_from_dict(d: dict[str, Any], allow: Allow = ANY) -> Policy:
     """The inverse of :meth:`Policy.to_dict`; a user's class only where ``allow`` permits it.
 
@@ -168,6 +176,12 @@ def policy_from_dict(d: dict[str, Any], allow: Allow = ANY) -> Policy:
     if not isinstance(d, dict):
         raise ValueError(f"a policy must be a table with a kind, got {d!r}")
     kind = d.get("kind")
+    fields = _FIELDS.get(kind, ("params",)) if isinstance(kind, str) else ()
+    extra = sorted(str(k) for k in d if k != "kind" and k not in fields)
+    if fields and extra:
+        raise ValueError(
+            f"policy kind {kind!r} has no field {extra[0]!r}; its fields: {', '.join(fields)}"
+        )
     try:
         if kind == "random":
             return RandomPolicy(check_int("n_actions", d["n_actions"], low=1))

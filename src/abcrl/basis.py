@@ -59,32 +59,8 @@ class RBFBasis:
         Built column by column on contiguous 1-D arrays (the result is
         Fortran-ordered): numpy is slow on arrays whose inner dimension is K = 4.
         """
-        s = np.asarray(states, dtype=np.float64)
-        n, k = s.shape[0], self.k
-        beta = 0.5 * (self.high - self.low) / k
-        centres = self.centres()
-        factors = []
-        for d in range(self.dim):
-            col = np.ascontiguousarray(s[:, d])
-            per_centre = []
-            for c in centres[d]:
-                z = col - c
-                z *= 1.0 / beta[d]
-                z *= z
-                z *= -0.5
-                per_centre.append(np.exp(z, out=z))
-            factors.append(per_centre)
-        out = np.empty((n, self.n_features), order="F")
-        out[:, 0] = 1.0
-        for j, idx in enumerate(itertools.product(range(k), repeat=self.dim), start=1):
-            column = out[:, j]
-            if self.dim == 1:
-                column[:] = factors[0][idx[0]]
-                continue
-            np.multiply(factors[0][idx[0]], factors[1][idx[1]], out=column)
-            for d in range(2, self.dim):
-                column *= factors[d][idx[d]]
-        return out
+        beta = 0.5 * (self.high - self.low) / self.k
+        return rbf_features(states, self.centres(), 1.0 / beta, self.k)
 
     def to_dict(self) -> dict[str, Any]:
         return {"kind": "rbf", "low": self.low.tolist(), "high": self.high.tolist(), "k": self.k}
@@ -98,3 +74,36 @@ class RBFBasis:
             np.asarray(d["high"], dtype=np.float64),
             int(d["k"]),
         )
+
+
+def rbf_features(states: np.ndarray, centres, inv_beta, k: int) -> np.ndarray:
+    """ψ(s), shape ``(n, 1 + K^D)``, for grids given as ``centres[d][i]`` and
+    ``inv_beta[d]`` (1/β_d): numbers (one grid, :meth:`RBFBasis.features`) or arrays
+    of one value per row (each row its own grid: abcrl.policy_mix). The operations
+    and their order are the same either way, so a row gets its own grid's features
+    bit for bit.
+    """
+    s = np.asarray(states, dtype=np.float64)
+    n, dim = s.shape
+    factors = []
+    for d in range(dim):
+        col = np.ascontiguousarray(s[:, d])
+        per_centre = []
+        for i in range(k):
+            z = col - centres[d][i]
+            z *= inv_beta[d]
+            z *= z
+            z *= -0.5
+            per_centre.append(np.exp(z, out=z))
+        factors.append(per_centre)
+    out = np.empty((n, 1 + k**dim), order="F")
+    out[:, 0] = 1.0
+    for j, idx in enumerate(itertools.product(range(k), repeat=dim), start=1):
+        column = out[:, j]
+        if dim == 1:
+            column[:] = factors[0][idx[0]]
+            continue
+        np.multiply(factors[0][idx[0]], factors[1][idx[1]], out=column)
+        for d in range(2, dim):
+            column *= factors[d][idx[d]]
+    return out

@@ -84,15 +84,7 @@ class LinearGreedyPolicy(Policy):
         return self.weights.shape[0]
 
     def q_values(self, states: np.ndarray) -> np.ndarray:
-        # An elementwise sum in a fixed order, not BLAS: gemv and gemm round
-        # differently, and a row's action must not depend on its batch.
-        feats = self.basis.features(states)
-        q = np.zeros((feats.shape[0], self.n_actions))
-        for a in range(self.n_actions):
-            col = q[:, a]
-            for j, w in enumerate(self.weights[a]):
-                col += w * feats[:, j]
-        return q
+        return linear_q(self.basis.features(states), self.weights)
 
     def act(self, states: np.ndarray, u: np.ndarray | None = None) -> np.ndarray:
         return np.argmax(self.q_values(states), axis=1)
@@ -130,12 +122,38 @@ class EpsilonGreedyPolicy(Policy):
         return 2 + self.base.n_uniforms
 
     def act(self, states: np.ndarray, u: np.ndarray) -> np.ndarray:
-        greedy = self.base.act(states, u[:, 2:])
-        other = np.minimum((u[:, 1] * self.n_actions).astype(np.int64), self.n_actions - 1)
-        return np.where(u[:, 0] < self.epsilon, other, greedy)
+        return epsilon_mix(self.base.act(states, u[:, 2:]), u, self.epsilon, self.n_actions)
 
     def to_dict(self) -> dict[str, Any]:
         return {"kind": "epsilon-greedy", "epsilon": self.epsilon, "base": self.base.to_dict()}
+
+
+def linear_q(features: np.ndarray, weights) -> np.ndarray:
+    """Q-values Σ_j w_aj ψ_j, shape ``(n, A)``, for ``weights[a][j]`` numbers or per-row
+    arrays (abcrl.policy_mix).
+
+    An elementwise sum in a fixed order, not BLAS: gemv and gemm round differently,
+    and a row's action must not depend on its batch.
+    """
+    q = np.zeros((features.shape[0], len(weights)))
+    for a, per_feature in enumerate(weights):
+        col = q[:, a]
+        for j, w in enumerate(per_feature):
+            col += w * features[:, j]
+    return q
+
+
+def epsilon_mix(greedy: np.ndarray, u: np.ndarray, epsilon, n_actions: int) -> np.ndarray:
+    """ε-greedy from the greedy actions: a uniform action (from ``u[:, 1]``) where
+    ``u[:, 0]`` < ε; ``epsilon`` a number or one per row."""
+    other = np.minimum((u[:, 1] * n_actions).astype(np.int64), n_actions - 1)
+    return np.where(u[:, 0] < epsilon, other, greedy)
+
+
+def linear_greedy(basis: dict[str, Any], weights) -> LinearGreedyPolicy:
+    """A linear-greedy policy from its plain fields, wherever they come from (a result's
+    policy record, a plan reply, a policy.npz); ValueError if they are not one."""
+    return policy_from_dict({"kind": "linear-greedy", "basis": basis, "weights": weights})  # type: ignore[return-value]
 
 
 class UserPolicy(Policy):

@@ -9,19 +9,26 @@ Acting policy by policy costs a fixed overhead per policy and step, and a log
 of an online loop holds a policy per round, each acting on a few rows. So the
 linear-greedy policies (alone or as the base of an ε-greedy one) that share a
 basis shape are evaluated together, with each row's basis and weights gathered
-per row, in the same operations and order as LinearGreedyPolicy itself: the
-actions are bit for bit those of the policies one by one.
+per row, through the functions LinearGreedyPolicy itself uses (basis.rbf_features,
+policies.linear_q and epsilon_mix): the actions are bit for bit those of the
+policies one by one.
 """
 
 from __future__ import annotations
 
-import itertools
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from abcrl.basis import rbf_features
 from abcrl.checks import check_int
-from abcrl.policies import EpsilonGreedyPolicy, LinearGreedyPolicy, Policy
+from abcrl.policies import (
+    EpsilonGreedyPolicy,
+    LinearGreedyPolicy,
+    Policy,
+    epsilon_mix,
+    linear_q,
+)
 
 
 @dataclass(frozen=True)
@@ -94,7 +101,6 @@ class _Plan:
     stacked: np.ndarray  # indices of the stacked policies
     alone: list[int]
     k: int = 0
-    low: np.ndarray | None = None  # (P, D) per policy (rows of unstacked ones unused)
     inv_beta: np.ndarray | None = None  # (P, D)
     centres: np.ndarray | None = None  # (P, D, K)
     weights: np.ndarray | None = None  # (P, A, F)
@@ -112,14 +118,14 @@ class _Plan:
         alone = [i for i, s in enumerate(is_stacked) if not s]
         plan = cls(is_stacked, np.flatnonzero(is_stacked), alone, k)
         p, f = len(policies), 1 + k**dim
-        plan.low, plan.inv_beta = np.zeros((p, dim)), np.ones((p, dim))
+        plan.inv_beta = np.ones((p, dim))
         plan.centres, plan.weights = np.zeros((p, dim, k)), np.zeros((p, n_actions, f))
         plan.epsilon = np.full(p, np.nan)
         for i, (pol, b) in enumerate(zip(policies, bases, strict=True)):
             if b is None:
                 continue
             beta = 0.5 * (b.basis.high - b.basis.low) / k
-            plan.inv_beta[i] = 1.0 / beta  # as RBFBasis.features: z *= 1.0 / beta[d]
+            plan.inv_beta[i] = 1.0 / beta  # as RBFBasis.features
             plan.centres[i] = b.basis.centres()
             plan.weights[i] = b.weights
             if isinstance(pol, EpsilonGreedyPolicy):
@@ -161,41 +167,14 @@ class _RowTables:
                    np.flatnonzero(~np.isnan(eps)))  # fmt: skip
 
     def act(self, states: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """The stacked rows' actions: RBFBasis.features and LinearGreedyPolicy.q_values's
-        operations in their order, with per-row bases and weights."""
-        s = np.asarray(states, dtype=np.float64)
-        n, k, dim = s.shape[0], self.k, s.shape[1]
-        factors = []
-        for d in range(dim):
-            col = np.ascontiguousarray(s[:, d])
-            per_centre = []
-            for i in range(k):
-                z = col - self.centres[d][i]
-                z *= self.inv_beta[d]
-                z *= z
-                z *= -0.5
-                per_centre.append(np.exp(z, out=z))
-            factors.append(per_centre)
-        feats = [np.ones(n)]
-        for idx in itertools.product(range(k), repeat=dim):
-            if dim == 1:
-                feats.append(factors[0][idx[0]])
-                continue
-            column = factors[0][idx[0]] * factors[1][idx[1]]
-            for d in range(2, dim):
-                column *= factors[d][idx[d]]
-            feats.append(column)
-        q = np.zeros((n, len(self.weights)))
-        for a, per_feature in enumerate(self.weights):
-            col = q[:, a]
-            for w, feat in zip(per_feature, feats, strict=True):
-                col += w * feat
-        action = np.argmax(q, axis=1)
+        """The stacked rows' actions: each row's own basis and weights, through the same
+        functions as LinearGreedyPolicy and EpsilonGreedyPolicy."""
+        feats = rbf_features(states, self.centres, self.inv_beta, self.k)
+        action = np.argmax(linear_q(feats, self.weights), axis=1)
         m = self.mixed
-        if m.size:  # as EpsilonGreedyPolicy.act
-            n_actions = q.shape[1]
-            other = np.minimum((u[m, 1] * n_actions).astype(np.int64), n_actions - 1)
-            action[m] = np.where(u[m, 0] < self.epsilon[m], other, action[m])
+        if m.size:
+            n_actions = len(self.weights)
+            action[m] = epsilon_mix(action[m], u[m], self.epsilon[m], n_actions)
         return action
 
 

@@ -29,11 +29,11 @@ from abcrl.checks import check_int, check_real
 from abcrl.envs.base import Simulator
 from abcrl.history import join
 from abcrl.limits import check_data_size
-from abcrl.policies import EpsilonGreedyPolicy, LinearGreedyPolicy, Policy, policy_from_dict
+from abcrl.policies import EpsilonGreedyPolicy, LinearGreedyPolicy, Policy, linear_greedy
 from abcrl.priors import Prior
 from abcrl.rollout import Episodes
 from abcrl.seeding import Purpose, check_seed, stream
-from abcrl.solve import SolveSettings, logged_policies, observe, solve
+from abcrl.solve import SolveSettings, observe, solve
 
 
 @dataclass(frozen=True)
@@ -71,8 +71,7 @@ def solve_locally(
 
 def policy_of(result: dict[str, Any]) -> LinearGreedyPolicy:
     """The policy a solve result returned (its ``policy`` record)."""
-    d = {"kind": "linear-greedy", **{k: result["policy"][k] for k in ("basis", "weights")}}
-    return policy_from_dict(d)  # type: ignore[return-value]
+    return linear_greedy(result["policy"]["basis"], result["policy"]["weights"])
 
 
 class OnlineLoop:
@@ -108,7 +107,7 @@ class OnlineLoop:
         if data is not None and data.transitions is not None:
             if data.transitions.state.shape[1] != sim.state_dim:
                 raise ValueError(f"the log's states are not {sim.name}'s ({sim.state_dim}-D)")
-        start = len(logged_policies(sim, data, 10**9)) if data is not None else 1
+        start = 1 if data is None or data.policy is None else int(np.unique(data.policy).size)
         if start + online.rounds - 1 > settings.n_trj:  # each round logs a policy of its own
             raise ValueError(
                 f"N_trj = {settings.n_trj} cannot give each of the up to "

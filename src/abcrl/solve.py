@@ -27,7 +27,6 @@ from abcrl.lspi import LspiResult, LspiSettings
 from abcrl.plain import from_plain, to_plain
 from abcrl.planning import baseline, evaluate, plan
 from abcrl.policies import Policy, RandomPolicy, policy_from_dict
-from abcrl.policy_mix import PolicyMix
 from abcrl.priors import Prior
 from abcrl.rejection import AbcResult, AbcSettings, abc_rl
 from abcrl.rollout import Episodes, episodes_in_model, horizon_for, simulate, utility_range
@@ -44,7 +43,7 @@ from abcrl.statistics import (
     mean_summaries,
     summary_weights,
 )
-from abcrl.tickets import EarlyRejection, LoggedPolicy, TicketJob, split_episodes
+from abcrl.tickets import EarlyRejection, LoggedPolicy, TicketJob, simulated_mix, split_episodes
 
 
 @dataclass(frozen=True)
@@ -206,7 +205,7 @@ def feature_summary(
     )
     _, index, used = _policy_index(sim, data)
     observed = np.concatenate([per_episode[index == i].mean(axis=0) for i in used])
-    mix = PolicyMix(tuple(lp.policy for lp in logged), tuple(lp.n_trj for lp in logged))
+    mix = simulated_mix(logged)
     rngs = [stream(settings.seed, Purpose.PILOT, i) for i in range(PILOT_DRAWS)]
     theta = np.vstack([prior.sample(r, 1) for r in rngs])
     ep = simulate(

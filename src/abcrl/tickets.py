@@ -86,6 +86,11 @@ class LoggedPolicy:
             raise ValueError(f"the observed mean utility must be finite, got {self.data_utility}")
 
 
+def simulated_mix(logged: tuple[LoggedPolicy, ...]) -> PolicyMix:
+    """The logged policies as a ticket (or the features pilot) simulates them."""
+    return PolicyMix(tuple(lp.policy for lp in logged), tuple(lp.n_trj for lp in logged))
+
+
 def split_episodes(n_trj: int, counts: tuple[int, ...]) -> tuple[int, ...]:
     """N_trj shared out in proportion to ``counts`` (largest remainders, ties to the
     earlier policy), at least one each: how many simulated episodes each logged policy gets."""
@@ -173,9 +178,7 @@ class TicketJob:
     @property
     def policies(self) -> PolicyMix:
         """The logged policies as one ticket simulates them: N_trj rows, split in order."""
-        return PolicyMix(
-            tuple(lp.policy for lp in self.logged), tuple(lp.n_trj for lp in self.logged)
-        )
+        return simulated_mix(self.logged)
 
     @property
     def data_means(self) -> np.ndarray:

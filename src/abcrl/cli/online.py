@@ -18,16 +18,15 @@ from pathlib import Path
 from abcrl import envs
 from abcrl.cli import options
 from abcrl.cli.jobs import OVERRIDES, UsageError, check_job_source, file_sha256, given, resolve_job
-from abcrl.cli.run import PLANNERS, SAMPLERS, add_cluster, allow_for, as_coordinator
+from abcrl.cli.run import add_cluster, as_coordinator, cluster_session
 from abcrl.files.datafile import DataFileError, load_history, save_history
 from abcrl.files.journal import Journal, JournalError
 from abcrl.files.outdir import OutDirError, check_out, save_policy, write_folder
-from abcrl.net.session import ConnectError, client_config, open_session
+from abcrl.net.session import ConnectError, client_config
 from abcrl.online import OnlineLoop, OnlineSettings, policy_of
 from abcrl.priors import prior_from_spec
 from abcrl.rejection import NoModelAccepted
 from abcrl.services.coordinator.api import solve_on_cluster
-from abcrl.services.coordinator.cluster import LocalCluster
 from abcrl.services.coordinator.errors import JobRefused, JobTimeout
 from abcrl.solve import SolveSettings
 
@@ -179,27 +178,12 @@ def _online(args: argparse.Namespace, log, journal: Journal | None) -> int:
         return result
 
     loop.solver = solver
-    samplers = getattr(args, "samplers", SAMPLERS)
-    planners = getattr(args, "planners", PLANNERS)
     t0 = time.perf_counter()
-    session = None
     try:
-        if args.connect:
-            endpoints = args.connect
-            cluster = None
-        else:
-            cluster = LocalCluster(samplers, planners, verbose=args.verbose,
-                                   allow=allow_for(loop.sim, loop.data))  # fmt: skip
-            endpoints = [cluster.__enter__()]
-        try:
-            conf = client_config(endpoints, config_file=args.config, lease_ms=None)
-            with open_session(conf, ", ".join(endpoints)) as session:
-                while not loop.done:
-                    rnd = loop.step()
-                    print(_progress(rnd, loop), file=sys.stderr, flush=True)
-        finally:
-            if cluster is not None:
-                cluster.__exit__(None, None, None)
+        with cluster_session(args, loop.sim, loop.data) as session:
+            while not loop.done:
+                rnd = loop.step()
+                print(_progress(rnd, loop), file=sys.stderr, flush=True)
     except (ConnectError, NoModelAccepted, JobTimeout, JobRefused) as exc:
         print(f"abcrl online: round {len(loop.rounds) + 1}: {exc}", file=sys.stderr)
         return 1

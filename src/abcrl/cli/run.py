@@ -8,9 +8,11 @@ through the coordinator's API (abcrl.services.coordinator.api).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import signal
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 from abcrl import envs
@@ -160,9 +162,11 @@ def _run(args: argparse.Namespace, log, journal: Journal | None) -> int:
 
     extra: dict = {}
 
-    def run_on(endpoints: list[str]) -> dict:
-        conf = client_config(endpoints, config_file=args.config, lease_ms=None)
-        with open_session(conf, ", ".join(endpoints)) as session:
+    samplers = getattr(args, "samplers", SAMPLERS)
+    planners = getattr(args, "planners", PLANNERS)
+    t0 = time.perf_counter()
+    try:
+        with cluster_session(args, job.sim, job.data) as session:
             result = solve_on_cluster(
                 session, job.sim, job.settings, log, data=job.data, timeout=args.timeout,
                 plan_timeout=args.plan_timeout, on_progress=progress, on_start=announce,
@@ -174,19 +178,6 @@ def _run(args: argparse.Namespace, log, journal: Journal | None) -> int:
         )
         if journal is not None:
             journal.finish(extra["job"], {**result, **extra})
-        return result
-
-    samplers = getattr(args, "samplers", SAMPLERS)
-    planners = getattr(args, "planners", PLANNERS)
-    t0 = time.perf_counter()
-    try:
-        if args.connect:
-            result = run_on(args.connect)
-        else:
-            with LocalCluster(
-                samplers, planners, verbose=args.verbose, allow=allow_for(job.sim, job.data)
-            ) as endpoint:
-                result = run_on([endpoint])
     except (ConnectError, NoModelAccepted, JobTimeout, JobRefused) as exc:
         print(f"abcrl run: {exc}", file=sys.stderr)
         return 1
@@ -216,6 +207,23 @@ def _run(args: argparse.Namespace, log, journal: Journal | None) -> int:
         for name, why in result["refused"].items():
             print(f"  refused by {name:13s} {why}")
     return 0 if written else 1
+
+
+@contextlib.contextmanager
+def cluster_session(args: argparse.Namespace, sim, data) -> Iterator:
+    """A session on the cluster the flags name: --connect's routers, or a local cluster
+    (--samplers, --planners; its workers allow what the job needs) while it is open."""
+    with contextlib.ExitStack() as stack:
+        if args.connect:
+            endpoints = list(args.connect)
+        else:
+            local = LocalCluster(
+                getattr(args, "samplers", SAMPLERS), getattr(args, "planners", PLANNERS),
+                verbose=args.verbose, allow=allow_for(sim, data),
+            )  # fmt: skip
+            endpoints = [stack.enter_context(local)]
+        conf = client_config(endpoints, config_file=args.config, lease_ms=None)
+        yield stack.enter_context(open_session(conf, ", ".join(endpoints)))
 
 
 def allow_for(sim, data=None) -> list[str]:

@@ -40,7 +40,7 @@ from abcrl.envs import Simulator, spec_of
 from abcrl.files import atomic
 from abcrl.files.journal import Journal, JournalError
 from abcrl.lspi import LspiResult
-from abcrl.policies import Policy, policy_from_dict
+from abcrl.policies import Policy, linear_greedy
 from abcrl.priors import Prior
 from abcrl.rejection import AbcResult, round_epsilon
 from abcrl.solve import SolveSettings, logged_from_record, ticket_job
@@ -267,7 +267,7 @@ def save_policy(path: Path, policy: Policy) -> None:
 def policy_from_npz(arrays) -> Policy:
     """policy.npz's arrays (low, high, k, weights) back to the policy."""
     basis = {"kind": "rbf", "low": arrays["low"], "high": arrays["high"], "k": int(arrays["k"])}
-    return policy_from_dict({"kind": "linear-greedy", "basis": basis, "weights": arrays["weights"]})
+    return linear_greedy(basis, arrays["weights"])
 
 
 def _journal(path: Path, finished: FinishedRun, encode_spec: SpecEncoder) -> None:

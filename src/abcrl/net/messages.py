@@ -39,7 +39,7 @@ from abcrl.net.codec import (
     text,
     unpack,
 )
-from abcrl.policies import LinearGreedyPolicy, policy_from_dict
+from abcrl.policies import LinearGreedyPolicy, linear_greedy
 from abcrl.priors import ALLOWED_DISTRIBUTIONS
 from abcrl.statistics import STATISTICS
 
@@ -279,9 +279,8 @@ def policy_fields(policy: LinearGreedyPolicy) -> dict[str, Any]:
 
 
 def policy_of(msg: Mapping[str, Any]) -> LinearGreedyPolicy:
-    """The inverse of :func:`policy_fields`, through :func:`policy_from_dict` (ValueError)."""
-    d = {"kind": "linear-greedy", "basis": msg["basis"], "weights": msg["weights"]}
-    return policy_from_dict(d)  # type: ignore[return-value]
+    """The inverse of :func:`policy_fields` (ValueError)."""
+    return linear_greedy(msg["basis"], msg["weights"])
 
 
 def _check_basis(m: dict) -> None:

@@ -79,6 +79,14 @@ def test_bad_loop_settings_are_one_line_and_exit_2(tmp_path):
         assert len(proc.stderr.strip().splitlines()) == 1 and text in proc.stderr, proc.stderr
 
 
+def test_a_journal_that_is_a_folder_is_one_line_and_exit_2(tmp_path):
+    for extra in ([*LOOP], ["--resume", "loop-000000000000"]):
+        proc = subprocess.run([*ABCRL, "online", *extra, "--journal", str(tmp_path)],
+                              capture_output=True, text=True, timeout=60)  # fmt: skip
+        assert proc.returncode == 2 and "is a directory, not a journal file" in proc.stderr
+        assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+
+
 def test_a_loop_that_never_journaled_a_round_does_not_offer_a_resume(tmp_path):
     dead = f"tcp/127.0.0.1:{free_port()}"
     proc = subprocess.run(

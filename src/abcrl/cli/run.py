@@ -123,6 +123,8 @@ def as_coordinator(args: argparse.Namespace, command: str, body) -> int:
     journal = None
     try:
         path = Path(args.journal or default_path())
+        if path.is_dir() and not args.no_journal:
+            raise UsageError(f"journal {path}: is a directory, not a journal file (see --journal)")
         if args.resume and not args.no_journal and not path.is_file():
             raise UsageError(f"--resume {args.resume}: no journal at {path} (see --journal)")
         journal = None if args.no_journal else Journal(path)

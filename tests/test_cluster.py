@@ -91,6 +91,21 @@ def logged_at(line: str) -> float:
     return datetime.strptime(stamp, "%Y-%m-%d %H:%M:%S,%f").timestamp()
 
 
+def wait_until_sent(sampler, ranges: list[range], timeout: float = 120.0) -> None:
+    """Until ``sampler`` has logged sending every ticket of ``ranges``."""
+    wanted = set().union(*ranges)
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        sent = set()
+        for text in list(sampler.lines):
+            for k0, k1 in re.findall(r"tickets \[(\d+), (\d+)\) sent", text):
+                sent.update(range(int(k0), int(k1)))
+        if wanted <= sent:
+            return
+        time.sleep(0.05)
+    raise TimeoutError(f"{sampler.label} never sent all of {ranges}")
+
+
 def test_a_stopped_sampler_is_noticed_by_heartbeat_and_its_late_results_ignored(cluster):
     job = [
         *LONG_JOB[: LONG_JOB.index("--nsam")],
@@ -99,7 +114,7 @@ def test_a_stopped_sampler_is_noticed_by_heartbeat_and_its_late_results_ignored(
         *LONG_JOB[LONG_JOB.index("--nsam") + 2 :],
     ]
     a = cluster.sampler("s-a")
-    cluster.sampler("s-b")
+    b = cluster.sampler("s-b", "--verbose")  # logs each block it sends
     cluster.planner("p")
     run = cluster.run(job)
     a.wait_for_line("job job-", timeout=60)
@@ -108,10 +123,11 @@ def test_a_stopped_sampler_is_noticed_by_heartbeat_and_its_late_results_ignored(
     a.signal(signal.SIGSTOP)
     try:
         line = run.wait_for_line("sampler s-a silent", timeout=10)
-        time.sleep(1.0)  # s-b redoes the stopped block meanwhile
+        pooled = [range(int(k0), int(k1)) for k0, k1 in re.findall(r"\[(\d+), (\d+)\)", line)]
+        assert pooled, line
+        wait_until_sent(b, pooled)  # s-b redoes the stopped blocks first, however slow it is
     finally:
         a.signal(signal.SIGCONT)
-    assert "lease(s) back to the pool" in line and "; 0 lease(s)" not in line
     assert logged_at(line) - stopped_at < 3.0  # re-issued within 3 s (README: When things go wrong)
     run.wait_for_line("sampler s-a is beating again", timeout=10)
     result = run.json()

@@ -45,7 +45,7 @@ def test_ledger_waits_for_every_lower_ticket():
 def test_ledger_reissues_a_dead_workers_leases_and_ignores_duplicates():
     led = TicketLedger(n_sam=10, epsilon=1.0, max_rounds=2, n_params=1, first_block=3)
     lost = led.issue("dead", 0)
-    assert led.release_worker("dead") == 1
+    assert led.release_worker("dead") == [(lost.k0, lost.k1)]
     again = led.issue("alive", 0)
     assert (again.k0, again.k1) == (lost.k0, lost.k1)
     rows = (np.zeros((3, 1)), np.zeros(3), np.full(3, 9.0))

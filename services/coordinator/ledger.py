@@ -215,11 +215,12 @@ class TicketLedger:
         if k0 < lease.k1:
             heapq.heappush(self._free, (k0, lease.k1))
 
-    def release_worker(self, worker: str) -> int:
+    def release_worker(self, worker: str) -> list[tuple[int, int]]:
+        """Every lease of ``worker`` back to the pool; their ticket ranges, for the log."""
         mine = [lease for lease in self.leases.values() if lease.worker == worker]
         for lease in mine:
             self.release(lease)
-        return len(mine)
+        return [(lease.k0, lease.k1) for lease in mine]
 
     def expire(self, now: float) -> list[Lease]:
         late = [lease for lease in self.leases.values() if lease.deadline < now]

@@ -24,6 +24,8 @@ QUIET_WAIT = 2.0
 #: router restart drops and re-declares every token, and clients take a few
 #: seconds to reconnect. Its leases are handed out again at once regardless.
 MEMBERSHIP_DEBOUNCE = 6.0
+#: A ticket range [k0, k1).
+Range = tuple[int, int]
 #: A planner works on one thread with its heartbeat on another; under a heavy
 #: plan on a loaded host its beats can lag, so it is called hung later than a sampler.
 PLANNER_SILENT_AFTER = 5.0
@@ -37,7 +39,7 @@ class Members:
     the sampler's leases back and says how many.
     """
 
-    def __init__(self, log: logging.Logger, release: Callable[[str], int]) -> None:
+    def __init__(self, log: logging.Logger, release: Callable[[str], list[Range]]) -> None:
         self.log, self._release = log, release
         self.samplers: set[str] = set()
         self.planners: set[str] = set()
@@ -95,8 +97,8 @@ class Members:
             return
         self.leaving[(role, name)] = now
         if role == "sampler":
-            n = self._release(name)
-            self.log.warning("sampler %s gone; %d lease(s) back to the pool", name, n)
+            ranges = self._release(name)
+            self.log.warning("sampler %s gone; %s", name, _pooled(ranges))
         else:
             self.log.warning("planner %s gone", name)
 
@@ -118,11 +120,13 @@ class Members:
                     continue
                 if quiet > limit:
                     self.silent.add(name)
-                    n = self._release(name) if role == "sampler" else 0
-                    self.log.warning(
-                        "%s %s silent for %.1f s (hung?); %d lease(s) back to the pool",
-                        role, name, quiet, n,
-                    )  # fmt: skip
+                    if role == "sampler":
+                        pooled = _pooled(self._release(name))
+                        self.log.warning(
+                            "sampler %s silent for %.1f s (hung?); %s", name, quiet, pooled
+                        )
+                    else:
+                        self.log.warning("planner %s silent for %.1f s (hung?)", name, quiet)
 
     def _settle(self, now: float) -> None:
         """Workers gone for longer than MEMBERSHIP_DEBOUNCE have left."""
@@ -158,3 +162,11 @@ class WorkerWait:
             self.log.warning("%s; waiting up to %g s", self.what, self.timeout)
         if now - self.since > self.timeout:
             raise JobTimeout(give_up())
+
+
+def _pooled(ranges: list[Range]) -> str:
+    """``2 lease(s) back to the pool: tickets [0, 40) [40, 80)`` (what another sampler redoes)."""
+    text = f"{len(ranges)} lease(s) back to the pool"
+    if ranges:
+        text += ": tickets " + " ".join(f"[{k0}, {k1})" for k0, k1 in ranges)
+    return text

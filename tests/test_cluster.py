@@ -1,5 +1,6 @@
 """The distributed service against the sequential reference: real router, real processes."""
 
+import contextlib
 import os
 import re
 import signal
@@ -137,6 +138,19 @@ def test_a_stopped_sampler_is_noticed_by_heartbeat_and_its_late_results_ignored(
     assert result["workers"]["s-a"]["tickets"] > 0
 
 
+def wait_until_journaled(journal, job_id: str, more_than: int, timeout: float = 120.0) -> None:
+    """Until the journal holds more than ``more_than`` of the job's tickets."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        with contextlib.suppress(sqlite3.OperationalError):  # the writer holds the lock
+            with sqlite3.connect(journal, timeout=1) as db:
+                query = "SELECT COUNT(*) FROM tickets WHERE job = ?"
+                if db.execute(query, (job_id,)).fetchone()[0] > more_than:
+                    return
+        time.sleep(0.05)
+    raise TimeoutError(f"{journal} never held {more_than} tickets of {job_id}")
+
+
 def test_a_crashed_coordinator_resumes_without_simulating_journaled_tickets(cluster, tmp_path):
     journal = tmp_path / "journal.sqlite"
     cluster.sampler("s-a")
@@ -144,7 +158,7 @@ def test_a_crashed_coordinator_resumes_without_simulating_journaled_tickets(clus
     cluster.planner("p")
     first = cluster.run([*LONG_JOB, "--journal", str(journal)], "run-1")
     job_id = first.job_id()
-    time.sleep(2.0)  # several ε levels recorded
+    wait_until_journaled(journal, job_id, 500)  # several ε levels recorded, however slow
     first.signal(signal.SIGKILL)
     assert first.p.wait(timeout=10) == -signal.SIGKILL
     with sqlite3.connect(journal) as db:

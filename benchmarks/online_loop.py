@@ -1,7 +1,8 @@
 """The online loop's targets (docs/results.md#online): posterior RMSE and value per round.
 
     python benchmarks/online_loop.py --env mountain-car --seeds 0-19 [--statistic ends]
-        [--epsilon 0.5] [--nsam 2000] [--rounds 10] [--episodes 10] [--ndat 10]
+        [--nearest | --epsilon 0.5] [--nsam 2000] [--rounds 10] [--episodes 10] [--ndat 10]
+        [--ntrj 100]
 
 Runs abcrl.online.OnlineLoop in this process (the cluster gives the same rounds:
 tests/test_online.py) and prints, per seed, round 10's posterior RMSE
@@ -43,24 +44,28 @@ def main() -> None:
     p.add_argument("--seeds", type=seeds, default=seeds("0-4"))
     p.add_argument("--statistic", default="ends")
     p.add_argument("--epsilon", type=float, default=0.5)
+    p.add_argument("--nearest", action="store_true", help="the nearest rule instead of ε levels")
     p.add_argument("--nsam", type=int, default=2000)
     p.add_argument("--accept", type=int, default=20)
     p.add_argument("--rounds", type=int, default=10)
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--ndat", type=int, default=10)
+    p.add_argument("--ntrj", type=int, default=100)
     p.add_argument("--offline-policy-episodes", type=int, default=0)
     args = p.parse_args()
     print("command:", shlex.join([sys.executable, *sys.argv]), flush=True)
     sim = envs.make(args.env)
     star = sim.theta_star_array()
     abc = AbcSettings(n_sam=args.nsam, epsilon=args.epsilon, accept=args.accept,
+                      nearest=args.nearest,
                       early_rejection=args.statistic not in ("features", "ends"))  # fmt: skip
     if args.offline_policy_episodes:
         offline(sim, args, abc, star)
         return
     finals = []
     for seed in args.seeds:
-        st = SolveSettings(n_dat=args.ndat, seed=seed, statistic=args.statistic, abc=abc)
+        st = SolveSettings(n_dat=args.ndat, seed=seed, statistic=args.statistic, abc=abc,
+                           n_trj=args.ntrj)  # fmt: skip
         loop = OnlineLoop(sim, st, OnlineSettings(rounds=args.rounds, episodes=args.episodes))
         t0 = time.perf_counter()
         while not loop.done:

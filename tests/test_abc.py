@@ -1,3 +1,5 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import scipy.stats
@@ -6,7 +8,7 @@ from toy import BernoulliBandit
 from abcrl.policies import RandomPolicy
 from abcrl.rejection import AbcSettings, NoModelAccepted, abc_rl, abc_rl_sample, round_range
 from abcrl.statistics import UtilityStatistic
-from abcrl.tickets import LoggedPolicy, TicketJob, compute_tickets
+from abcrl.tickets import EarlyRejection, LoggedPolicy, TicketJob, compute_tickets
 
 
 def bandit_job(data_utility, n_trj, low=0.0, high=1.0, seed=2013):
@@ -159,3 +161,26 @@ def test_a_result_without_a_posterior_sample_keeps_its_one_ticket():
     assert r.posterior.ticket.tolist() == [7]
     assert r.posterior.theta.tolist() == [[0.5, 2.0]]
     assert (r.posterior.distance[0], r.posterior.utility[0]) == (0.01, -3.0)
+
+
+def test_the_nearest_rule_keeps_the_k_smallest_distances_of_n_sam_draws():
+    job = bandit_job(0.3, 20)
+    settings = AbcSettings(n_sam=300, accept=7, nearest=True, early_rejection=False, block=40)
+    res = abc_rl(job, settings)
+    every = compute_tickets(job, 0, 300)
+    # ties (the bandit's distances take few values) go to the lower ticket
+    order = np.lexsort((every.ticket, every.distance))[:7]
+    assert res.posterior.ticket.tolist() == sorted(every.ticket[order].tolist())
+    assert res.ticket == res.posterior.ticket[0] and res.rounds == 1
+    assert res.epsilon == every.distance[order].max() and res.tickets_simulated == 300
+    assert abc_rl(job, replace(settings, block=300)).posterior.ticket.tolist() == (
+        res.posterior.ticket.tolist()
+    )
+
+
+def test_the_nearest_rule_is_refused_beside_early_rejection_or_for_more_than_n_sam():
+    with pytest.raises(ValueError, match="accept = 11: the nearest rule keeps at most"):
+        AbcSettings(n_sam=10, accept=11, nearest=True)
+    job = replace(bandit_job(0.3, 20), early_rejection=EarlyRejection(0.1, 10))
+    with pytest.raises(ValueError, match="the nearest rule needs every distance"):
+        abc_rl(job, AbcSettings(n_sam=10, epsilon=0.1, nearest=True))

@@ -172,3 +172,41 @@ def test_the_ledger_keeps_the_same_posterior_sample_as_abc_rl(k):
                    everything.utility[sl], everything.distance[sl], 1.0)  # fmt: skip
     assert led.decision.samples == ref.posterior.ticket.tolist()
     assert len(ref.posterior) == k
+
+
+def test_under_the_nearest_rule_the_ledger_waits_for_every_draw_and_keeps_the_nearest():
+    d = np.full(30, 5.0)
+    d[[4, 9, 17, 29]] = [0.7, 0.2, 0.7, 0.1]  # 4 and 17 tie: the lower one is kept
+    led = TicketLedger(n_sam=30, epsilon=1e-9, max_rounds=3, n_params=1, accept=3,
+                       nearest=True, first_block=7)  # fmt: skip
+    a = led.issue("a", 0)
+    led.record(a.id, "a", a.k0, a.k1, np.zeros((7, 1)), d[:7], d[:7], 1)
+    assert led.decision is None and led.candidates() == 0
+    feed(led, d)
+    assert led.decision.samples == [4, 9, 29] and led.decision.ticket == 4
+    assert led.decision.epsilon == 0.7 and led.decision.rounds == 1
+    assert led.issue("a", 2) is None and led.limit == 30  # one level only
+
+
+def test_the_nearest_ledger_decides_as_abc_rl_does_whatever_the_order_of_results():
+    sim = envs.make("pendulum")
+    abc = AbcSettings(n_sam=60, accept=4, nearest=True)
+    job = ticket_job(sim, 7.3, SolveSettings(n_dat=10, statistic="utility", seed=4, abc=abc))
+    assert job.early_rejection is None  # the nearest rule needs every distance
+    ref = abc_rl(job, abc)
+    every = compute_tickets(job, 0, 60)
+    rng = np.random.default_rng(1)
+    for _ in range(3):
+        led = TicketLedger(n_sam=60, epsilon=abc.epsilon, max_rounds=30, n_params=6,
+                           accept=4, nearest=True, first_block=7)  # fmt: skip
+        leases = []
+        names = (f"w{i}" for i in itertools.count())
+        while (lease := led.issue(next(names), 0)) is not None:
+            leases.append(lease)
+        rng.shuffle(leases)
+        for lease in leases:
+            sl = slice(lease.k0, lease.k1)
+            led.record(lease.id, lease.worker, lease.k0, lease.k1, every.theta[sl],
+                       every.utility[sl], every.distance[sl], 1)  # fmt: skip
+        assert led.decision.samples == ref.posterior.ticket.tolist()
+        assert (led.decision.ticket, led.decision.epsilon) == (ref.ticket, ref.epsilon)

@@ -29,6 +29,7 @@ from abcrl.policies import (
 )
 from abcrl.policy_mix import PolicyMix
 from abcrl.solve import SolveSettings, observe, ticket_job
+from abcrl.statistics import FeatureSummary
 from abcrl.tickets import EarlyRejection, TicketResults, compute_tickets, split_episodes
 
 ABCRL = [sys.executable, "-m", "abcrl"]
@@ -191,6 +192,30 @@ def test_the_ends_statistic_sees_where_and_whether_episodes_ended():
     assert np.array_equal(compute_tickets(wire, 0, 5).distance, res.distance)
 
 
+def test_several_policies_are_compared_one_by_one_and_as_the_whole_log():
+    basis = RBFBasis([0.0], [1.0], 1)  # per policy [utility, ψ_0, ψ_1]
+    half = np.sqrt(0.5)
+    f = FeatureSummary(basis, np.zeros(6), np.full(6, half), False, [0.5, 0.5], np.ones(3))
+    opposite = [1.0, 0, 0, -1.0, 0, 0]  # each policy off by 1, the whole log not at all
+    together = [1.0, 0, 0, 1.0, 0, 0]  # each policy off by 1 the same way
+    # d² = (P·whole² + Σ share·policy²) / (P + 1), P = 2
+    np.testing.assert_allclose(f.distance(np.array([opposite, together])),
+                               [np.sqrt(1 / 3), 1.0])  # fmt: skip
+    with pytest.raises(ValueError, match="shares must be positive and sum to 1"):
+        FeatureSummary(basis, np.zeros(6), np.ones(6), False, [0.5, 0.6], np.ones(3))
+    with pytest.raises(ValueError, match="both shares and log weights"):
+        FeatureSummary(basis, np.zeros(6), np.ones(6), False, [0.5, 0.5])
+    sim = envs.make("mountain-car")
+    job = ticket_job(
+        sim, mixed_log(sim, 10, 30), SolveSettings(n_dat=40, n_trj=20, statistic="features")
+    )
+    np.testing.assert_allclose(job.features.shares, [0.25, 0.75])
+    assert job.features.log_weights.size == job.features.per_policy
+    data = observe(sim, 10, 3, horizon=H, gamma=GAMMA)
+    one = ticket_job(sim, data, SolveSettings(n_dat=10, statistic="features"))
+    assert one.features.shares is None  # one policy: the log is the policy
+
+
 def test_data_generate_logs_a_solved_policy_and_check_counts_episodes_per_policy(tmp_path):
     def abcrl(*args):
         return subprocess.run([*ABCRL, *args], capture_output=True, text=True, cwd=tmp_path)
@@ -217,9 +242,7 @@ def test_data_generate_logs_a_solved_policy_and_check_counts_episodes_per_policy
     assert "N_trj = 1 cannot give each of the 2 logged policies" in few.stderr
 
 
-def test_a_cluster_simulates_a_users_logged_policy_only_where_it_is_allowed(
-    tmp_path, monkeypatch
-):
+def test_a_cluster_simulates_a_users_logged_policy_only_where_it_is_allowed(tmp_path, monkeypatch):
     """A log of the random policy and of a user's class: the samplers that allow the class
     give solve's answer; one that does not refuses the job, naming the module."""
     monkeypatch.setenv("PYTHONPATH", str(Path(__file__).resolve().parent))  # plugins.drift
@@ -240,8 +263,9 @@ def test_a_cluster_simulates_a_users_logged_policy_only_where_it_is_allowed(
         c.stop()
     same_answer(solved, out)
     assert list(out["refused"]) == ["s-strict"]
-    assert "policy 'plugins.drift:PushRight' (module plugins.drift) is not allowed here" in (
-        out["refused"]["s-strict"]
+    assert (
+        "policy 'plugins.drift:PushRight' (module plugins.drift) is not allowed here"
+        in (out["refused"]["s-strict"])
     )
 
 

@@ -24,12 +24,14 @@ from abcrl.online import OnlineLoop, OnlineSettings, round_seed
 from abcrl.rejection import AbcSettings
 from abcrl.solve import SolveSettings
 
+# The loop as docs/online.md runs it: ends over several policies (the whole log's block
+# travels in the job spec) and the nearest rule (decided by the coordinator's ledger).
 LOOP = ["--env", "mountain-car", "--ndat", "5", "--rounds", "3", "--episodes", "5"]
-LOOP += ["--statistic", "utility", "--nsam", "100", "--nrol", "200", "--eval-episodes", "20"]
-LOOP += ["--ntrj", "20"]
+LOOP += ["--statistic", "ends", "--nearest", "--accept", "5", "--nsam", "100"]
+LOOP += ["--nrol", "200", "--eval-episodes", "20", "--ntrj", "20"]
 SETTINGS = SolveSettings(
-    n_dat=5, statistic="utility", abc=AbcSettings(n_sam=100), n_rol=200, eval_episodes=20,
-    n_trj=20,
+    n_dat=5, statistic="ends", abc=AbcSettings(n_sam=100, accept=5, nearest=True), n_rol=200,
+    eval_episodes=20, n_trj=20,
 )  # fmt: skip
 ONLINE = OnlineSettings(rounds=3, episodes=5)
 #: What two runs of one loop must agree on, round by round (not timings or workers).

@@ -105,6 +105,7 @@ class ClusterJob:
             n_params=job.prior.dim,
             lease_seconds=lease_seconds,
             accept=abc.accept,
+            nearest=abc.nearest,
         )
         self.members = Members(log, self.ledger.release_worker)
         #: worker → why it will not run this job (samplers' refusals, planners' errors)

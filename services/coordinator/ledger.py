@@ -8,7 +8,9 @@ directly:
   the pool hands out the lowest free tickets first;
 - the decision scans tickets in order, ε_k = ε₀·2^(k // N_sam), and accepts
   the first k with d_k < ε_k once every ticket below it is known: the lowest
-  ticket of the earliest round, exactly as the sequential ABC-RL (§2.2).
+  ticket of the earliest round, exactly as the sequential ABC-RL (§2.2);
+- under the nearest rule the decision waits for all of [0, N_sam) and keeps the
+  ``accept`` nearest (abcrl.rejection.nearest_tickets), as abc_nearest does.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from abcrl.limits import MAX_LEASES_PER_WORKER
-from abcrl.rejection import NoModelAccepted, round_epsilon
+from abcrl.rejection import NoModelAccepted, nearest_tickets, round_epsilon
 from abcrl.services.pacing import next_batch
 from abcrl.tickets import TicketResults
 
@@ -80,6 +82,8 @@ class TicketLedger:
     first_block: int = 4
     #: Leases one worker may hold; it gets no more until one is answered or expires.
     max_leases_per_worker: int = MAX_LEASES_PER_WORKER
+    #: The nearest rule (AbcSettings.nearest): one level, the ``accept`` nearest kept.
+    nearest: bool = False
 
     scan: int = 0
     frontier: int = 0
@@ -97,7 +101,7 @@ class TicketLedger:
     released_preloaded: int = 0
 
     def __post_init__(self) -> None:
-        self.limit = self.n_sam * self.max_rounds
+        self.limit = self.n_sam * (1 if self.nearest else self.max_rounds)
         if self.window <= 0:
             self.window = self.n_sam
         self._known = np.zeros(self.limit, dtype=bool)
@@ -279,6 +283,9 @@ class TicketLedger:
         return int(fresh.sum()), int((~fresh).sum())
 
     def _advance(self) -> None:
+        if self.nearest:
+            self._advance_nearest()
+            return
         while self.decision is None and self.scan < self.limit and self._known[self.scan]:
             k = self.scan
             eps = self.epsilon_of(k)
@@ -301,6 +308,23 @@ class TicketLedger:
         if self.decision is None and self.scan >= self.limit:
             raise NoModelAccepted.after(self.n_sam, self.epsilon, self.max_rounds)
 
+    def _advance_nearest(self) -> None:
+        while self.scan < self.limit and self._known[self.scan]:
+            self.scan += 1
+        if self.decision is not None or self.scan < self.limit:
+            return
+        keep = nearest_tickets(self._distance[: self.limit], self.accept)
+        first = int(keep[0])
+        self.decision = Decision(
+            ticket=first,
+            theta=self._theta[first].copy(),
+            utility=float(self._utility[first]),
+            distance=float(self._distance[first]),
+            epsilon=float(self._distance[keep].max()),
+            rounds=1,
+            samples=[int(k) for k in keep],
+        )
+
     @property
     def round(self) -> int:
         return min(self.scan, self.limit - 1) // self.n_sam
@@ -320,7 +344,7 @@ class TicketLedger:
     def candidates(self) -> int:
         """Known tickets past the scan that pass their level (not yet decidable)."""
         k = np.arange(self.scan, self.frontier)
-        if not k.size:
+        if not k.size or self.nearest:
             return 0
         eps = round_epsilon(self.epsilon, k // self.n_sam)
         return int(np.count_nonzero(self._known[k] & (self._distance[k] < eps)))

@@ -32,6 +32,10 @@ class AbcSettings:
     #: Keep the K lowest accepted tickets of the deciding round: a posterior
     #: sample of size ≤ K (K = 1 is Algorithm 2). The model planned in is the first.
     accept: int = 1
+    #: Instead of ε levels, keep the ``accept`` nearest of the N_sam draws (ε is then
+    #: the largest distance kept): a posterior of exactly K at the tolerance the data
+    #: allow, whatever the statistic's scale. Needs every distance (no early rejection).
+    nearest: bool = False
 
     def __post_init__(self) -> None:
         note = " (a threshold ≤ 0 never doubles into a positive one)"
@@ -39,6 +43,11 @@ class AbcSettings:
         for name in ("n_sam", "max_rounds", "block", "accept"):
             check_int(name, getattr(self, name), low=1)
         check_epsilon_doublings(self.epsilon, self.max_rounds)
+        if self.nearest and self.accept > self.n_sam:
+            raise ValueError(
+                f"accept = {self.accept}: the nearest rule keeps at most the N_sam = "
+                f"{self.n_sam} draws"
+            )
 
 
 class NoModelAccepted(RuntimeError):
@@ -129,9 +138,44 @@ def abc_rl_sample(
     return TicketResults.concat(accepted), simulated
 
 
+def nearest_tickets(distance: np.ndarray, k: int) -> np.ndarray:
+    """The nearest rule: indices of the ``k`` smallest finite distances (ties to the lower
+    index), in index order. NoModelAccepted when no distance is finite."""
+    finite = np.flatnonzero(np.isfinite(distance))
+    if not finite.size:
+        raise NoModelAccepted(
+            f"none of the {distance.size} draws has a finite distance; check the simulator"
+        )
+    order = finite[np.argsort(distance[finite], kind="stable")]
+    return np.sort(order[:k])
+
+
+def abc_nearest(job: TicketJob, settings: AbcSettings) -> AbcResult:
+    """The nearest rule over tickets [0, N_sam); the model planned in is the lowest ticket
+    kept (as the doubling rule's), a draw from the kept sample."""
+    n, block = settings.n_sam, settings.block
+    res = TicketResults.concat(
+        [compute_tickets(job, b0, min(b0 + block, n)) for b0 in range(0, n, block)]
+    )
+    post = res.take(nearest_tickets(res.distance, settings.accept))
+    return AbcResult(
+        ticket=int(post.ticket[0]),
+        theta=post.theta[0].copy(),
+        distance=float(post.distance[0]),
+        utility=float(post.utility[0]),
+        epsilon=float(post.distance.max()),
+        rounds=1,
+        tickets_simulated=n,
+        posterior=post,
+        tickets=res,
+    )
+
+
 def check_early_rejection(job: TicketJob, settings: AbcSettings) -> None:
     """A job must stop tickets at exactly the ε levels its ABC judges them at."""
     early = job.early_rejection
+    if early is not None and settings.nearest:
+        raise ValueError("the nearest rule needs every distance: the job must not stop tickets")
     if early is not None and (early.epsilon0, early.n_sam) != (settings.epsilon, settings.n_sam):
         raise ValueError(
             f"the job's early rejection uses ε₀ {early.epsilon0:g}, N_sam {early.n_sam}; "
@@ -140,8 +184,11 @@ def check_early_rejection(job: TicketJob, settings: AbcSettings) -> None:
 
 
 def abc_rl(job: TicketJob, settings: AbcSettings = AbcSettings()) -> AbcResult:
-    """Algorithm 2: the lowest accepted ticket, doubling ε after each empty round."""
+    """Algorithm 2: the lowest accepted ticket, doubling ε after each empty round (or
+    the nearest rule, :func:`abc_nearest`)."""
     check_early_rejection(job, settings)
+    if settings.nearest:
+        return abc_nearest(job, settings)
     simulated = 0
     seen: list[TicketResults] = []
     for r in range(settings.max_rounds):

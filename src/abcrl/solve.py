@@ -225,13 +225,16 @@ def feature_summary(
         PILOT_DRAWS,
         mix.counts,
     )
-    weights = summary_weights(pilot)
-    if ends:
-        weights *= np.tile(ends_scale(basis.n_features, basis.dim), len(logged))
-    if len(logged) > 1:  # each policy's block by its share of the log (the squares average)
-        share = np.array([lp.n_dat for lp in logged], dtype=np.float64) / n
-        weights *= np.repeat(np.sqrt(share), weights.size // len(logged))
-    return FeatureSummary(basis, observed, weights, ends=ends)
+    per_policy = pilot.shape[1] // len(logged)
+    scale = ends_scale(basis.n_features, basis.dim) if ends else np.ones(per_policy)
+    weights = summary_weights(pilot) * np.tile(scale, len(logged))
+    if len(logged) == 1:
+        return FeatureSummary(basis, observed, weights, ends=ends)
+    share = np.array([lp.n_dat for lp in logged], dtype=np.float64) / n
+    weights *= np.repeat(np.sqrt(share), per_policy)  # each block's squares average
+    whole = np.einsum("dpf,p->df", pilot.reshape(PILOT_DRAWS, len(logged), -1), share)
+    log_weights = summary_weights(whole) * scale
+    return FeatureSummary(basis, observed, weights, ends, share, log_weights)
 
 
 def ticket_job(
@@ -279,7 +282,8 @@ def ticket_job(
         geometric=settings.geometric,
         early_rejection=(
             EarlyRejection(settings.abc.epsilon, settings.abc.n_sam)
-            if settings.abc.early_rejection and features is None  # its bounds are for utility
+            # Its bounds are for utility; the nearest rule needs every distance.
+            if settings.abc.early_rejection and features is None and not settings.abc.nearest
             else None
         ),
         features=features,
@@ -399,17 +403,19 @@ def solve(
 
 def _features_record(job: TicketJob) -> dict[str, Any]:
     """The features statistic's inputs, for the result (and for rebuilding the job from it)."""
-    if job.features is None:
+    f = job.features
+    if f is None:
         return {}
-    return {
-        "statistic_features": {
-            "basis": job.features.basis.to_dict(),
-            "data": job.features.data.tolist(),
-            "weights": job.features.weights.tolist(),
-            "ends": job.features.ends,
-            "pilot_draws": PILOT_DRAWS,
-        }
+    record = {
+        "basis": f.basis.to_dict(),
+        "data": f.data.tolist(),
+        "weights": f.weights.tolist(),
+        "ends": f.ends,
+        "pilot_draws": PILOT_DRAWS,
     }
+    if f.shares is not None:
+        record.update(shares=f.shares.tolist(), log_weights=f.log_weights.tolist())
+    return {"statistic_features": record}
 
 
 def logged_record(logged: Sequence[LoggedPolicy], bounds: np.ndarray) -> list[dict[str, Any]]:

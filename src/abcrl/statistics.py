@@ -116,12 +116,20 @@ class FeatureSummary:
     ``ends`` also [ended, ended·s_T]: whether the episode ended inside the
     environment, and the state s_T it ended in (0 for an episode the horizon cut).
     A weight of 0 leaves a coordinate out (one the pilot never saw move).
+
+    With several policies the distance also compares the whole log: the policies'
+    mean summaries averaged by their ``shares`` of it, weighted by ``log_weights``
+    (docs/algorithm.md#several-policies). Each policy's block alone is only as
+    precise as its own few episodes; the whole log's block gets more precise as
+    the log grows.
     """
 
     basis: RBFBasis
     data: np.ndarray  # (per_policy × policies,) observed mean summaries
     weights: np.ndarray  # the same shape, ≥ 0
     ends: bool = False
+    shares: np.ndarray | None = None  # (policies,), summing to 1; None for one policy
+    log_weights: np.ndarray | None = None  # (per_policy,), ≥ 0
 
     def __post_init__(self) -> None:
         data = np.asarray(self.data, dtype=np.float64).reshape(-1)
@@ -141,6 +149,22 @@ class FeatureSummary:
             raise ValueError(f"feature summary means must be finite and weights in [0, {_LARGE:g}]")
         object.__setattr__(self, "data", data)
         object.__setattr__(self, "weights", weights)
+        if (self.shares is None) != (self.log_weights is None):
+            raise ValueError("a feature summary needs both shares and log weights, or neither")
+        if self.shares is not None:
+            shares = np.asarray(self.shares, dtype=np.float64).reshape(-1)
+            log_weights = np.asarray(self.log_weights, dtype=np.float64).reshape(-1)
+            if shares.size != self.n_policies or log_weights.size != per_policy:
+                raise ValueError(
+                    f"a feature summary of {self.n_policies} policies needs as many shares and "
+                    f"{per_policy} log weights, got {shares.size} and {log_weights.size}"
+                )
+            if not (shares.min() > 0 and abs(shares.sum() - 1) < 1e-9):
+                raise ValueError("a feature summary's shares must be positive and sum to 1")
+            if not (log_weights.min() >= 0 and log_weights.max() <= _LARGE):
+                raise ValueError(f"feature summary log weights must be in [0, {_LARGE:g}]")
+            object.__setattr__(self, "shares", shares)
+            object.__setattr__(self, "log_weights", log_weights)
 
     @property
     def per_policy(self) -> int:
@@ -152,8 +176,19 @@ class FeatureSummary:
         return self.data.size // self.per_policy
 
     def distance(self, means: np.ndarray) -> np.ndarray:
-        """Distances of rows of simulated mean summaries ``(n, data.size)``."""
-        z = (np.asarray(means, dtype=np.float64) - self.data) * self.weights
+        """Distances of rows of simulated mean summaries ``(n, data.size)``.
+
+        One policy: the weighted Euclidean distance. P policies: the whole log's
+        block counts P times as much as the policies' blocks together, so that
+        neither view's noise drowns the other's (each block's squares average over
+        its share of the log)."""
+        delta = np.asarray(means, dtype=np.float64) - self.data
+        z = delta * self.weights
+        if self.shares is not None:
+            p = self.n_policies
+            whole = np.einsum("npf,p->nf", delta.reshape(len(delta), p, -1), self.shares)
+            z = np.hstack([math.sqrt(p / (p + 1)) * whole * self.log_weights,
+                           math.sqrt(1 / (p + 1)) * z])  # fmt: skip
         top = np.max(np.abs(z), axis=1, keepdims=True)  # scaled: no overflow in the squares
         top[top == 0] = 1.0
         z /= top

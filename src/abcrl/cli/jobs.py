@@ -47,6 +47,7 @@ OVERRIDES = {
     "max_rounds": lambda v: _abc(max_rounds=v),
     "no_early_rejection": lambda v: _abc(early_rejection=not v),
     "accept": lambda v: _abc(accept=v),
+    "nearest": lambda v: _abc(nearest=v),
     "ntrj": lambda v: lambda s: replace(s, n_trj=v),
     "nrol": lambda v: lambda s: replace(s, n_rol=v),
     "delta": lambda v: lambda s: replace(s, delta=v),

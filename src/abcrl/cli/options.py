@@ -190,6 +190,12 @@ def add_job(p: argparse.ArgumentParser) -> None:
         f"default {abc.accept}, the paper's Algorithm 2)",
     )
     opt(
+        "--nearest",
+        action="store_true",
+        help="no ε levels: keep the K (--accept) nearest of the --nsam draws, ε being the "
+        "largest distance kept (docs/algorithm.md#the-nearest-rule)",
+    )
+    opt(
         "--no-early-rejection",
         action="store_true",
         help="simulate every ticket to the end (same answer, slower; exact distances for all)",

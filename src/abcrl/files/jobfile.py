@@ -10,7 +10,8 @@
     args = { loc = 1.0, scale = 2.0 }
 
     [statistic]                         # name, delta, n_trj, geometric
-    [abc]                               # n_sam, epsilon, max_rounds, early_rejection
+    [abc]                               # n_sam, epsilon, max_rounds, early_rejection,
+                                        # accept, nearest
     [lspi]                              # n_rol, select_episodes, select_iterates, max_iterations,
                                         # rbf_per_dim
     [evaluation]                        # episodes, horizon
@@ -104,6 +105,7 @@ _CHECKS: dict[str, dict[str, Any]] = {
         "max_rounds": _int(),
         "early_rejection": _BOOL,
         "accept": _int(),
+        "nearest": _BOOL,
     },
     "lspi": {
         "n_rol": _int(),

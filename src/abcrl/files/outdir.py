@@ -279,8 +279,9 @@ def _journal(path: Path, finished: FinishedRun, encode_spec: SpecEncoder) -> Non
     if "statistic_features" in result:  # rebuilt from the result, not from a second pilot
         sf = result["statistic_features"]
         features = FeatureSummary(
-            RBFBasis.from_dict(sf["basis"]), sf["data"], sf["weights"], sf.get("ends", False)
-        )
+            RBFBasis.from_dict(sf["basis"]), sf["data"], sf["weights"], sf.get("ends", False),
+            sf.get("shares"), sf.get("log_weights"),
+        )  # fmt: skip
     job = ticket_job(sim, logged_from_record(result["logged"]), settings, prior, features=features)
     spec = encode_spec(job_id, job)
     path.unlink(missing_ok=True)

@@ -52,6 +52,9 @@ def job_to_wire(job_id: str, job: TicketJob) -> dict:
             "weights": encode_array(f.weights, "<f8"),
             "ends": f.ends,
         }
+        if f.shares is not None:
+            wire["features"]["shares"] = encode_array(f.shares, "<f8")
+            wire["features"]["log_weights"] = encode_array(f.log_weights, "<f8")
     return wire
 
 
@@ -59,7 +62,10 @@ def _features(spec: dict | None) -> FeatureSummary | None:
     if spec is None:
         return None
     basis = RBFBasis.from_dict(spec["basis"])
-    return FeatureSummary(basis, spec["data"], spec["weights"], spec["ends"])
+    return FeatureSummary(
+        basis, spec["data"], spec["weights"], spec["ends"],
+        spec.get("shares"), spec.get("log_weights"),
+    )  # fmt: skip
 
 
 def job_from_wire(spec: dict, allow: envs.Allow = envs.BUILT_INS) -> TicketJob:

@@ -164,7 +164,11 @@ SCHEMAS: dict[str, Validator] = {
                     "data": array("<f8", 1, MAX_SUMMARY),
                     "weights": array("<f8", 1, MAX_SUMMARY),
                     "ends": boolean(),
-                }
+                },
+                optional={  # several logged policies
+                    "shares": array("<f8", 1, MAX_SUMMARY),
+                    "log_weights": array("<f8", 1, MAX_SUMMARY),
+                },
             ),
         },
     ),

@@ -45,6 +45,7 @@ def main() -> None:
     p.add_argument("--statistic", default="ends")
     p.add_argument("--epsilon", type=float, default=0.5)
     p.add_argument("--nearest", action="store_true", help="the nearest rule instead of ε levels")
+    p.add_argument("--deploy", default="best", choices=("best", "planned"))
     p.add_argument("--nsam", type=int, default=2000)
     p.add_argument("--accept", type=int, default=20)
     p.add_argument("--rounds", type=int, default=10)
@@ -66,16 +67,17 @@ def main() -> None:
     for seed in args.seeds:
         st = SolveSettings(n_dat=args.ndat, seed=seed, statistic=args.statistic, abc=abc,
                            n_trj=args.ntrj)  # fmt: skip
-        loop = OnlineLoop(sim, st, OnlineSettings(rounds=args.rounds, episodes=args.episodes))
+        on = OnlineSettings(rounds=args.rounds, episodes=args.episodes, deploy=args.deploy)
+        loop = OnlineLoop(sim, st, on)
         t0 = time.perf_counter()
         while not loop.done:
             r = loop.step()
             post = np.asarray(loop.results[-1]["posterior"]["theta"])
             err = rmse(post, star)
-            print(f"seed {seed} round {r['round']:2d}: n {post.shape[0]:2d} ε {r['epsilon']:<6g} "
+            print(f"seed {seed} round {r['round']:2d}: n {post.shape[0]:2d} ε {r['epsilon']:<6.3g} "
                   f"{sim.param_names[0]} rmse {err[0]:.3f}  value {r['value']:8.2f} "
-                  f"lspi {r['lspi']:8.2f} realised {r['realised']:8.2f}  {r['seconds']:.1f} s",
-                  flush=True)  # fmt: skip
+                  f"({r['deployed']:8s}) planned {r['planned']:8.2f} lspi {r['lspi']:8.2f} "
+                  f"realised {r['realised']:8.2f}  {r['seconds']:.1f} s", flush=True)  # fmt: skip
         finals.append((err[0], r["value"], r["lspi"], (time.perf_counter() - t0) / args.rounds))
     f = np.array(finals)
     print(f"\nround {args.rounds} over {len(f)} seeds: {sim.param_names[0]} RMSE mean "

@@ -14,6 +14,7 @@ import signal
 import sqlite3
 import subprocess
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -36,7 +37,7 @@ SETTINGS = SolveSettings(
 ONLINE = OnlineSettings(rounds=3, episodes=5)
 #: What two runs of one loop must agree on, round by round (not timings or workers).
 SAME = ("round", "episodes", "seed", "accepted", "posterior", "epsilon", "value", "lspi",
-        "realised")  # fmt: skip
+        "realised", "deployed", "judged", "planned")  # fmt: skip
 
 
 @pytest.fixture(scope="module")
@@ -66,10 +67,26 @@ def test_each_round_learns_from_every_episode_so_far_under_its_own_policy(refere
     assert len(post["mean"]) == len(post["sd"]) == 7
 
 
+def test_a_round_deploys_the_better_policy_in_the_accepted_model(reference):
+    for r in reference["rounds"]:
+        judged = r["judged"]
+        assert set(judged) == {"abc_lspi", "lspi"}
+        best = "lspi" if judged["lspi"] > judged["abc_lspi"] else "abc_lspi"  # ties: planned
+        assert r["deployed"] == best
+        assert r["value"] == (r["planned"] if best == "abc_lspi" else r["lspi"])
+    planned = OnlineLoop(envs.make("mountain-car"), SETTINGS, replace(ONLINE, deploy="planned"))
+    first = planned.step()
+    assert first["deployed"] == "abc_lspi" and first["judged"] == {}
+    assert first["value"] == first["planned"] == reference["rounds"][0]["planned"]
+    with pytest.raises(ValueError, match="deploy"):
+        OnlineSettings(rounds=1, episodes=1, deploy="oracle")
+
+
 def test_bad_loop_settings_are_one_line_and_exit_2(tmp_path):
     for args, text in (
         (["--env", "mountain-car", "--ndat", "5", "--episodes", "5"], "required: --rounds ("),
         ([*LOOP, "--explore", "2"], "--explore"),
+        ([*LOOP, "--deploy", "oracle"], "--deploy: invalid choice: 'oracle'"),
         ([*LOOP, "--resume", "loop-0"], "--resume LOOP_ID takes the loop's own settings"),
         (["--resume", "loop-0", "--nsam", "5"], "--resume LOOP_ID takes the loop's own settings"),
         ([*LOOP, "--ntrj", "2"], "raise --ntrj to at least 3"),  # a policy per round

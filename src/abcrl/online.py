@@ -25,13 +25,13 @@ from typing import Any
 
 import numpy as np
 
-from abcrl.checks import check_int, check_real
+from abcrl.checks import check_choice, check_int, check_real
 from abcrl.envs.base import Simulator
 from abcrl.history import join
 from abcrl.limits import check_data_size
 from abcrl.policies import EpsilonGreedyPolicy, LinearGreedyPolicy, Policy, linear_greedy
 from abcrl.priors import Prior
-from abcrl.rollout import Episodes
+from abcrl.rollout import Episodes, episodes_in_model
 from abcrl.seeding import Purpose, check_seed, stream
 from abcrl.solve import SolveSettings, observe, solve
 
@@ -45,6 +45,11 @@ class OnlineSettings:
     explore: float = 0.0  # ε of the deployed ε-greedy policy (0: greedy)
     #: The optimal value per episode, when known: regret is counted against it.
     optimum: float | None = None
+    #: Which policy a round deploys: "planned", the policy planned in the accepted
+    #: model (the paper's Thompson step), or "best", the better in that model of
+    #: the planned policy and LSPI on the log, judged on ``judge_episodes``.
+    deploy: str = "best"
+    judge_episodes: int = 200
 
     def __post_init__(self) -> None:
         check_int("rounds", self.rounds, low=1, high=10_000)
@@ -52,6 +57,12 @@ class OnlineSettings:
         check_real("explore", self.explore, low=0, high=1)
         if self.optimum is not None:
             check_real("optimum", self.optimum)
+        check_choice("deploy", self.deploy, DEPLOY)
+        check_int("judge_episodes", self.judge_episodes, low=1, high=100_000)
+
+
+#: OnlineSettings.deploy's choices.
+DEPLOY = ("best", "planned")
 
 
 def round_seed(seed: int, r: int) -> int:
@@ -69,9 +80,15 @@ def solve_locally(
     return solve(sim, settings, prior, data=data)
 
 
-def policy_of(result: dict[str, Any]) -> LinearGreedyPolicy:
-    """The policy a solve result returned (its ``policy`` record)."""
-    return linear_greedy(result["policy"]["basis"], result["policy"]["weights"])
+#: The policies a round may deploy, as a solve result's ``values`` names them.
+CANDIDATES = ("abc_lspi", "lspi")
+
+
+def policy_of(result: dict[str, Any], name: str = "abc_lspi") -> LinearGreedyPolicy:
+    """A policy a solve result returned: ABC-LSPI's (its ``policy`` record) or LSPI's on
+    the log (``lspi_policy``)."""
+    record = result["policy"] if name == "abc_lspi" else result["lspi_policy"]
+    return linear_greedy(record["basis"], record["weights"])
 
 
 class OnlineLoop:
@@ -143,9 +160,10 @@ class OnlineLoop:
         t0 = time.perf_counter()
         st = self.round_settings(r)
         result = self.solver(self.sim, st, self.prior, self.data, r)
-        planned = policy_of(result)
+        chosen, judged = self._choose(result, st)
         explore = self.online.explore
-        deployed = EpsilonGreedyPolicy(planned, explore) if explore > 0 else planned
+        greedy = policy_of(result, chosen)
+        deployed = EpsilonGreedyPolicy(greedy, explore) if explore > 0 else greedy
         acted = observe(
             self.sim, self.online.episodes, st.seed, horizon=st.horizon, gamma=st.gamma,
             policy=deployed,
@@ -155,14 +173,32 @@ class OnlineLoop:
         self.policy = deployed
         seconds = time.perf_counter() - t0
         self._seconds += seconds
-        record = self._record(r, episodes_before, result, acted, seconds)
+        record = self._record(r, episodes_before, result, acted, seconds, chosen, judged)
         self.rounds.append(record)
         self.results.append(result)
         return record
 
+    def _choose(self, result: dict, st: SolveSettings) -> tuple[str, dict[str, float]]:
+        """Which of the round's policies to deploy, and each one's mean utility in the
+        accepted model (common random numbers; ties to the planned policy). Judged in
+        the model drawn from the posterior, never in the real environment."""
+        if self.online.deploy == "planned":
+            return "abc_lspi", {}
+        theta = np.asarray(result["accepted"]["theta"], dtype=np.float64)
+        judged = {}
+        for name in CANDIDATES:
+            ep = episodes_in_model(
+                self.sim, theta, self.online.judge_episodes, policy_of(result, name),
+                stream(st.seed, Purpose.PLAN, 2), horizon=st.horizon, gamma=st.gamma,
+            )  # fmt: skip
+            judged[name] = float(ep.utility.mean())
+        best = max(CANDIDATES, key=lambda name: (judged[name], name == "abc_lspi"))
+        return best, judged
+
     def _record(
-        self, r: int, before: int, result: dict, acted: Episodes, seconds: float
-    ) -> dict[str, Any]:
+        self, r: int, before: int, result: dict, acted: Episodes, seconds: float,
+        deployed: str, judged: dict[str, float],
+    ) -> dict[str, Any]:  # fmt: skip
         theta = np.asarray(result["posterior"]["theta"], dtype=np.float64)
         record: dict[str, Any] = {
             "round": r,
@@ -175,7 +211,10 @@ class OnlineLoop:
                 "size": int(theta.shape[0]),
             },
             "epsilon": result["epsilon"],
-            "value": result["values"]["abc_lspi"],  # the planned policy's, greedy
+            "value": result["values"][deployed],  # the deployed policy's, greedy
+            "deployed": deployed,  # "abc_lspi" or "lspi"
+            "judged": judged,  # each candidate's mean utility in the accepted model
+            "planned": result["values"]["abc_lspi"],  # ABC-LSPI's policy's
             "lspi": result["values"]["lspi"],  # LSPI on the same log
             "realised": float(acted.utility.mean()),  # the round's own M episodes
             "seconds": seconds,
@@ -204,6 +243,7 @@ class OnlineLoop:
                 "episodes": self.online.episodes,
                 "explore": self.online.explore,
                 "optimum": self.online.optimum,
+                "deploy": self.online.deploy,
             },
             "rounds": self.rounds,
             "policy": None if self.policy is None else self.policy.to_dict(),

@@ -387,6 +387,8 @@ def solve(
             "lspi_iterations": planned.iterations,
             "converged": planned.converged,
         },
+        # LSPI on the log alone (the baseline): a policy the online loop may deploy.
+        "lspi_policy": _without_kind(base.policy.to_dict()),
         "values": values,
         "settings": _settings_dict(settings),
         "prior": (prior or sim.default_prior()).to_spec(),

@@ -23,7 +23,7 @@ from abcrl.files.datafile import DataFileError, load_history, save_history
 from abcrl.files.journal import Journal, JournalError
 from abcrl.files.outdir import OutDirError, check_out, save_policy, write_folder
 from abcrl.net.session import ConnectError, client_config
-from abcrl.online import OnlineLoop, OnlineSettings, policy_of
+from abcrl.online import DEPLOY, OnlineLoop, OnlineSettings, policy_of
 from abcrl.priors import prior_from_spec
 from abcrl.rejection import NoModelAccepted
 from abcrl.services.coordinator.api import solve_on_cluster
@@ -54,6 +54,11 @@ def add(sub) -> None:
         "--optimum", type=options.number(), default=options.SUPPRESS,
         help="the optimal value per episode, if known: regret is counted against it",
     )  # fmt: skip
+    p.add_argument(
+        "--deploy", choices=DEPLOY, default=options.SUPPRESS,
+        help="best: deploy the better, in the accepted model, of the planned policy and LSPI "
+        "on the log (default); planned: the planned policy, the paper's Thompson step",
+    )  # fmt: skip
     add_cluster(p, "loop")
     for action in p._actions:  # add_job's --out says what solve writes
         if action.dest == "out":
@@ -66,7 +71,7 @@ def add(sub) -> None:
 def online(args: argparse.Namespace) -> int:
     if args.connect and (given(args, "samplers") or given(args, "planners")):
         args.error("--samplers and --planners size a local cluster: not with --connect")
-    loop_flags = ("rounds", "episodes", "explore", "optimum")
+    loop_flags = ("rounds", "episodes", "explore", "optimum", "deploy")
     if args.resume:
         job_flags = ("env", "ndat", "data", *loop_flags, *OVERRIDES)
         if args.job or any(given(args, d) for d in job_flags):
@@ -86,6 +91,7 @@ def _new_loop(args: argparse.Namespace) -> tuple[OnlineLoop, dict]:
         on = OnlineSettings(
             rounds=args.rounds, episodes=args.episodes,
             explore=getattr(args, "explore", 0.0), optimum=getattr(args, "optimum", None),
+            deploy=getattr(args, "deploy", "best"),
         )  # fmt: skip
         loop = OnlineLoop(sim, settings, on, prior=prior, data=data)
     except ValueError as exc:
@@ -102,6 +108,7 @@ def _new_loop(args: argparse.Namespace) -> tuple[OnlineLoop, dict]:
             "episodes": on.episodes,
             "explore": on.explore,
             "optimum": on.optimum,
+            "deploy": on.deploy,
         },
     }
     if data_path:
@@ -118,7 +125,7 @@ def _resumed_loop(args: argparse.Namespace, journal: Journal) -> tuple[OnlineLoo
         sim = envs.make(record["env"], config=record.get("simulator_config"))
         settings = SolveSettings.from_dict(record["settings"])
         prior = prior_from_spec(record["prior"]) if record.get("prior") else None
-        on = OnlineSettings(**record["online"])
+        on = OnlineSettings(**{"deploy": "planned", **record["online"]})  # older loops: planned
         data = None
         if record.get("data"):
             path = record["data"]["path"]
@@ -228,7 +235,7 @@ def _write_out(out: str, loop: OnlineLoop, summary: dict) -> bool:
     def fill(tmp: Path) -> None:
         (tmp / "online.json").write_text(json.dumps(summary, indent=1))
         save_history(tmp / "history.npz", loop.data)
-        save_policy(tmp / "policy.npz", policy_of(loop.results[-1]))
+        save_policy(tmp / "policy.npz", policy_of(loop.results[-1], loop.rounds[-1]["deployed"]))
         try:
             plots.online(summary, tmp / "online.png")
         except RuntimeError as exc:  # no matplotlib: the rest is still worth having

@@ -221,15 +221,22 @@ def _progress(rnd: dict, loop: OnlineLoop) -> str:
     )
     return (
         f"  round {rnd['round']}/{loop.online.rounds}: {rnd['episodes']} episodes, "
-        f"ε {rnd['epsilon']:g}, value {rnd['value']:.2f} (LSPI {rnd['lspi']:.2f}), realised "
+        f"ε {rnd['epsilon']:g}, value {rnd['value']:.2f} ({_deployed(rnd)}), realised "
         f"{rnd['realised']:.2f}, {rnd['seconds']:.1f} s; posterior of {rnd['posterior']['size']}: "
         f"{post}"
     )
 
 
+def _deployed(rnd: dict) -> str:
+    """Which policy acted: "planned; LSPI -40.15" or "LSPI on the log; planned -41.50"."""
+    if rnd["deployed"] == "lspi":
+        return f"LSPI on the log; planned {rnd['planned']:.2f}"
+    return f"planned; LSPI {rnd['lspi']:.2f}"
+
+
 def _write_out(out: str, loop: OnlineLoop, summary: dict) -> bool:
     """DIR/online.json, history.npz (every episode with its policy: the log to go on
-    from), policy.npz (the last round's planned policy), online.png."""
+    from), policy.npz (the last round's deployed policy, greedy), online.png."""
     from abcrl.experiments import plots  # matplotlib only when a folder is asked for
 
     def fill(tmp: Path) -> None:

@@ -92,8 +92,9 @@ def online(summary: dict, path: Path) -> None:
     rounds = summary["rounds"]
     r = [x["round"] for x in rounds]
     fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4.2))
-    left.plot(r, [x["value"] for x in rounds], "-o", ms=3, label="ABC-LSPI (Thompson)")
-    left.plot(r, [x["lspi"] for x in rounds], "-o", ms=3, label="LSPI on the same log")
+    left.plot(r, [x["value"] for x in rounds], "-o", ms=3, label="deployed")
+    left.plot(r, [x.get("planned", x["value"]) for x in rounds], "--", label="ABC-LSPI (Thompson)")
+    left.plot(r, [x["lspi"] for x in rounds], "--", label="LSPI on the same log")
     left.plot(r, [x["realised"] for x in rounds], ":", label="realised (the round's episodes)")
     left.set(xlabel="round", ylabel="value in the real environment", title=summary["env"])
     left.legend(fontsize=8)

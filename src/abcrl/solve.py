@@ -451,6 +451,16 @@ def logged_from_record(record: Any, allow: Allow = ANY) -> tuple[LoggedPolicy, .
         raise ValueError(f"a logged policy record lacks {exc}") from None
 
 
+def how_accepted(result: dict[str, Any]) -> str:
+    """"12 at ε=0.3 after 2 round(s), 1200 tickets simulated", or under the nearest rule
+    "12, the lowest of the 20 nearest of 1000 draws (all within ε=0.3)"."""
+    ticket, eps, n = result["accepted"]["ticket"], result["epsilon"], result["tickets_simulated"]
+    if result["settings"]["abc"].get("nearest"):
+        kept = len(result["posterior"]["ticket"])
+        return f"{ticket}, the lowest of the {kept} nearest of {n} draws (all within ε={eps:g})"
+    return f"{ticket} at ε={eps:g} after {result['rounds']} round(s), {n} tickets simulated"
+
+
 def posterior_shortfall(result: dict[str, Any]) -> str | None:
     """A line for a result that kept fewer θ than ``--accept`` asked for, else None.
 

@@ -9,7 +9,7 @@ import sys
 from abcrl.files.outdir import FinishedRun, OutDirError, check_out, write_out
 from abcrl.net.jobspec import job_to_wire
 from abcrl.net.messages import encode
-from abcrl.solve import posterior_shortfall
+from abcrl.solve import how_accepted, posterior_shortfall
 
 
 def format_summary(result: dict, title: str = "abcrl solve") -> str:
@@ -23,8 +23,7 @@ def format_summary(result: dict, title: str = "abcrl solve") -> str:
             f"  observed mean utility    {result['data_utility']:.3f}",
             f"  statistic                {result['statistic']} "
             f"(bound term {result['statistic_bound']:.3f})",
-            f"  accepted ticket          {acc['ticket']} at ε={result['epsilon']:g} "
-            f"after {result['rounds']} round(s), {result['tickets_simulated']} tickets simulated",
+            f"  accepted ticket          {how_accepted(result)}",
             f"  accepted θ               {params}",
             f"  θ*                       {star}",
             f"  distance                 {acc['distance']:.4f}",

@@ -17,7 +17,7 @@ import numpy as np
 from abcrl.experiments.plots import pyplot, save_png
 from abcrl.files.outdir import policy_from_npz
 from abcrl.priors import prior_from_spec
-from abcrl.solve import posterior_shortfall
+from abcrl.solve import how_accepted, posterior_shortfall
 from abcrl.tickets import round_epsilon
 
 
@@ -53,8 +53,7 @@ def summary(out: str | Path) -> str:
         + (f" ({run['simulator']})" if run["simulator"] != run["name"] else "")
         + f", seed {result['seed']}, "
         f"N_dat {result['n_dat']}, statistic {result['statistic']}",
-        f"  accepted ticket {result['accepted']['ticket']} at ε = {result['epsilon']:g} "
-        f"after {result['rounds']} round(s), {result['tickets_simulated']} tickets simulated",
+        f"  accepted ticket {how_accepted(result)}",
         f"  posterior sample: {theta.shape[0]} accepted θ",
     ]
     if note := posterior_shortfall(result):

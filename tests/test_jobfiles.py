@@ -104,3 +104,22 @@ def test_prior_tables_in_any_order_are_put_in_the_simulators_order(tmp_path):
     low, high = prior.support()
     np.testing.assert_allclose(low, np.arange(6) + 1.0)
     np.testing.assert_allclose(high, np.arange(6) + 1.5)
+
+
+def test_flags_are_checked_together_not_one_by_one():
+    """Each flag used to be applied, and checked, before the next: --nsam 400000 was judged
+    beside the default 30 rounds (12,000,000 tickets, over the limit) before --max-rounds 1
+    replaced them."""
+    from argparse import Namespace
+
+    from abcrl.cli.jobs import with_flags
+    from abcrl.rejection import AbcSettings
+    from abcrl.solve import SolveSettings
+
+    st = with_flags(SolveSettings(), Namespace(nsam=400_000, max_rounds=1, epsilon=1e300))
+    assert (st.abc.n_sam, st.abc.max_rounds, st.abc.epsilon) == (400_000, 1, 1e300)
+    file = SolveSettings(abc=AbcSettings(n_sam=100, accept=50, nearest=True))
+    st = with_flags(file, Namespace(nsam=20, accept=10, seed=4))
+    assert (st.abc.n_sam, st.abc.accept, st.seed) == (20, 10, 4)
+    with pytest.raises(ValueError, match="accept = 30"):
+        with_flags(file, Namespace(nsam=20, accept=30))  # the whole result is still checked

@@ -10,8 +10,11 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import operator
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, replace
+from typing import Any
 
 from abcrl import envs
 from abcrl.files.datafile import DataFileError, load_history
@@ -30,41 +33,49 @@ def given(args: argparse.Namespace, dest: str) -> bool:
     return dest in vars(args)
 
 
-def _abc(**kw):
-    return lambda s: replace(s, abc=replace(s.abc, **kw))
+def _as_given(value: Any) -> Any:
+    return value
 
 
-def _lspi(**kw):
-    return lambda s: replace(s, lspi=replace(s.lspi, **kw))
-
-
-#: dest → how its value changes the settings.
-OVERRIDES = {
-    "seed": lambda v: lambda s: replace(s, seed=v),
-    "ndat": lambda v: lambda s: replace(s, n_dat=v),
-    "nsam": lambda v: _abc(n_sam=v),
-    "epsilon": lambda v: _abc(epsilon=v),
-    "max_rounds": lambda v: _abc(max_rounds=v),
-    "no_early_rejection": lambda v: _abc(early_rejection=not v),
-    "accept": lambda v: _abc(accept=v),
-    "nearest": lambda v: _abc(nearest=v),
-    "ntrj": lambda v: lambda s: replace(s, n_trj=v),
-    "nrol": lambda v: lambda s: replace(s, n_rol=v),
-    "delta": lambda v: lambda s: replace(s, delta=v),
-    "statistic": lambda v: lambda s: replace(s, statistic=v),
-    "geometric": lambda v: lambda s: replace(s, geometric=v),
-    "eval_episodes": lambda v: lambda s: replace(s, eval_episodes=v),
-    "lspi_select": lambda v: _lspi(select_episodes=v),
-    "lspi_select_iterates": lambda v: _lspi(select_iterates=v),
+#: dest → the setting it overrides ("abc.n_sam": a field of a part) and how its value
+#: becomes the setting's.
+OVERRIDES: dict[str, tuple[str, Callable[[Any], Any]]] = {
+    "seed": ("seed", _as_given),
+    "ndat": ("n_dat", _as_given),
+    "nsam": ("abc.n_sam", _as_given),
+    "epsilon": ("abc.epsilon", _as_given),
+    "max_rounds": ("abc.max_rounds", _as_given),
+    "no_early_rejection": ("abc.early_rejection", operator.not_),
+    "accept": ("abc.accept", _as_given),
+    "nearest": ("abc.nearest", _as_given),
+    "ntrj": ("n_trj", _as_given),
+    "nrol": ("n_rol", _as_given),
+    "delta": ("delta", _as_given),
+    "statistic": ("statistic", _as_given),
+    "geometric": ("geometric", _as_given),
+    "eval_episodes": ("eval_episodes", _as_given),
+    "lspi_select": ("lspi.select_episodes", _as_given),
+    "lspi_select_iterates": ("lspi.select_iterates", _as_given),
 }
+
+
+def apply_flags(settings: SolveSettings, flags: dict[str, Any]) -> SolveSettings:
+    """``settings`` with the flags (dest → value) applied all at once: only the whole
+    result is checked, so no flag is judged beside a value another flag replaces."""
+    top: dict[str, Any] = {}
+    parts: dict[str, dict[str, Any]] = {}
+    for dest, value in flags.items():
+        path, convert = OVERRIDES[dest]
+        part, _, name = path.rpartition(".")
+        (parts.setdefault(part, {}) if part else top)[name] = convert(value)
+    for part, changes in parts.items():
+        top[part] = replace(getattr(settings, part), **changes)
+    return replace(settings, **top) if top else settings
 
 
 def with_flags(settings: SolveSettings, args: argparse.Namespace) -> SolveSettings:
     """``settings`` with every job flag that was given applied."""
-    for dest, apply in OVERRIDES.items():
-        if given(args, dest):
-            settings = apply(getattr(args, dest))(settings)
-    return settings
+    return apply_flags(settings, {d: getattr(args, d) for d in OVERRIDES if given(args, d)})
 
 
 def check_job_source(args: argparse.Namespace, alternatives: str) -> None:
@@ -145,11 +156,11 @@ def resume_conflict(args: argparse.Namespace, settings: SolveSettings) -> str | 
     ``--out`` and the like are not job settings and may differ).
     """
     old = _leaves(settings.to_dict())
-    for dest, apply in OVERRIDES.items():
+    for dest in OVERRIDES:
         if not given(args, dest):
             continue
         value = getattr(args, dest)
-        new = _leaves(apply(value)(settings).to_dict())
+        new = _leaves(apply_flags(settings, {dest: value}).to_dict())
         changed = [f"{k} = {old[k]!r}" for k in old if new.get(k) != old[k]]
         if changed:
             option = "--" + dest.replace("_", "-")

@@ -69,6 +69,8 @@ SOLVE_AND_RUN = [
     (["--ndat", "10", "--seed", SEED], SEED),
     (["--ndat", "10", "--seed", str(MAX_SEED + 1)], str(MAX_SEED + 1)),
     (["--ndat", "10", "--epsilon", "1", "--max-rounds", "1100", "--nsam", "1"], "2^(max_rounds"),
+    (["--ndat", "10", "--nearest", "--statistic", "hoeffding"], "nearest rule with the hoeffding"),
+    (["--ndat", "10", "--nearest", "--accept", "50", "--nsam", "20"], "accept = 50"),
 ]
 
 

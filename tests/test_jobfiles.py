@@ -118,7 +118,7 @@ def test_flags_are_checked_together_not_one_by_one():
 
     st = with_flags(SolveSettings(), Namespace(nsam=400_000, max_rounds=1, epsilon=1e300))
     assert (st.abc.n_sam, st.abc.max_rounds, st.abc.epsilon) == (400_000, 1, 1e300)
-    file = SolveSettings(abc=AbcSettings(n_sam=100, accept=50, nearest=True))
+    file = SolveSettings(statistic="utility", abc=AbcSettings(n_sam=100, accept=50, nearest=True))
     st = with_flags(file, Namespace(nsam=20, accept=10, seed=4))
     assert (st.abc.n_sam, st.abc.accept, st.seed) == (20, 10, 4)
     with pytest.raises(ValueError, match="accept = 30"):

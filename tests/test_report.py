@@ -94,6 +94,21 @@ def test_a_posterior_smaller_than_asked_for_is_said_by_solve_and_report(tmp_path
     assert full.returncode == 0 and "note:" not in full.stderr
 
 
+def test_under_the_nearest_rule_the_folder_and_report_show_the_one_epsilon_it_set(tmp_path):
+    out = tmp_path / "job"
+    proc = abcrl("solve", *JOB, "--nsam", "100", "--nearest", "--out", str(out), "--json")
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads(proc.stdout)
+    with np.load(out / "tickets.npz") as t, np.load(out / "posterior.npz") as p:
+        assert t["ticket"].size == 100 and np.all(t["epsilon"] == result["epsilon"])
+        assert p["ticket"].size == 20 and np.all(p["distance"] <= result["epsilon"])
+        assert np.all(p["epsilon"] == result["epsilon"])
+    report = abcrl("report", str(out))
+    assert report.returncode == 0, report.stderr
+    assert "the lowest of the 20 nearest of 100 draws" in report.stdout
+    assert not (out / "rounds.png").exists() and (out / "distances.png").exists()
+
+
 def test_run_keeps_on_disk_only_the_rounds_abc_tried(tmp_path):
     """Round 0 decides only when all of it is in, and the samplers have leased ahead by then."""
     out = tmp_path / "job"

@@ -63,6 +63,8 @@ class Progress:
     samplers: int
     scan: int
     accepted: int
+    #: Under the nearest rule, the draws to wait for (N_sam); 0 under doubling.
+    nearest_of: int = 0
 
 
 class ClusterJob:
@@ -244,6 +246,7 @@ class ClusterJob:
             samplers=len(self.members.samplers),
             scan=led.scan,
             accepted=led.candidates() + (led.decision is not None),
+            nearest_of=led.n_sam if led.nearest else 0,
         )
 
     def _answer_pending(self) -> None:

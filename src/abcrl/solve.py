@@ -83,11 +83,17 @@ class SolveSettings:
                 "drop --geometric"
             )
         check_real("delta", self.delta, low=0, high=1, low_open=True, high_open=True)
+        if self.abc.nearest and self.statistic == "hoeffding":
+            raise ValueError(
+                "the nearest rule with the hoeffding statistic ranks draws as utility does (its "
+                "bound term is the same for every draw) and reports ε below 0: use --statistic "
+                "utility"
+            )
         check_job_size(
             n_trj=self.n_trj,
             horizon=self.horizon,
             n_sam=self.abc.n_sam,
-            max_rounds=self.abc.max_rounds,
+            max_rounds=1 if self.abc.nearest else self.abc.max_rounds,  # nearest: one level
             n_rol=self.n_rol,
         )
         check_data_size(n_dat=self.n_dat, horizon=self.horizon)
@@ -457,7 +463,8 @@ def how_accepted(result: dict[str, Any]) -> str:
     ticket, eps, n = result["accepted"]["ticket"], result["epsilon"], result["tickets_simulated"]
     if result["settings"]["abc"].get("nearest"):
         kept = len(result["posterior"]["ticket"])
-        return f"{ticket}, the lowest of the {kept} nearest of {n} draws (all within ε={eps:g})"
+        which = "the nearest" if kept == 1 else f"the lowest of the {kept} nearest"
+        return f"{ticket}, {which} of {n} draws (all within ε={eps:g})"
     return f"{ticket} at ε={eps:g} after {result['rounds']} round(s), {n} tickets simulated"
 
 

@@ -74,8 +74,10 @@ def online(args: argparse.Namespace) -> int:
     loop_flags = ("rounds", "episodes", "explore", "optimum", "deploy")
     if args.resume:
         job_flags = ("env", "ndat", "data", *loop_flags, *OVERRIDES)
-        if args.job or any(given(args, d) for d in job_flags):
-            args.error("--resume LOOP_ID takes the loop's own settings: drop the job's flags")
+        extra = [f"--{d.replace('_', '-')}" for d in job_flags if given(args, d)]
+        if args.job or extra:
+            shown = extra[0] if extra else args.job
+            args.error(f"--resume LOOP_ID takes the loop's own settings: drop {shown}")
     else:
         check_job_source(args, "a job file")
         missing = [f"--{d}" for d in ("rounds", "episodes") if not given(args, d)]
@@ -221,7 +223,7 @@ def _progress(rnd: dict, loop: OnlineLoop) -> str:
     )
     return (
         f"  round {rnd['round']}/{loop.online.rounds}: {rnd['episodes']} episodes, "
-        f"ε {rnd['epsilon']:g}, value {rnd['value']:.2f} ({_deployed(rnd)}), realised "
+        f"ε {rnd['epsilon']:.3g}, value {rnd['value']:.2f} ({_deployed(rnd)}), realised "
         f"{rnd['realised']:.2f}, {rnd['seconds']:.1f} s; posterior of {rnd['posterior']['size']}: "
         f"{post}"
     )

@@ -191,9 +191,10 @@ def add_job(p: argparse.ArgumentParser) -> None:
     )
     opt(
         "--nearest",
-        action="store_true",
+        action=argparse.BooleanOptionalAction,
         help="no ε levels: keep the K (--accept) nearest of the --nsam draws, ε being the "
-        "largest distance kept (docs/algorithm.md#the-nearest-rule)",
+        "largest distance kept (docs/algorithm.md#the-nearest-rule); --no-nearest undoes a "
+        "job file's nearest = true",
     )
     opt(
         "--no-early-rejection",

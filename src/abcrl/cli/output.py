@@ -83,6 +83,13 @@ def encode_spec(job_id: str, job) -> bytes:
 
 def round_progress(p) -> None:
     """One self-overwriting line per update of a cluster job's ABC (a terminal's stderr)."""
+    if p.nearest_of:
+        sys.stderr.write(
+            f"\r  nearest rule: tickets {p.tickets:>7d} of {p.nearest_of} ({p.rate:7.0f}/s)  "
+            f"samplers alive {p.samplers}   "
+        )
+        sys.stderr.flush()
+        return
     sys.stderr.write(
         f"\r  round {p.round}  ε={p.epsilon:<10.4g} tickets {p.tickets:>7d} "
         f"({p.rate:7.0f}/s)  scanned {p.scan:>7d}  accepted so far {p.accepted}  "

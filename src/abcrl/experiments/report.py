@@ -2,7 +2,7 @@
 
 posterior-marginals.png  each parameter: accepted θ against the prior's range and θ*
 posterior-pairs.png      every pair of parameters: accepted θ
-rounds.png               ε per round and the tickets it accepted
+rounds.png               ε per round and the tickets it accepted (not under the nearest rule)
 distances.png            the distance of every simulated ticket (lower bounds apart)
 policy.png               the returned policy's greedy action over the state bounds
 """
@@ -168,7 +168,8 @@ def plots(out: str | Path, map_axes: tuple[str, ...] | None = None) -> list[Path
         plt.close(fig)
         written.append(out / "posterior-pairs.png")
 
-    if tickets is not None:
+    nearest = bool(result["settings"]["abc"].get("nearest"))
+    if tickets is not None and not nearest:  # the nearest rule has one level, no doubling
         n_sam = run["n_sam"]
         r = tickets["ticket"] // n_sam
         rounds = np.arange(r.max() + 1)
@@ -195,6 +196,7 @@ def plots(out: str | Path, map_axes: tuple[str, ...] | None = None) -> list[Path
         plt.close(fig)
         written.append(out / "rounds.png")
 
+    if tickets is not None:
         fig, ax = plt.subplots(figsize=(6, 3.5))
         done = tickets["complete"]
         d = tickets["distance"]

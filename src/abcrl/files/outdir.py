@@ -56,14 +56,19 @@ def _save_npz(path: Path, **arrays: np.ndarray) -> None:
         np.savez(f, **arrays)
 
 
-def _tickets(res: TicketResults, epsilon0: float, n_sam: int) -> dict[str, np.ndarray]:
+def _tickets(res: TicketResults, epsilon0: float, n_sam: int, nearest: float | None = None
+             ) -> dict[str, np.ndarray]:  # fmt: skip
+    """The columns of tickets.npz and posterior.npz; ``epsilon`` is the ε each ticket was
+    judged at: its round's, or under the nearest rule (``nearest``) the one ε it set."""
+    eps = round_epsilon(epsilon0, res.ticket // n_sam) if nearest is None else (
+        np.full(res.ticket.shape, nearest))  # fmt: skip
     return {
         "ticket": res.ticket,
         "theta": res.theta,
         "utility": res.utility,
         "distance": res.distance,
         "complete": res.complete,
-        "epsilon": round_epsilon(epsilon0, res.ticket // n_sam),
+        "epsilon": eps,
     }
 
 
@@ -230,6 +235,7 @@ def _write_files(out: Path, finished: FinishedRun, encode_spec: SpecEncoder) -> 
     result, abc, sim = finished.result, finished.abc, finished.sim
     s = result["settings"]["abc"]
     e0, n_sam = s["epsilon"], s["n_sam"]
+    nearest = abc.epsilon if s.get("nearest") else None
     run = {
         "simulator": spec_of(sim),
         "name": sim.name,
@@ -244,8 +250,8 @@ def _write_files(out: Path, finished: FinishedRun, encode_spec: SpecEncoder) -> 
     atomic.write_text(out / "run.json", json.dumps(run, indent=1))
     if abc.tickets is not None:
         tried = abc.tickets.take(abc.tickets.ticket < abc.rounds * n_sam)
-        _save_npz(out / "tickets.npz", **_tickets(tried, e0, n_sam))
-    _save_npz(out / "posterior.npz", **_tickets(abc.posterior, e0, n_sam))
+        _save_npz(out / "tickets.npz", **_tickets(tried, e0, n_sam, nearest))
+    _save_npz(out / "posterior.npz", **_tickets(abc.posterior, e0, n_sam, nearest))
     save_policy(out / "policy.npz", finished.planned.policy)
     _journal(out / "journal.sqlite", finished, encode_spec)
     atomic.write_text(out / "result.json", json.dumps(result, indent=1))

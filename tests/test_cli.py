@@ -106,6 +106,18 @@ def test_bad_arguments_exit_2_with_a_message(args, message):
     assert proc.stdout == ""
 
 
+def test_an_unknown_flag_is_said_by_its_command_and_version_is_printed():
+    proc = abcrl("solve", "--env", "pendulum", "--ndat", "5", "--deploy", check=False)
+    assert proc.returncode == 2 and proc.stdout == ""
+    assert proc.stderr.strip() == (
+        "abcrl solve: unrecognized arguments: --deploy (see abcrl solve --help)"
+    )  # it used to be said by "abcrl", pointing at abcrl --help
+    proc = abcrl("data", "join", "a.npz", "--bogus", check=False)
+    assert proc.returncode == 2 and proc.stderr.startswith("abcrl data join: ")
+    version = abcrl("--version")
+    assert version.returncode == 0 and version.stdout.strip().startswith("abcrl ")
+
+
 def test_no_acceptance_exits_1_with_the_reason():
     proc = abcrl(
         "solve",

@@ -28,6 +28,7 @@ import os
 import sys
 from collections.abc import Sequence
 
+from abcrl import __version__
 from abcrl.cli import data, envs, experiment, online, report, run, solve, workers
 from abcrl.cli.options import Parser
 
@@ -38,15 +39,30 @@ def build_parser() -> argparse.ArgumentParser:
     parser = Parser(
         prog="abcrl", description="Likelihood-free Bayesian reinforcement learning (ABC-RL)."
     )
+    parser.add_argument("--version", action="version", version=f"abcrl {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for command in COMMANDS:
         command.add(sub)
+    _own_errors(parser)
     return parser
+
+
+def _own_errors(parser: argparse.ArgumentParser) -> None:
+    """Every command reports its own usage errors (``abcrl data check: …``), unknown
+    arguments included, through its parser's ``error``, kept as the ``error`` default."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for child in action.choices.values():
+                child.set_defaults(error=child.error)
+                _own_errors(child)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     try:
-        args = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
+        parser = build_parser()
+        args, unknown = parser.parse_known_args(list(sys.argv[1:] if argv is None else argv))
+        if unknown:  # said by the command given, not by abcrl
+            getattr(args, "error", parser.error)(f"unrecognized arguments: {' '.join(unknown)}")
         status = args.func(args)
         sys.stdout.flush()  # a closed pipe shows here, not in Python's own flush at exit
         return status

@@ -120,6 +120,9 @@ def test_a_bad_policy_in_a_history_is_one_line(tmp_path):
     path.write_text("\n".join([lines[0].replace('"n_actions": 3', '"n_actions": 5'), *lines[1:]]))
     with pytest.raises(DataFileError, match="policy 0 has 5 actions; mountain-car has 3"):
         load_history(path, sim, gamma=GAMMA)
+    path.write_text("\n".join(['{"abcrl_history": 2}', *lines[1:]]))  # was read as random
+    with pytest.raises(DataFileError, match=r"log\.jsonl:1: a version 2 header needs its policies"):
+        load_history(path, sim, gamma=GAMMA)
 
 
 def test_n_trj_is_shared_in_the_logged_proportions_with_one_episode_each_at_least():

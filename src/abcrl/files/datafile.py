@@ -128,7 +128,12 @@ def _read_jsonl(path: Path) -> tuple[list[tuple], list | None]:
                         f"{where}: abcrl_history = {ep['abcrl_history']!r}; this abcrl reads "
                         f"versions 1 and {VERSION}"
                     )
-                policies = ep.get("policies")
+                if "policies" not in ep:  # version 1 has no header at all
+                    raise DataFileError(
+                        f"{where}: a version {VERSION} header needs its policies: "
+                        f'{{"abcrl_history": {VERSION}, "policies": [...]}}'
+                    )
+                policies = ep["policies"]
                 continue
             missing = {"states", "actions", "rewards"} - set(ep)
             if missing:

@@ -179,6 +179,8 @@ def _one_line(proc) -> str:
         ),
         (["solve", "--env", "pendulum", "--ndat", "0"], "--ndat: must be an integer ≥ 1"),
         (["run", "--resume", "job-1", "--journal", "MISSING"], "no journal at"),
+        (["run", "--resume", ""], "--resume: must be a job or loop id"),  # not "--env required"
+        (["online", "--resume", " "], "--resume: must be a job or loop id"),
     ],
 )
 def test_bad_endpoints_configs_and_flags_are_one_line_and_exit_2(args, says, tmp_path):

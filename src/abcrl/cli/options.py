@@ -52,6 +52,16 @@ def typed(parse: Callable[[str], object], check: Callable[[object], object]):
     return parse_and_check
 
 
+def identifier(text: str) -> str:
+    """A journaled job's or loop's id: not empty, no spaces (``--resume ""`` was taken as no
+    --resume at all)."""
+    if not text.strip() or text != text.strip():
+        raise argparse.ArgumentTypeError(
+            f"must be a job or loop id (as the run printed it, e.g. job-1a2b3c4d5e6f), got {text!r}"
+        )
+    return text
+
+
 def integer(low: int | None = None, high: int | None = None):
     return typed(int, lambda v: check_int("value", v, low=low, high=high))
 

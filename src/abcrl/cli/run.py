@@ -86,6 +86,7 @@ def add_cluster(p, what: str) -> None:
     p.add_argument("--no-journal", action="store_true", help="keep no journal (no --resume)")
     p.add_argument(
         "--resume",
+        type=options.identifier,
         metavar=f"{what.upper()}_ID",
         help=f"finish an interrupted {what} from the journal (its own settings; no journaled "
         "ticket is simulated again)",

@@ -126,6 +126,9 @@ def test_report_of_a_directory_without_a_job_exits_2(tmp_path):
     proc = abcrl("report", str(tmp_path))
     assert proc.returncode == 2
     assert "no result.json; write one with --out" in proc.stderr
+    (tmp_path / "online.json").write_text("{}")  # what abcrl online --out writes
+    proc = abcrl("report", str(tmp_path))
+    assert proc.returncode == 2 and "an online loop's folder" in proc.stderr
 
 
 @pytest.mark.parametrize("command", ["solve", "run"])

@@ -170,3 +170,50 @@ def evaluate_in(sim, theta, policy):
         sim, theta, 200, policy, stream(5, Purpose.EVAL), horizon=1000, gamma=0.99
     )
     return float(ep.utility.mean())
+
+
+def test_two_threads_planning_at_once_plan_as_one_alone():
+    """The first of two concurrent LSPIs to start, finishing first, used to give BLAS its
+    threads back while the other was still iterating (threadpool_limits is process-wide):
+    a cluster's services in one process planned 1e-13 apart from solve."""
+    import threading
+
+    from threadpoolctl import threadpool_info
+
+    from abcrl.rollout import episodes_in_model
+    from abcrl.seeding import Purpose, stream
+
+    if max(i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas") < 2:
+        pytest.skip("BLAS has one thread here: nothing to give back")
+    sim = envs.make("mountain-car")
+    star = sim.theta_star_array()
+    settings = LspiSettings(select_episodes=0)
+    ep = episodes_in_model(
+        sim, star, 300, RandomPolicy(sim.n_actions), stream(1, Purpose.PLAN),
+        horizon=459, gamma=settings.gamma, start="uniform", record=True,
+    )  # fmt: skip
+    basis = RBFBasis(*sim.state_bounds(star), settings.rbf_per_dim)
+    alone = lspi(ep.transitions, basis, sim.n_actions, settings).policy.weights
+    long_inside, short_done, out = threading.Event(), threading.Event(), {}
+
+    def long_waits() -> bool:  # between its iterations: the short one ends meanwhile
+        long_inside.set()
+        short_done.wait(60)
+        return False
+
+    def long() -> None:
+        out["w"] = lspi(ep.transitions, basis, sim.n_actions, settings, long_waits).policy.weights
+
+    thread = threading.Thread(target=long)
+
+    def short_waits() -> bool:  # the short one started first; the long one starts now
+        if not thread.is_alive() and not long_inside.is_set():
+            thread.start()
+            long_inside.wait(60)
+        return False
+
+    small = ep.transitions  # any data: it only has to start first and end first
+    lspi(small, basis, sim.n_actions, LspiSettings(max_iterations=1), short_waits)
+    short_done.set()
+    thread.join(120)
+    assert np.array_equal(out["w"], alone)

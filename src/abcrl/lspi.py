@@ -16,10 +16,8 @@ w solves A w = b (never an explicit inverse).
 
 from __future__ import annotations
 
-import threading
 from collections import deque
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -97,38 +95,8 @@ def lspi(
     and the planner must return the same weights whatever the machine's load
     or thread settings (measured: 6e-11 apart with 1 and 2 threads).
     """
-    with one_blas_thread():
+    with threadpool_limits(1, user_api="blas"):
         return _lspi(transitions, basis, n_actions, settings, should_stop)
-
-
-_blas_lock = threading.Lock()
-_blas_users = 0
-_blas_limit: threadpool_limits | None = None
-
-
-@contextmanager
-def one_blas_thread() -> Iterator[None]:
-    """BLAS on one thread while any caller in this process is inside.
-
-    threadpool_limits alone sets a process-wide count and restores it on exit, so
-    of two threads planning at once (a cluster's services in one process) the first
-    to finish gave the other's remaining iterations their threads back, and its
-    weights came out 1e-13 apart from solve's. Counted, the limit lasts until the
-    last caller leaves.
-    """
-    global _blas_users, _blas_limit
-    with _blas_lock:
-        if _blas_users == 0:
-            _blas_limit = threadpool_limits(1, user_api="blas")
-        _blas_users += 1
-    try:
-        yield
-    finally:
-        with _blas_lock:
-            _blas_users -= 1
-            if _blas_users == 0 and _blas_limit is not None:
-                _blas_limit.restore_original_limits()
-                _blas_limit = None
 
 
 def _lspi(

@@ -294,16 +294,7 @@ class TicketLedger:
             self.scan += 1
             round_over = self.scan % self.n_sam == 0
             if self._hits and (len(self._hits) >= self.accept or round_over):
-                first = self._hits[0]
-                self.decision = Decision(
-                    ticket=first,
-                    theta=self._theta[first].copy(),
-                    utility=float(self._utility[first]),
-                    distance=float(self._distance[first]),
-                    epsilon=eps,
-                    rounds=first // self.n_sam + 1,
-                    samples=list(self._hits),
-                )
+                self._decide(self._hits, eps, self._hits[0] // self.n_sam + 1)
                 return
         if self.decision is None and self.scan >= self.limit:
             raise NoModelAccepted.after(self.n_sam, self.epsilon, self.max_rounds)
@@ -313,16 +304,20 @@ class TicketLedger:
             self.scan += 1
         if self.decision is not None or self.scan < self.limit:
             return
-        keep = nearest_tickets(self._distance[: self.limit], self.accept)
-        first = int(keep[0])
+        keep = [int(k) for k in nearest_tickets(self._distance[: self.limit], self.accept)]
+        self._decide(keep, float(self._distance[keep].max()), 1)
+
+    def _decide(self, samples: list[int], epsilon: float, rounds: int) -> None:
+        """The decision: the kept tickets, the first of them the model planned in."""
+        first = samples[0]
         self.decision = Decision(
             ticket=first,
             theta=self._theta[first].copy(),
             utility=float(self._utility[first]),
             distance=float(self._distance[first]),
-            epsilon=float(self._distance[keep].max()),
-            rounds=1,
-            samples=[int(k) for k in keep],
+            epsilon=epsilon,
+            rounds=rounds,
+            samples=list(samples),
         )
 
     @property

@@ -160,9 +160,10 @@ class OnlineLoop:
         t0 = time.perf_counter()
         st = self.round_settings(r)
         result = self.solver(self.sim, st, self.prior, self.data, r)
-        chosen, judged = self._choose(result, st)
+        candidates = {name: policy_of(result, name) for name in CANDIDATES}
+        chosen, judged = self._choose(result, st, candidates)
         explore = self.online.explore
-        greedy = policy_of(result, chosen)
+        greedy = candidates[chosen]
         deployed = EpsilonGreedyPolicy(greedy, explore) if explore > 0 else greedy
         acted = observe(
             self.sim, self.online.episodes, st.seed, horizon=st.horizon, gamma=st.gamma,
@@ -178,21 +179,23 @@ class OnlineLoop:
         self.results.append(result)
         return record
 
-    def _choose(self, result: dict, st: SolveSettings) -> tuple[str, dict[str, float]]:
-        """Which of the round's policies to deploy, and each one's mean utility in the
+    def _choose(
+        self, result: dict, st: SolveSettings, candidates: dict[str, LinearGreedyPolicy]
+    ) -> tuple[str, dict[str, float]]:
+        """Which of the round's ``candidates`` to deploy, and each one's mean utility in the
         accepted model (common random numbers; ties to the planned policy). Judged in
         the model drawn from the posterior, never in the real environment."""
         if self.online.deploy == "planned":
             return "abc_lspi", {}
         theta = np.asarray(result["accepted"]["theta"], dtype=np.float64)
         judged = {}
-        for name in CANDIDATES:
+        for name, policy in candidates.items():
             ep = episodes_in_model(
-                self.sim, theta, self.online.judge_episodes, policy_of(result, name),
+                self.sim, theta, self.online.judge_episodes, policy,
                 stream(st.seed, Purpose.PLAN, 2), horizon=st.horizon, gamma=st.gamma,
             )  # fmt: skip
             judged[name] = float(ep.utility.mean())
-        best = max(CANDIDATES, key=lambda name: (judged[name], name == "abc_lspi"))
+        best = max(judged, key=lambda name: (judged[name], name == "abc_lspi"))
         return best, judged
 
     def _record(

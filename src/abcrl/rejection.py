@@ -158,16 +158,23 @@ def abc_nearest(job: TicketJob, settings: AbcSettings) -> AbcResult:
         [compute_tickets(job, b0, min(b0 + block, n)) for b0 in range(0, n, block)]
     )
     post = res.take(nearest_tickets(res.distance, settings.accept))
+    return _accepted(post, float(post.distance.max()), 1, n, res)
+
+
+def _accepted(
+    post: TicketResults, epsilon: float, rounds: int, simulated: int, tickets: TicketResults
+) -> AbcResult:
+    """The result of a decision: the kept tickets, the first of them the model planned in."""
     return AbcResult(
         ticket=int(post.ticket[0]),
         theta=post.theta[0].copy(),
         distance=float(post.distance[0]),
         utility=float(post.utility[0]),
-        epsilon=float(post.distance.max()),
-        rounds=1,
-        tickets_simulated=n,
+        epsilon=epsilon,
+        rounds=rounds,
+        tickets_simulated=simulated,
         posterior=post,
-        tickets=res,
+        tickets=tickets,
     )
 
 
@@ -199,15 +206,5 @@ def abc_rl(job: TicketJob, settings: AbcSettings = AbcSettings()) -> AbcResult:
         )
         simulated += n
         if len(acc):
-            return AbcResult(
-                ticket=int(acc.ticket[0]),
-                theta=acc.theta[0].copy(),
-                distance=float(acc.distance[0]),
-                utility=float(acc.utility[0]),
-                epsilon=eps,
-                rounds=r + 1,
-                tickets_simulated=simulated,
-                posterior=acc,
-                tickets=TicketResults.concat(seen),
-            )
+            return _accepted(acc, eps, r + 1, simulated, TicketResults.concat(seen))
     raise NoModelAccepted.after(settings.n_sam, settings.epsilon, settings.max_rounds)

@@ -65,7 +65,7 @@ def add(sub) -> None:
             action.help = "also write online.json, history.npz, policy.npz, online.png into DIR"
         if action.dest in ("rounds", "episodes"):
             action.help += " (required)"
-    p.set_defaults(func=online, error=p.error)
+    p.set_defaults(func=online)
 
 
 def online(args: argparse.Namespace) -> int:

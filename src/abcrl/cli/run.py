@@ -43,7 +43,7 @@ def add(sub) -> None:
     )
     options.add_job(p)
     add_cluster(p, "job")
-    p.set_defaults(func=run, error=p.error)
+    p.set_defaults(func=run)
 
 
 def add_cluster(p, what: str) -> None:

@@ -23,7 +23,7 @@ def add(sub) -> None:
         allow_abbrev=False,
     )
     options.add_job(p)
-    p.set_defaults(func=run, error=p.error)
+    p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -170,3 +170,93 @@ def evaluate_in(sim, theta, policy):
         sim, theta, 200, policy, stream(5, Purpose.EVAL), horizon=1000, gamma=0.99
     )
     return float(ep.utility.mean())
+
+
+def test_two_threads_planning_at_once_plan_as_one_alone():
+    """Of two LSPIs on threads of one process, the first to start, finishing first, gave
+    BLAS its threads back while the other was still iterating (the count is process-wide,
+    and only the first thread may change it): a cluster's services in one process
+    planned 1e-13 apart from solve."""
+    import os
+    import threading
+
+    from abcrl.rollout import episodes_in_model
+    from abcrl.seeding import Purpose, stream
+
+    if len(os.sched_getaffinity(0)) < 2:
+        pytest.skip("one core here: BLAS would have no threads to give back")
+    sim = envs.make("mountain-car")
+    star = sim.theta_star_array()
+    settings = LspiSettings(select_episodes=0)
+    ep = episodes_in_model(
+        sim, star, 300, RandomPolicy(sim.n_actions), stream(1, Purpose.PLAN),
+        horizon=459, gamma=settings.gamma, start="uniform", record=True,
+    )  # fmt: skip
+    basis = RBFBasis(*sim.state_bounds(star), settings.rbf_per_dim)
+    alone = lspi(ep.transitions, basis, sim.n_actions, settings).policy.weights
+    long_inside, short_done, out = threading.Event(), threading.Event(), {}
+
+    def long_waits() -> bool:  # between its iterations: the short one ends meanwhile
+        long_inside.set()
+        short_done.wait(60)
+        return False
+
+    def long() -> None:
+        out["w"] = lspi(ep.transitions, basis, sim.n_actions, settings, long_waits).policy.weights
+
+    thread = threading.Thread(target=long)
+
+    def short_waits() -> bool:  # the short one started first; the long one starts now
+        if not thread.is_alive() and not long_inside.is_set():
+            thread.start()
+            long_inside.wait(60)
+        return False
+
+    small = ep.transitions  # any data: it only has to start first and end first
+    lspi(small, basis, sim.n_actions, LspiSettings(max_iterations=1), short_waits)
+    short_done.set()
+    thread.join(120)
+    assert np.array_equal(out["w"], alone)
+
+
+def test_a_plan_that_cannot_have_one_blas_thread_says_so(monkeypatch):
+    """Raised by this (controlling) thread after the import, the count cannot be lowered
+    from another thread: a plan there warns instead of differing in silence."""
+    import os
+    import threading
+    import warnings
+
+    from threadpoolctl import threadpool_limits
+
+    from abcrl import blas
+
+    if len(os.sched_getaffinity(0)) < 2:
+        pytest.skip("one core here: BLAS cannot be given two threads")
+    monkeypatch.setattr(blas, "_warned", threading.Event())
+    sim = envs.make("mountain-car")
+    basis = RBFBasis(*sim.state_bounds(sim.theta_star_array()), 2)
+    data = episodes_in_model_small(sim)
+    caught: list[warnings.WarningMessage] = []
+
+    def plan_on_a_thread() -> None:
+        with warnings.catch_warnings(record=True) as got:
+            warnings.simplefilter("always")
+            lspi(data, basis, sim.n_actions, LspiSettings(max_iterations=1))
+        caught.extend(got)
+
+    with threadpool_limits(2, user_api="blas"):
+        for _ in range(2):  # once is enough
+            thread = threading.Thread(target=plan_on_a_thread)
+            thread.start()
+            thread.join(60)
+    assert [str(w.message)[:24] for w in caught] == ["BLAS runs on 2 threads h"]
+
+
+def episodes_in_model_small(sim):
+    from abcrl.rollout import episodes_in_model
+    from abcrl.seeding import Purpose, stream
+
+    return episodes_in_model(
+        sim, sim.theta_star_array(), 5, RandomPolicy(sim.n_actions), stream(1, Purpose.PLAN),
+        horizon=50, gamma=0.99, start="uniform", record=True,
+    ).transitions  # fmt: skip

@@ -21,9 +21,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from threadpoolctl import threadpool_limits
 
 from abcrl.basis import RBFBasis
+from abcrl.blas import one_thread
 from abcrl.checks import check_int, check_real
 from abcrl.policies import LinearGreedyPolicy
 from abcrl.rollout import Transitions
@@ -91,11 +91,10 @@ def lspi(
 ) -> LspiResult:
     """Policy iteration from w = 0 until the weights stop moving or the budget runs out.
 
-    BLAS runs on one thread here: OpenBLAS's threaded GEMM rounds differently,
-    and the planner must return the same weights whatever the machine's load
-    or thread settings (measured: 6e-11 apart with 1 and 2 threads).
+    BLAS runs on one thread here (abcrl.blas: threaded products round differently),
+    so the planner returns the same weights whatever the machine's load or threads.
     """
-    with threadpool_limits(1, user_api="blas"):
+    with one_thread():
         return _lspi(transitions, basis, n_actions, settings, should_stop)
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+import functools
 import json
 import os
 import re
@@ -187,6 +189,14 @@ class Cluster:
 
 
 def solve(args: list[str]) -> dict:
+    """``abcrl solve --json`` of ``args``: the sequential answer a cluster must reproduce.
+
+    Solved once per test session (a copy each call): ten tests compare with LONG_JOB's."""
+    return copy.deepcopy(_solved(tuple(args)))
+
+
+@functools.cache
+def _solved(args: tuple[str, ...]) -> dict:
     out = subprocess.run(
         [*ABCRL, "solve", "--json", *args], capture_output=True, text=True, check=True, timeout=300
     )

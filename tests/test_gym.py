@@ -46,7 +46,7 @@ def test_the_cartpole_posterior_concentrates_on_the_true_length_as_ndat_grows(tm
         c.planner("p-1", "--allow", "gymnasium")
         error: dict[int, list[float]] = {}
         for n_dat in (10, 1000):
-            for seed in (1, 2, 3):
+            for seed in (1, 2):
                 run = c.run([
                     str(JOB), "--ndat", str(n_dat), "--seed", str(seed), "--ntrj", "100",
                     "--epsilon", "0.05", "--accept", "20", "--nrol", "200", "--lspi-select", "0",

@@ -167,4 +167,6 @@ def test_a_sampler_named_other_than_its_certificate_exits_at_start_saying_why(tl
     # The same certificate under its own name passes the check and works.
     tls.start(["sampler", "--config", conf, "--connect", tls.endpoint, "--name", "s-1"], "s-1")
     tls.worker("planner", "p-1").wait_for_line("ready")
-    same_answer(tls.run(LONG_JOB).json(timeout=240), solve(LONG_JOB))
+    job = ["--env", "pendulum", "--ndat", "5", "--nsam", "200", "--nrol", "100"]
+    job += ["--eval-episodes", "10"]
+    same_answer(tls.run(job).json(timeout=240), solve(job))

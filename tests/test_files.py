@@ -148,3 +148,46 @@ def test_data_check_names_a_history_of_another_simulator(tmp_path):
     )
     line = one_line_exit_2(["data", "check", str(path), "--env", "mountain-car"])
     assert "reward 1 at step 0 is outside mountain-car's range [-1, 0]" in line
+
+
+def test_episodes_longer_than_the_horizon_are_cut_there_and_the_job_says_so(tmp_path):
+    """An episode that ended at step 600 would tell ``ends`` of an end the simulated
+    episodes, cut at H = 459, never have: a job uses the first H steps, and says so."""
+    import numpy as np
+
+    from abcrl import envs
+    from abcrl.files.datafile import load_history, save_history
+    from abcrl.solve import SolveSettings, observe
+
+    sim, s = envs.make("mountain-car"), SolveSettings()
+    long = observe(sim, 6, 2, horizon=1000, gamma=s.gamma)
+    assert (long.length > s.horizon).sum() >= 3
+    path = tmp_path / "long.npz"
+    save_history(path, long)
+    notes: list[str] = []
+    cut = load_history(path, sim, gamma=s.gamma, horizon=s.horizon, notes=notes)
+    n_long = int((long.length > s.horizon).sum())
+    assert notes == [
+        f"{path}: {n_long} of 6 episodes are longer than the horizon H = 459 steps "
+        "(γ = 0.99); ABC and LSPI use their first 459 steps, as long as the simulated "
+        "episodes they are compared with"
+    ]
+    assert np.array_equal(cut.length, np.minimum(long.length, s.horizon))
+    assert not cut.terminated[long.length > s.horizon].any()
+    assert np.array_equal(
+        cut.terminated[long.length <= s.horizon], long.terminated[long.length <= s.horizon]
+    )
+    assert len(cut.transitions) == int(cut.length.sum())
+    assert np.all(cut.utility[long.length <= s.horizon] == long.utility[long.length <= s.horizon])
+    assert np.all(cut.utility[long.length > s.horizon] > long.utility[long.length > s.horizon])
+    whole = load_history(path, sim, gamma=s.gamma)  # no horizon: as logged (data join)
+    assert np.array_equal(whole.length, long.length)
+
+    check = ["data", "check", str(path), "--env", "mountain-car", "--json"]
+    report = json.loads(subprocess.run([*ABCRL, *check], check=True, capture_output=True,
+                                       text=True, timeout=60).stdout)  # fmt: skip
+    assert (report["horizon"], report["longer_than_horizon"]) == (459, n_long)
+    job = ["solve", "--env", "mountain-car", "--data", str(path), "--nsam", "50"]
+    job += ["--nrol", "50", "--eval-episodes", "5", "--json"]
+    proc = subprocess.run([*ABCRL, *job], check=True, capture_output=True, text=True, timeout=120)
+    assert proc.stderr.count("note: ") == 1 and notes[0] in proc.stderr

@@ -145,7 +145,7 @@ def _policy_npz(path: Path) -> Policy:
 
 def check(args: argparse.Namespace) -> int:
     sim = envs.make(args.env)
-    gamma = SolveSettings().gamma
+    gamma, horizon = SolveSettings().gamma, SolveSettings().horizon
     try:
         episodes = load_history(args.file, sim, gamma=gamma)
     except DataFileError as exc:
@@ -169,6 +169,8 @@ def check(args: argparse.Namespace) -> int:
         },
         "mean_utility": float(episodes.utility.mean()),
         "gamma": gamma,
+        "horizon": horizon,
+        "longer_than_horizon": int(np.sum(length > horizon)),  # a job cuts them at H
         "policies": per_policy,
     }
     if args.json:
@@ -181,6 +183,11 @@ def check(args: argparse.Namespace) -> int:
             f"Û_dat = {report['mean_utility']:.4f} (γ = {gamma}); episodes per policy: "
             + ", ".join(f"{p['episodes']} {p['policy']}" for p in per_policy)
         )
+        if report["longer_than_horizon"]:
+            print(
+                f"{args.file}: {report['longer_than_horizon']} episodes are longer than the "
+                f"horizon H = {horizon} steps (γ = {gamma}); a job uses their first {horizon}"
+            )
     return 0
 
 

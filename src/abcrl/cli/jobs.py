@@ -12,6 +12,7 @@ import argparse
 import hashlib
 import operator
 import os
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any
@@ -21,6 +22,7 @@ from abcrl.files.datafile import DataFileError, load_history
 from abcrl.files.jobfile import check_prior, load_job
 from abcrl.files.journal import Journal, JournaledJob, JournalError
 from abcrl.priors import prior_from_spec
+from abcrl.rollout import Episodes
 from abcrl.solve import SolveSettings, logged_policies
 from abcrl.tickets import check_model_work
 
@@ -123,7 +125,7 @@ def resolve_job(args: argparse.Namespace):
     data = None
     if data_file:
         try:
-            data = load_history(data_file, sim, gamma=settings.gamma)
+            data = load_data(data_file, sim, settings)
         except ValueError as exc:
             if not data_in_file:
                 raise
@@ -230,7 +232,7 @@ def _resumed(args: argparse.Namespace, journal: Journal | None) -> JobToRun:
     data = None
     if data_file:
         try:
-            data = load_history(data_file["path"], sim, gamma=settings.gamma)
+            data = load_data(data_file["path"], sim, settings)
         except DataFileError as exc:
             raise UsageError(str(exc)) from None
         if file_sha256(data_file["path"]) != data_file["sha256"]:
@@ -239,6 +241,15 @@ def _resumed(args: argparse.Namespace, journal: Journal | None) -> JobToRun:
                 "job started; it cannot be resumed"
             )
     return JobToRun(sim, settings, data, jj.run, jj, prior=prior)
+
+
+def load_data(path: str, sim, settings: SolveSettings) -> Episodes:
+    """The job's log, cut at its horizon as its simulated episodes are; each note on stderr."""
+    notes: list[str] = []
+    data = load_history(path, sim, gamma=settings.gamma, horizon=settings.horizon, notes=notes)
+    for note in notes:
+        print(f"note: {note}", file=sys.stderr, flush=True)
+    return data
 
 
 def file_sha256(path: str) -> str:

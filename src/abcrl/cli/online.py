@@ -17,9 +17,17 @@ from pathlib import Path
 
 from abcrl import envs
 from abcrl.cli import options
-from abcrl.cli.jobs import OVERRIDES, UsageError, check_job_source, file_sha256, given, resolve_job
+from abcrl.cli.jobs import (
+    OVERRIDES,
+    UsageError,
+    check_job_source,
+    file_sha256,
+    given,
+    load_data,
+    resolve_job,
+)
 from abcrl.cli.run import add_cluster, as_coordinator, cluster_session
-from abcrl.files.datafile import DataFileError, load_history, save_history
+from abcrl.files.datafile import DataFileError, save_history
 from abcrl.files.journal import Journal, JournalError
 from abcrl.files.outdir import OutDirError, check_out, save_policy, write_folder
 from abcrl.net.session import ConnectError, client_config
@@ -131,7 +139,7 @@ def _resumed_loop(args: argparse.Namespace, journal: Journal) -> tuple[OnlineLoo
         data = None
         if record.get("data"):
             path = record["data"]["path"]
-            data = load_history(path, sim, gamma=settings.gamma)
+            data = load_data(path, sim, settings)
             if file_sha256(path) != record["data"]["sha256"]:
                 raise UsageError(f"loop {args.resume}: the data file {path!r} changed since")
     except DataFileError as exc:
@@ -161,6 +169,7 @@ def _online(args: argparse.Namespace, log, journal: Journal | None) -> int:
             journaled[0] = True
             print(f"abcrl online: loop {loop_id} journaled in {journal.path} (after a crash: "
                   f"abcrl online --resume {loop_id})", file=sys.stderr, flush=True)  # fmt: skip
+
     extra = {"workers": {}, "refused": {}}
 
     def solver(sim, st, prior, data, r):
@@ -256,4 +265,3 @@ def _write_out(out: str, loop: OnlineLoop, summary: dict) -> bool:
         print(f"abcrl online: {exc}", file=sys.stderr)
         return False
     return True
-

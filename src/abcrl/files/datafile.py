@@ -12,6 +12,12 @@ taken and the rewards received (see docs/data-format.md):
 ``terminal`` says the episode ended inside the environment (its last
 transition does not bootstrap); false means the log was cut.
 
+A job loads its log with its horizon H (459 steps for γ = 0.99): longer
+episodes are cut at H, as the simulated episodes they are compared with are.
+Otherwise an episode that ended at step 600 would look to ``ends`` like one
+that ended where the simulator never lets one end. ``notes`` says how many
+were cut.
+
 Version 2 also says which known policy produced each episode: a list of
 policies (as :meth:`abcrl.policies.Policy.to_dict` writes them) and, per
 episode, the index of its policy. In ``.jsonl`` the first line is the header
@@ -46,10 +52,20 @@ class DataFileError(ValueError):
     """A data file that cannot be used; the message names the place and the problem."""
 
 
-def load_history(path: str | Path, sim: Simulator, *, gamma: float, allow: Allow = ANY) -> Episodes:
+def load_history(
+    path: str | Path,
+    sim: Simulator,
+    *,
+    gamma: float,
+    allow: Allow = ANY,
+    horizon: int | None = None,
+    notes: list[str] | None = None,
+) -> Episodes:
     """The file's episodes, checked against ``sim``, with their policies (DataFileError).
 
-    A user's policy class is imported only where ``allow`` permits its module.
+    Given a ``horizon``, longer episodes are cut there and a line saying so is
+    appended to ``notes``. A user's policy class is imported only where ``allow``
+    permits its module.
     """
     path = Path(path)
     if path.is_dir():
@@ -72,7 +88,13 @@ def load_history(path: str | Path, sim: Simulator, *, gamma: float, allow: Allow
     if bad.size:
         where = episodes[bad[0]][0]
         raise DataFileError(f"{where}: policy {index[bad[0]]}; the file lists {len(pols)}")
-    data = _to_episodes(path, [e[:5] for e in episodes], sim, gamma)
+    data, cut = _to_episodes(path, [e[:5] for e in episodes], sim, gamma, horizon)
+    if cut and notes is not None:
+        notes.append(
+            f"{path}: {cut} of {len(episodes)} episodes are longer than the horizon "
+            f"H = {horizon} steps (γ = {gamma:g}); ABC and LSPI use their first {horizon} "
+            "steps, as long as the simulated episodes they are compared with"
+        )
     return replace(data, policies=pols, policy=index)
 
 
@@ -224,8 +246,12 @@ def _npz_policies(path: Path, extra: dict, n: int) -> tuple[list | None, np.ndar
     return policies, index.astype(np.int64)
 
 
-def _to_episodes(path: Path, episodes: list[tuple], sim: Simulator, gamma: float) -> Episodes:
+def _to_episodes(
+    path: Path, episodes: list[tuple], sim: Simulator, gamma: float, horizon: int | None
+) -> tuple[Episodes, int]:
+    """The checked episodes, each cut at ``horizon`` steps; and how many were cut."""
     parts, utilities, lengths, terminal = [], [], [], []
+    cut = 0
     d = sim.state_dim
     for e, (where, states, actions, rewards, term) in enumerate(episodes):
         t = rewards.shape[0] if rewards.ndim == 1 else -1
@@ -253,6 +279,11 @@ def _to_episodes(path: Path, episodes: list[tuple], sim: Simulator, gamma: float
                 f"{where}: reward {rewards[out[0]]:g} at step {out[0]} is outside "
                 f"{sim.name}'s range [{r_min:g}, {r_max:g}]"
             )
+        if horizon is not None and t > horizon:  # cut: its last kept transition bootstraps
+            states, actions, rewards, term, t = (
+                states[: horizon + 1], actions[:horizon], rewards[:horizon], False, horizon
+            )  # fmt: skip
+            cut += 1
         done = np.zeros(t, dtype=bool)
         done[-1] = term
         parts.append(
@@ -270,9 +301,8 @@ def _to_episodes(path: Path, episodes: list[tuple], sim: Simulator, gamma: float
         utilities.append(float(np.cumsum(discounts * rewards)[-1]))
         lengths.append(t)
         terminal.append(term)
-    return Episodes(
-        np.array(utilities), np.array(lengths), np.array(terminal), Transitions.concat(parts)
-    )
+    arrays = (np.array(utilities), np.array(lengths), np.array(terminal))
+    return Episodes(*arrays, Transitions.concat(parts)), cut
 
 
 def save_history(path: str | Path, episodes: Episodes) -> None:

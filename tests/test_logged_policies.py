@@ -91,6 +91,36 @@ def test_a_history_keeps_its_policies_and_which_episode_is_whose(tmp_path, suffi
     assert np.array_equal(back.utility, data.utility)
 
 
+def test_a_log_whose_actions_its_greedy_policy_never_takes_is_refused_where_it_first_does(
+    tmp_path,
+):
+    """Labelled with the wrong policy, a log would be simulated under it without a word."""
+    sim = envs.make("mountain-car")
+    pol = greedy(sim)
+    data = join([
+        observe(sim, 2, 3, horizon=H, gamma=GAMMA),
+        observe(sim, 3, 4, horizon=H, gamma=GAMMA, policy=pol),
+        observe(sim, 2, 5, horizon=H, gamma=GAMMA, policy=EpsilonGreedyPolicy(pol, 0.0)),
+    ])  # fmt: skip
+    path = tmp_path / "log.jsonl"
+    save_history(path, data)
+    assert load_history(path, sim, gamma=GAMMA).policy.tolist() == [0, 0, 1, 1, 1, 2, 2]
+    lines = path.read_text().splitlines()
+    for line_no, policy in ((4, "1 (linear-greedy"), (7, "2 (epsilon-greedy")):
+        episode = json.loads(lines[line_no - 1])
+        taken = episode["actions"][1]
+        episode["actions"][1] = (taken + 1) % 3
+        tampered = lines.copy()
+        tampered[line_no - 1] = json.dumps(episode)
+        path.write_text("\n".join(tampered) + "\n")
+        with pytest.raises(DataFileError) as err:
+            load_history(path, sim, gamma=GAMMA)
+        assert str(err.value).startswith(
+            f"{path}:{line_no}: step 1 took action {(taken + 1) % 3}, which its policy "
+            f"{policy}, deterministic) never takes there (it takes {taken}); 1 of its "
+        ), str(err.value)
+
+
 def test_a_version_1_file_is_of_the_random_policy(tmp_path):
     path = tmp_path / "old.jsonl"
     path.write_text(

@@ -39,7 +39,13 @@ import numpy as np
 from abcrl.allow import ANY, Allow
 from abcrl.envs.base import Simulator
 from abcrl.files.atomic import atomic_path
-from abcrl.policies import LinearGreedyPolicy, Policy, RandomPolicy, policy_from_dict
+from abcrl.policies import (
+    EpsilonGreedyPolicy,
+    LinearGreedyPolicy,
+    Policy,
+    RandomPolicy,
+    policy_from_dict,
+)
 from abcrl.rollout import Episodes, Transitions
 
 MAX_EPISODES = 1_000_000
@@ -89,6 +95,7 @@ def load_history(
         where = episodes[bad[0]][0]
         raise DataFileError(f"{where}: policy {index[bad[0]]}; the file lists {len(pols)}")
     data, cut = _to_episodes(path, [e[:5] for e in episodes], sim, gamma, horizon)
+    _check_actions(data.transitions, pols, index, [e[0] for e in episodes])
     if cut and notes is not None:
         notes.append(
             f"{path}: {cut} of {len(episodes)} episodes are longer than the horizon "
@@ -116,6 +123,45 @@ def _policies(path: Path, policies: object, sim: Simulator, allow: Allow) -> tup
             raise DataFileError(f"{path}: policy {i} {exc}") from None
         out.append(pol)
     return tuple(out)
+
+
+def _check_actions(transitions, policies, index: np.ndarray, where: list[str]) -> None:
+    """DataFileError at the first step whose action its (deterministic) policy never takes.
+
+    A log labelled with the wrong policy would otherwise be simulated under that
+    policy without a word. Only a greedy policy (linear-greedy, or ε-greedy with
+    ε = 0) rules actions out; a step where the logged action's value is within
+    rounding of the best is a tie, not a contradiction.
+    """
+    for i, policy in enumerate(policies):
+        greedy = _greedy_part(policy)
+        if greedy is None:
+            continue
+        rows = np.flatnonzero(index[transitions.episode] == i)
+        if not rows.size:
+            continue
+        q = greedy.q_values(transitions.state[rows])
+        taken = q[np.arange(rows.size), transitions.action[rows]]
+        best = q.max(axis=1)
+        wrong = np.flatnonzero(best - taken > 1e-9 * (1.0 + np.abs(best)))
+        if wrong.size:
+            row = rows[wrong[0]]
+            episode = int(transitions.episode[row])
+            step = int(row - np.flatnonzero(transitions.episode == episode)[0])
+            raise DataFileError(
+                f"{where[episode]}: step {step} took action {transitions.action[row]}, which its "
+                f"policy {i} ({policy.to_dict()['kind']}, deterministic) never takes there (it "
+                f"takes {int(np.argmax(q[wrong[0]]))}); {wrong.size} of its {rows.size} steps "
+                "disagree. "
+                "Is this the policy that made it? A policy that only mostly did is epsilon-greedy"
+            )
+
+
+def _greedy_part(policy: Policy) -> LinearGreedyPolicy | None:
+    """The linear-greedy policy a deterministic ``policy`` is, else None."""
+    if isinstance(policy, EpsilonGreedyPolicy) and policy.epsilon == 0:
+        policy = policy.base
+    return policy if isinstance(policy, LinearGreedyPolicy) else None
 
 
 def check_policy(policy: Policy, sim: Simulator) -> None:

@@ -88,7 +88,7 @@ def test_bad_loop_settings_are_one_line_and_exit_2(tmp_path):
         ([*LOOP, "--explore", "2"], "--explore"),
         ([*LOOP, "--deploy", "oracle"], "--deploy: invalid choice: 'oracle'"),
         ([*LOOP, "--resume", "loop-0"], "--resume LOOP_ID takes the loop's own settings"),
-        (["--resume", "loop-0", "--nsam", "5"], "--resume LOOP_ID takes the loop's own settings"),
+        (["--resume", "loop-0", "--ndat", "5"], "--resume LOOP_ID takes the loop's own settings"),
         ([*LOOP, "--ntrj", "2"], "raise --ntrj to at least 3"),  # a policy per round
         (["--env", "mountain-car", "--ndat", "5", "--rounds", "2"], "required: --episodes"),
     ):
@@ -166,9 +166,17 @@ def test_a_loop_killed_mid_round_resumes_to_the_same_rounds(tmp_path, reference)
         journaled = _wait_for_tickets(journal, f"{loop_id}-r2")  # round 2 is under way
         first.signal(signal.SIGKILL)
         assert first.finish(timeout=30) == -signal.SIGKILL
-        again = c._start(["online", "--connect", c.endpoint, "--json", "--resume", loop_id,
-                          "--journal", journal], "online-2")  # fmt: skip
+        resume = ["online", "--connect", c.endpoint, "--resume", loop_id, "--journal", journal]
+        same = ["--nsam", "100", "--rounds", "3"]  # equal to the journal's: accepted
+        again = c._start([*resume, "--json", *same], "online-2")
         out = again.json(timeout=300)
+        for flag, text in (
+            (["--nsam", "200"], "--nsam 200 differs from job"),
+            (["--rounds", "4"], "--rounds 4 differs from loop"),
+        ):
+            other = c._start([*resume, *flag], f"online{flag[0]}")
+            assert other.finish(timeout=60) == 2
+            assert text in other.lines[-1] and "drop the flag" in other.lines[-1], other.lines
     finally:
         c.stop()
     same_rounds(reference, out)

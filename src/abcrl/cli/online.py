@@ -18,13 +18,13 @@ from pathlib import Path
 from abcrl import envs
 from abcrl.cli import options
 from abcrl.cli.jobs import (
-    OVERRIDES,
     UsageError,
     check_job_source,
     file_sha256,
     given,
     load_data,
     resolve_job,
+    resume_conflict,
 )
 from abcrl.cli.run import add_cluster, as_coordinator, cluster_session
 from abcrl.files.datafile import DataFileError, save_history
@@ -79,13 +79,12 @@ def add(sub) -> None:
 def online(args: argparse.Namespace) -> int:
     if args.connect and (given(args, "samplers") or given(args, "planners")):
         args.error("--samplers and --planners size a local cluster: not with --connect")
-    loop_flags = ("rounds", "episodes", "explore", "optimum", "deploy")
     if args.resume:
-        job_flags = ("env", "ndat", "data", *loop_flags, *OVERRIDES)
-        extra = [f"--{d.replace('_', '-')}" for d in job_flags if given(args, d)]
-        if args.job or extra:
-            shown = extra[0] if extra else args.job
-            args.error(f"--resume LOOP_ID takes the loop's own settings: drop {shown}")
+        if args.job or any(given(args, d) for d in ("env", "ndat", "data")):
+            args.error(
+                "--resume LOOP_ID takes the loop's own settings: drop --env, --ndat, --data "
+                "and the job file"
+            )
     else:
         check_job_source(args, "a job file")
         missing = [f"--{d}" for d in ("rounds", "episodes") if not given(args, d)]
@@ -150,7 +149,21 @@ def _resumed_loop(args: argparse.Namespace, journal: Journal) -> tuple[OnlineLoo
         raise JournalError(
             f"loop {args.resume}: its journaled record is unusable: {exc!r}"
         ) from None
+    if conflict := resume_conflict(args, settings) or _loop_conflict(args, on):
+        raise UsageError(conflict)
     return OnlineLoop(sim, settings, on, prior=prior, data=data), record
+
+
+def _loop_conflict(args: argparse.Namespace, on: OnlineSettings) -> str | None:
+    """As resume_conflict, for the loop's own flags: a given one must equal the journal's."""
+    for dest in ("rounds", "episodes", "explore", "optimum", "deploy"):
+        if given(args, dest) and getattr(args, dest) != getattr(on, dest):
+            return (
+                f"--{dest} {getattr(args, dest)} differs from loop {args.resume}'s journaled "
+                f"{dest} = {getattr(on, dest)!r}; --resume runs the loop as journaled: "
+                "drop the flag"
+            )
+    return None
 
 
 def _online(args: argparse.Namespace, log, journal: Journal | None) -> int:

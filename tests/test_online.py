@@ -149,6 +149,17 @@ def test_online_on_one_or_two_samplers_gives_the_rounds_of_the_loop_in_process(
     assert {p.name for p in (tmp_path / "out").iterdir()} >= {
         "online.json", "history.npz", "policy.npz", "online.png",
     }  # fmt: skip
+    (tmp_path / "out" / "online.png").unlink()
+    report = subprocess.run([*ABCRL, "report", str(tmp_path / "out")], capture_output=True,
+                            text=True, timeout=120)  # fmt: skip
+    assert report.returncode == 0, report.stderr
+    table = report.stdout.splitlines()
+    assert table[0].endswith("online loop of mountain-car, seed 0, 3 of 3 rounds of 5 episodes "
+                             "(deploy best, explore 0.0)")  # fmt: skip
+    for r, row in zip(written["rounds"], table[2:5], strict=True):
+        assert row.split()[:2] == [str(r["round"]), str(r["episodes"])]
+        assert row.split()[3] == f"{r['value']:.2f}"
+    assert (tmp_path / "out" / "online.png").is_file()  # drawn again
 
 
 def test_a_loop_killed_mid_round_resumes_to_the_same_rounds(tmp_path, reference):

@@ -126,9 +126,13 @@ def test_report_of_a_directory_without_a_job_exits_2(tmp_path):
     proc = abcrl("report", str(tmp_path))
     assert proc.returncode == 2
     assert "no result.json; write one with --out" in proc.stderr
-    (tmp_path / "online.json").write_text("{}")  # what abcrl online --out writes
+    (tmp_path / "online.json").write_text("{}")  # not what abcrl online --out writes
     proc = abcrl("report", str(tmp_path))
-    assert proc.returncode == 2 and "an online loop's folder" in proc.stderr
+    assert proc.returncode == 2 and "online.json: no rounds" in proc.stderr, proc.stderr
+    (tmp_path / "online.json").write_text('{"rounds": [{"round": 1}]}')
+    proc = abcrl("report", str(tmp_path), "--no-plots")
+    assert proc.returncode == 2 and "online.json: no env, episodes, epsilon" in proc.stderr
+    assert len(proc.stderr.splitlines()) == 1
 
 
 @pytest.mark.parametrize("command", ["solve", "run"])

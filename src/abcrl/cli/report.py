@@ -5,16 +5,23 @@ from __future__ import annotations
 import argparse
 import sys
 
+from abcrl.experiments.online_report import (
+    OnlineReportError,
+    is_online,
+    online_plots,
+    online_summary,
+)
 from abcrl.experiments.report import ReportError, check_axes, plots, summary
 
 
 def add(sub) -> None:
     p = sub.add_parser(
         "report",
-        help="summarise a job written with --out DIR, and draw its pictures",
+        help="summarise a job or online loop written with --out DIR, and draw its pictures",
         description="Print a text summary of DIR and write PNGs into it: the posterior "
         "sample against the prior and θ*, ε and acceptances per round, the distance "
-        "distribution, and the returned policy's greedy actions (needs matplotlib).",
+        "distribution, and the returned policy's greedy actions (needs matplotlib). "
+        "For an abcrl online folder: its rounds, and online.png drawn again.",
     )
     p.add_argument("dir", metavar="DIR")
     p.add_argument("--no-plots", action="store_true", help="the text summary only")
@@ -29,6 +36,8 @@ def add(sub) -> None:
 
 def run(args: argparse.Namespace) -> int:
     axes = tuple(args.axes.split(",")) if args.axes else None
+    if is_online(args.dir):
+        return _online(args, axes)
     try:
         if not args.no_plots:
             check_axes(args.dir, axes)  # a bad name says so before anything is printed
@@ -37,6 +46,25 @@ def run(args: argparse.Namespace) -> int:
             for path in plots(args.dir, map_axes=axes):
                 print(f"  wrote {path}")
     except ReportError as exc:
+        print(f"abcrl report: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def _online(args: argparse.Namespace, axes: tuple[str, ...] | None) -> int:
+    if axes is not None:
+        print(
+            f"abcrl report: --axes {args.axes}: an online loop's folder has no policy map; "
+            "drop --axes",
+            file=sys.stderr,
+        )
+        return 2
+    try:
+        print(online_summary(args.dir))
+        if not args.no_plots:
+            for path in online_plots(args.dir):
+                print(f"  wrote {path}")
+    except OnlineReportError as exc:
         print(f"abcrl report: {exc}", file=sys.stderr)
         return 2
     return 0

@@ -26,11 +26,6 @@ class ReportError(ValueError):
 
 
 def _load(out: Path) -> tuple[dict, dict, dict, dict | None, dict]:
-    if (out / "online.json").exists() and not (out / "result.json").exists():
-        raise ReportError(
-            f"{out}: an online loop's folder (online.json, online.png); abcrl report reads a "
-            "solve or run --out folder. Each round's result is in online.json's rounds"
-        )
     try:
         result = json.loads((out / "result.json").read_text())
         run = json.loads((out / "run.json").read_text())

@@ -68,12 +68,16 @@ def test_each_round_learns_from_every_episode_so_far_under_its_own_policy(refere
 
 
 def test_a_round_deploys_the_better_policy_in_the_accepted_model(reference):
+    previous = None
     for r in reference["rounds"]:
         judged = r["judged"]
-        assert set(judged) == {"abc_lspi", "lspi"}
-        best = "lspi" if judged["lspi"] > judged["abc_lspi"] else "abc_lspi"  # ties: planned
+        # the last round's deployed policy is a candidate from round 2 on
+        assert set(judged) == {"abc_lspi", "lspi"} | ({"previous"} if previous else set())
+        best = max(judged, key=lambda k: (judged[k], k == "abc_lspi"))  # ties: planned
         assert r["deployed"] == best
-        assert r["value"] == (r["planned"] if best == "abc_lspi" else r["lspi"])
+        values = {"abc_lspi": r["planned"], "lspi": r["lspi"], "previous": previous}
+        assert r["value"] == values[best]
+        previous = r["value"]
     planned = OnlineLoop(envs.make("mountain-car"), SETTINGS, replace(ONLINE, deploy="planned"))
     first = planned.step()
     assert first["deployed"] == "abc_lspi" and first["judged"] == {}

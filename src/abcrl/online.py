@@ -139,6 +139,8 @@ class OnlineLoop:
         self.rounds: list[dict[str, Any]] = []
         self.results: list[dict[str, Any]] = []
         self.policy: Policy | None = None
+        #: The last deployed policy, greedy, and its value when it was chosen.
+        self._greedy: tuple[LinearGreedyPolicy, float] | None = None
         self._regret = 0.0
         self._seconds = 0.0
 
@@ -161,9 +163,13 @@ class OnlineLoop:
         st = self.round_settings(r)
         result = self.solver(self.sim, st, self.prior, self.data, r)
         candidates = {name: policy_of(result, name) for name in CANDIDATES}
+        values = dict(result["values"])
+        if self._greedy is not None:  # last round's, with the value it was measured at
+            candidates["previous"], values["previous"] = self._greedy
         chosen, judged = self._choose(result, st, candidates)
         explore = self.online.explore
         greedy = candidates[chosen]
+        self._greedy = (greedy, values[chosen])
         deployed = EpsilonGreedyPolicy(greedy, explore) if explore > 0 else greedy
         acted = observe(
             self.sim, self.online.episodes, st.seed, horizon=st.horizon, gamma=st.gamma,
@@ -174,7 +180,9 @@ class OnlineLoop:
         self.policy = deployed
         seconds = time.perf_counter() - t0
         self._seconds += seconds
-        record = self._record(r, episodes_before, result, acted, seconds, chosen, judged)
+        record = self._record(
+            r, episodes_before, result, acted, seconds, chosen, judged, values[chosen]
+        )
         self.rounds.append(record)
         self.results.append(result)
         return record
@@ -200,7 +208,7 @@ class OnlineLoop:
 
     def _record(
         self, r: int, before: int, result: dict, acted: Episodes, seconds: float,
-        deployed: str, judged: dict[str, float],
+        deployed: str, judged: dict[str, float], value: float,
     ) -> dict[str, Any]:  # fmt: skip
         theta = np.asarray(result["posterior"]["theta"], dtype=np.float64)
         record: dict[str, Any] = {
@@ -214,8 +222,9 @@ class OnlineLoop:
                 "size": int(theta.shape[0]),
             },
             "epsilon": result["epsilon"],
-            "value": result["values"][deployed],  # the deployed policy's, greedy
-            "deployed": deployed,  # "abc_lspi" or "lspi"
+            # The deployed policy's (greedy); for "previous", as measured when first chosen.
+            "value": value,
+            "deployed": deployed,  # "abc_lspi", "lspi" or "previous"
             "judged": judged,  # each candidate's mean utility in the accepted model
             "planned": result["values"]["abc_lspi"],  # ABC-LSPI's policy's
             "lspi": result["values"]["lspi"],  # LSPI on the same log
@@ -227,6 +236,11 @@ class OnlineLoop:
             self._regret += float(np.sum(self.online.optimum - acted.utility))
             record["regret"] = self._regret
         return record
+
+    @property
+    def greedy(self) -> LinearGreedyPolicy | None:
+        """The last round's deployed policy without its exploration (what policy.npz holds)."""
+        return None if self._greedy is None else self._greedy[0]
 
     def run(self) -> dict[str, Any]:
         """Every round left; returns :meth:`summary`."""

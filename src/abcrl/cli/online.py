@@ -23,7 +23,7 @@ from abcrl.files.datafile import DataFileError, load_history, save_history
 from abcrl.files.journal import Journal, JournalError
 from abcrl.files.outdir import OutDirError, check_out, save_policy, write_folder
 from abcrl.net.session import ConnectError, client_config
-from abcrl.online import DEPLOY, OnlineLoop, OnlineSettings, policy_of
+from abcrl.online import DEPLOY, OnlineLoop, OnlineSettings
 from abcrl.priors import prior_from_spec
 from abcrl.rejection import NoModelAccepted
 from abcrl.services.coordinator.api import solve_on_cluster
@@ -233,6 +233,8 @@ def _deployed(rnd: dict) -> str:
     """Which policy acted: "planned; LSPI -40.15" or "LSPI on the log; planned -41.50"."""
     if rnd["deployed"] == "lspi":
         return f"LSPI on the log; planned {rnd['planned']:.2f}"
+    if rnd["deployed"] == "previous":
+        return f"last round's policy; planned {rnd['planned']:.2f}"
     return f"planned; LSPI {rnd['lspi']:.2f}"
 
 
@@ -244,7 +246,7 @@ def _write_out(out: str, loop: OnlineLoop, summary: dict) -> bool:
     def fill(tmp: Path) -> None:
         (tmp / "online.json").write_text(json.dumps(summary, indent=1))
         save_history(tmp / "history.npz", loop.data)
-        save_policy(tmp / "policy.npz", policy_of(loop.results[-1], loop.rounds[-1]["deployed"]))
+        save_policy(tmp / "policy.npz", loop.greedy)
         try:
             plots.online(summary, tmp / "online.png")
         except RuntimeError as exc:  # no matplotlib: the rest is still worth having

@@ -31,6 +31,7 @@ from collections.abc import Sequence
 from abcrl import __version__
 from abcrl.cli import data, envs, experiment, online, report, run, solve, workers
 from abcrl.cli.options import Parser
+from abcrl.heap import keep_freed_memory
 
 COMMANDS = (solve, run, online, experiment, data, report, workers, envs)
 
@@ -58,6 +59,7 @@ def _own_errors(parser: argparse.ArgumentParser) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    keep_freed_memory()  # every command's process is long-lived or plans: abcrl.heap says why
     try:
         parser = build_parser()
         args, unknown = parser.parse_known_args(list(sys.argv[1:] if argv is None else argv))

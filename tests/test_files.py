@@ -66,6 +66,26 @@ def test_an_unknown_environment_is_named_with_the_allowed_ones(args):
     assert "'cartpole'" in line and "mountain-car" in line and "pendulum" in line
 
 
+DATA_COMMANDS = [
+    ["check", "log.jsonl"],
+    ["generate", "--ndat", "2", "--out", "x.npz"],
+    ["join", "log.jsonl", "--out", "y.npz"],
+]
+
+
+@pytest.mark.parametrize("command", DATA_COMMANDS)
+@pytest.mark.parametrize(
+    ("env", "text"),
+    [("nosuchmodule:Sim", "No module named 'nosuchmodule'"), ("os:path", "is not a subclass")],
+)
+def test_a_data_command_whose_simulator_cannot_be_made_says_so_in_one_line(
+    tmp_path, command, env, text
+):
+    paths = [str(tmp_path / c) if "." in c else c for c in command[1:]]
+    line = one_line_exit_2(["data", command[0], *paths, "--env", env])
+    assert line.startswith(f"abcrl data {command[0]}: --env {env}: ") and text in line
+
+
 def test_an_interrupted_write_leaves_the_old_file_whole(tmp_path):
     path = tmp_path / "summary.json"
     atomic.write_text(path, json.dumps({"old": True}))
@@ -187,6 +207,8 @@ def test_episodes_longer_than_the_horizon_are_cut_there_and_the_job_says_so(tmp_
     report = json.loads(subprocess.run([*ABCRL, *check], check=True, capture_output=True,
                                        text=True, timeout=60).stdout)  # fmt: skip
     assert (report["horizon"], report["longer_than_horizon"]) == (459, n_long)
+    assert report["job_mean_utility"] == pytest.approx(float(cut.utility.mean()), abs=1e-12)
+    assert report["mean_utility"] == pytest.approx(float(long.utility.mean()), abs=1e-12)
     job = ["solve", "--env", "mountain-car", "--data", str(path), "--nsam", "50"]
     job += ["--nrol", "50", "--eval-episodes", "5", "--json"]
     proc = subprocess.run([*ABCRL, *job], check=True, capture_output=True, text=True, timeout=120)

@@ -145,7 +145,8 @@ def test_a_bad_policy_in_a_history_is_one_line(tmp_path):
     save_history(path, data)
     lines = path.read_text().splitlines()
     path.write_text("\n".join([lines[0], lines[1].replace('"policy": 0', '"policy": 4'), lines[2]]))
-    with pytest.raises(DataFileError, match=r"policy 4; the file lists 1"):
+    listed = r"policy 4 is not one of its policies: the file lists 1, numbered 0 … 0"
+    with pytest.raises(DataFileError, match=listed):
         load_history(path, sim, gamma=GAMMA)
     path.write_text("\n".join([lines[0].replace('"n_actions": 3', '"n_actions": 5'), *lines[1:]]))
     with pytest.raises(DataFileError, match="policy 0 has 5 actions; mountain-car has 3"):

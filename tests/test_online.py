@@ -186,7 +186,7 @@ def test_a_loop_killed_mid_round_resumes_to_the_same_rounds(tmp_path, reference)
         again = c._start([*resume, "--json", *same], "online-2")
         out = again.json(timeout=300)
         for flag, text in (
-            (["--nsam", "200"], "--nsam 200 differs from job"),
+            (["--nsam", "200"], "--nsam 200 differs from loop"),
             (["--rounds", "4"], "--rounds 4 differs from loop"),
         ):
             other = c._start([*resume, *flag], f"online{flag[0]}")

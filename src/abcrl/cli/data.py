@@ -72,7 +72,9 @@ def add(sub) -> None:
 
 
 def generate(args: argparse.Namespace) -> int:
-    sim = envs.make(args.env)
+    sim = _simulator(args, "generate")
+    if sim is None:
+        return 2
     defaults = SolveSettings()
     out = Path(args.out)
     if out.suffix not in (".npz", ".jsonl"):
@@ -144,7 +146,9 @@ def _policy_npz(path: Path) -> Policy:
 
 
 def check(args: argparse.Namespace) -> int:
-    sim = envs.make(args.env)
+    sim = _simulator(args, "check")
+    if sim is None:
+        return 2
     gamma, horizon = SolveSettings().gamma, SolveSettings().horizon
     try:
         episodes = load_history(args.file, sim, gamma=gamma)
@@ -173,6 +177,9 @@ def check(args: argparse.Namespace) -> int:
         "longer_than_horizon": int(np.sum(length > horizon)),  # a job cuts them at H
         "policies": per_policy,
     }
+    if report["longer_than_horizon"]:  # what a job's Û_dat is: those episodes cut at H
+        cut = load_history(args.file, sim, gamma=gamma, horizon=horizon)
+        report["job_mean_utility"] = float(cut.utility.mean())
     if args.json:
         print(json.dumps(report))
     else:
@@ -185,14 +192,17 @@ def check(args: argparse.Namespace) -> int:
         )
         if report["longer_than_horizon"]:
             print(
-                f"{args.file}: {report['longer_than_horizon']} episodes are longer than the "
-                f"horizon H = {horizon} steps (γ = {gamma}); a job uses their first {horizon}"
+                f"{args.file}: {report['longer_than_horizon']} episode(s) longer than the "
+                f"horizon H = {horizon} steps (γ = {gamma}); a job uses their first {horizon}, "
+                f"not terminal, and sees Û_dat = {report['job_mean_utility']:.4f}"
             )
     return 0
 
 
 def join_logs(args: argparse.Namespace) -> int:
-    sim = envs.make(args.env)
+    sim = _simulator(args, "join")
+    if sim is None:
+        return 2
     gamma = SolveSettings().gamma
     try:
         parts = [load_history(f, sim, gamma=gamma) for f in args.files]
@@ -208,3 +218,12 @@ def join_logs(args: argparse.Namespace) -> int:
     n = len(joined.policies)
     print(f"{args.out}: {joined.utility.size} episodes of {n} polic{'y' if n == 1 else 'ies'}")
     return 0
+
+
+def _simulator(args: argparse.Namespace, command: str):
+    """The --env simulator, or None after one line on stderr saying why it cannot be made."""
+    try:
+        return envs.make(args.env)
+    except (ValueError, ImportError) as exc:  # not importable, not a simulator, not allowed
+        print(f"abcrl data {command}: --env {args.env}: {exc}", file=sys.stderr)
+        return None

@@ -150,7 +150,9 @@ def _leaves(d: dict, prefix: str = "") -> dict[str, object]:
     return out
 
 
-def resume_conflict(args: argparse.Namespace, settings: SolveSettings) -> str | None:
+def resume_conflict(
+    args: argparse.Namespace, settings: SolveSettings, what: str = "job"
+) -> str | None:
     """Why the job flags given with ``--resume`` cannot apply, or None if each equals the journal's.
 
     A resumed job runs with its journaled settings: a flag that would change
@@ -168,8 +170,8 @@ def resume_conflict(args: argparse.Namespace, settings: SolveSettings) -> str | 
             option = "--" + dest.replace("_", "-")
             shown = option if isinstance(value, bool) else f"{option} {value}"
             return (
-                f"{shown} differs from job {args.resume}'s journaled setting "
-                f"({', '.join(changed)}); --resume runs the job as journaled: drop the flag"
+                f"{shown} differs from {what} {args.resume}'s journaled setting "
+                f"({', '.join(changed)}); --resume runs the {what} as journaled: drop the flag"
             )
     return None
 

@@ -140,7 +140,10 @@ def _resumed_loop(args: argparse.Namespace, journal: Journal) -> tuple[OnlineLoo
             path = record["data"]["path"]
             data = load_data(path, sim, settings)
             if file_sha256(path) != record["data"]["sha256"]:
-                raise UsageError(f"loop {args.resume}: the data file {path!r} changed since")
+                raise UsageError(
+                    f"loop {args.resume}: the data file {path!r} changed since the loop started; "
+                    "it cannot be resumed"
+                )
     except DataFileError as exc:
         raise UsageError(str(exc)) from None
     except UsageError:
@@ -149,7 +152,7 @@ def _resumed_loop(args: argparse.Namespace, journal: Journal) -> tuple[OnlineLoo
         raise JournalError(
             f"loop {args.resume}: its journaled record is unusable: {exc!r}"
         ) from None
-    if conflict := resume_conflict(args, settings) or _loop_conflict(args, on):
+    if conflict := resume_conflict(args, settings, "loop") or _loop_conflict(args, on):
         raise UsageError(conflict)
     return OnlineLoop(sim, settings, on, prior=prior, data=data), record
 
@@ -160,8 +163,8 @@ def _loop_conflict(args: argparse.Namespace, on: OnlineSettings) -> str | None:
         if given(args, dest) and getattr(args, dest) != getattr(on, dest):
             return (
                 f"--{dest} {getattr(args, dest)} differs from loop {args.resume}'s journaled "
-                f"{dest} = {getattr(on, dest)!r}; --resume runs the loop as journaled: "
-                "drop the flag"
+                f"setting ({dest} = {getattr(on, dest)!r}); --resume runs the loop as "
+                "journaled: drop the flag"
             )
     return None
 

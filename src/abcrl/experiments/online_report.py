@@ -84,8 +84,11 @@ def online_plots(out: str | Path) -> list[Path]:
     """online.png, drawn again from online.json (RuntimeError without matplotlib)."""
     out = Path(out)
     path = out / "online.png"
+    summary = _load(out)
     try:
-        draw_online(_load(out), path)
+        draw_online(summary, path)
+    except RuntimeError as exc:  # matplotlib missing: a usage problem, exit 2 (as report's)
+        raise OnlineReportError(str(exc)) from None
     except (TypeError, ValueError, KeyError) as exc:
         raise OnlineReportError(f"{out / 'online.json'}: {exc}") from None
     return [path]

@@ -28,7 +28,8 @@ def pyplot():
         import matplotlib.pyplot as plt
     except ImportError:
         raise RuntimeError(
-            "plots need matplotlib: pip install 'abcrl[plot]' (or pip install matplotlib)"
+            "plots need matplotlib: pip install matplotlib (in a checkout: pip install -e "
+            "'.[plot]'; from the package index: pip install 'abcrl[plot]')"
         ) from None
     return plt
 

@@ -93,7 +93,12 @@ def load_history(
     bad = np.flatnonzero((index < 0) | (index >= len(pols)))
     if bad.size:
         where = episodes[bad[0]][0]
-        raise DataFileError(f"{where}: policy {index[bad[0]]}; the file lists {len(pols)}")
+        listed = (
+            f"the file lists {len(pols)}, numbered 0 … {len(pols) - 1}"
+            if policies is not None
+            else "a file without a policies header has one, 0 (the uniformly random one)"
+        )
+        raise DataFileError(f"{where}: policy {index[bad[0]]} is not one of its policies: {listed}")
     data, cut = _to_episodes(path, [e[:5] for e in episodes], sim, gamma, horizon)
     _check_actions(data.transitions, pols, index, [e[0] for e in episodes])
     if cut and notes is not None:

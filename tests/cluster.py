@@ -209,6 +209,7 @@ def same_answer(a: dict, b: dict) -> None:
     assert a["policy"]["weights"] == b["policy"]["weights"]
     assert a["policy"]["basis"] == b["policy"]["basis"]
     assert a["values"] == b["values"]
+    assert a["diagnostics"] == b["diagnostics"]
 
 
 def fill(disk: Path, leave: int) -> Path:

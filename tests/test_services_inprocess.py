@@ -66,7 +66,7 @@ def test_a_sampler_and_a_planner_on_threads_answer_as_solve(cluster):
     settings = SolveSettings(n_dat=5, n_rol=200, eval_episodes=20, statistic="utility", seed=3)
     result = solve_on_cluster(coordinator(), sim, settings, LOG, timeout=60)
     alone = solve(sim, settings)
-    for key in ("accepted", "epsilon", "rounds", "policy", "values", "posterior"):
+    for key in ("accepted", "epsilon", "rounds", "policy", "values", "posterior", "diagnostics"):
         assert result[key] == alone[key], key
     assert result["workers"]["s-1"]["tickets"] == result["tickets_simulated"] > 0
 
@@ -98,5 +98,5 @@ def test_two_jobs_submitted_on_one_session_each_get_their_own_answer(cluster):
     for sim, settings, future in runs.values():
         result, alone = future.result(timeout=300), solve(sim, settings)
         assert result["env"] == sim.name
-        for key in ("accepted", "epsilon", "policy", "values"):
+        for key in ("accepted", "epsilon", "policy", "values", "diagnostics"):
             assert result[key] == alone[key], (sim.name, key)

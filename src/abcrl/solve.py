@@ -17,6 +17,7 @@ import numpy as np
 from abcrl.allow import ANY, Allow
 from abcrl.basis import RBFBasis
 from abcrl.checks import check_choice, check_int, check_real
+from abcrl.diagnostics import FIRST_DRAWS, diagnose, first_draws
 from abcrl.envs.base import Simulator
 from abcrl.limits import (
     check_data_size,
@@ -343,6 +344,10 @@ def solve(
 
     t0 = time.perf_counter()
     accepted = sampler(job, settings.abc)
+    first = first_draws(job, accepted, settings.abc.n_sam if settings.abc.nearest else FIRST_DRAWS)
+    diagnostics = diagnose(
+        first, accepted, job.prior, sim.param_names, bound=float(job.bounds.max())
+    )
     t1 = time.perf_counter()
     planned = planner(sim, accepted.theta, settings)
     if on_abc is not None:  # e.g. abcrl.files.outdir keeps every ticket and the policy
@@ -396,6 +401,7 @@ def solve(
         # LSPI on the log alone (the baseline): a policy the online loop may deploy.
         "lspi_policy": _without_kind(base.policy.to_dict()),
         "values": values,
+        "diagnostics": diagnostics,
         "settings": _settings_dict(settings),
         "prior": (prior or sim.default_prior()).to_spec(),
         "seconds": {
@@ -458,7 +464,7 @@ def logged_from_record(record: Any, allow: Allow = ANY) -> tuple[LoggedPolicy, .
 
 
 def how_accepted(result: dict[str, Any]) -> str:
-    """"12 at ε=0.3 after 2 round(s), 1200 tickets simulated", or under the nearest rule
+    """ "12 at ε=0.3 after 2 round(s), 1200 tickets simulated", or under the nearest rule
     "12, the lowest of the 20 nearest of 1000 draws (all within ε=0.3)"."""
     ticket, eps, n = result["accepted"]["ticket"], result["epsilon"], result["tickets_simulated"]
     if result["settings"]["abc"].get("nearest"):

@@ -6,6 +6,7 @@ import argparse
 import json
 import sys
 
+from abcrl.diagnostics import summary_line
 from abcrl.files.outdir import FinishedRun, OutDirError, check_out, write_out
 from abcrl.net.jobspec import job_to_wire
 from abcrl.net.messages import encode
@@ -27,6 +28,11 @@ def format_summary(result: dict, title: str = "abcrl solve") -> str:
             f"  accepted θ               {params}",
             f"  θ*                       {star}",
             f"  distance                 {acc['distance']:.4f}",
+            *(
+                [f"  diagnostics              {summary_line(result['diagnostics'])}"]
+                if "diagnostics" in result
+                else []
+            ),
             "  value in the real environment (mean discounted utility):",
             f"    ABC-LSPI               {v['abc_lspi']:9.3f}",
             f"    LSPI on the data       {v['lspi']:9.3f}",
@@ -38,9 +44,12 @@ def format_summary(result: dict, title: str = "abcrl solve") -> str:
 
 
 def print_result(result: dict, args: argparse.Namespace, title: str) -> None:
-    """The shortfall note on stderr; the result as JSON (``--json``) or the summary."""
+    """The shortfall note and the diagnostics' warnings on stderr; the result as JSON
+    (``--json``) or the summary."""
     if note := posterior_shortfall(result):
         print(note, file=sys.stderr)
+    for warning in result.get("diagnostics", {}).get("warnings", []):  # older journals: none
+        print(f"warning: {warning}", file=sys.stderr)
     if args.json:
         json.dump(result, sys.stdout)
         sys.stdout.write("\n")

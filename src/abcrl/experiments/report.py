@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from abcrl.diagnostics import summary_line
 from abcrl.experiments.plots import pyplot, save_png
 from abcrl.files.outdir import policy_from_npz
 from abcrl.priors import prior_from_spec
@@ -58,6 +59,9 @@ def summary(out: str | Path) -> str:
     ]
     if note := posterior_shortfall(result):
         lines.append(f"  {note}")
+    if "diagnostics" in result:
+        lines.append(f"  diagnostics: {summary_line(result['diagnostics'])}")
+        lines += [f"  warning: {w}" for w in result["diagnostics"]["warnings"]]
     for j, n in enumerate(names):
         col = theta[:, j]
         lines.append(f"    {n:10s} mean {col.mean():<10.4g} sd {col.std():<10.3g} θ* {star[j]:g}")

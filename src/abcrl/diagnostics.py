@@ -1,0 +1,169 @@
+"""Whether an ABC result learnt anything: the checks every result carries as ``diagnostics``.
+
+An ABC answer can look like one and be a prior draw. Two ways it happens:
+
+- **The statistic does not discriminate.** Every draw's distance is the same
+  (a statistic the data cannot move: mountain car's random episodes that never
+  reach the goal all score −99.008 under ``utility``), or most prior draws pass
+  the accepting ε (the paper's Hoeffding bound term can be wider than the
+  spread of the simulated utilities: then nearly any draw passes).
+- **A parameter is not identified.** Its posterior sd is close to its prior sd:
+  the accepted θ are spread over the prior in that coordinate.
+
+The draws looked at are the job's first ones, the same for ``solve`` and a cluster
+of any size (tickets are pure functions of the job and their number): the first
+100 under ε doubling (a cluster coordinator simulates any it lacks), all N_sam
+under the nearest rule. Each check that fires adds a line to ``warnings`` saying
+what to try.
+
+================  ==========================================================
+field             meaning
+================  ==========================================================
+``draws``         the first draws looked at: how many; their distances' ``min``,
+                  ``median`` and ``spread`` (90th − 10th percentile); how many
+                  ``pass`` the accepting ε (a ticket stopped early counts as not);
+                  the statistic's ``bound`` term (Hoeffding's; 0 for the others)
+``discriminates`` False when either condition above holds
+``parameters``    per parameter: ``posterior_sd``, ``prior_sd``, their ``ratio``
+                  and a ``verdict``: ``identified`` (≤ 0.5), ``weakly identified``
+                  (≤ 0.85), ``not identified``, or ``too few accepted`` (under 5 θ)
+``warnings``      one line each, empty when all is well
+================  ==========================================================
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from abcrl.priors import Prior
+from abcrl.rejection import AbcResult
+from abcrl.tickets import TicketJob, TicketResults, compute_tickets
+
+#: The first draws looked at under ε doubling.
+FIRST_DRAWS = 100
+#: A share of prior draws passing the accepting ε at which the posterior is the prior.
+MOST = 0.5
+#: Accepted θ needed before a posterior sd says anything.
+MIN_ACCEPTED = 5
+IDENTIFIED, WEAKLY = 0.5, 0.85
+_PRIOR_DRAWS = 4000
+
+
+def first_draws(job: TicketJob, accepted: AbcResult, n: int) -> TicketResults:
+    """Tickets [0, n): those ``accepted`` has, the others simulated here."""
+    known = accepted.tickets if accepted.tickets is not None else accepted.posterior
+    have = known.take(np.flatnonzero(known.ticket < n))
+    missing = np.setdiff1d(np.arange(n), have.ticket)
+    parts = [have]
+    for run in np.split(missing, np.flatnonzero(np.diff(missing) > 1) + 1):
+        if run.size:
+            parts.append(compute_tickets(job, int(run[0]), int(run[-1]) + 1))
+    got = TicketResults.concat(parts)
+    return got.take(np.argsort(got.ticket, kind="stable"))
+
+
+def diagnose(
+    first: TicketResults,
+    accepted: AbcResult,
+    prior: Prior,
+    names: Sequence[str],
+    *,
+    bound: float,
+) -> dict[str, Any]:
+    """The result's ``diagnostics`` from the job's ``first`` draws (see the module docstring)."""
+    d = first.distance[first.complete & np.isfinite(first.distance)]
+    spread = float(np.subtract(*np.percentile(d, [90, 10]))) if d.size >= 2 else float("nan")
+    passing = int(np.count_nonzero(first.complete & (first.distance < accepted.epsilon)))
+    why = _why_not(d, spread, passing, len(first), accepted.epsilon, bound)
+    warnings: list[str] = []
+    if why:
+        warnings.append(
+            f"the statistic does not discriminate: {why}, so the accepted θ are as good as "
+            "prior draws. Try --statistic features (or ends), more data, or a logging "
+            "policy that explores"
+        )
+    parameters = _parameters(accepted, prior, names)
+    loose = [n for n, p in parameters.items() if p["verdict"] == "not identified"]
+    if loose and not why:
+        warnings.append(
+            f"not identified by the data: {', '.join(loose)} (posterior sd over 85 % of the "
+            "prior's); more data, a statistic that sees them, or a policy that reaches "
+            "where they matter may help"
+        )
+    return {
+        "draws": {
+            "tickets": len(first),
+            "min": _number(d.min()) if d.size else None,
+            "median": _number(np.median(d)) if d.size else None,
+            "spread": _number(spread),
+            "pass": passing,
+            "bound": float(bound),
+        },
+        "discriminates": not why,
+        "parameters": parameters,
+        "warnings": warnings,
+    }
+
+
+def _why_not(
+    d: np.ndarray, spread: float, passing: int, n: int, epsilon: float, bound: float
+) -> str:
+    """Why the statistic does not discriminate, or "" when it does."""
+    if d.size >= 2:
+        median = float(np.median(d))
+        width = float(d.max() - d.min())
+        if width <= 1e-9 * max(abs(median), 1e-300):
+            return f"the first {d.size} draws' distances are all {median:.6g} (within {width:.2g})"
+    if n and passing >= MOST * n:
+        wider = (
+            f"; the bound term {bound:.3g} is wider than their spread {spread:.3g}"
+            if bound > 0 and np.isfinite(spread) and bound > spread
+            else ""
+        )
+        return f"{passing} of the first {n} draws pass the accepting ε = {epsilon:g}{wider}"
+    return ""
+
+
+def _parameters(accepted: AbcResult, prior: Prior, names: Sequence[str]) -> dict[str, dict]:
+    theta = accepted.posterior.theta
+    draws = prior.sample(np.random.default_rng(0), _PRIOR_DRAWS)
+    prior_sd = draws.std(axis=0)
+    post_sd = theta.std(axis=0)
+    out = {}
+    for j, name in enumerate(names):
+        ratio = float(post_sd[j] / prior_sd[j]) if prior_sd[j] > 0 else float("nan")
+        if theta.shape[0] < MIN_ACCEPTED:
+            ratio, verdict = float("nan"), "too few accepted"
+        elif ratio <= IDENTIFIED:
+            verdict = "identified"
+        elif ratio <= WEAKLY:
+            verdict = "weakly identified"
+        else:
+            verdict = "not identified"
+        out[name] = {
+            "posterior_sd": float(post_sd[j]),
+            "prior_sd": float(prior_sd[j]),
+            "ratio": _number(ratio),
+            "verdict": verdict,
+        }
+    return out
+
+
+def _number(x: float) -> float | None:
+    """A JSON number, or None for nan/inf (JSON has none)."""
+    x = float(x)
+    return x if np.isfinite(x) else None
+
+
+def summary_line(diagnostics: dict[str, Any]) -> str:
+    """"discriminates; identified: M, l; weakly identified: g; not identified: m" or so."""
+    head = "discriminates" if diagnostics["discriminates"] else "does NOT discriminate"
+    groups: dict[str, list[str]] = {}
+    for name, p in diagnostics["parameters"].items():
+        groups.setdefault(p["verdict"], []).append(name)
+    order = ("identified", "weakly identified", "not identified", "too few accepted")
+    parts = [f"{v}: {', '.join(groups[v])}" for v in order if v in groups]
+    return "; ".join([head, *parts])

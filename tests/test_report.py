@@ -148,7 +148,8 @@ def test_a_full_disk_keeps_the_previous_out_folder_whole_and_the_result_reaches_
     proc = abcrl(command, *JOB, "--epsilon", "0.3", "--json", "--out", str(out), *extra)
     assert proc.returncode == 1, proc.stderr
     assert json.loads(proc.stdout)["settings"]["abc"]["epsilon"] == 0.3
-    assert proc.stderr.strip().splitlines()[-1] == (
+    said = [x for x in proc.stderr.splitlines() if not x.startswith("warning: ")]  # diagnostics
+    assert said[-1] == (
         f"abcrl {command}: cannot write --out {out}: No space left on device; the previous "
         "run's folder is kept; the result is on stdout only"
     )

@@ -364,3 +364,37 @@ def test_a_journal_of_the_previous_schema_is_upgraded_in_place_and_still_loads(t
         False,
     ]
     db.close()
+
+
+def test_abcrl_jobs_lists_the_journals_jobs_and_how_to_resume_the_interrupted(tmp_path):
+    import json as json_
+    import subprocess
+    import sys
+
+    from abcrl.files.journal import Journal
+
+    path = tmp_path / "journal.sqlite"
+    with Journal(path) as journal:
+        journal.start("job-done", b"spec", {"env": "pendulum"}, 6)
+        journal.finish("job-done", {"accepted": {"ticket": 3}, "epsilon": 0.02,
+                                    "values": {"abc_lspi": 99.5}})  # fmt: skip
+        journal.start("loop-abc-r2", b"spec", {"env": "mountain-car"}, 7)
+        journal.unlock("loop-abc-r2")  # its coordinator is gone: interrupted
+    jobs = [sys.executable, "-m", "abcrl", "jobs", "--journal", str(path)]
+    out = subprocess.run(jobs, capture_output=True, text=True, timeout=60, check=True).stdout
+    lines = out.splitlines()
+    assert lines[0] == f"{path}: 2 job(s), newest first"
+    assert "loop-abc-r2" in lines[1] and lines[1].endswith(
+        "interrupted, 0 tickets journaled: abcrl online --resume loop-abc"
+    )
+    assert "job-done" in lines[2] and lines[2].endswith(
+        "finished: ticket 3 at ε=0.02, ABC-LSPI value 99.500"
+    )
+    listed = json_.loads(subprocess.run([*jobs, "--json"], capture_output=True, text=True,
+                                        timeout=60, check=True).stdout)  # fmt: skip
+    assert [(j["id"], j["state"], j["env"]) for j in listed] == [
+        ("loop-abc-r2", "interrupted", "mountain-car"), ("job-done", "finished", "pendulum")
+    ]
+    missing = subprocess.run([*jobs[:-1], str(tmp_path / "none.sqlite")], capture_output=True,
+                             text=True, timeout=60)  # fmt: skip
+    assert missing.returncode == 2 and missing.stderr.startswith("abcrl jobs: no journal at ")

@@ -29,11 +29,11 @@ import sys
 from collections.abc import Sequence
 
 from abcrl import __version__
-from abcrl.cli import data, envs, experiment, online, report, run, solve, workers
+from abcrl.cli import data, envs, experiment, journal, online, report, run, solve, workers
 from abcrl.cli.options import Parser
 from abcrl.heap import keep_freed_memory
 
-COMMANDS = (solve, run, online, experiment, data, report, workers, envs)
+COMMANDS = (solve, run, online, experiment, data, report, journal, workers, envs)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -332,19 +332,30 @@ class Journal:
             self.unlock(job_id)
 
     def jobs(self) -> list[dict]:
-        """Every job, newest first: id, created, finished, tickets journaled, env."""
+        """Every job, newest first: id, created, finished, tickets journaled, env, and the
+        live coordinator holding it (``running``: "pid@host", or None)."""
         try:
             cur = self._db.execute(
                 "SELECT j.id, j.created, j.finished, j.run, "
-                "(SELECT COUNT(*) FROM tickets t WHERE t.job = j.id) "
-                "FROM jobs j ORDER BY j.created DESC"
+                "(SELECT COUNT(*) FROM tickets t WHERE t.job = j.id), "
+                "l.pid, l.host, l.started "
+                "FROM jobs j LEFT JOIN locks l ON l.job = j.id ORDER BY j.created DESC"
             )
             return [
-                {"id": i, "created": c, "finished": f, "env": _env_of(r), "tickets": n}
-                for i, c, f, r, n in cur
-            ]
+                {"id": i, "created": c, "finished": f, "env": _env_of(r), "tickets": n,
+                 "running": _holder(pid, host, started)}
+                for i, c, f, r, n, pid, host, started in cur.fetchall()
+            ]  # fmt: skip
         except sqlite3.DatabaseError as exc:
             raise JournalError(f"the journal {str(self.path)!r} is unreadable: {exc}") from None
+
+    def result(self, job_id: str) -> dict | None:
+        """A finished job's result (None while unfinished)."""
+        try:
+            row = self._db.execute("SELECT result FROM jobs WHERE id = ?", (job_id,)).fetchone()
+            return None if row is None or row[0] is None else json.loads(row[0])
+        except (sqlite3.DatabaseError, ValueError) as exc:
+            raise JournalError(f"job {job_id}: its journaled result is unreadable: {exc}") from None
 
     def load(self, job_id: str) -> JournaledJob:
         """The job and its tickets, every row checked; JournalError (one line) if any is bad."""
@@ -384,6 +395,15 @@ class Journal:
             result=result,
             results=_checked_tickets(rows, job_id, p, bad),
         )
+
+
+def _holder(pid, host, started) -> str | None:
+    """"pid@host" of a lock's live holder; None for no lock or one left by a dead process."""
+    if pid is None:
+        return None
+    if host == socket.gethostname() and _process_start(int(pid)) != started:
+        return None
+    return f"{pid}@{host}"
 
 
 def _env_of(run: str) -> object:

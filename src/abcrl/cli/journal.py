@@ -1,0 +1,86 @@
+"""``abcrl jobs``: the journal's jobs and loop rounds, newest first, to resume or look up."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+import time
+from pathlib import Path
+
+from abcrl.files.journal import Journal, JournalError, default_path
+
+
+def add(sub) -> None:
+    p = sub.add_parser(
+        "jobs",
+        help="list the journal's jobs (id, simulator, state, started, result)",
+        description="The jobs of the journal that run and online keep, newest first: their id "
+        "(for --resume), simulator, state (finished, running under a live coordinator, or "
+        "interrupted with its journaled tickets), when they started and, when finished, the "
+        "accepted ticket, ε and the planned policy's value.",
+    )
+    p.add_argument(
+        "--journal",
+        metavar="FILE",
+        help="the journal (default $ABCRL_JOURNAL or ~/.local/state/abcrl/journal.sqlite)",
+    )
+    p.add_argument("--json", action="store_true", help="one JSON list instead of the table")
+    p.set_defaults(func=jobs)
+
+
+def jobs(args: argparse.Namespace) -> int:
+    path = Path(args.journal or default_path())
+    if not path.is_file():
+        print(f"abcrl jobs: no journal at {path} (see --journal)", file=sys.stderr)
+        return 2
+    try:
+        with Journal(path) as journal:
+            rows = [_row(journal, job) for job in journal.jobs()]
+    except JournalError as exc:
+        print(f"abcrl jobs: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(rows))
+        return 0
+    if not rows:
+        print(f"{path}: no jobs")
+        return 0
+    print(f"{path}: {len(rows)} job(s), newest first")
+    for r in rows:
+        print(f"  {r['id']:<28} {r['env']!s:<18} {r['started']}  {_state(r)}")
+    return 0
+
+
+def _row(journal: Journal, job: dict) -> dict:
+    result = journal.result(job["id"]) if job["finished"] else None
+    row = {
+        "id": job["id"],
+        "env": job["env"],
+        "state": "finished" if job["finished"] else "running" if job["running"] else "interrupted",
+        "started": time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(job["created"])),
+        "tickets": job["tickets"],
+        "coordinator": job["running"],
+    }
+    if isinstance(result, dict) and isinstance(result.get("accepted"), dict):
+        row["result"] = {
+            "ticket": result["accepted"].get("ticket"),
+            "epsilon": result.get("epsilon"),
+            "abc_lspi": (result.get("values") or {}).get("abc_lspi"),
+        }
+    return row
+
+
+def _state(r: dict) -> str:
+    if r["state"] == "running":
+        return f"running (coordinator {r['coordinator']}, {r['tickets']} tickets journaled)"
+    if r["state"] == "interrupted":
+        loop = re.fullmatch(r"(.+)-r\d+", r["id"]) if r["id"].startswith("loop-") else None
+        again = f"abcrl online --resume {loop[1]}" if loop else f"abcrl run --resume {r['id']}"
+        return f"interrupted, {r['tickets']} tickets journaled: {again}"
+    res = r.get("result") or {}
+    eps, value = res.get("epsilon"), res.get("abc_lspi")
+    shown = f" at ε={eps:.4g}" if isinstance(eps, (int, float)) else ""
+    shown += f", ABC-LSPI value {value:.3f}" if isinstance(value, (int, float)) else ""
+    return f"finished: ticket {res.get('ticket')}{shown}"

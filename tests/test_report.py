@@ -145,7 +145,7 @@ def test_a_full_disk_keeps_the_previous_out_folder_whole_and_the_result_reaches_
     assert abcrl(command, *JOB, "--out", str(out), *extra).returncode == 0
     before = {p.name: p.read_bytes() for p in out.iterdir()}
     fill(small_disk, leave=16 * 1024)  # run.json fits, the tickets do not
-    proc = abcrl(command, *JOB, "--epsilon", "0.3", "--json", "--out", str(out), *extra)
+    proc = abcrl(command, *JOB, "--epsilon", "0.3", "--json", "--out", str(out), "--force", *extra)
     assert proc.returncode == 1, proc.stderr
     assert json.loads(proc.stdout)["settings"]["abc"]["epsilon"] == 0.3
     said = [x for x in proc.stderr.splitlines() if not x.startswith("warning: ")]  # diagnostics
@@ -162,7 +162,12 @@ def test_out_replaces_an_earlier_runs_folder_as_a_whole(tmp_path):
     out = tmp_path / "job"
     assert abcrl("solve", *JOB, "--out", str(out)).returncode == 0
     assert abcrl("report", str(out)).returncode == 0  # its pictures belong to the first run
-    assert abcrl("solve", *JOB, "--epsilon", "0.3", "--out", str(out)).returncode == 0
+    again = abcrl("solve", *JOB, "--epsilon", "0.3", "--out", str(out))
+    assert again.returncode == 2 and again.stderr.strip().splitlines()[-1] == (
+        f"abcrl solve: --out {out}: holds an earlier run (distances.png, journal.sqlite, "
+        "policy.npz, …); give --force to replace it, or a new folder"
+    )
+    assert abcrl("solve", *JOB, "--epsilon", "0.3", "--out", str(out), "--force").returncode == 0
     assert json.loads((out / "run.json").read_text())["epsilon0"] == 0.3
     assert json.loads((out / "result.json").read_text())["settings"]["abc"]["epsilon"] == 0.3
     assert not list(out.glob("*.png"))

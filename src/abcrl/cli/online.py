@@ -174,7 +174,7 @@ def _online(args: argparse.Namespace, log, journal: Journal | None) -> int:
     if args.resume and journal is None:
         raise UsageError("--resume needs the journal; drop --no-journal")
     if getattr(args, "out", None):
-        check_out(args.out)
+        check_out(args.out, force=args.force)
     loop, record = _resumed_loop(args, journal) if args.resume else _new_loop(args)
     loop_id = record["loop"]
     known = {j["id"] for j in journal.jobs()} if journal is not None else set()

@@ -247,7 +247,13 @@ def add_job(p: argparse.ArgumentParser) -> None:
         "--out",
         metavar="DIR",
         help="also write result.json, tickets, posterior and policy (npz) into DIR, "
-        "for abcrl report DIR",
+        "for abcrl report DIR (a new or empty folder, or --force)",
+    )
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="let --out DIR replace the earlier run's folder there (never a folder holding "
+        "files --out does not write)",
     )
 
 

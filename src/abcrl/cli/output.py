@@ -66,7 +66,7 @@ def keep_for_out(args: argparse.Namespace, sim, prior):
     """
     if not getattr(args, "out", None):
         return None, lambda result: True
-    check_out(args.out)
+    check_out(args.out, force=args.force)
     kept: dict = {}
 
     def on_abc(abc, planned) -> None:

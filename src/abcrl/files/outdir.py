@@ -87,8 +87,9 @@ class OutDirError(ValueError):
     """``--out DIR`` cannot be (or was not) written; the message is one line."""
 
 
-def check_out(out: str | Path) -> None:
-    """Refuse, before any work, a DIR the run could not replace without losing someone's files."""
+def check_out(out: str | Path, *, force: bool = True) -> None:
+    """Refuse, before any work, a DIR the run could not replace without losing someone's
+    files; without ``force`` (``--force``), also a DIR that holds an earlier run."""
     out = Path(out)
     if out.is_symlink() and not out.is_dir():
         raise OutDirError(f"--out {out}: a dangling symbolic link; give a folder")
@@ -96,9 +97,14 @@ def check_out(out: str | Path) -> None:
         return
     if not out.is_dir():
         raise OutDirError(f"--out {out}: not a folder")
-    foreign = sorted(
-        p.name for p in out.iterdir() if p.name not in OUR_FILES and not _atomic_leftover(p.name)
-    )
+    names = sorted(p.name for p in out.iterdir() if not _atomic_leftover(p.name))
+    foreign = [n for n in names if n not in OUR_FILES]
+    if names and not foreign and not force:
+        shown = ", ".join(names[:3]) + (", …" if len(names) > 3 else "")
+        raise OutDirError(
+            f"--out {out}: holds an earlier run ({shown}); give --force to replace it, "
+            "or a new folder"
+        )
     if foreign:
         shown = ", ".join(foreign[:3]) + (", …" if len(foreign) > 3 else "")
         raise OutDirError(

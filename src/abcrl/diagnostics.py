@@ -89,8 +89,8 @@ def diagnose(
     loose = [n for n, p in parameters.items() if p["verdict"] == "not identified"]
     if loose and not why:
         warnings.append(
-            f"not identified by the data: {', '.join(loose)} (posterior sd over 85 % of the "
-            "prior's); more data, a statistic that sees them, or a policy that reaches "
+            f"not identified by the data: {', '.join(loose)} (posterior sd over {WEAKLY * 100:g} % "
+            "of the prior's); more data, a statistic that sees them, or a policy that reaches "
             "where they matter may help"
         )
     return {

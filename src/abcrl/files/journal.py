@@ -257,11 +257,8 @@ class Journal:
         """Inside a transaction: make this process the job's coordinator, or raise JobLocked."""
         pid, host, started = _owner()
         row = db.execute("SELECT pid, host, started FROM locks WHERE job = ?", (job_id,)).fetchone()
-        if row is not None and tuple(row) != (pid, host, started):
-            other_pid, other_host, other_started = row
-            gone = other_host == host and _process_start(int(other_pid)) != other_started
-            if not gone:
-                raise JobLocked(job_id, int(other_pid), str(other_host))
+        if row is not None and tuple(row) != (pid, host, started) and _lock_alive(*row):
+            raise JobLocked(job_id, int(row[0]), str(row[1]))
         db.execute(
             "INSERT OR REPLACE INTO locks (job, pid, host, started, since) VALUES (?, ?, ?, ?, ?)",
             (job_id, pid, host, started, time.time()),
@@ -397,13 +394,15 @@ class Journal:
         )
 
 
+def _lock_alive(pid, host, started) -> bool:
+    """Whether a lock's holder may still run: a process on another host is taken to be
+    alive (its pid cannot be checked here); one here, only while that pid is still it."""
+    return host != socket.gethostname() or _process_start(int(pid)) == started
+
+
 def _holder(pid, host, started) -> str | None:
     """"pid@host" of a lock's live holder; None for no lock or one left by a dead process."""
-    if pid is None:
-        return None
-    if host == socket.gethostname() and _process_start(int(pid)) != started:
-        return None
-    return f"{pid}@{host}"
+    return f"{pid}@{host}" if pid is not None and _lock_alive(pid, host, started) else None
 
 
 def _env_of(run: str) -> object:

@@ -385,7 +385,7 @@ def test_abcrl_jobs_lists_the_journals_jobs_and_how_to_resume_the_interrupted(tm
     lines = out.splitlines()
     assert lines[0] == f"{path}: 2 job(s), newest first"
     assert "loop-abc-r2" in lines[1] and lines[1].endswith(
-        "interrupted, 0 tickets journaled: abcrl online --resume loop-abc"
+        f"interrupted, 0 tickets journaled: abcrl online --resume loop-abc --journal {path}"
     )
     assert "job-done" in lines[2] and lines[2].endswith(
         "finished: ticket 3 at ε=0.02, ABC-LSPI value 99.500"
@@ -395,6 +395,28 @@ def test_abcrl_jobs_lists_the_journals_jobs_and_how_to_resume_the_interrupted(tm
     assert [(j["id"], j["state"], j["env"]) for j in listed] == [
         ("loop-abc-r2", "interrupted", "mountain-car"), ("job-done", "finished", "pendulum")
     ]
+    assert listed[0]["resume"] == f"abcrl online --resume loop-abc --journal {path}"
     missing = subprocess.run([*jobs[:-1], str(tmp_path / "none.sqlite")], capture_output=True,
                              text=True, timeout=60)  # fmt: skip
     assert missing.returncode == 2 and missing.stderr.startswith("abcrl jobs: no journal at ")
+
+
+def test_abcrl_jobs_refuses_a_file_that_is_not_a_journal_and_leaves_it_as_it_was(tmp_path):
+    """A listing must not turn someone's SQLite file (or an empty one) into a journal."""
+    import sqlite3
+    import subprocess
+    import sys
+
+    other, empty = tmp_path / "other.sqlite", tmp_path / "empty.sqlite"
+    with sqlite3.connect(other) as db:
+        db.execute("CREATE TABLE t (a)")
+    empty.write_bytes(b"")
+    for path in (other, empty):
+        before = path.read_bytes()
+        proc = subprocess.run([sys.executable, "-m", "abcrl", "jobs", "--journal", str(path)],
+                              capture_output=True, text=True, timeout=60)  # fmt: skip
+        assert proc.returncode == 2
+        assert proc.stderr.strip() == f"abcrl jobs: {str(path)!r} is not an abcrl journal (no " \
+            "jobs and tickets tables)"
+        assert path.read_bytes() == before
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["empty.sqlite", "other.sqlite"]

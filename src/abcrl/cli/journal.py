@@ -32,12 +32,16 @@ def add(sub) -> None:
 
 def jobs(args: argparse.Namespace) -> int:
     path = Path(args.journal or default_path())
+    if path.is_dir():
+        print(f"abcrl jobs: journal {path}: is a directory, not a journal file", file=sys.stderr)
+        return 2
     if not path.is_file():
         print(f"abcrl jobs: no journal at {path} (see --journal)", file=sys.stderr)
         return 2
+    again = f" --journal {args.journal}" if args.journal else ""  # the resume must find it
     try:
-        with Journal(path) as journal:
-            rows = [_row(journal, job) for job in journal.jobs()]
+        with Journal(path, read_only=True) as journal:
+            rows = [_row(journal, job, again) for job in journal.jobs()]
     except JournalError as exc:
         print(f"abcrl jobs: {exc}", file=sys.stderr)
         return 2
@@ -53,16 +57,21 @@ def jobs(args: argparse.Namespace) -> int:
     return 0
 
 
-def _row(journal: Journal, job: dict) -> dict:
+def _row(journal: Journal, job: dict, again: str) -> dict:
     result = journal.result(job["id"]) if job["finished"] else None
+    state = "finished" if job["finished"] else "running" if job["running"] else "interrupted"
     row = {
         "id": job["id"],
         "env": job["env"],
-        "state": "finished" if job["finished"] else "running" if job["running"] else "interrupted",
-        "started": time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(job["created"])),
+        "state": state,
+        "started": _when(job["created"]),
         "tickets": job["tickets"],
         "coordinator": job["running"],
     }
+    if state == "interrupted":
+        loop = re.fullmatch(r"(.+)-r\d+", job["id"]) if job["id"].startswith("loop-") else None
+        resume = f"abcrl online --resume {loop[1]}" if loop else f"abcrl run --resume {job['id']}"
+        row["resume"] = resume + again
     if isinstance(result, dict) and isinstance(result.get("accepted"), dict):
         row["result"] = {
             "ticket": result["accepted"].get("ticket"),
@@ -76,11 +85,17 @@ def _state(r: dict) -> str:
     if r["state"] == "running":
         return f"running (coordinator {r['coordinator']}, {r['tickets']} tickets journaled)"
     if r["state"] == "interrupted":
-        loop = re.fullmatch(r"(.+)-r\d+", r["id"]) if r["id"].startswith("loop-") else None
-        again = f"abcrl online --resume {loop[1]}" if loop else f"abcrl run --resume {r['id']}"
-        return f"interrupted, {r['tickets']} tickets journaled: {again}"
+        return f"interrupted, {r['tickets']} tickets journaled: {r['resume']}"
     res = r.get("result") or {}
     eps, value = res.get("epsilon"), res.get("abc_lspi")
     shown = f" at ε={eps:.4g}" if isinstance(eps, (int, float)) else ""
     shown += f", ABC-LSPI value {value:.3f}" if isinstance(value, (int, float)) else ""
     return f"finished: ticket {res.get('ticket')}{shown}"
+
+
+def _when(created: object) -> str:
+    """The start time as local date and time; "?" for a row that holds no usable time."""
+    try:
+        return time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(float(created)))
+    except (TypeError, ValueError, OverflowError, OSError):
+        return "?"

@@ -165,6 +165,29 @@ def _open(path: Path, patience: float = 30.0) -> sqlite3.Connection:
             raise
 
 
+def _open_read_only(path: Path) -> sqlite3.Connection:
+    """Connect without writing; JournalError unless it is an abcrl journal this abcrl reads."""
+    db = sqlite3.connect(f"{path.resolve().as_uri()}?mode=ro", uri=True, check_same_thread=False)
+    try:
+        (version,) = db.execute("PRAGMA user_version").fetchone()
+        tables = {r[0] for r in db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+        if version > SCHEMA_VERSION:
+            raise JournalError(
+                f"the journal {str(path)!r} has schema version {version}, written by a newer "
+                f"abcrl; this one reads versions 0 to {SCHEMA_VERSION}"
+            )
+        if not {"jobs", "tickets"} <= tables:
+            raise JournalError(
+                f"{str(path)!r} is not an abcrl journal (no jobs and tickets tables)"
+            )
+        if "locks" not in tables:  # version 0: jobs() joins locks
+            db.execute("CREATE TEMP TABLE locks (job TEXT, pid INTEGER, host TEXT, started TEXT)")
+    except BaseException:
+        db.close()
+        raise
+    return db
+
+
 def _upgrade(db: sqlite3.Connection, path: Path) -> None:
     """Create the tables, or bring a version-0 journal to SCHEMA_VERSION; refuse newer ones."""
     (version,) = db.execute("PRAGMA user_version").fetchone()
@@ -196,9 +219,16 @@ class Journal:
     """One connection to a journal file; see the module docstring."""
 
     def __init__(
-        self, path: str | Path, warn: Callable[[str], None] = _warn, *, pause_on_error: bool = True
+        self,
+        path: str | Path,
+        warn: Callable[[str], None] = _warn,
+        *,
+        pause_on_error: bool = True,
+        read_only: bool = False,
     ) -> None:
-        """``pause_on_error`` False: a failed write raises (a copy that must be whole)."""
+        """``pause_on_error`` False: a failed write raises (a copy that must be whole).
+        ``read_only``: only an existing abcrl journal, never created, upgraded or written
+        (what a listing needs: any other file is refused, untouched)."""
         self.path = Path(path)
         self._warn = warn
         self._pause_on_error = pause_on_error
@@ -206,6 +236,9 @@ class Journal:
         self.paused: str | None = None
         self._locks: set[str] = set()
         try:
+            if read_only:
+                self._db = _open_read_only(self.path)
+                return
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._db = _open(self.path)
         except (OSError, sqlite3.Error) as exc:

@@ -27,13 +27,26 @@ def test_the_papers_statistic_on_the_readmes_job_is_said_not_to_discriminate():
     assert d["draws"]["bound"] > d["draws"]["spread"]
     assert d["warnings"][0].startswith("the statistic does not discriminate: 100 of the first 100")
     assert {p["verdict"] for p in d["parameters"].values()} == {"too few accepted"}
+    assert {(p["posterior_sd"], p["ratio"]) for p in d["parameters"].values()} == {(None, None)}
+
+
+def test_draws_that_early_rejection_stopped_are_looked_at_whole():
+    """Mountain car's utility with early rejection (the default) stopped nearly all of its
+    first 100 draws: their distances were only bounds, and the check saw none of them."""
+    st = SolveSettings(n_dat=10, statistic="utility", seed=1, **SMALL)
+    d = solve(envs.make("mountain-car"), st)["diagnostics"]["draws"]
+    assert d["tickets"] == 100 and d["spread"] is not None and d["spread"] > 1
+    whole = SolveSettings(n_dat=10, statistic="utility", seed=1,
+                          abc=AbcSettings(early_rejection=False), **SMALL)  # fmt: skip
+    assert solve(envs.make("mountain-car"), whole)["diagnostics"]["draws"] == d
 
 
 def test_a_statistic_that_learns_says_which_parameters_it_identified():
     abc = AbcSettings(n_sam=500, accept=20, nearest=True, early_rejection=False)
     st = SolveSettings(n_dat=20, statistic="ends", abc=abc, **SMALL)
     d = solve(envs.make("mountain-car"), st)["diagnostics"]
-    assert d["discriminates"] and d["draws"]["tickets"] == 500 and d["draws"]["pass"] == 19
+    # The nearest rule keeps the 20 at or below ε, its largest kept distance: all 20 pass.
+    assert d["discriminates"] and d["draws"]["tickets"] == 500 and d["draws"]["pass"] == 20
     verdicts = {n: p["verdict"] for n, p in d["parameters"].items()}
     for p in d["parameters"].values():
         assert p["ratio"] == p["posterior_sd"] / p["prior_sd"]

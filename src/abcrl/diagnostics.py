@@ -21,10 +21,12 @@ field             meaning
 ================  ==========================================================
 ``draws``         the first draws looked at: how many; their distances' ``min``,
                   ``median`` and ``spread`` (90th − 10th percentile); how many
-                  ``pass`` the accepting ε (a ticket stopped early counts as not);
+                  ``pass`` the accepting ε (each draw simulated to the end: one
+                  that early rejection stopped is simulated again in full);
                   the statistic's ``bound`` term (Hoeffding's; 0 for the others)
 ``discriminates`` False when either condition above holds
 ``parameters``    per parameter: ``posterior_sd``, ``prior_sd``, their ``ratio``
+                  (null with too few accepted θ)
                   and a ``verdict``: ``identified`` (≤ 0.5), ``weakly identified``
                   (≤ 0.85), ``not identified``, or ``too few accepted`` (under 5 θ)
 ``warnings``      one line each, empty when all is well
@@ -34,6 +36,7 @@ field             meaning
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -53,14 +56,16 @@ _PRIOR_DRAWS = 4000
 
 
 def first_draws(job: TicketJob, accepted: AbcResult, n: int) -> TicketResults:
-    """Tickets [0, n): those ``accepted`` has, the others simulated here."""
+    """Tickets [0, n), each simulated to the end: those ``accepted`` has whole, the others
+    (missing, or stopped early, whose distance is only a bound) simulated here in full."""
     known = accepted.tickets if accepted.tickets is not None else accepted.posterior
-    have = known.take(np.flatnonzero(known.ticket < n))
+    have = known.take(np.flatnonzero((known.ticket < n) & known.complete))
     missing = np.setdiff1d(np.arange(n), have.ticket)
+    whole = replace(job, early_rejection=None)  # a ticket's full result is the same anywhere
     parts = [have]
     for run in np.split(missing, np.flatnonzero(np.diff(missing) > 1) + 1):
         if run.size:
-            parts.append(compute_tickets(job, int(run[0]), int(run[-1]) + 1))
+            parts.append(compute_tickets(whole, int(run[0]), int(run[-1]) + 1))
     got = TicketResults.concat(parts)
     return got.take(np.argsort(got.ticket, kind="stable"))
 
@@ -72,11 +77,16 @@ def diagnose(
     names: Sequence[str],
     *,
     bound: float,
+    nearest: bool = False,
 ) -> dict[str, Any]:
-    """The result's ``diagnostics`` from the job's ``first`` draws (see the module docstring)."""
+    """The result's ``diagnostics`` from the job's ``first`` draws (see the module docstring).
+
+    A draw passes below ε, as ε doubling accepts; under the ``nearest`` rule at or below
+    it, ε being the largest distance kept."""
     d = first.distance[first.complete & np.isfinite(first.distance)]
     spread = float(np.subtract(*np.percentile(d, [90, 10]))) if d.size >= 2 else float("nan")
-    passing = int(np.count_nonzero(first.complete & (first.distance < accepted.epsilon)))
+    within = first.distance <= accepted.epsilon if nearest else first.distance < accepted.epsilon
+    passing = int(np.count_nonzero(first.complete & within))
     why = _why_not(d, spread, passing, len(first), accepted.epsilon, bound)
     warnings: list[str] = []
     if why:
@@ -144,7 +154,7 @@ def _parameters(accepted: AbcResult, prior: Prior, names: Sequence[str]) -> dict
         else:
             verdict = "not identified"
         out[name] = {
-            "posterior_sd": float(post_sd[j]),
+            "posterior_sd": _number(post_sd[j] if verdict != "too few accepted" else np.nan),
             "prior_sd": float(prior_sd[j]),
             "ratio": _number(ratio),
             "verdict": verdict,

@@ -346,8 +346,9 @@ def solve(
     accepted = sampler(job, settings.abc)
     first = first_draws(job, accepted, settings.abc.n_sam if settings.abc.nearest else FIRST_DRAWS)
     diagnostics = diagnose(
-        first, accepted, job.prior, sim.param_names, bound=float(job.bounds.max())
-    )
+        first, accepted, job.prior, sim.param_names, bound=float(job.bounds.max()),
+        nearest=settings.abc.nearest,
+    )  # fmt: skip
     t1 = time.perf_counter()
     planned = planner(sim, accepted.theta, settings)
     if on_abc is not None:  # e.g. abcrl.files.outdir keeps every ticket and the policy

@@ -86,6 +86,11 @@ def test_a_data_command_whose_simulator_cannot_be_made_says_so_in_one_line(
     assert line.startswith(f"abcrl data {command[0]}: --env {env}: ") and text in line
 
 
+def test_an_empty_out_is_refused_not_taken_as_no_out():
+    line = one_line_exit_2(["solve", "--env", "pendulum", "--ndat", "5", "--out", ""])
+    assert "argument --out: must be a folder path, got ''" in line
+
+
 def test_an_interrupted_write_leaves_the_old_file_whole(tmp_path):
     path = tmp_path / "summary.json"
     atomic.write_text(path, json.dumps({"old": True}))

@@ -62,6 +62,13 @@ def identifier(text: str) -> str:
     return text
 
 
+def folder(text: str) -> str:
+    """A folder path: not empty (``--out ""`` was taken as no --out at all)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError(f"must be a folder path, got {text!r}")
+    return text
+
+
 def integer(low: int | None = None, high: int | None = None):
     return typed(int, lambda v: check_int("value", v, low=low, high=high))
 
@@ -245,6 +252,7 @@ def add_job(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument(
         "--out",
+        type=folder,
         metavar="DIR",
         help="also write result.json, tickets, posterior and policy (npz) into DIR, "
         "for abcrl report DIR (a new or empty folder, or --force)",

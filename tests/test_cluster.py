@@ -158,6 +158,8 @@ def test_a_crashed_coordinator_resumes_without_simulating_journaled_tickets(clus
     cluster.planner("p")
     first = cluster.run([*LONG_JOB, "--journal", str(journal)], "run-1")
     job_id = first.job_id()
+    # The resume it names finds this journal, not the default one.
+    assert any(f"abcrl run --resume {job_id} --journal {journal})" in x for x in first.lines)
     wait_until_journaled(journal, job_id, 500)  # several ε levels recorded, however slow
     first.signal(signal.SIGKILL)
     assert first.p.wait(timeout=10) == -signal.SIGKILL

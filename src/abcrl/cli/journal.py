@@ -9,6 +9,7 @@ import sys
 import time
 from pathlib import Path
 
+from abcrl.cli.options import resume_command
 from abcrl.files.journal import Journal, JournalError, default_path
 
 
@@ -38,10 +39,9 @@ def jobs(args: argparse.Namespace) -> int:
     if not path.is_file():
         print(f"abcrl jobs: no journal at {path} (see --journal)", file=sys.stderr)
         return 2
-    again = f" --journal {args.journal}" if args.journal else ""  # the resume must find it
     try:
         with Journal(path, read_only=True) as journal:
-            rows = [_row(journal, job, again) for job in journal.jobs()]
+            rows = [_row(journal, job, args) for job in journal.jobs()]
     except JournalError as exc:
         print(f"abcrl jobs: {exc}", file=sys.stderr)
         return 2
@@ -57,7 +57,7 @@ def jobs(args: argparse.Namespace) -> int:
     return 0
 
 
-def _row(journal: Journal, job: dict, again: str) -> dict:
+def _row(journal: Journal, job: dict, args: argparse.Namespace) -> dict:
     result = journal.result(job["id"]) if job["finished"] else None
     state = "finished" if job["finished"] else "running" if job["running"] else "interrupted"
     row = {
@@ -70,8 +70,7 @@ def _row(journal: Journal, job: dict, again: str) -> dict:
     }
     if state == "interrupted":
         loop = re.fullmatch(r"(.+)-r\d+", job["id"]) if job["id"].startswith("loop-") else None
-        resume = f"abcrl online --resume {loop[1]}" if loop else f"abcrl run --resume {job['id']}"
-        row["resume"] = resume + again
+        row["resume"] = resume_command(*(("online", loop[1]) if loop else ("run", job["id"])), args)
     if isinstance(result, dict) and isinstance(result.get("accepted"), dict):
         row["result"] = {
             "ticket": result["accepted"].get("ticket"),

@@ -184,7 +184,8 @@ def _online(args: argparse.Namespace, log, journal: Journal | None) -> int:
         if journal is not None and not journaled[0]:
             journaled[0] = True
             print(f"abcrl online: loop {loop_id} journaled in {journal.path} (after a crash: "
-                  f"abcrl online --resume {loop_id})", file=sys.stderr, flush=True)  # fmt: skip
+                  f"{options.resume_command('online', loop_id, args)})", file=sys.stderr,
+                  flush=True)  # fmt: skip
 
     extra = {"workers": {}, "refused": {}}
 
@@ -222,7 +223,8 @@ def _online(args: argparse.Namespace, log, journal: Journal | None) -> int:
         print(f"abcrl online: round {len(loop.rounds) + 1}: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        again = f"; abcrl online --resume {loop_id} goes on" if journaled[0] else ""
+        resume = options.resume_command("online", loop_id, args)
+        again = f"; {resume} goes on" if journaled[0] else ""
         print(f"abcrl online: interrupted in round {len(loop.rounds) + 1}{again}",
               file=sys.stderr)  # fmt: skip
         return 130

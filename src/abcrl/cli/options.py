@@ -62,6 +62,13 @@ def identifier(text: str) -> str:
     return text
 
 
+def resume_command(command: str, job_id: str, args: argparse.Namespace) -> str:
+    """The command that resumes ``job_id``: with ``--journal FILE`` when one was given, since
+    without it the default journal is searched."""
+    journal = getattr(args, "journal", None)
+    return f"abcrl {command} --resume {job_id}" + (f" --journal {journal}" if journal else "")
+
+
 def folder(text: str) -> str:
     """A folder path: not empty (``--out ""`` was taken as no --out at all)."""
     if not text.strip():

@@ -158,7 +158,7 @@ def _run(args: argparse.Namespace, log, journal: Journal | None) -> int:
         if journal is not None:
             print(
                 f"abcrl run: job {job_id} journaled in {journal.path} "
-                f"(after a crash: abcrl run --resume {job_id})",
+                f"(after a crash: {options.resume_command('run', job_id, args)})",
                 file=sys.stderr,
                 flush=True,
             )
@@ -188,7 +188,11 @@ def _run(args: argparse.Namespace, log, journal: Journal | None) -> int:
         if progress is not None:
             sys.stderr.write("\n")  # off the progress line
         where = "the cluster's workers go on" if args.connect else "the local workers stopped"
-        again = f"; abcrl run --resume {started[0]} finishes it" if started and journal else ""
+        again = (
+            f"; {options.resume_command('run', started[0], args)} finishes it"
+            if started and journal
+            else ""
+        )
         print(f"abcrl run: interrupted; {where}{again}", file=sys.stderr)
         return 130
     if progress is not None:

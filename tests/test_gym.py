@@ -6,6 +6,7 @@ import json
 import subprocess
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 pytest.importorskip("gymnasium")
@@ -83,7 +84,7 @@ def test_gymnasium_state_names_are_checked_against_the_observation(tmp_path):
     (tmp_path / "job.toml").write_text(job)
     proc = abcrl("solve", str(tmp_path / "job.toml"))
     assert proc.returncode == 2
-    assert "state_names has 3 names for a 4-component observation" in proc.stderr
+    assert "state_names has 3 names for a 4-component state (unwrapped.state)" in proc.stderr
 
 
 def test_a_gymnasium_simulator_needs_its_parameters():
@@ -111,3 +112,114 @@ def test_judging_all_lspi_iterates_rescues_cartpole_planning_in_the_true_model()
         return evaluate(sim, res.policy, episodes=30, horizon=500, gamma=0.99, seed=2)
 
     assert value(2) < 20 < 90 < value(25)
+
+
+def gym_trajectory(env_id: str, constants: dict, derive, seed: int, actions) -> np.ndarray:
+    """States of gymnasium's own environment with ``constants`` set and derived by hand."""
+    import gymnasium
+
+    env = gymnasium.make(env_id).unwrapped
+    for k, v in constants.items():
+        setattr(env, k, v)
+    derive(env)
+    env.reset(seed=seed)
+    states = [np.array(env.state, dtype=np.float64)]
+    for a in actions:
+        env.step(int(a))
+        states.append(np.array(env.state, dtype=np.float64))
+    return np.array(states)
+
+
+def adapter_trajectory(env_id: str, constants: dict, seed: int, actions) -> np.ndarray:
+    from abcrl.envs.gym_adapter import GymSimulator
+
+    sim = GymSimulator(env_id, list(constants))
+    theta = np.array([list(constants.values())])
+    state = sim.reset(theta, np.array([[seed / 2**31]]))
+    states = [state[0].copy()]
+    for a in actions:
+        state, _, _ = sim.step(theta, state, np.array([a]), np.zeros((1, 0)))
+        states.append(state[0].copy())
+    return np.array(states)
+
+
+def _cartpole_derive(env) -> None:  # as CartPoleEnv.__init__ derives them
+    env.total_mass = env.masspole + env.masscart
+    env.polemass_length = env.masspole * env.length
+
+
+@pytest.mark.parametrize(
+    ("env_id", "constants", "derive"),
+    [
+        ("CartPole-v1", {"masscart": 3.0}, _cartpole_derive),
+        ("CartPole-v1", {"masspole": 0.5}, _cartpole_derive),
+        ("CartPole-v1", {"length": 1.5, "masspole": 0.2}, _cartpole_derive),
+        ("Acrobot-v1", {"LINK_MASS_1": 2.0, "LINK_LENGTH_1": 1.4}, lambda env: None),
+    ],
+)
+def test_the_adapter_steps_as_gymnasium_itself_does_at_non_default_constants(
+    env_id, constants, derive
+):
+    """Derived constants follow θ: CartPole's total_mass and polemass_length are derived
+    from θ as its constructor derives them (with setattr alone they stayed at the defaults)."""
+    actions = np.random.default_rng(0).integers(2, size=12)
+    ours = adapter_trajectory(env_id, constants, 7, actions)
+    theirs = gym_trajectory(env_id, constants, derive, 7, actions)
+    assert ours.shape == theirs.shape
+    np.testing.assert_array_equal(ours, theirs)
+
+
+def test_the_state_is_unwrapped_state_not_the_observation():
+    """Acrobot: a 4-D state (angles, velocities) under a 6-D observation; its bounds,
+    which the observation cannot give, are measured from the environment."""
+    from abcrl.envs.gym_adapter import GymSimulator
+
+    sim = GymSimulator("Acrobot-v1", ["LINK_MASS_1"])
+    assert sim.state_dim == 4
+    low, high = sim.state_bounds(np.array([1.0]))
+    assert np.all(low < -2.5) and np.all(high > 2.5) and np.all(np.isfinite(low + high))
+    assert sim.config()["low"] == low.tolist()  # other processes use these, not their own
+
+
+def test_a_job_file_may_declare_derived_constants_as_arithmetic(tmp_path):
+    from abcrl.envs.gym_adapter import GymSimulator
+
+    sim = GymSimulator("CartPole-v1", ["masscart"], derive={"total_mass": "masscart + 2 * 0.05"})
+    assert sim._instance(np.array([3.0])).total_mass == pytest.approx(3.1)
+    bad = 'params = ["length"]\nderive = { x = "__import__(1)" }'
+    job = JOB.read_text().replace('params = ["length"]', bad)
+    (tmp_path / "job.toml").write_text(job)
+    proc = abcrl("solve", str(tmp_path / "job.toml"))
+    assert proc.returncode == 2
+    assert proc.stderr.count("\n") == 1, proc.stderr
+
+
+ACROBOT = """simulator = "gymnasium:Acrobot-v1"
+n_dat = 10
+[gymnasium]
+params = ["PARAM"]
+[statistic]
+n_trj = 4
+[abc]
+n_sam = 16
+[lspi]
+n_rol = 100
+select_episodes = 0
+[evaluation]
+episodes = 4
+horizon = 200
+"""
+
+
+def test_acrobot_runs_and_a_constant_its_step_never_reads_is_refused(tmp_path):
+    job = tmp_path / "acrobot.toml"
+    job.write_text(ACROBOT.replace("PARAM", "LINK_LENGTH_2"))
+    proc = abcrl("solve", str(job))
+    assert proc.returncode == 2
+    assert proc.stderr.count("\n") == 1, proc.stderr
+    assert "θ component 'LINK_LENGTH_2' changes nothing" in proc.stderr
+    job.write_text(ACROBOT.replace("PARAM", "LINK_MASS_2"))
+    proc = abcrl("solve", str(job), "--json")
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert len(out["policy"]["basis"]["low"]) == 4  # the state's 4 dimensions

@@ -12,7 +12,7 @@ An ABC answer can look like one and be a prior draw. Two ways it happens:
 
 The draws looked at are the job's first ones, the same for ``solve`` and a cluster
 of any size (tickets are pure functions of the job and their number): the first
-100 under ε doubling (a cluster coordinator simulates any it lacks), all N_sam
+100 (or N_sam, if fewer) under ε doubling (a cluster coordinator simulates any it lacks), all N_sam
 under the nearest rule. Each check that fires adds a line to ``warnings`` saying
 what to try.
 

@@ -344,7 +344,8 @@ def solve(
 
     t0 = time.perf_counter()
     accepted = sampler(job, settings.abc)
-    first = first_draws(job, accepted, settings.abc.n_sam if settings.abc.nearest else FIRST_DRAWS)
+    n_sam = settings.abc.n_sam  # never more than a round's draws: as dear as one round, at most
+    first = first_draws(job, accepted, n_sam if settings.abc.nearest else min(FIRST_DRAWS, n_sam))
     diagnostics = diagnose(
         first, accepted, job.prior, sim.param_names, bound=float(job.bounds.max()),
         nearest=settings.abc.nearest,

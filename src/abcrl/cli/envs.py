@@ -1,4 +1,5 @@
-"""``abcrl envs [--env SIMULATOR]``: the simulators, their parameters, θ* and default prior."""
+"""``abcrl envs [--env SIMULATOR | --check SIMULATOR [JOB.toml]]``: the simulators, their
+parameters, θ* and default prior; or one simulator's contract check (abcrl.envs.contract)."""
 
 from __future__ import annotations
 
@@ -7,6 +8,9 @@ import sys
 
 from abcrl import envs
 from abcrl.cli.options import simulator
+from abcrl.envs import contract
+from abcrl.files.jobfile import check_prior, load_job
+from abcrl.priors import Prior
 
 
 def add(sub) -> None:
@@ -17,10 +21,34 @@ def add(sub) -> None:
         "With --env: that simulator (a module:Class is imported to describe it).",
     )
     p.add_argument("--env", type=simulator, metavar="SIMULATOR", help="describe this one")
+    p.add_argument(
+        "--check",
+        type=simulator,
+        metavar="SIMULATOR",
+        help="check this simulator's contract (shapes, finite outputs, rewards in range, "
+        "determinism, each θ component changing something); exit 2 with one line if broken",
+    )
+    p.add_argument(
+        "job",
+        nargs="?",
+        metavar="JOB.toml",
+        help="with --check: the job file whose prior and [gymnasium] table to check with",
+    )
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.job is not None and args.check is None:
+        print("abcrl envs: JOB.toml goes with --check SIMULATOR", file=sys.stderr)
+        return 2
+    if args.check is not None:
+        try:
+            sim, prior = _to_check(args.check, args.job)
+            print("\n".join(contract.check(sim, prior).lines(sim)))
+        except (ValueError, ImportError) as exc:
+            print(f"abcrl envs: {exc}", file=sys.stderr)
+            return 2
+        return 0
     if args.env is not None:
         try:
             print(describe(envs.make(args.env)))
@@ -33,6 +61,15 @@ def run(args: argparse.Namespace) -> int:
     for name, path in sorted(envs.entry_points().items()):
         print(f"{name}: entry point {path} (abcrl envs --env {name} describes it)")
     return 0
+
+
+def _to_check(name: str, job_path: str | None) -> tuple[envs.Simulator, Prior | None]:
+    """The simulator and prior to check: the job file's [gymnasium] table and prior."""
+    if job_path is None:
+        return envs.make(name), None
+    job = load_job(job_path)
+    sim = envs.make(name, config=job.simulator_config)
+    return sim, check_prior(job.prior, sim, job_path)
 
 
 def describe(sim: envs.Simulator) -> str:

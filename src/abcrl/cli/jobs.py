@@ -18,6 +18,7 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 from abcrl import envs
+from abcrl.envs import contract
 from abcrl.files.datafile import DataFileError, load_history
 from abcrl.files.jobfile import check_prior, load_job
 from abcrl.files.journal import Journal, JournaledJob, JournalError
@@ -122,6 +123,7 @@ def resolve_job(args: argparse.Namespace):
         check_model_work(sim, prior or sim.default_prior(), settings.n_trj, settings.horizon)
     except ValueError as exc:
         raise ValueError(f"{where}{exc}") from None
+    contract.check(sim, prior)  # a simulator that breaks its interface: said here, in one line
     data = None
     if data_file:
         try:

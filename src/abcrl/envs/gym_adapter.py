@@ -1,34 +1,53 @@
 """A gymnasium environment as a class of parametrised simulators.
 
-``gymnasium:CartPole-v1`` with θ = some of the environment's instance
-attributes (its physical constants, as in gymnasium's classic-control
+``gymnasium:CartPole-v1`` with θ = some of the environment's constants (its
+instance or class attributes, as in gymnasium's classic-control
 environments). abcrl's interface is stateless and batched, so each row is
-stepped by one shared environment instance: its θ attributes are set, its
-``unwrapped.state`` is set to the row's state, it steps, and the new
-``unwrapped.state`` is read back. Termination maps onto a terminal step;
-truncation is left to abcrl's own horizon. Randomness: a row's uniform seeds
-the instance's generator at reset; the classic-control dynamics are
-deterministic after that.
+stepped by an environment instance made for its θ: its ``unwrapped.state`` is
+set to the row's state, it steps, and the new ``unwrapped.state`` is read back.
+Termination maps onto a terminal step; truncation is left to abcrl's own
+horizon. Randomness: a row's uniform seeds the instance's generator at reset;
+the classic-control dynamics are deterministic after that.
 
-This is a Python loop over rows: CartPole runs at 7·10⁴ env-steps/s on one
-core, against 2.6·10⁶ (pendulum) and 2.6·10⁷ (mountain car) for the built-in
-vectorised domains (``python benchmarks/gym_steps.py``). Attributes that others
-derive from at construction (CartPole's ``masspole`` → ``total_mass``,
-``polemass_length``) are not recomputed: name the derived ones in θ as well,
-or only ones ``step`` reads directly.
+**Derived constants follow θ.** An environment's constructor often derives
+constants from others (CartPole: ``total_mass = masspole + masscart``,
+``polemass_length = masspole * length``; MountainCar: its ``low``/``high``
+arrays). Setting θ's attributes afterwards would leave those at the defaults,
+so the dynamics would ignore θ or follow it wrongly. Instead, the instance for
+a θ is built by running the environment class's own ``__init__`` with θ's
+attributes *pinned*: every assignment to a pinned name keeps θ's value, so all
+that ``__init__`` derives from them is derived from θ. Instances are cached
+per θ (a ticket's rows share one).
+
+**The state** is ``unwrapped.state``, not the observation (Acrobot's state is
+its 4 angles and velocities, its observation 6 sines, cosines and
+velocities). Where the job gives no bounds for a state component and the
+observation space cannot give them (a different size, or infinite bounds),
+they are measured: the range the state takes over random-policy episodes at
+the environment's own constants, widened by a tenth on each side.
+
+This is a Python loop over rows: CartPole runs at about 7·10⁴ env-steps/s on
+one core (``python benchmarks/gym_steps.py``), against 10⁶–10⁷ for the built-in
+vectorised domains.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections import OrderedDict
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
 
+from abcrl.envs import arith
 from abcrl.envs.base import Simulator
 
 PREFIX = "gymnasium:"
+#: Instances kept per simulator (one per recent θ).
+CACHE = 256
+#: Random-policy episodes and their longest length, for bounds the job does not give.
+PROBE_EPISODES, PROBE_STEPS = 64, 500
 
 
 class GymSimulator(Simulator):
@@ -45,11 +64,14 @@ class GymSimulator(Simulator):
         high: Sequence[float] | None = None,
         reward_range: Sequence[float] | None = None,
         state_names: Sequence[str] | None = None,
+        derive: Mapping[str, str] | None = None,
     ) -> None:
         import gymnasium
 
         self.env_id = env_id
-        self._env = gymnasium.make(env_id).unwrapped
+        made = gymnasium.make(env_id)
+        self._env = made.unwrapped
+        self._kwargs = dict(getattr(made.spec, "kwargs", None) or {})
         space = self._env.observation_space
         if not hasattr(self._env.action_space, "n"):
             raise ValueError(f"{env_id}: abcrl needs a Discrete action space")
@@ -58,30 +80,41 @@ class GymSimulator(Simulator):
         for p in params:
             if not isinstance(getattr(self._env, p, None), (int, float)):
                 raise ValueError(f"{env_id}: {p!r} is not a numeric attribute of the environment")
-        lo = np.array(space.low if low is None else low, dtype=np.float64)
-        hi = np.array(space.high if high is None else high, dtype=np.float64)
-        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
-            raise ValueError(
-                f"{env_id}: the observation bounds {space.low.tolist()} … {space.high.tolist()} "
-                "are not all finite; give low and high for the RBF grid and planner starts"
-            )
         self.name = PREFIX + env_id
         self.param_names = tuple(params)
         self.theta_star = tuple(
             float(getattr(self._env, p)) for p in params
         ) if theta_star is None else tuple(float(x) for x in theta_star)  # fmt: skip
-        if state_names is not None and len(state_names) != lo.size:
-            raise ValueError(
-                f"{env_id}: state_names has {len(state_names)} names for a {lo.size}-component "
-                "observation"
-            )
-        self.state_names = tuple(state_names or (f"s{i}" for i in range(lo.size)))
+        self._derive = dict(derive or {})
+        self._formulas = {}
+        for target, text in self._derive.items():
+            if target in self.param_names or not isinstance(
+                getattr(self._env, target, None), (int, float)
+            ):
+                raise ValueError(
+                    f"{env_id}: derive {target!r}: must name a numeric attribute of the "
+                    f"environment that is not in θ ({', '.join(self.param_names)})"
+                )
+            owner = f"{env_id}: derive {target}"
+            self._formulas[target] = arith.parse(text, self.param_names, owner)
         self.n_actions = int(self._env.action_space.n)
         self.reward_range = tuple(reward_range) if reward_range is not None else (-1.0, 1.0)
-        self._low, self._high = lo, hi
+        self._pinned_class = _pinned_class(type(self._env))
+        self._instances: OrderedDict[tuple[float, ...], Any] = OrderedDict()
+        dim = self._state_dim()
+        self._low, self._high = self._bounds(dim, space, low, high)
+        if state_names is not None and len(state_names) != dim:
+            raise ValueError(
+                f"{env_id}: state_names has {len(state_names)} names for a {dim}-component "
+                "state (unwrapped.state)"
+            )
+        self.state_names = tuple(state_names or (f"s{i}" for i in range(dim)))
 
     def config(self) -> dict[str, Any]:
-        """What another process needs to build the same simulator (plain data)."""
+        """What another process needs to build the same simulator (plain data).
+
+        The bounds are written out even when measured, so every worker uses the same.
+        """
         return {
             "params": list(self.param_names),
             "theta_star": list(self.theta_star),
@@ -89,22 +122,118 @@ class GymSimulator(Simulator):
             "high": self._high.tolist(),
             "reward_range": list(self.reward_range),
             "state_names": list(self.state_names),
+            **({"derive": dict(self._derive)} if self._derive else {}),
         }
+
+    def derived(self) -> dict[str, list[str]]:
+        """Per θ name, the other attributes the constructor derives from it (for docs, checks)."""
+        star = np.asarray(self.theta_star, dtype=np.float64)
+        base = _numbers(self._build(star))
+        out = {}
+        for j, p in enumerate(self.param_names):
+            row = star.copy()
+            row[j] = row[j] * 1.5 + 1.0
+            moved = _numbers(self._build(row))
+            out[p] = sorted(
+                k for k in base if k not in self.param_names and base[k] != moved.get(k)
+            )
+        return out
 
     def state_bounds(self, theta):
         shape = (*np.shape(theta)[:-1], self._low.size)
         return np.broadcast_to(self._low, shape).copy(), np.broadcast_to(self._high, shape).copy()
 
-    def _set(self, row: np.ndarray) -> None:
-        for p, v in zip(self.param_names, row, strict=True):
-            setattr(self._env, p, float(v))
+    def _instance(self, row: np.ndarray) -> Any:
+        """The environment built for θ = ``row`` by its own ``__init__``, θ pinned."""
+        key = tuple(float(v) for v in row)
+        env = self._instances.get(key)
+        if env is not None:
+            self._instances.move_to_end(key)
+            return env
+        env = self._instances[key] = self._build(row)
+        if len(self._instances) > CACHE:
+            self._instances.popitem(last=False)
+        return env
+
+    def _build(self, row: np.ndarray) -> Any:
+        pins = dict(zip(self.param_names, (float(v) for v in row), strict=True))
+        env = self._pinned_class.__new__(self._pinned_class)
+        object.__setattr__(env, "_abcrl_pins", pins)
+        self._pinned_class.__init__(env, **self._kwargs)
+        for name, value in pins.items():  # constants the constructor never assigns
+            setattr(env, name, value)  # (class attributes, e.g. Acrobot's LINK_MASS_1)
+        for target, formula in self._formulas.items():  # the job file's derivations
+            try:
+                value = float(formula(pins))
+            except (ArithmeticError, ValueError, TypeError):
+                value = math.nan
+            if not math.isfinite(value):
+                raise ValueError(
+                    f"{self.env_id}: derive {target} = {self._derive[target]!r} is not a finite "
+                    f"number at θ = {pins}"
+                )
+            setattr(env, target, value)
+        return env
+
+    def _state_dim(self) -> int:
+        env = self._instance(np.asarray(self.theta_star, dtype=np.float64))
+        env.reset(seed=0)
+        state = np.asarray(getattr(env, "state", None), dtype=np.float64)
+        if state.ndim != 1 or state.size == 0:
+            raise ValueError(
+                f"{self.env_id}: abcrl needs unwrapped.state as a 1-D array of numbers after "
+                f"reset, got {getattr(env, 'state', None)!r}"
+            )
+        return state.size
+
+    def _bounds(self, dim: int, space: Any, low: Any, high: Any) -> tuple[np.ndarray, np.ndarray]:
+        """The job's bounds, else the observation's where it is the state, else measured."""
+        given = [np.asarray(b, dtype=np.float64) if b is not None else None for b in (low, high)]
+        for name, b in zip(("low", "high"), given, strict=True):
+            if b is not None and b.shape != (dim,):
+                raise ValueError(
+                    f"{self.env_id}: {name} has {b.size} entries for a {dim}-component state "
+                    "(unwrapped.state)"
+                )
+        same = space.shape == (dim,)
+        lo = given[0] if given[0] is not None else (
+            np.asarray(space.low, np.float64) if same else np.full(dim, -np.inf)
+        )  # fmt: skip
+        hi = given[1] if given[1] is not None else (
+            np.asarray(space.high, np.float64) if same else np.full(dim, np.inf)
+        )  # fmt: skip
+        unknown = ~(np.isfinite(lo) & np.isfinite(hi))
+        if unknown.any():
+            m_lo, m_hi = self._measured_bounds(dim)
+            lo, hi = np.where(unknown, m_lo, lo), np.where(unknown, m_hi, hi)
+        return lo.astype(np.float64), hi.astype(np.float64)
+
+    def _measured_bounds(self, dim: int) -> tuple[np.ndarray, np.ndarray]:
+        theta = np.asarray(self.theta_star, dtype=np.float64)
+        env, rng = self._instance(theta), np.random.default_rng(0)
+        seen = []
+        for episode in range(PROBE_EPISODES):
+            env.reset(seed=episode)
+            for _ in range(PROBE_STEPS):
+                seen.append(np.asarray(env.state, dtype=np.float64))
+                _, _, term, _, _ = env.step(int(rng.integers(self.n_actions)))
+                if term:
+                    break
+            seen.append(np.asarray(env.state, dtype=np.float64))
+        seen = np.asarray(seen)
+        seen = seen[np.all(np.isfinite(seen), axis=1)]
+        if seen.shape[0] == 0:
+            raise ValueError(f"{self.env_id}: its state is never finite; give low and high")
+        lo, hi = seen.min(axis=0), seen.max(axis=0)
+        pad = np.where(hi > lo, 0.1 * (hi - lo), 1.0)
+        return lo - pad, hi + pad
 
     def reset(self, theta, u):
         out = np.empty((theta.shape[0], self._low.size), order="F")
         for i in range(theta.shape[0]):
-            self._set(theta[i])
-            self._env.reset(seed=int(u[i, 0] * 2**31))
-            out[i] = np.asarray(self._env.state, dtype=np.float64)
+            env = self._instance(theta[i])
+            env.reset(seed=int(u[i, 0] * 2**31))
+            out[i] = np.asarray(env.state, dtype=np.float64)
         return out
 
     def step(self, theta, state, action, u):
@@ -115,12 +244,35 @@ class GymSimulator(Simulator):
             if not np.all(np.isfinite(state[i])):  # a finished row the engine still steps
                 nxt[i], reward[i], terminal[i] = state[i], 0.0, True
                 continue
-            self._set(theta[i])
-            self._env.state = np.array(state[i])
-            if hasattr(self._env, "steps_beyond_terminated"):  # classic control: a fresh row
-                self._env.steps_beyond_terminated = None
-            _, r, term, _, _ = self._env.step(int(action[i]))
-            nxt[i] = np.asarray(self._env.state, dtype=np.float64)
+            env = self._instance(theta[i])
+            env.state = np.array(state[i])
+            if hasattr(env, "steps_beyond_terminated"):  # classic control: a fresh row
+                env.steps_beyond_terminated = None
+            _, r, term, _, _ = env.step(int(action[i]))
+            nxt[i] = np.asarray(env.state, dtype=np.float64)
             reward[i] = r if math.isfinite(r) else 0.0
             terminal[i] = term
         return nxt, reward, terminal
+
+
+def _pinned_class(cls: type) -> type:
+    """``cls`` whose instances keep ``_abcrl_pins``' values whatever is assigned to them."""
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        pins = self.__dict__.get("_abcrl_pins", {})
+        cls.__setattr__(self, name, pins.get(name, value))
+
+    return type(cls.__name__, (cls,), {"__setattr__": __setattr__, "__module__": cls.__module__})
+
+
+def _numbers(env: Any) -> dict[str, Any]:
+    """The instance's numeric attributes (arrays as tuples), to see what θ moved."""
+    out = {}
+    for k, v in vars(env).items():
+        if k.startswith("_"):
+            continue
+        if isinstance(v, (int, float)) and not isinstance(v, bool):
+            out[k] = float(v)
+        elif isinstance(v, np.ndarray) and v.dtype.kind == "f" and k != "state":
+            out[k] = tuple(v.ravel().tolist())
+    return out

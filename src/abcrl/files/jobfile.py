@@ -126,7 +126,11 @@ _CHECKS: dict[str, dict[str, Any]] = {
         "reward_range": _where(
             lambda v: _numbers(v) and len(v) == 2 and v[0] < v[1], "[r_min, r_max]"
         ),
-        "state_names": _where(_names, "a list of names, one per observation component"),
+        "state_names": _where(_names, "a list of names, one per state component"),
+        "derive": _where(
+            lambda v: isinstance(v, dict) and all(isinstance(x, str) for x in v.values()),
+            'a table of attribute = "formula over θ names", e.g. total_mass = "1.0 + masspole"',
+        ),
     },
 }
 _TABLES = ("prior", *(t for t in _CHECKS if t))

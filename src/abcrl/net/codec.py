@@ -197,6 +197,18 @@ def str_to_number(max_items: int = 16) -> Validator:
     return check
 
 
+def str_map(value: Validator, max_items: int = 64) -> Validator:
+    """A small map of names (identifiers) to values of one kind."""
+    key = text(128, r"[A-Za-z_][A-Za-z0-9_]*")
+
+    def check(v: Any, path: str) -> dict:
+        if not isinstance(v, dict) or len(v) > max_items:
+            raise _fail(path, f"expected a map of at most {max_items} items")
+        return {key(k, f"{path} key"): value(x, f"{path}.{k}") for k, x in v.items()}
+
+    return check
+
+
 def array(
     dtype: str = "<f8", ndim: int = 1, max_elems: int = 10_000_000, finite: bool = True
 ) -> Validator:

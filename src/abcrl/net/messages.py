@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from abcrl.envs.arith import MAX_LENGTH as FORMULA_LENGTH
 from abcrl.limits import (
     MAX_BLOCK,
     MAX_LOGGED_POLICIES,
@@ -35,6 +36,7 @@ from abcrl.net.codec import (
     pack,
     plain,
     settings,
+    str_map,
     str_to_number,
     text,
     unpack,
@@ -68,7 +70,10 @@ _sim_config = mapping(
         "high": listof(number(), 256),
         "reward_range": listof(number(), 2),
     },
-    optional={"state_names": listof(text(128, r"[A-Za-z_][A-Za-z0-9_]{0,127}"), 256)},
+    optional={
+        "state_names": listof(text(128, r"[A-Za-z_][A-Za-z0-9_]{0,127}"), 256),
+        "derive": str_map(text(FORMULA_LENGTH), 64),
+    },
 )
 _name = text(128, NAME)
 _sim = text(128, SIMULATOR)

@@ -1,0 +1,238 @@
+"""The simulator contract, checked on a few rows before a job does any work.
+
+A simulator that breaks the interface (abcrl.envs.base) does not fail where
+it breaks: a state of the wrong shape fails deep in the rollout engine, a NaN
+reward surfaces as "the observed mean utility must be finite", a reward
+outside ``reward_range`` silently voids early rejection's bound, and a θ
+component the dynamics never read returns its prior as a "posterior". So
+before a job, :func:`check` calls the simulator on a few rows and refuses it
+with one line naming the method and the offending value:
+
+================  ==============================================================
+shape and dtype   ``reset`` gives ``(n, D)`` numbers, D = ``len(state_names)``;
+                  ``step`` gives ``(n, D)``, ``(n,)`` rewards, ``(n,)`` terminals
+finite            start states, next states and rewards of finite inputs
+reward range      every reward inside ``reward_range``
+determinism       the same θ, states, actions and uniforms give the same outputs
+sensitivity       each θ component changes some start state, next state, reward
+                  or terminal somewhere in its prior (a constant that changes
+                  nothing cannot be inferred)
+================  ==============================================================
+
+``abcrl envs --check SIMULATOR [JOB.toml]`` runs it and prints what it tried.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from abcrl.envs.base import Simulator
+from abcrl.priors import Prior
+
+#: Rows per check, steps per episode checked, and θ values tried per component.
+ROWS, STEPS, VALUES = 16, 20, 5
+
+
+class ContractError(ValueError):
+    """The simulator breaks its interface; the message is one line."""
+
+
+@dataclass
+class Checked:
+    """What :func:`check` tried, for ``abcrl envs --check``."""
+
+    rows: int
+    steps: int
+    values: dict[str, list[float]] = field(default_factory=dict)
+
+    def lines(self, sim: Simulator) -> list[str]:
+        out = [
+            f"{sim.name}: the contract holds on {self.rows} prior draws × {self.steps} steps "
+            "(shapes, dtypes, finite outputs, rewards in "
+            f"[{sim.reward_range[0]:g}, {sim.reward_range[1]:g}], determinism)"
+        ]
+        for name, values in self.values.items():
+            tried = ", ".join(f"{v:.4g}" for v in values)
+            out.append(f"  {name}: changes the dynamics (tried {tried})")
+        return out
+
+
+def check(
+    sim: Simulator, prior: Prior | None = None, *, rows: int = ROWS, seed: int = 0
+) -> Checked:
+    """Raise ContractError on the first breach; return what was checked.
+
+    The rows are the prior's draws (default: the simulator's default prior) from a
+    generator seeded by ``seed``: the check is the same every time.
+    """
+    prior = prior or sim.default_prior()
+    rng = np.random.default_rng(seed)
+    theta = np.asfortranarray(prior.sample(rng, rows))
+    sim.check_theta(theta)
+    _episodes(sim, theta, rng)
+    done = Checked(rows, STEPS)
+    for j, name in enumerate(sim.param_names):
+        done.values[name] = _sensitive(sim, prior, j, name, rng)
+    return done
+
+
+def _call(sim: Simulator, method: str, *args: np.ndarray) -> Any:
+    """The simulator's method on copies of ``args`` (it must not need them unchanged)."""
+    fn: Callable = getattr(sim, method)
+    try:
+        return fn(*(np.array(a, order="F") for a in args))
+    except Exception as exc:  # a user's code: any error is the simulator's
+        text = str(exc).splitlines()[0] if str(exc) else ""
+        raise ContractError(
+            f"{sim.name}.{method} raised {type(exc).__name__}: {text}"[:400]
+        ) from None
+
+
+def _array(
+    sim: Simulator, method: str, what: str, value: Any, shape: tuple[int, ...]
+) -> np.ndarray:
+    a = np.asarray(value) if not isinstance(value, np.ndarray) else value
+    if a.shape != shape:
+        raise ContractError(
+            f"{sim.name}.{method} returned {what} of shape {a.shape}; expected {shape} "
+            f"({shape[0]} rows" + (f", {shape[1]} = len(state_names))" if len(shape) > 1 else ")")
+        )
+    if what == "terminals":
+        if a.dtype.kind not in "bui" or (a.dtype.kind != "b" and not np.isin(a, (0, 1)).all()):
+            raise ContractError(
+                f"{sim.name}.{method} returned terminals of dtype {a.dtype}; expected booleans"
+            )
+        return a.astype(bool)
+    if a.dtype.kind not in "fiu":
+        raise ContractError(
+            f"{sim.name}.{method} returned {what} of dtype {a.dtype}; expected numbers (float64)"
+        )
+    a = a.astype(np.float64)
+    bad = ~np.isfinite(a)
+    if bad.any():
+        row = int(np.flatnonzero(bad.reshape(a.shape[0], -1).any(axis=1))[0])
+        raise ContractError(
+            f"{sim.name}.{method} returned non-finite {what} {np.atleast_1d(a[row]).tolist()} "
+            f"(row {row}) from finite inputs"
+        )
+    return a
+
+
+def _reset(sim: Simulator, theta: np.ndarray, u: np.ndarray) -> np.ndarray:
+    n, d = theta.shape[0], sim.state_dim
+    first = _array(sim, "reset", "start states", _call(sim, "reset", theta, u), (n, d))
+    again = _array(sim, "reset", "start states", _call(sim, "reset", theta, u), (n, d))
+    if not np.array_equal(first, again):
+        raise ContractError(
+            f"{sim.name}.reset is not deterministic: the same θ and uniforms gave "
+            f"{_first_difference(first, again)}; draw randomness only from the uniforms u"
+        )
+    return first
+
+
+def _step(sim: Simulator, theta, state, action, u) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    n, d = theta.shape[0], sim.state_dim
+    outs = []
+    for _ in range(2):
+        out = _call(sim, "step", theta, state, action, u)
+        if not isinstance(out, tuple) or len(out) != 3:
+            raise ContractError(
+                f"{sim.name}.step returned {type(out).__name__}; expected a tuple "
+                "(next states, rewards, terminals)"
+            )
+        nxt = _array(sim, "step", "next states", out[0], (n, d))
+        reward = _array(sim, "step", "rewards", out[1], (n,))
+        terminal = _array(sim, "step", "terminals", out[2], (n,))
+        outs.append((nxt, reward, terminal))
+    (a, b) = outs
+    if not all(np.array_equal(x, y) for x, y in zip(a, b, strict=True)):
+        raise ContractError(
+            f"{sim.name}.step is not deterministic: the same θ, states, actions and uniforms "
+            "gave different outputs; draw randomness only from the uniforms u"
+        )
+    lo, hi = sim.reward_range
+    tol = 1e-9 * max(1.0, abs(lo), abs(hi))
+    out_of_range = (a[1] < lo - tol) | (a[1] > hi + tol)
+    if out_of_range.any():
+        i = int(np.flatnonzero(out_of_range)[0])
+        raise ContractError(
+            f"{sim.name}.step returned reward {a[1][i]:g} (row {i}) outside reward_range "
+            f"[{lo:g}, {hi:g}]; the utility range and early rejection rely on it: widen it"
+        )
+    return a
+
+
+def _episodes(sim: Simulator, theta: np.ndarray, rng: np.random.Generator) -> None:
+    """Every contract item but sensitivity, along STEPS steps of random actions."""
+    n = theta.shape[0]
+    state = _reset(sim, theta, rng.random((n, sim.reset_uniforms)))
+    live = np.arange(n)
+    for _ in range(STEPS):
+        if live.size == 0:
+            return
+        action = rng.integers(sim.n_actions, size=live.size)
+        u = rng.random((live.size, sim.step_uniforms))
+        nxt, _, terminal = _step(sim, theta[live], state[live], action, u)
+        state[live] = nxt
+        live = live[~terminal]
+
+
+def _sensitive(
+    sim: Simulator, prior: Prior, j: int, name: str, rng: np.random.Generator
+) -> list[float]:
+    """The values of θ_j tried; ContractError if none changed anything.
+
+    The other components stay at the prior's median; states are spread over the state
+    box and every action is taken from each, with the same uniforms for every value.
+    """
+    draws = prior.sample(np.random.default_rng(1), 1000)
+    base = np.median(draws, axis=0)
+    values = np.unique(np.quantile(draws[:, j], np.linspace(0.02, 0.98, VALUES)))
+    thetas = np.repeat(base[None, :], values.size, axis=0)
+    thetas[:, j] = values
+    ok = _valid_rows(sim, thetas)
+    values, thetas = values[ok], thetas[ok]
+    low, high = sim.state_bounds(base[None, :])
+    m, a = ROWS * 4, sim.n_actions
+    states = np.repeat(low + (high - low) * rng.random((m, low.shape[-1])), a, axis=0)
+    actions = np.tile(np.arange(a), m)
+    u_reset = rng.random((m * a, sim.reset_uniforms))
+    u_step = rng.random((m * a, sim.step_uniforms))
+    seen = None
+    for t in thetas:
+        rows = np.repeat(t[None, :], m * a, axis=0)
+        outs = (_reset(sim, rows, u_reset), *_step(sim, rows, states, actions, u_step))
+        if seen is None:
+            seen = outs
+        elif not all(np.array_equal(x, y) for x, y in zip(seen, outs, strict=True)):
+            return values.tolist()
+    others = ", ".join(
+        f"{n}={v:.4g}" for k, (n, v) in enumerate(zip(sim.param_names, base, strict=True)) if k != j
+    )
+    tried = ", ".join(f"{v:.4g}" for v in values)
+    raise ContractError(
+        f"{sim.name}: θ component {name!r} changes nothing: reset and step gave the same "
+        f"states, rewards and terminals for {name} = {tried}"
+        + (f" (others at {others})" if others else "")
+        + f" from {m} states × {a} actions; a constant the dynamics never read cannot be "
+        "inferred: remove it from θ"
+    )
+
+
+def _valid_rows(sim: Simulator, thetas: np.ndarray) -> np.ndarray:
+    ok = np.ones(thetas.shape[0], dtype=bool)
+    for i in range(thetas.shape[0]):
+        try:
+            sim.check_theta(thetas[i])
+        except ValueError:
+            ok[i] = False
+    return ok
+
+
+def _first_difference(a: np.ndarray, b: np.ndarray) -> str:
+    i = int(np.flatnonzero(~np.all(a == b, axis=tuple(range(1, a.ndim))))[0])
+    return f"{a[i].tolist()} and then {b[i].tolist()} (row {i})"

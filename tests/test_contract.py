@@ -1,0 +1,82 @@
+"""The simulator contract (abcrl.envs.contract): a broken simulator is refused before any
+work, in one line naming the method and the value, by ``abcrl envs --check`` and by jobs."""
+
+from __future__ import annotations
+
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+from cluster import ABCRL
+from plugins import broken
+
+from abcrl import envs
+from abcrl.envs.contract import ContractError, check
+
+TESTS = Path(__file__).resolve().parent
+
+BROKEN = [
+    (broken.WrongStateShape, r"wrong-state-shape\.reset returned start states of shape \(16, 3\)"),
+    (broken.NanReward, r"nan-reward\.step returned non-finite rewards \[nan\]"),
+    (broken.RewardOutOfRange, r"reward-out-of-range\.step returned reward -4.* outside"),
+    (broken.NotDeterministic, r"not-deterministic\.step is not deterministic"),
+    (broken.Raises, r"raises\.step raised KeyError: 'velocity'"),
+    (broken.UnusedParameter, r"θ component 'colour' changes nothing: .*colour = 0\.5"),
+]
+
+
+@pytest.mark.parametrize(("cls", "message"), BROKEN, ids=[c.__name__ for c, _ in BROKEN])
+def test_each_broken_simulator_is_refused_in_one_line_naming_what_broke(cls, message):
+    with pytest.raises(ContractError, match=message) as err:
+        check(cls())
+    assert "\n" not in str(err.value)
+
+
+@pytest.mark.parametrize("name", ["mountain-car", "pendulum"])
+def test_the_built_ins_keep_the_contract_and_every_component_matters(name):
+    sim = envs.make(name)
+    done = check(sim)
+    assert list(done.values) == list(sim.param_names)
+
+
+def test_a_component_that_matters_only_part_of_its_prior_passes():
+    """Sensitivity asks for a change *somewhere* in the prior, not everywhere."""
+
+    class Threshold(envs.Pendulum):
+        name = "threshold"
+
+        def step(self, theta, state, action, u):
+            nxt, r, term = super().step(theta, state, action, u)
+            return nxt, np.where(theta[:, 0] > 2.9, r * 0.5, r), term
+
+    check(Threshold())
+
+
+def abcrl(*args: str, **kw) -> subprocess.CompletedProcess:
+    env = {"PYTHONPATH": str(TESTS), "PATH": "/usr/bin:/bin"}
+    return subprocess.run(
+        [*ABCRL, *args], capture_output=True, text=True, timeout=120, env=env, **kw
+    )
+
+
+def test_envs_check_passes_a_good_simulator_and_lists_what_it_tried():
+    out = abcrl("envs", "--check", "pendulum")
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.startswith("pendulum: the contract holds on 16 prior draws")
+    assert "  dt: changes the dynamics (tried " in out.stdout
+
+
+def test_a_job_with_a_broken_simulator_exits_2_with_one_line_before_any_work(tmp_path):
+    for command in (["envs", "--check"], ["solve", "--ndat", "5", "--env"]):
+        out = abcrl(*command, "plugins.broken:NanReward", cwd=tmp_path)
+        assert out.returncode == 2, out.stderr
+        assert out.stderr.count("\n") == 1, out.stderr
+        assert "nan-reward.step returned non-finite rewards [nan]" in out.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_envs_check_refuses_a_job_file_without_check():
+    out = abcrl("envs", "some.toml")
+    assert out.returncode == 2
+    assert out.stderr == "abcrl envs: JOB.toml goes with --check SIMULATOR\n"

@@ -20,7 +20,7 @@ from abcrl.net.jobspec import job_from_wire, job_to_wire
 from abcrl.net.messages import ProtocolError, decode, encode
 from abcrl.policies import RandomPolicy
 from abcrl.rollout import simulate
-from abcrl.solve import SolveSettings, observe, ticket_job
+from abcrl.sequential import SolveSettings, observe, ticket_job
 from abcrl.statistics import FeatureSummary, feature_expectations, summary_weights
 from abcrl.tickets import EarlyRejection, compute_tickets
 
@@ -157,7 +157,18 @@ def test_passes_are_held_to_the_feature_cell_limit_and_give_the_same_tickets(mon
 
 
 def test_a_sampler_refuses_a_job_whose_simulator_gives_nan_and_lives_on(tmp_path, monkeypatch):
+    """``abcrl run`` refuses the simulator up front (the contract check); a client that
+    does not check (here the coordinator API itself) gets the samplers' refusal."""
+    import logging
     from pathlib import Path
+
+    from plugins.drift import BrokenWalk
+
+    from abcrl.net.session import client_config, open_session
+    from abcrl.rejection import AbcSettings
+    from abcrl.sequential import SolveSettings
+    from abcrl.services.coordinator.api import solve_on_cluster
+    from abcrl.services.coordinator.errors import JobRefused
 
     monkeypatch.setenv("PYTHONPATH", str(Path(__file__).resolve().parent))
     c = Cluster(tmp_path)
@@ -166,8 +177,13 @@ def test_a_sampler_refuses_a_job_whose_simulator_gives_nan_and_lives_on(tmp_path
         c.planner("p-1", "--allow", "plugins")
         job = ["--env", "plugins.drift:BrokenWalk", "--ndat", "10", "--statistic", "utility"]
         run = c.run([*job, "--nsam", "50", "--no-journal", "--timeout", "20"])
-        assert run.finish(timeout=120) == 1
-        assert "gave non-finite distances" in run.lines[-1], "".join(run.lines[-5:])
+        assert run.finish(timeout=120) == 2
+        assert "broken-walk.step returned non-finite rewards [nan]" in run.lines[-1]
+        settings = SolveSettings(n_dat=10, statistic="utility", abc=AbcSettings(n_sam=50))
+        conf = client_config([c.endpoint], config_file=None, lease_ms=None)
+        with open_session(conf, c.endpoint) as session, pytest.raises(JobRefused) as refused:
+            solve_on_cluster(session, BrokenWalk(), settings, logging.getLogger("t"), timeout=20)
+        assert "gave non-finite distances" in str(refused.value)
         assert sampler.p.poll() is None  # still serving
         job[1] = "plugins.drift:DriftWalk"
         ok = c.run([*job, "--nsam", "50", "--nrol", "50", "--eval-episodes", "5", "--no-journal"])

@@ -199,6 +199,7 @@ n_dat = 10
 [gymnasium]
 params = ["PARAM"]
 [statistic]
+name = "utility"
 n_trj = 4
 [abc]
 n_sam = 16

@@ -23,9 +23,9 @@ from _common import header
 from abcrl import envs
 from abcrl.net.session import client_config, open_session
 from abcrl.rejection import AbcSettings
+from abcrl.sequential import SolveSettings, observe, ticket_job
 from abcrl.services.coordinator.cluster import free_port, spawn, stop_all, wait_for_port
 from abcrl.services.coordinator.job import ClusterJob
-from abcrl.solve import SolveSettings, observe, ticket_job
 
 TICK = os.sysconf("SC_CLK_TCK")
 

@@ -25,10 +25,10 @@ from _common import header
 from abcrl import envs
 from abcrl.net.session import client_config, open_session
 from abcrl.rejection import AbcSettings, NoModelAccepted
+from abcrl.sequential import SolveSettings, observe, ticket_job
 from abcrl.services.coordinator.cluster import free_port, spawn, stop_all, wait_for_port
 from abcrl.services.coordinator.errors import JobCancelled
 from abcrl.services.coordinator.job import ClusterJob
-from abcrl.solve import SolveSettings, observe, ticket_job
 
 
 class Released(logging.Handler):

@@ -25,7 +25,7 @@ from abcrl import envs
 from abcrl.planning import evaluate, plan
 from abcrl.rollout import episodes_in_model
 from abcrl.seeding import Purpose, stream
-from abcrl.solve import SolveSettings
+from abcrl.sequential import SolveSettings
 
 
 def main() -> None:

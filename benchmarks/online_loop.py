@@ -26,7 +26,7 @@ from abcrl.online import OnlineLoop, OnlineSettings
 from abcrl.planning import plan
 from abcrl.policies import EpsilonGreedyPolicy
 from abcrl.rejection import AbcSettings, abc_rl
-from abcrl.solve import SolveSettings, observe, ticket_job
+from abcrl.sequential import SolveSettings, observe, ticket_job
 
 
 def seeds(text: str) -> list[int]:

@@ -19,7 +19,7 @@ from _common import header
 
 from abcrl.envs import Allow, make
 from abcrl.rejection import AbcSettings, abc_rl
-from abcrl.solve import SolveSettings, observe, ticket_job
+from abcrl.sequential import SolveSettings, observe, ticket_job
 
 CARTPOLE_BOUNDS = {"low": [-2.4, -3.0, -0.21, -3.5], "high": [2.4, 3.0, 0.21, 3.5]}
 

@@ -30,7 +30,7 @@ import numpy as np
 from abcrl import envs
 from abcrl.policies import RandomPolicy
 from abcrl.rollout import episodes_in_model
-from abcrl.solve import SolveSettings, observe, ticket_job
+from abcrl.sequential import SolveSettings, observe, ticket_job
 from abcrl.tickets import compute_tickets
 
 SIM = envs.make("mountain-car")

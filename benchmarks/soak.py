@@ -27,9 +27,9 @@ from _common import header
 from abcrl import envs
 from abcrl.net.session import client_config, open_session
 from abcrl.rejection import AbcSettings
+from abcrl.sequential import SolveSettings, solve
 from abcrl.services.coordinator.api import solve_on_cluster
 from abcrl.services.coordinator.cluster import free_port, spawn, stop_all, wait_for_port
-from abcrl.solve import SolveSettings, solve
 
 
 def rss_mib(pid: int) -> float:

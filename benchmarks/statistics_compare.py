@@ -36,7 +36,7 @@ from abcrl.planning import evaluate, plan
 from abcrl.policies import RandomPolicy
 from abcrl.rollout import simulate
 from abcrl.seeding import Purpose, stream
-from abcrl.solve import SolveSettings, observe
+from abcrl.sequential import SolveSettings, observe
 from abcrl.statistics import (
     FeatureSummary,
     episode_summaries,

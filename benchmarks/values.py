@@ -3,7 +3,7 @@
 Each run: N_dat random-policy episodes from the real environment, ABC-LSPI and
 the LSPI baseline on them, both evaluated on 1000 real episodes (H 1000).
 Runs are spread over the cores with spawned worker processes; every run is
-``abcrl.solve.solve`` with its own seed, so the figures do not depend on that.
+``abcrl.sequential.solve`` with its own seed, so the figures do not depend on that.
 """
 
 from __future__ import annotations
@@ -49,7 +49,7 @@ def one_run(env: str, n_dat: int, seed: int, stat: str, epsilon: float | None) -
     from dataclasses import replace
 
     from abcrl import envs
-    from abcrl.solve import SolveSettings, solve
+    from abcrl.sequential import SolveSettings, solve
 
     settings = SolveSettings(n_dat=n_dat, seed=seed, statistic=stat)
     if epsilon is not None:

@@ -106,7 +106,7 @@ def test_other_settings_are_validated():
 @pytest.mark.parametrize("env", ["mountain-car", "pendulum"])
 def test_early_rejection_never_changes_the_answer(env):
     from abcrl import envs
-    from abcrl.solve import SolveSettings, observe, ticket_job
+    from abcrl.sequential import SolveSettings, observe, ticket_job
 
     sim = envs.make(env)
     answers, steps = [], []

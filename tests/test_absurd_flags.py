@@ -19,7 +19,7 @@ import pytest
 
 from abcrl.limits import MAX_SEED, max_local_workers
 from abcrl.rejection import AbcSettings
-from abcrl.solve import SolveSettings
+from abcrl.sequential import SolveSettings
 from abcrl.tickets import round_epsilon
 
 ABCRL = [sys.executable, "-m", "abcrl"]

@@ -383,7 +383,7 @@ def test_every_worker_exits_cleanly_on_sigterm(role, cluster):
 def test_run_reads_a_logged_history(suffix, tmp_path):
     from abcrl import envs
     from abcrl.files.datafile import save_history
-    from abcrl.solve import observe
+    from abcrl.sequential import observe
 
     job = EQUALITY_JOBS["pendulum"]
     path = tmp_path / f"history{suffix}"

@@ -11,7 +11,7 @@ import numpy as np
 from abcrl import envs
 from abcrl.diagnostics import diagnose
 from abcrl.rejection import AbcResult, AbcSettings
-from abcrl.solve import SolveSettings, solve
+from abcrl.sequential import SolveSettings, solve
 from abcrl.tickets import TicketResults
 
 ABCRL = [sys.executable, "-m", "abcrl"]

@@ -119,7 +119,7 @@ def test_a_torn_last_row_is_cut_so_the_next_row_is_not_lost(tmp_path):
 @pytest.mark.parametrize("suffix", [".npz", ".jsonl"])
 def test_data_generate_writes_what_solve_draws_and_check_reports_it(tmp_path, suffix):
     from abcrl import envs
-    from abcrl.solve import SolveSettings, observe
+    from abcrl.sequential import SolveSettings, observe
 
     path = tmp_path / f"history{suffix}"
     generate = ["data", "generate", "--env", "mountain-car", "--ndat", "7", "--seed", "4"]
@@ -182,7 +182,7 @@ def test_episodes_longer_than_the_horizon_are_cut_there_and_the_job_says_so(tmp_
 
     from abcrl import envs
     from abcrl.files.datafile import load_history, save_history
-    from abcrl.solve import SolveSettings, observe
+    from abcrl.sequential import SolveSettings, observe
 
     sim, s = envs.make("mountain-car"), SolveSettings()
     long = observe(sim, 6, 2, horizon=1000, gamma=s.gamma)

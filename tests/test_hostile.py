@@ -20,7 +20,7 @@ from abcrl.basis import RBFBasis
 from abcrl.net.codec import ProtocolError, encode_array
 from abcrl.net.jobspec import job_to_wire
 from abcrl.net.messages import SCHEMAS, decode
-from abcrl.solve import SolveSettings, ticket_job
+from abcrl.sequential import SolveSettings, ticket_job
 
 FLOOD = Path(__file__).with_name("flood.py")
 

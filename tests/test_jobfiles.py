@@ -114,7 +114,7 @@ def test_flags_are_checked_together_not_one_by_one():
 
     from abcrl.cli.jobs import with_flags
     from abcrl.rejection import AbcSettings
-    from abcrl.solve import SolveSettings
+    from abcrl.sequential import SolveSettings
 
     st = with_flags(SolveSettings(), Namespace(nsam=400_000, max_rounds=1, epsilon=1e300))
     assert (st.abc.n_sam, st.abc.max_rounds, st.abc.epsilon) == (400_000, 1, 1e300)

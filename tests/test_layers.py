@@ -5,6 +5,8 @@
     files        abcrl/files/                core
     experiments  abcrl/experiments/          core, files
     services     services/ (abcrl.services)  core, net, files
+    api          abcrl/api/                  core, net, files, experiments, services (the
+                                             Python API; abcrl/__init__ reaches it lazily)
     cli          abcrl/cli/                  everything; imported by nothing but
                                              the console entry points (abcrl/__main__.py)
 
@@ -25,7 +27,8 @@ ALLOWED = {
     "files": {"core", "files"},
     "experiments": {"core", "files", "experiments"},
     "services": {"core", "net", "files", "services"},
-    "cli": {"core", "net", "files", "experiments", "services", "cli"},
+    "api": {"core", "net", "files", "experiments", "services", "api"},
+    "cli": {"core", "net", "files", "experiments", "services", "api", "cli"},
     "entry": {"cli"},
 }
 
@@ -35,7 +38,7 @@ def layer(module: str) -> str:
     if module == "abcrl.__main__":
         return "entry"
     sub = parts[1] if len(parts) > 1 else ""
-    return sub if sub in ("cli", "services", "experiments", "files", "net") else "core"
+    return sub if sub in ("cli", "api", "services", "experiments", "files", "net") else "core"
 
 
 def modules(root: Path) -> dict[str, Path]:

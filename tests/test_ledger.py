@@ -7,8 +7,8 @@ import pytest
 
 from abcrl import envs
 from abcrl.rejection import AbcSettings, NoModelAccepted, abc_rl
+from abcrl.sequential import SolveSettings, ticket_job
 from abcrl.services.coordinator.ledger import TicketLedger
-from abcrl.solve import SolveSettings, ticket_job
 from abcrl.tickets import compute_tickets
 
 

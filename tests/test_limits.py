@@ -8,10 +8,10 @@ from abcrl import envs
 from abcrl.net.codec import ProtocolError
 from abcrl.net.jobspec import job_to_wire
 from abcrl.net.messages import decode, encode
+from abcrl.sequential import SolveSettings, ticket_job
 from abcrl.services.common import DropLog, Inbox
 from abcrl.services.coordinator.ledger import TicketLedger
 from abcrl.services.sampler.passes import compute_in_passes
-from abcrl.solve import SolveSettings, ticket_job
 from abcrl.tickets import compute_tickets
 
 

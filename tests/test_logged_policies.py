@@ -28,7 +28,7 @@ from abcrl.policies import (
     policy_from_dict,
 )
 from abcrl.policy_mix import PolicyMix
-from abcrl.solve import SolveSettings, observe, ticket_job
+from abcrl.sequential import SolveSettings, observe, ticket_job
 from abcrl.statistics import FeatureSummary
 from abcrl.tickets import EarlyRejection, TicketResults, compute_tickets, split_episodes
 

@@ -13,7 +13,7 @@ from abcrl.net import keys
 from abcrl.net.codec import ProtocolError, encode_array
 from abcrl.net.jobspec import job_from_wire, job_to_wire
 from abcrl.net.messages import SCHEMAS, decode, encode
-from abcrl.solve import SolveSettings, ticket_job
+from abcrl.sequential import SolveSettings, ticket_job
 from abcrl.tickets import compute_tickets
 
 

@@ -12,7 +12,7 @@ import pytest
 
 from abcrl import envs
 from abcrl.planning import baseline
-from abcrl.solve import SolveSettings, observe, prior_basis, ticket_job
+from abcrl.sequential import SolveSettings, observe, prior_basis, ticket_job
 
 
 def _liar(name: str):

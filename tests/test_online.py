@@ -23,7 +23,7 @@ from cluster import ABCRL, Cluster, free_port
 from abcrl import envs
 from abcrl.online import OnlineLoop, OnlineSettings, round_seed
 from abcrl.rejection import AbcSettings
-from abcrl.solve import SolveSettings
+from abcrl.sequential import SolveSettings
 
 # The loop as docs/online.md runs it: ends over several policies (the whole log's block
 # travels in the job spec) and the nearest rule (decided by the coordinator's ledger).

@@ -15,12 +15,12 @@ import zenoh
 
 from abcrl import envs
 from abcrl.net.session import client_config, open_session, router_config
+from abcrl.sequential import SolveSettings, solve
 from abcrl.services.coordinator.api import solve_on_cluster, submit
 from abcrl.services.coordinator.cluster import free_port
 from abcrl.services.coordinator.errors import JobRefused
 from abcrl.services.planner.worker import Planner
 from abcrl.services.sampler.worker import Sampler
-from abcrl.solve import SolveSettings, solve
 
 LOG = logging.getLogger("test.inprocess")
 

@@ -88,7 +88,7 @@ def test_bad_ranges_and_jobs():
 
 def test_solve_settings_refuse_bad_values_before_any_work():
     from abcrl.lspi import LspiSettings
-    from abcrl.solve import SolveSettings, ticket_job
+    from abcrl.sequential import SolveSettings, ticket_job
 
     with pytest.raises(ValueError, match=r"lspi.gamma \(0.99\) must equal gamma \(0.95\)"):
         SolveSettings(gamma=0.95)

@@ -81,8 +81,8 @@ def test_a_plan_in_an_invalid_model_is_refused_before_any_rollout():
 
 
 def test_a_lease_of_a_job_that_is_gone_is_abandoned_between_passes():
+    from abcrl.sequential import SolveSettings, ticket_job
     from abcrl.services.sampler.passes import LeaseAbandoned, compute_in_passes
-    from abcrl.solve import SolveSettings, ticket_job
     from abcrl.tickets import compute_tickets
 
     sim = envs.make("mountain-car")

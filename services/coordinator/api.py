@@ -21,8 +21,8 @@ from abcrl.net.jobspec import job_to_wire
 from abcrl.net.messages import encode
 from abcrl.net.session import client_config, open_session
 from abcrl.rejection import AbcSettings
+from abcrl.sequential import solve
 from abcrl.services.coordinator.job import ClusterJob
-from abcrl.solve import solve
 
 
 class JobElsewhere(RuntimeError):
@@ -47,7 +47,7 @@ def solve_on_cluster(
     on_abc=None,
     job_id: str | None = None,
 ) -> dict:
-    """:func:`abcrl.solve.solve` with ABC on the cluster's samplers and planning on its planners.
+    """:func:`abcrl.sequential.solve` with ABC on the cluster's samplers, planning on its planners.
 
     ``on_start(job_id)`` is called once the job is announced; ``job_id`` names a new job
     (default: a fresh random id). The result has

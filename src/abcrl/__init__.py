@@ -2,7 +2,7 @@
 
 The computation lives here, numpy and scipy only: simulators (:mod:`abcrl.envs`),
 priors, policies, batched rollouts, the Hoeffding statistic, tickets, ABC-RL
-with ε doubling and LSPI. ``abcrl.solve.solve`` runs the whole experiment in
+with ε doubling and LSPI. ``abcrl.sequential.solve`` runs the whole experiment in
 one process: the sequential reference the distributed service reproduces.
 """
 
@@ -12,9 +12,22 @@ from abcrl.tickets import TicketJob, TicketResults, compute_tickets
 
 pin_process()  # at import, before any service starts a thread: see abcrl.blas
 
+#: The Python API (abcrl.api, docs/python.md), imported on first use: the core does not
+#: import the layers above it, and `import abcrl` stays light.
+_API = ("solve", "load", "LocalCluster", "Result", "Posterior")
+
+
+def __getattr__(name: str):
+    if name in _API:
+        import importlib
+
+        return getattr(importlib.import_module("abcrl.api"), name)
+    raise AttributeError(f"module 'abcrl' has no attribute {name!r}")
+
 __version__ = "0.1.0"
 
 __all__ = [
+    *_API,
     "AbcResult",
     "AbcSettings",
     "NoModelAccepted",

@@ -33,7 +33,7 @@ from abcrl.policies import EpsilonGreedyPolicy, LinearGreedyPolicy, Policy, line
 from abcrl.priors import Prior
 from abcrl.rollout import Episodes, episodes_in_model
 from abcrl.seeding import Purpose, check_seed, stream
-from abcrl.solve import SolveSettings, observe, solve
+from abcrl.sequential import SolveSettings, observe, solve
 
 
 @dataclass(frozen=True)

@@ -94,7 +94,7 @@ def _best_of_last(
 def baseline(
     sim: Simulator, data: Episodes, basis: RBFBasis, settings: LspiSettings = LspiSettings()
 ) -> LspiResult:
-    """LSPI on the observed episodes alone, over ``basis`` (abcrl.solve.prior_basis: from
+    """LSPI on the observed episodes alone, over ``basis`` (abcrl.sequential.prior_basis: from
     the prior, never from θ*)."""
     return lspi(data.transitions, basis, sim.n_actions, settings)
 

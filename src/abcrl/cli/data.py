@@ -18,7 +18,7 @@ from abcrl.files.outdir import policy_from_npz
 from abcrl.history import join
 from abcrl.limits import check_data_size
 from abcrl.policies import EpsilonGreedyPolicy, Policy, policy_from_dict
-from abcrl.solve import SolveSettings, observe
+from abcrl.sequential import SolveSettings, observe
 
 
 def add(sub) -> None:

@@ -28,9 +28,9 @@ from abcrl.files import atomic
 from abcrl.lspi import LspiSettings
 from abcrl.net.session import client_config
 from abcrl.rejection import AbcSettings
+from abcrl.sequential import SolveSettings
 from abcrl.services.coordinator.api import ClusterSolver
 from abcrl.services.coordinator.cluster import LocalCluster
-from abcrl.solve import SolveSettings
 
 PAPER_NDATS = "1,2,5,10,20,50,100,200,500,1000"
 

@@ -24,7 +24,7 @@ from abcrl.files.jobfile import check_prior, load_job
 from abcrl.files.journal import Journal, JournaledJob, JournalError
 from abcrl.priors import prior_from_spec
 from abcrl.rollout import Episodes
-from abcrl.solve import SolveSettings, logged_policies
+from abcrl.sequential import SolveSettings, logged_policies
 from abcrl.tickets import check_model_work
 
 

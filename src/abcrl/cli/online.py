@@ -34,9 +34,9 @@ from abcrl.net.session import ConnectError, client_config
 from abcrl.online import DEPLOY, OnlineLoop, OnlineSettings
 from abcrl.priors import prior_from_spec
 from abcrl.rejection import NoModelAccepted
+from abcrl.sequential import SolveSettings
 from abcrl.services.coordinator.api import solve_on_cluster
 from abcrl.services.coordinator.errors import JobRefused, JobTimeout
-from abcrl.solve import SolveSettings
 
 
 def add(sub) -> None:

@@ -19,7 +19,7 @@ from abcrl.limits import check_local_workers, check_timeout
 from abcrl.lspi import LspiSettings
 from abcrl.rejection import AbcSettings
 from abcrl.seeding import check_seed
-from abcrl.solve import SolveSettings
+from abcrl.sequential import SolveSettings
 from abcrl.statistics import STATISTICS
 
 SUPPRESS = argparse.SUPPRESS

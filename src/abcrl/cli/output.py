@@ -10,7 +10,7 @@ from abcrl.diagnostics import summary_line
 from abcrl.files.outdir import FinishedRun, OutDirError, check_out, write_out
 from abcrl.net.jobspec import job_to_wire
 from abcrl.net.messages import encode
-from abcrl.solve import how_accepted, posterior_shortfall
+from abcrl.sequential import how_accepted, posterior_shortfall
 
 
 def format_summary(result: dict, title: str = "abcrl solve") -> str:

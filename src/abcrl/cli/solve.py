@@ -10,7 +10,7 @@ from abcrl.cli.jobs import check_job_source, resolve_job
 from abcrl.cli.output import keep_for_out, print_result
 from abcrl.envs.valid import InvalidTheta
 from abcrl.rejection import NoModelAccepted
-from abcrl.solve import solve
+from abcrl.sequential import solve
 
 
 def add(sub) -> None:

@@ -1,6 +1,6 @@
 """The paper's offline experiment (Fig. 3, docs/algorithm.md): many independent runs, summarised.
 
-A run is one :func:`abcrl.solve.solve` with its own seed, derived from
+A run is one :func:`abcrl.sequential.solve` with its own seed, derived from
 (experiment seed, N_dat, run) only, so any subset of runs can be redone or
 resumed and gives the same rows. Rows are appended to ``runs.csv`` as they
 finish; a restarted experiment skips the rows already there.
@@ -25,7 +25,7 @@ from abcrl.limits import check_experiment_size
 from abcrl.lspi import LspiSettings
 from abcrl.rejection import AbcSettings
 from abcrl.seeding import check_seed
-from abcrl.solve import SolveSettings, solve
+from abcrl.sequential import SolveSettings, solve
 
 METHODS = ("abc_lspi", "lspi", "random")
 COLUMNS = (

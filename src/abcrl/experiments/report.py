@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -18,7 +19,7 @@ from abcrl.diagnostics import summary_line
 from abcrl.experiments.plots import pyplot, save_png
 from abcrl.files.outdir import policy_from_npz
 from abcrl.priors import prior_from_spec
-from abcrl.solve import how_accepted, posterior_shortfall
+from abcrl.sequential import how_accepted, posterior_shortfall
 from abcrl.tickets import round_epsilon
 
 
@@ -109,8 +110,21 @@ def check_axes(out: str | Path, map_axes: tuple[str, ...] | None) -> None:
 
 
 def plots(out: str | Path, map_axes: tuple[str, ...] | None = None) -> list[Path]:
+    """DIR's figures written as DIR/NAME.png; the paths."""
     out = Path(out)
-    result, run, post, tickets, policy = _load(out)
+    written = []
+    for name, fig in figures(_load(out), map_axes).items():
+        _save(fig, out / f"{name}.png")
+        _plt().close(fig)
+        written.append(out / f"{name}.png")
+    return written
+
+
+def figures(loaded: tuple, map_axes: tuple[str, ...] | None = None) -> dict[str, Any]:
+    """A folder's figures (what :func:`_load` read) as matplotlib figures, by name:
+    posterior-marginals, posterior-pairs (θ of 2+ dimensions), rounds (ε doubling),
+    distances (with the tickets) and policy."""
+    result, run, post, tickets, policy = loaded
     # The policy map's two state variables, chosen before any drawing (a bad name exits 2).
     state_names = list(run["state_names"])
     x, y = (0, 0) if len(state_names) == 1 else _axes(state_names, map_axes)
@@ -123,7 +137,7 @@ def plots(out: str | Path, map_axes: tuple[str, ...] | None = None) -> list[Path
     # picture is how far the data moved us from it.
     span = np.vstack([np.quantile(draws, [0.005, 0.995], axis=0), star, theta])
     lims = np.stack([span.min(axis=0), span.max(axis=0)], axis=1)
-    written = []
+    made: dict[str, Any] = {}
 
     p = len(names)
     cols = min(p, 3)
@@ -145,9 +159,7 @@ def plots(out: str | Path, map_axes: tuple[str, ...] | None = None) -> list[Path
     fig.suptitle(f"{run['name']}: posterior sample ({theta.shape[0]}) against the prior",
                  x=0.02, ha="left")  # fmt: skip
     fig.tight_layout(rect=(0, 0, 1, 0.93))
-    _save(fig, out / "posterior-marginals.png")
-    plt.close(fig)
-    written.append(out / "posterior-marginals.png")
+    made["posterior-marginals"] = fig
 
     if p >= 2:
         fig, axes = plt.subplots(p, p, figsize=(2.2 * p, 2.2 * p), squeeze=False)
@@ -168,9 +180,7 @@ def plots(out: str | Path, map_axes: tuple[str, ...] | None = None) -> list[Path
                 ax.tick_params(labelsize=6)
         fig.suptitle("accepted θ, pairwise (× θ*; axes span the prior)", fontsize=9)
         fig.tight_layout()
-        _save(fig, out / "posterior-pairs.png")
-        plt.close(fig)
-        written.append(out / "posterior-pairs.png")
+        made["posterior-pairs"] = fig
 
     nearest = bool(result["settings"]["abc"].get("nearest"))
     if tickets is not None and not nearest:  # the nearest rule has one level, no doubling
@@ -196,9 +206,7 @@ def plots(out: str | Path, map_axes: tuple[str, ...] | None = None) -> list[Path
         ax.set_title(f"{n_sam} draws per round; ε doubles after a round that accepts nothing",
                      fontsize=9)  # fmt: skip
         fig.tight_layout()
-        _save(fig, out / "rounds.png")
-        plt.close(fig)
-        written.append(out / "rounds.png")
+        made["rounds"] = fig
 
     if tickets is not None:
         fig, ax = plt.subplots(figsize=(6, 3.5))
@@ -214,9 +222,7 @@ def plots(out: str | Path, map_axes: tuple[str, ...] | None = None) -> list[Path
         ax.set_ylabel("tickets")
         ax.legend(fontsize=8)
         fig.tight_layout()
-        _save(fig, out / "distances.png")
-        plt.close(fig)
-        written.append(out / "distances.png")
+        made["distances"] = fig
 
     pol = policy_from_npz(policy)
     low, high = policy["low"], policy["high"]
@@ -247,7 +253,5 @@ def plots(out: str | Path, map_axes: tuple[str, ...] | None = None) -> list[Path
     ]
     ax.set_title("returned policy" + (f" ({', '.join(held)})" if held else ""), fontsize=9)
     fig.tight_layout()
-    _save(fig, out / "policy.png")
-    plt.close(fig)
-    written.append(out / "policy.png")
-    return written
+    made["policy"] = fig
+    return made

@@ -20,7 +20,7 @@ from abcrl.policies import RandomPolicy
 from abcrl.rejection import AbcSettings, abc_rl_sample
 from abcrl.rollout import episodes_in_model, simulate
 from abcrl.seeding import Purpose, stream
-from abcrl.solve import SolveSettings, observe, ticket_job
+from abcrl.sequential import SolveSettings, observe, ticket_job
 
 
 def fig2_settings(

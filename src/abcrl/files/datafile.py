@@ -358,13 +358,13 @@ def _to_episodes(
 
 def save_history(path: str | Path, episodes: Episodes) -> None:
     """Write recorded episodes (``record=True``) in the format the suffix names, with the
-    policies that made them (``episodes.policies``: abcrl.solve.observe sets them)."""
+    policies that made them (``episodes.policies``: abcrl.sequential.observe sets them)."""
     path = Path(path)
     tr = episodes.transitions
     if tr is None:
         raise ValueError("save_history needs episodes simulated with record=True")
     if not episodes.policies or episodes.policy is None:
-        raise ValueError("save_history needs the episodes' policies (abcrl.solve.observe)")
+        raise ValueError("save_history needs the episodes' policies (abcrl.sequential.observe)")
     per = []
     for e in range(episodes.utility.size):
         rows = np.flatnonzero(tr.episode == e)

@@ -34,7 +34,7 @@ from abcrl.limits import MAX_SEED
 from abcrl.lspi import MAX_LSPI_ITERATIONS, MAX_RBF_PER_DIM, LspiSettings
 from abcrl.priors import ALLOWED_DISTRIBUTIONS, IndependentPrior, ParamDistribution, Prior
 from abcrl.rejection import AbcSettings
-from abcrl.solve import SolveSettings
+from abcrl.sequential import SolveSettings
 from abcrl.statistics import STATISTICS
 
 
@@ -146,7 +146,12 @@ def load_job(path: str | Path) -> JobFile:
         raise JobFileError(f"{path}: cannot read it ({exc})") from None
     except tomllib.TOMLDecodeError as exc:
         raise JobFileError(f"{path}: not TOML ({exc})") from None
-    where = str(path)
+    return job_from_doc(doc, str(path), path.parent)
+
+
+def job_from_doc(doc: dict[str, Any], where: str, base: Path) -> JobFile:
+    """A job file's tables (parsed TOML, or the same from Python) checked; errors name
+    ``where``, and ``data`` is taken relative to the folder ``base``."""
 
     def fail(field: str, value: Any, allowed: str) -> JobFileError:
         hint = ""
@@ -207,7 +212,7 @@ def load_job(path: str | Path) -> JobFile:
         )
     except ValueError as exc:  # combinations (limits) no single field can check
         raise JobFileError(f"{where}: {exc}") from None
-    data = (path.parent / top["data"]).resolve() if "data" in top else None
+    data = (Path(base) / top["data"]).resolve() if "data" in top else None
     prior = _prior(where, tables.get("prior"))
     gym = values["gymnasium"] or None
     if gym and not top["simulator"].startswith(envs.GYM_PREFIX):

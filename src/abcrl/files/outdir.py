@@ -43,7 +43,7 @@ from abcrl.lspi import LspiResult
 from abcrl.policies import Policy, linear_greedy
 from abcrl.priors import Prior
 from abcrl.rejection import AbcResult, round_epsilon
-from abcrl.solve import SolveSettings, logged_from_record, ticket_job
+from abcrl.sequential import SolveSettings, logged_from_record, ticket_job
 from abcrl.statistics import FeatureSummary
 from abcrl.tickets import TicketJob, TicketResults
 
@@ -238,6 +238,19 @@ def _alive(pid: int) -> bool:
 
 
 def _write_files(out: Path, finished: FinishedRun, encode_spec: SpecEncoder) -> None:
+    run, tickets, posterior = contents(finished)
+    atomic.write_text(out / "run.json", json.dumps(run, indent=1))
+    if tickets is not None:
+        _save_npz(out / "tickets.npz", **tickets)
+    _save_npz(out / "posterior.npz", **posterior)
+    save_policy(out / "policy.npz", finished.planned.policy)
+    _journal(out / "journal.sqlite", finished, encode_spec)
+    atomic.write_text(out / "result.json", json.dumps(finished.result, indent=1))
+
+
+def contents(finished: FinishedRun) -> tuple[dict, dict | None, dict]:
+    """run.json's record, tickets.npz's arrays (None without tickets) and posterior.npz's:
+    what the folder holds besides result.json and the policy, as written."""
     result, abc, sim = finished.result, finished.abc, finished.sim
     s = result["settings"]["abc"]
     e0, n_sam = s["epsilon"], s["n_sam"]
@@ -253,14 +266,11 @@ def _write_files(out: Path, finished: FinishedRun, encode_spec: SpecEncoder) -> 
         "n_sam": n_sam,
         "epsilon0": e0,
     }
-    atomic.write_text(out / "run.json", json.dumps(run, indent=1))
+    tickets = None
     if abc.tickets is not None:
         tried = abc.tickets.take(abc.tickets.ticket < abc.rounds * n_sam)
-        _save_npz(out / "tickets.npz", **_tickets(tried, e0, n_sam, nearest))
-    _save_npz(out / "posterior.npz", **_tickets(abc.posterior, e0, n_sam, nearest))
-    save_policy(out / "policy.npz", finished.planned.policy)
-    _journal(out / "journal.sqlite", finished, encode_spec)
-    atomic.write_text(out / "result.json", json.dumps(result, indent=1))
+        tickets = _tickets(tried, e0, n_sam, nearest)
+    return run, tickets, _tickets(abc.posterior, e0, n_sam, nearest)
 
 
 def save_policy(path: Path, policy: Policy) -> None:

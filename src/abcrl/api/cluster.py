@@ -1,0 +1,83 @@
+"""A local cluster from Python: ``with abcrl.LocalCluster(samplers=2) as c: c.run(...)``.
+
+A zenoh router and sampler and planner processes on loopback, as ``abcrl run``
+starts them, kept while the ``with`` block lasts; each ``run`` is one job on
+them, the same answer :func:`abcrl.sequential` gives.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+from pathlib import Path
+from typing import Any
+
+from abcrl import envs
+from abcrl.api.jobs import make_job
+from abcrl.api.results import Result
+from abcrl.files.outdir import FinishedRun
+from abcrl.net.session import client_config, open_session
+from abcrl.services.coordinator.api import solve_on_cluster
+from abcrl.services.coordinator.cluster import LocalCluster as _Processes
+
+
+class LocalCluster(contextlib.AbstractContextManager):
+    """``samplers`` and ``planners`` worker processes and a router on loopback.
+
+    ``allow`` names the modules of your simulators and policies that the workers may
+    import (``"gymnasium"``, ``"mysim"``); the built-ins need none.
+    """
+
+    def __init__(
+        self,
+        samplers: int = 2,
+        planners: int = 1,
+        *,
+        allow: tuple[str, ...] | list[str] = (),
+        verbose: bool = False,
+    ) -> None:
+        self._processes = _Processes(samplers, planners, verbose=verbose, allow=list(allow))
+        self.allow = tuple(allow)
+        self._stack: contextlib.ExitStack | None = None
+        self._session = None
+        self.endpoint = ""
+
+    def __enter__(self) -> LocalCluster:
+        with contextlib.ExitStack() as stack:
+            self.endpoint = stack.enter_context(self._processes)
+            conf = client_config([self.endpoint], config_file=None, lease_ms=None)
+            self._session = stack.enter_context(open_session(conf, self.endpoint))
+            self._stack = stack.pop_all()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._stack is not None:
+            self._stack.close()
+        self._stack, self._session = None, None
+
+    def run(self, simulator: str | Path, /, *, timeout: float = 60.0, **fields: Any) -> Result:
+        """One job on the cluster (keywords as :func:`abcrl.sequential`'s); the same answer."""
+        if self._session is None:
+            raise RuntimeError("use the cluster inside `with abcrl.LocalCluster(...) as c:`")
+        job = make_job(simulator, fields)
+        self._check_allowed(job.sim)
+        kept: dict = {}
+        result = solve_on_cluster(
+            self._session, job.sim, job.settings, logging.getLogger("abcrl.api"),
+            data=job.data, prior=job.prior, timeout=timeout,
+            on_abc=lambda abc, planned: kept.update(abc=abc, planned=planned),
+        )  # fmt: skip
+        prior = job.prior or job.sim.default_prior()
+        return Result.of(FinishedRun(result, kept["abc"], kept["planned"], job.sim, prior))
+
+    def _check_allowed(self, sim: envs.Simulator) -> None:
+        if envs.config_of(sim) is not None:
+            need = "gymnasium"
+        else:
+            path = envs.resolve(envs.spec_of(sim))
+            need = path.split(":")[0] if path else None
+        if need and not any(need == a or need.startswith(a + ".") for a in self.allow):
+            raise ValueError(
+                f"the cluster's workers do not allow {need!r}: "
+                f"start it with LocalCluster(..., allow=[{need!r}])"
+            )

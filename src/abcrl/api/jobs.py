@@ -1,0 +1,119 @@
+"""A job from Python keywords, named as the job file's fields (docs/job-files.md).
+
+``abcrl.sequential("pendulum", n_dat=100, seed=1, statistic="features", accept=20)``
+is the job file ``simulator = "pendulum"`` with those fields: the keywords are
+put into the file's tables and checked by the same code that checks a file, so
+a bad value is refused with the same line. A first argument ending in
+``.toml`` is a job file, and the keywords override its fields.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+from abcrl import envs
+from abcrl.envs import contract
+from abcrl.files.datafile import load_history
+from abcrl.files.jobfile import JobFileError, check_prior, job_from_doc
+from abcrl.priors import Prior
+from abcrl.rollout import Episodes
+from abcrl.sequential import SolveSettings
+from abcrl.tickets import check_model_work
+
+#: keyword → (table, field) of the job file.
+FIELDS: dict[str, tuple[str, str]] = {
+    "seed": ("", "seed"),
+    "n_dat": ("", "n_dat"),
+    "data": ("", "data"),
+    "statistic": ("statistic", "name"),
+    "delta": ("statistic", "delta"),
+    "n_trj": ("statistic", "n_trj"),
+    "geometric": ("statistic", "geometric"),
+    "n_sam": ("abc", "n_sam"),
+    "epsilon": ("abc", "epsilon"),
+    "max_rounds": ("abc", "max_rounds"),
+    "early_rejection": ("abc", "early_rejection"),
+    "accept": ("abc", "accept"),
+    "nearest": ("abc", "nearest"),
+    "n_rol": ("lspi", "n_rol"),
+    "select_episodes": ("lspi", "select_episodes"),
+    "select_iterates": ("lspi", "select_iterates"),
+    "max_iterations": ("lspi", "max_iterations"),
+    "rbf_per_dim": ("lspi", "rbf_per_dim"),
+    "eval_episodes": ("evaluation", "episodes"),
+    "eval_horizon": ("evaluation", "horizon"),
+}
+#: keywords that are whole tables: [gymnasium] and [prior.NAME] (or a Prior object).
+TABLES = ("gymnasium", "prior")
+
+
+@dataclass(frozen=True)
+class Job:
+    """What a job needs, made and checked: simulator, settings, prior, data (or None)."""
+
+    sim: envs.Simulator
+    settings: SolveSettings
+    prior: Prior | None
+    data: Episodes | None
+
+
+def make_job(simulator: str | Path, fields: Mapping[str, Any]) -> Job:
+    """The job of ``simulator`` (a name or a job file) with ``fields``; ValueError if bad."""
+    doc, where, base, prior = _doc(simulator, fields)
+    job = job_from_doc(doc, where, base)
+    settings = job.settings
+    try:
+        sim = envs.make(job.simulator, config=job.simulator_config)
+    except ImportError as exc:
+        raise ValueError(f"{where}: simulator {job.simulator!r} cannot be made: {exc}") from None
+    prior = check_prior(prior if prior is not None else job.prior, sim, where)
+    check_model_work(sim, prior or sim.default_prior(), settings.n_trj, settings.horizon)
+    contract.check(sim, prior)
+    data = None
+    if job.data is not None:
+        data = load_history(job.data, sim, gamma=settings.gamma, horizon=settings.horizon)
+        settings = replace(settings, n_dat=int(data.utility.size))
+    return Job(sim, settings, prior, data)
+
+
+def _doc(
+    simulator: str | Path, fields: Mapping[str, Any]
+) -> tuple[dict, str, Path, Prior | None]:
+    """The job file's tables with ``fields`` put in; where errors point; data's base folder;
+    a Prior object given as ``prior`` (a table of [prior.NAME] goes into the tables)."""
+    unknown = sorted(set(fields) - set(FIELDS) - set(TABLES))
+    if unknown:
+        raise TypeError(
+            f"unknown keyword {unknown[0]!r}; allowed: {', '.join([*FIELDS, *TABLES])}"
+        )
+    text = str(simulator)
+    if text.endswith(".toml"):
+        path = Path(text)
+        try:
+            doc = tomllib.loads(path.read_text())
+        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+            raise JobFileError(f"{path}: cannot read it as TOML ({exc})") from None
+        where, base = str(path), path.parent
+    else:
+        doc, where, base = {"simulator": text}, f"abcrl.sequential({text!r})", Path.cwd()
+    prior = None
+    for key, value in fields.items():
+        if key == "prior" and isinstance(value, Prior):
+            prior = value
+        elif key in TABLES:
+            doc[key] = dict(value)
+        else:
+            table, field = FIELDS[key]
+            target = doc if not table else doc.setdefault(table, {})
+            target[field] = str(value) if key == "data" else value
+    if "data" in fields:
+        doc.pop("n_dat", None)
+    elif "n_dat" in fields:
+        doc.pop("data", None)
+    elif "n_dat" not in doc and "data" not in doc:
+        doc["n_dat"] = SolveSettings().n_dat
+    return doc, where, base, prior

@@ -1,0 +1,172 @@
+"""A finished job as a Python object: what an ``--out`` folder holds, as arrays.
+
+:class:`Result` is built by :func:`abcrl.sequential` (or a cluster's ``run``) and by
+:func:`load` from an ``--out DIR``; ``result.save(DIR)`` writes that folder, so
+``load(DIR)`` gives the same object back.
+"""
+
+from __future__ import annotations
+
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from abcrl.experiments import report
+from abcrl.files.outdir import (
+    FinishedRun,
+    OutDirError,
+    check_out,
+    contents,
+    policy_from_npz,
+    write_folder,
+    write_out,
+)
+from abcrl.net.jobspec import job_to_wire
+from abcrl.net.messages import encode
+from abcrl.policies import Policy
+
+
+@dataclass(frozen=True, eq=False)
+class Posterior:
+    """The accepted θ (``--accept K``): ``theta`` (K, P) with its parameter ``names``."""
+
+    theta: np.ndarray
+    names: tuple[str, ...]
+    distance: np.ndarray
+
+    def __len__(self) -> int:
+        return self.theta.shape[0]
+
+    def __array__(self, dtype=None, copy=None) -> np.ndarray:
+        return self.theta if dtype is None else self.theta.astype(dtype)
+
+    def mean(self) -> dict[str, float]:
+        return dict(zip(self.names, self.theta.mean(axis=0).tolist(), strict=True))
+
+    def sd(self) -> dict[str, float]:
+        return dict(zip(self.names, self.theta.std(axis=0).tolist(), strict=True))
+
+    def __repr__(self) -> str:
+        mean, sd = self.theta.mean(axis=0), self.theta.std(axis=0)
+        shown = ", ".join(
+            f"{n}={m:.4g}±{s:.2g}" for n, m, s in zip(self.names, mean, sd, strict=True)
+        )
+        return f"Posterior({len(self)} θ: {shown})"
+
+
+class Result:
+    """A finished job. ``posterior``, ``policy``, ``values``, ``diagnostics``, ``theta``
+    (the accepted θ by name), ``epsilon``; ``to_dict()`` is the ``--json`` result."""
+
+    def __init__(
+        self,
+        result: dict,
+        run: dict,
+        posterior: dict[str, np.ndarray],
+        tickets: dict[str, np.ndarray] | None,
+        policy: Policy,
+        *,
+        finished: FinishedRun | None = None,
+        source: Path | None = None,
+    ) -> None:
+        self._result, self._run, self._tickets = result, run, tickets
+        self._post, self._finished, self._source = posterior, finished, source
+        self.policy = policy
+        self.posterior = Posterior(
+            np.asarray(posterior["theta"], dtype=np.float64),
+            tuple(run["param_names"]),
+            np.asarray(posterior["distance"], dtype=np.float64),
+        )
+
+    @classmethod
+    def of(cls, finished: FinishedRun) -> Result:
+        run, tickets, post = contents(finished)
+        return cls(finished.result, run, post, tickets, finished.planned.policy, finished=finished)
+
+    @property
+    def env(self) -> str:
+        return self._result["env"]
+
+    @property
+    def values(self) -> dict[str, float]:
+        return dict(self._result["values"])
+
+    @property
+    def diagnostics(self) -> dict[str, Any]:
+        return self._result.get("diagnostics", {})
+
+    @property
+    def theta(self) -> dict[str, float]:
+        return dict(self._result["accepted"]["params"])
+
+    @property
+    def epsilon(self) -> float:
+        return float(self._result["epsilon"])
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON result, as ``--json`` prints it and result.json holds it."""
+        return self._result
+
+    def __repr__(self) -> str:
+        values = ", ".join(f"{k}={v:.4g}" for k, v in self.values.items())
+        warn = " (diagnostics warn)" if self.diagnostics.get("warnings") else ""
+        seed = self._result["seed"]
+        return f"<Result {self.env} seed={seed}: {self.posterior!r}; {values}{warn}>"
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Result):
+            return NotImplemented
+        return (
+            self._result == other._result
+            and self._run == other._run
+            and _same_arrays(self._post, other._post)
+            and _same_arrays(self._tickets or {}, other._tickets or {})
+            and self.policy.to_dict() == other.policy.to_dict()
+        )
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def save(self, out: str | Path, *, force: bool = False) -> Path:
+        """Write the ``--out`` folder (report, load and the CLI read it); ``force`` replaces
+        an earlier run's folder. OutDirError (a ValueError) if it cannot."""
+        check_out(out, force=force)
+        if self._finished is not None:
+            write_out(out, self._finished, _encode_spec)
+        elif self._source is not None:
+            source = self._source
+            write_folder(out, lambda tmp: _copy(source, tmp))
+        else:
+            raise OutDirError("this result has nothing to write")
+        return Path(out)
+
+    def figures(self, map_axes: tuple[str, str] | None = None) -> dict[str, Any]:
+        """``abcrl report``'s figures as matplotlib figures, by name (needs matplotlib)."""
+        d = self.policy.to_dict()
+        policy = {"low": np.asarray(d["basis"]["low"]), "high": np.asarray(d["basis"]["high"])}
+        policy |= {"k": np.array(d["basis"]["k"]), "weights": np.asarray(d["weights"])}
+        loaded = (self._result, self._run, self._post, self._tickets, policy)
+        return report.figures(loaded, map_axes)
+
+
+def load(out: str | Path) -> Result:
+    """The :class:`Result` an ``--out`` folder holds (``abcrl solve/run --out DIR``)."""
+    out = Path(out)
+    result, run, post, tickets, policy = report._load(out)
+    return Result(result, run, post, tickets, policy_from_npz(policy), source=out)
+
+
+def _encode_spec(job_id: str, job) -> bytes:
+    return encode("job_spec", job_to_wire(job_id, job))
+
+
+def _copy(source: Path, tmp: Path) -> None:
+    for path in source.iterdir():
+        if path.is_file():
+            shutil.copy2(path, tmp / path.name)
+
+
+def _same_arrays(a: dict, b: dict) -> bool:
+    return a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)

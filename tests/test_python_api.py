@@ -1,0 +1,45 @@
+"""docs/python.md, run block by block as a notebook user would, in a fresh folder."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+
+import abcrl
+
+DOC = (Path(__file__).resolve().parents[1] / "docs" / "python.md").read_text()
+BLOCKS = re.findall(r"```python\n(.*?)```", DOC, re.S)
+
+
+def test_the_python_page_runs_as_written(tmp_path, monkeypatch, capsys):
+    """Including the save/load round trip and the 2-sampler cluster's equal answer."""
+    pytest.importorskip("matplotlib")
+    monkeypatch.chdir(tmp_path)
+    scope: dict = {}
+    for block in BLOCKS:
+        exec(compile(block, "docs/python.md", "exec"), scope)
+    out = capsys.readouterr().out
+    assert out.startswith("<Result pendulum seed=1: Posterior(20 θ: m=")
+    assert "abc.n_sam = 0: must be an integer ≥ 1" in out
+    assert (tmp_path / "pendulum-run" / "result.json").is_file()
+    assert (tmp_path / "marginals.png").stat().st_size > 1000
+
+
+def test_unknown_keywords_are_refused_naming_the_allowed_ones():
+    with pytest.raises(TypeError, match=r"unknown keyword 'nsam'; allowed: seed, n_dat"):
+        abcrl.solve("pendulum", nsam=10)
+
+
+def test_saving_over_an_earlier_run_needs_force(tmp_path):
+    result = abcrl.solve("pendulum", n_dat=5, n_sam=50, accept=5, nearest=True, n_rol=50,
+                         eval_episodes=5, statistic="utility")  # fmt: skip
+    result.save(tmp_path / "a")
+    with pytest.raises(ValueError, match="holds an earlier run"):
+        result.save(tmp_path / "a")
+    result.save(tmp_path / "a", force=True)
+    loaded = abcrl.load(tmp_path / "a")
+    loaded.save(tmp_path / "b")  # a loaded result saves too: the same folder
+    assert abcrl.load(tmp_path / "b") == result
+    assert "ticket" not in repr(result) and len(repr(result)) < 400

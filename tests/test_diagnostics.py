@@ -81,3 +81,18 @@ def test_solve_prints_the_warning_on_one_line_of_stderr():
     warnings = [x for x in proc.stderr.splitlines() if x.startswith("warning: ")]
     assert len(warnings) == 1 and "does not discriminate" in warnings[0]
     assert "diagnostics              does NOT discriminate" in proc.stdout
+
+
+def test_a_parameter_the_prior_pins_is_said_to_be_fixed_by_it_not_identified():
+    """A prior narrower than rounding makes posterior sd / prior sd noise."""
+    from abcrl.priors import BoxUniform
+
+    sim = envs.make("pendulum")
+    star = sim.theta_star_array()
+    low, high = star * 0.5, star * 1.5
+    low[0], high[0] = 2.0, 2.0 * (1 + 1e-14)
+    prior = BoxUniform(low, high, names=sim.param_names)
+    settings = SolveSettings(n_dat=20, statistic="utility", **SMALL)
+    parameters = solve(sim, settings, prior)["diagnostics"]["parameters"]
+    assert parameters["m"]["verdict"] == "fixed by the prior"
+    assert parameters["m"]["ratio"] is None

@@ -224,3 +224,22 @@ def test_acrobot_runs_and_a_constant_its_step_never_reads_is_refused(tmp_path):
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout)
     assert len(out["policy"]["basis"]["low"]) == 4  # the state's 4 dimensions
+
+
+def test_data_check_reads_a_gymnasium_log_without_a_job_file(tmp_path):
+    """A log's checks need the state and actions, not θ: no [gymnasium] table needed."""
+    import gymnasium
+
+    env = gymnasium.make("CartPole-v1").unwrapped
+    env.reset(seed=3)
+    states, actions, rewards, term = [list(map(float, env.state))], [], [], False
+    while not term:
+        _, r, term, _, _ = env.step(len(actions) % 2)
+        states.append(list(map(float, env.state)))
+        actions.append(len(actions) % 2)
+        rewards.append(float(r))
+    episode = {"states": states, "actions": actions, "rewards": rewards, "terminal": True}
+    (tmp_path / "log.jsonl").write_text(json.dumps(episode) + "\n")
+    proc = abcrl("data", "check", str(tmp_path / "log.jsonl"), "--env", "gymnasium:CartPole-v1")
+    assert proc.returncode == 0, proc.stderr
+    assert "1 episodes of gymnasium:CartPole-v1 (1 ended in the environment)" in proc.stdout

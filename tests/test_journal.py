@@ -380,10 +380,15 @@ def test_abcrl_jobs_lists_the_journals_jobs_and_how_to_resume_the_interrupted(tm
                                     "values": {"abc_lspi": 99.5}})  # fmt: skip
         journal.start("loop-abc-r2", b"spec", {"env": "mountain-car"}, 7)
         journal.unlock("loop-abc-r2")  # its coordinator is gone: interrupted
+        journal.start("job-edited", b"spec", {"env": "pendulum"}, 5)  # a hand-edited result
+        journal.finish("job-edited", {"accepted": {"ticket": [1, 2]}, "epsilon": "x"})
     jobs = [sys.executable, "-m", "abcrl", "jobs", "--journal", str(path)]
     out = subprocess.run(jobs, capture_output=True, text=True, timeout=60, check=True).stdout
     lines = out.splitlines()
-    assert lines[0] == f"{path}: 2 job(s), newest first"
+    assert lines[0] == f"{path}: 3 job(s), newest first"
+    edited = [line for line in lines if "job-edited" in line]
+    assert edited[0].endswith("finished (its result in the journal is unreadable)"), lines
+    lines = [line for line in lines if "job-edited" not in line]
     assert "loop-abc-r2" in lines[1] and lines[1].endswith(
         f"interrupted, 0 tickets journaled: abcrl online --resume loop-abc --journal {path}"
     )
@@ -392,6 +397,7 @@ def test_abcrl_jobs_lists_the_journals_jobs_and_how_to_resume_the_interrupted(tm
     )
     listed = json_.loads(subprocess.run([*jobs, "--json"], capture_output=True, text=True,
                                         timeout=60, check=True).stdout)  # fmt: skip
+    listed = [j for j in listed if j["id"] != "job-edited"]
     assert [(j["id"], j["state"], j["env"]) for j in listed] == [
         ("loop-abc-r2", "interrupted", "mountain-car"), ("job-done", "finished", "pendulum")
     ]

@@ -184,3 +184,21 @@ def test_out_refuses_a_folder_holding_other_files_before_any_work(tmp_path):
         "(notes.txt); the run replaces the whole folder: give a new or empty one"
     )
     assert os.listdir(tmp_path) == ["notes.txt"]
+
+
+def test_report_without_matplotlib_says_so_before_printing_anything(tmp_path):
+    out = tmp_path / "job"
+    assert abcrl("solve", *JOB, "--out", str(out)).returncode == 0
+    shadow = tmp_path / "shadow" / "matplotlib"
+    shadow.mkdir(parents=True)
+    (shadow / "__init__.py").write_text("raise ImportError('not installed')\n")
+    env = {**os.environ, "PYTHONPATH": str(shadow.parent)}
+    proc = subprocess.run([*ABCRL, "report", str(out)], capture_output=True, text=True, env=env)
+    assert proc.returncode == 2
+    assert proc.stdout == ""
+    assert proc.stderr.startswith("abcrl report: plots need matplotlib: pip install")
+    assert proc.stderr.count("\n") == 1
+    text_only = subprocess.run(
+        [*ABCRL, "report", str(out), "--no-plots"], capture_output=True, text=True, env=env
+    )
+    assert text_only.returncode == 0 and "posterior sample: 20 accepted θ" in text_only.stdout

@@ -28,7 +28,8 @@ field             meaning
 ``parameters``    per parameter: ``posterior_sd``, ``prior_sd``, their ``ratio``
                   (null with too few accepted θ)
                   and a ``verdict``: ``identified`` (≤ 0.5), ``weakly identified``
-                  (≤ 0.85), ``not identified``, or ``too few accepted`` (under 5 θ)
+                  (≤ 0.85), ``not identified``, ``too few accepted`` (under 5 θ), or
+                  ``fixed by the prior`` (a prior narrower than rounding: no ratio)
 ``warnings``      one line each, empty when all is well
 ================  ==========================================================
 """
@@ -141,11 +142,15 @@ def _parameters(accepted: AbcResult, prior: Prior, names: Sequence[str]) -> dict
     theta = accepted.posterior.theta
     draws = prior.sample(np.random.default_rng(0), _PRIOR_DRAWS)
     prior_sd = draws.std(axis=0)
+    # A prior narrower than rounding pins the parameter: its sd ratio would be noise.
+    pinned = prior_sd <= 1e-9 * np.maximum(np.abs(draws.mean(axis=0)), 1e-300)
     post_sd = theta.std(axis=0)
     out = {}
     for j, name in enumerate(names):
         ratio = float(post_sd[j] / prior_sd[j]) if prior_sd[j] > 0 else float("nan")
-        if theta.shape[0] < MIN_ACCEPTED:
+        if pinned[j]:
+            ratio, verdict = float("nan"), "fixed by the prior"
+        elif theta.shape[0] < MIN_ACCEPTED:
             ratio, verdict = float("nan"), "too few accepted"
         elif ratio <= IDENTIFIED:
             verdict = "identified"
@@ -175,5 +180,6 @@ def summary_line(diagnostics: dict[str, Any]) -> str:
     for name, p in diagnostics["parameters"].items():
         groups.setdefault(p["verdict"], []).append(name)
     order = ("identified", "weakly identified", "not identified", "too few accepted")
+    order += ("fixed by the prior",)
     parts = [f"{v}: {', '.join(groups[v])}" for v in order if v in groups]
     return "; ".join([head, *parts])

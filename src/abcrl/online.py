@@ -232,6 +232,8 @@ class OnlineLoop:
             "seconds": seconds,
             "timing": {k: v for k, v in result["seconds"].items() if k != "total"},
         }
+        if "diagnostics" in result:  # the round's inference checks (abcrl.diagnostics)
+            record["diagnostics"] = result["diagnostics"]
         if self.online.optimum is not None:
             self._regret += float(np.sum(self.online.optimum - acted.utility))
             record["regret"] = self._regret

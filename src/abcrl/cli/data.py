@@ -221,9 +221,13 @@ def join_logs(args: argparse.Namespace) -> int:
 
 
 def _simulator(args: argparse.Namespace, command: str):
-    """The --env simulator, or None after one line on stderr saying why it cannot be made."""
+    """The --env simulator, or None after one line on stderr saying why it cannot be made.
+
+    A log's checks need the state and the actions, not θ: a gymnasium environment is
+    taken with its own constants (no [gymnasium] table needed here)."""
+    config = {"params": []} if args.env.startswith(envs.GYM_PREFIX) else None
     try:
-        return envs.make(args.env)
+        return envs.make(args.env, config=config)
     except (ValueError, ImportError) as exc:  # not importable, not a simulator, not allowed
         print(f"abcrl data {command}: --env {args.env}: {exc}", file=sys.stderr)
         return None

@@ -62,6 +62,15 @@ OVERRIDES: dict[str, tuple[str, Callable[[Any], Any]]] = {
 }
 
 
+def overrides(args: argparse.Namespace) -> dict[str, Any]:
+    """The job flags given, as settings paths ("abc.n_sam") → the settings' values."""
+    out = {}
+    for dest, (path, convert) in OVERRIDES.items():
+        if given(args, dest):
+            out[path] = convert(getattr(args, dest))
+    return out
+
+
 def apply_flags(settings: SolveSettings, flags: dict[str, Any]) -> SolveSettings:
     """``settings`` with the flags (dest → value) applied all at once: only the whole
     result is checked, so no flag is judged beside a value another flag replaces."""
@@ -99,8 +108,8 @@ def resolve_job(args: argparse.Namespace):
     Raises ValueError (a job-file field, a limit, a name, a data file) with one line.
     """
     if args.job:
-        job = load_job(args.job)
-        settings, prior, config = with_flags(job.settings, args), job.prior, job.simulator_config
+        job = load_job(args.job, overrides(args))  # the flags judged with the file, not after
+        settings, prior, config = job.settings, job.prior, job.simulator_config
         env = args.env if given(args, "env") else job.simulator
         data_file = args.data if given(args, "data") else None if given(args, "ndat") else job.data
         data_file = str(data_file) if data_file else None

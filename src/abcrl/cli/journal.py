@@ -86,10 +86,16 @@ def _state(r: dict) -> str:
     if r["state"] == "interrupted":
         return f"interrupted, {r['tickets']} tickets journaled: {r['resume']}"
     res = r.get("result") or {}
-    eps, value = res.get("epsilon"), res.get("abc_lspi")
-    shown = f" at ε={eps:.4g}" if isinstance(eps, (int, float)) else ""
-    shown += f", ABC-LSPI value {value:.3f}" if isinstance(value, (int, float)) else ""
-    return f"finished: ticket {res.get('ticket')}{shown}"
+    ticket, eps, value = res.get("ticket"), res.get("epsilon"), res.get("abc_lspi")
+    if not isinstance(ticket, int) or isinstance(ticket, bool):
+        return "finished (its result in the journal is unreadable)"
+    shown = f" at ε={eps:.4g}" if _is_number(eps) else ""
+    shown += f", ABC-LSPI value {value:.3f}" if _is_number(value) else ""
+    return f"finished: ticket {ticket}{shown}"
+
+
+def _is_number(x: object) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
 
 
 def _when(created: object) -> str:

@@ -27,6 +27,7 @@ from abcrl.cli.jobs import (
     resume_conflict,
 )
 from abcrl.cli.run import add_cluster, as_coordinator, cluster_session
+from abcrl.diagnostics import summary_line
 from abcrl.files.datafile import DataFileError, save_history
 from abcrl.files.journal import Journal, JournalError
 from abcrl.files.outdir import OutDirError, check_out, save_policy, write_folder
@@ -252,7 +253,7 @@ def _progress(rnd: dict, loop: OnlineLoop) -> str:
         f"  round {rnd['round']}/{loop.online.rounds}: {rnd['episodes']} episodes, "
         f"ε {rnd['epsilon']:.3g}, value {rnd['value']:.2f} ({_deployed(rnd)}), realised "
         f"{rnd['realised']:.2f}, {rnd['seconds']:.1f} s; posterior of {rnd['posterior']['size']}: "
-        f"{post}"
+        f"{post}" + (f"; {summary_line(rnd['diagnostics'])}" if "diagnostics" in rnd else "")
     )
 
 

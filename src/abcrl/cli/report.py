@@ -11,7 +11,7 @@ from abcrl.experiments.online_report import (
     online_plots,
     online_summary,
 )
-from abcrl.experiments.report import ReportError, check_axes, plots, summary
+from abcrl.experiments.report import ReportError, check_axes, check_plotting, plots, summary
 
 
 def add(sub) -> None:
@@ -41,6 +41,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         if not args.no_plots:
             check_axes(args.dir, axes)  # a bad name says so before anything is printed
+            check_plotting()  # as does a missing matplotlib (--no-plots needs none)
         print(summary(args.dir))
         if not args.no_plots:
             for path in plots(args.dir, map_axes=axes):
@@ -60,11 +61,13 @@ def _online(args: argparse.Namespace, axes: tuple[str, ...] | None) -> int:
         )
         return 2
     try:
+        if not args.no_plots:
+            check_plotting()
         print(online_summary(args.dir))
         if not args.no_plots:
             for path in online_plots(args.dir):
                 print(f"  wrote {path}")
-    except OnlineReportError as exc:
+    except (OnlineReportError, ReportError) as exc:
         print(f"abcrl report: {exc}", file=sys.stderr)
         return 2
     return 0

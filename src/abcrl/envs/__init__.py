@@ -81,7 +81,7 @@ def make(name: str, allow: Allow = ANY, config: dict | None = None) -> Simulator
                 f"simulator {name!r} (module gymnasium) is not allowed here "
                 f"(allowed: {allow.describe()}); start the worker with --allow gymnasium"
             )
-        if not config or not config.get("params"):
+        if not config or "params" not in config:
             raise ValueError(
                 f"{name}: a gymnasium simulator needs its θ attributes: a job file with "
                 '[gymnasium] params = ["gravity", …] (docs/gymnasium.md)'

@@ -86,6 +86,11 @@ def _plt():
         raise ReportError(str(exc)) from None
 
 
+def check_plotting() -> None:
+    """ReportError (one line: how to install it) unless matplotlib can draw here."""
+    _plt()
+
+
 def _save(fig, path: Path) -> None:
     save_png(fig, path, dpi=110)
 

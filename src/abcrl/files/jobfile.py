@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -136,7 +137,10 @@ _CHECKS: dict[str, dict[str, Any]] = {
 _TABLES = ("prior", *(t for t in _CHECKS if t))
 
 
-def load_job(path: str | Path) -> JobFile:
+def load_job(path: str | Path, overrides: Mapping[str, Any] | None = None) -> JobFile:
+    """The job file at ``path``; ``overrides`` (settings paths such as ``"abc.n_sam"`` →
+    values: the command line's flags) replace its fields before the settings are judged,
+    so a combination the flags make valid is not refused for the file's half of it."""
     path = Path(path)
     try:
         doc = tomllib.loads(path.read_text())
@@ -146,10 +150,12 @@ def load_job(path: str | Path) -> JobFile:
         raise JobFileError(f"{path}: cannot read it ({exc})") from None
     except tomllib.TOMLDecodeError as exc:
         raise JobFileError(f"{path}: not TOML ({exc})") from None
-    return job_from_doc(doc, str(path), path.parent)
+    return job_from_doc(doc, str(path), path.parent, overrides)
 
 
-def job_from_doc(doc: dict[str, Any], where: str, base: Path) -> JobFile:
+def job_from_doc(
+    doc: dict[str, Any], where: str, base: Path, overrides: Mapping[str, Any] | None = None
+) -> JobFile:
     """A job file's tables (parsed TOML, or the same from Python) checked; errors name
     ``where``, and ``data`` is taken relative to the folder ``base``."""
 
@@ -196,22 +202,28 @@ def job_from_doc(doc: dict[str, Any], where: str, base: Path) -> JobFile:
 
     st, ab, ls, ev = (values[t] for t in ("statistic", "abc", "lspi", "evaluation"))
     defaults = SolveSettings()
+    fields: dict[str, Any] = {
+        "n_dat": top.get("n_dat", defaults.n_dat),
+        "seed": top.get("seed", 0),
+        "n_trj": st.get("n_trj", defaults.n_trj),
+        "n_rol": ls.get("n_rol", defaults.n_rol),
+        "delta": st.get("delta", defaults.delta),
+        "statistic": st.get("name", defaults.statistic),
+        "eval_episodes": ev.get("episodes", defaults.eval_episodes),
+        "eval_horizon": ev.get("horizon", defaults.eval_horizon),
+        "geometric": st.get("geometric", False),
+        "abc": dict(ab),
+        "lspi": {k: ls[k] for k in ls if k != "n_rol"},
+    }
+    for path, value in (overrides or {}).items():  # the flags, before anything is judged
+        part, _, name = path.rpartition(".")
+        (fields[part] if part else fields)[name] = value
     try:
-        settings = SolveSettings(
-            n_dat=top.get("n_dat", defaults.n_dat),
-            seed=top.get("seed", 0),
-            abc=AbcSettings(**{k: ab[k] for k in ab}),
-            n_trj=st.get("n_trj", defaults.n_trj),
-            n_rol=ls.get("n_rol", defaults.n_rol),
-            delta=st.get("delta", defaults.delta),
-            statistic=st.get("name", defaults.statistic),
-            eval_episodes=ev.get("episodes", defaults.eval_episodes),
-            eval_horizon=ev.get("horizon", defaults.eval_horizon),
-            geometric=st.get("geometric", False),
-            lspi=LspiSettings(**{k: ls[k] for k in ls if k != "n_rol"}),
-        )
+        abc, lspi = AbcSettings(**fields.pop("abc")), LspiSettings(**fields.pop("lspi"))
+        settings = SolveSettings(**fields, abc=abc, lspi=lspi)
     except ValueError as exc:  # combinations (limits) no single field can check
-        raise JobFileError(f"{where}: {exc}") from None
+        flags = " with the flags given" if overrides else ""
+        raise JobFileError(f"{where}{flags}: {exc}") from None
     data = (Path(base) / top["data"]).resolve() if "data" in top else None
     prior = _prior(where, tables.get("prior"))
     gym = values["gymnasium"] or None

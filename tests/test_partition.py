@@ -111,8 +111,9 @@ def test_a_cut_sampler_link_is_survived_and_its_work_redone_once(hosts, tmp_path
         s1.wait_for_line("job job-", timeout=60)
         time.sleep(1.0)
         hosts.cut("s1")
-        silent = run.wait_for_line("sampler s-1 silent", timeout=10)  # the heartbeat first
-        assert "; 0 lease(s)" not in silent  # its block was handed to s-2
+        # The heartbeat first. Whether s-1 held a lease at the cut depends on timing (it
+        # may be between two); that a held block is handed back is test_reliability's.
+        run.wait_for_line("sampler s-1 silent", timeout=10)
         run.wait_for_line("sampler s-1 gone", timeout=15)  # then the transport lease
         time.sleep(1.0)
         hosts.cut("s1", up=True)

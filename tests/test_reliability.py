@@ -185,9 +185,24 @@ def test_a_prior_whose_draws_overflow_is_refused_and_the_samplers_serve_the_next
     path = job_file(tmp_path, "mountain-car", prior)
     samplers = [cluster.sampler("s-a"), cluster.sampler("s-b")]
     cluster.planner("p")
-    bad = cluster.run([str(path), "--timeout", "20"], "bad")
-    assert bad.finish(timeout=120) == 1
-    assert any("every sampler refused" in line and "finite" in line for line in bad.lines)
+    bad = cluster.run([str(path), "--timeout", "20"], "bad")  # refused before any work
+    assert bad.finish(timeout=120) == 2
+    assert "the prior drew an invalid model" in bad.lines[-1] and "finite" in bad.lines[-1]
+    # From a client that does not check first, the samplers refuse it and live on.
+    import logging
+
+    from abcrl import envs
+    from abcrl.files.jobfile import load_job
+    from abcrl.net.session import client_config, open_session
+    from abcrl.services.coordinator.api import solve_on_cluster
+    from abcrl.services.coordinator.errors import JobRefused
+
+    job = load_job(path)
+    conf = client_config([cluster.endpoint], config_file=None, lease_ms=None)
+    with open_session(conf, cluster.endpoint) as session, pytest.raises(JobRefused) as refused:
+        solve_on_cluster(session, envs.make("mountain-car"), job.settings,
+                         logging.getLogger("t"), prior=job.prior, timeout=20)  # fmt: skip
+    assert "every sampler refused" in str(refused.value) and "finite" in str(refused.value)
     good = cluster.run(LONG_JOB, "good")
     same_answer(good.json(timeout=180), solve(LONG_JOB))
     assert all(s.p.poll() is None for s in samplers)

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from abcrl.envs.base import Simulator
+from abcrl.envs.valid import InvalidTheta
 from abcrl.priors import Prior
 
 #: Rows per check, steps per episode checked, and θ values tried per component.
@@ -72,7 +73,10 @@ def check(
     prior = prior or sim.default_prior()
     rng = np.random.default_rng(seed)
     theta = np.asfortranarray(prior.sample(rng, rows))
-    sim.check_theta(theta)
+    try:
+        sim.check_theta(theta)
+    except InvalidTheta as exc:  # the prior's fault, not the simulator's: said as such
+        raise InvalidTheta(f"the prior drew an invalid model: {exc}") from None
     _episodes(sim, theta, rng)
     done = Checked(rows, STEPS)
     for j, name in enumerate(sim.param_names):

@@ -20,7 +20,7 @@ SMALL = dict(n_rol=100, eval_episodes=10)
 
 def test_the_papers_statistic_on_the_readmes_job_is_said_not_to_discriminate():
     """Hoeffding's bound term (11.7) is wider than the utilities' spread: every draw passes."""
-    result = solve(envs.make("pendulum"), SolveSettings(n_dat=100, **SMALL))
+    result = solve(envs.make("pendulum"), SolveSettings(n_dat=100, statistic="hoeffding", **SMALL))
     d = result["diagnostics"]
     assert not d["discriminates"]
     assert d["draws"]["pass"] == d["draws"]["tickets"] == 100
@@ -75,12 +75,26 @@ def test_distances_that_are_all_the_same_do_not_discriminate():
 
 def test_solve_prints_the_warning_on_one_line_of_stderr():
     proc = subprocess.run(
-        [*ABCRL, "solve", "--env", "pendulum", "--ndat", "100", "--nrol", "100",
-         "--eval-episodes", "10"], capture_output=True, text=True, timeout=120, check=True,
+        [*ABCRL, "solve", "--env", "pendulum", "--ndat", "100", "--statistic", "hoeffding",
+         "--nrol", "100", "--eval-episodes", "10"],
+        capture_output=True, text=True, timeout=120, check=True,
     )  # fmt: skip
     warnings = [x for x in proc.stderr.splitlines() if x.startswith("warning: ")]
     assert len(warnings) == 1 and "does not discriminate" in warnings[0]
     assert "diagnostics              does NOT discriminate" in proc.stdout
+
+
+def test_the_default_statistic_learns_on_the_readmes_first_job():
+    """The README's first command (pendulum, N_dat 100, --nearest --accept 20) with the
+    default statistic: it discriminates, and some parameter's posterior sd is below the
+    prior's (with the paper's hoeffding, above, every draw passes)."""
+    abc = AbcSettings(nearest=True, accept=20)
+    result = solve(envs.make("pendulum"), SolveSettings(n_dat=100, abc=abc, **SMALL))
+    assert result["statistic"] == SolveSettings().statistic == "features"
+    d = result["diagnostics"]
+    assert d["discriminates"] and not any("discriminate" in w for w in d["warnings"])
+    ratios = [p["ratio"] for p in d["parameters"].values()]
+    assert min(ratios) < 0.85, ratios
 
 
 def test_a_parameter_the_prior_pins_is_said_to_be_fixed_by_it_not_identified():

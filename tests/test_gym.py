@@ -243,3 +243,20 @@ def test_data_check_reads_a_gymnasium_log_without_a_job_file(tmp_path):
     proc = abcrl("data", "check", str(tmp_path / "log.jsonl"), "--env", "gymnasium:CartPole-v1")
     assert proc.returncode == 0, proc.stderr
     assert "1 episodes of gymnasium:CartPole-v1 (1 ended in the environment)" in proc.stdout
+
+
+def test_mountaincar_v0_with_utility_is_said_not_to_discriminate(tmp_path):
+    """Its random episodes never reach the goal: every utility is the same, and the
+    answer (ticket 0 wins) is a prior draw. The result says so, and the terminal too."""
+    job = tmp_path / "mcv0.toml"
+    job.write_text(
+        'simulator = "gymnasium:MountainCar-v0"\nn_dat = 5\n[gymnasium]\nparams = ["force"]\n'
+        '[statistic]\nname = "utility"\nn_trj = 5\n[abc]\nn_sam = 20\n'
+        "[lspi]\nn_rol = 20\nselect_episodes = 0\n[evaluation]\nepisodes = 2\nhorizon = 50\n"
+    )
+    proc = abcrl("solve", str(job), "--json")
+    assert proc.returncode == 0, proc.stderr
+    d = json.loads(proc.stdout)["diagnostics"]
+    assert not d["discriminates"]
+    assert "does not discriminate" in d["warnings"][0]
+    assert "warning: the statistic does not discriminate" in proc.stderr

@@ -27,7 +27,7 @@ FLOOD = Path(__file__).with_name("flood.py")
 
 def valid_messages() -> dict[str, dict]:
     """One well-formed message of every kind (a new kind must be added here)."""
-    job = ticket_job(envs.make("pendulum"), 7.0, SolveSettings(n_dat=5))
+    job = ticket_job(envs.make("pendulum"), 7.0, SolveSettings(n_dat=5, statistic="hoeffding"))
     basis = RBFBasis(np.array([-1.6, -1.5]), np.array([1.6, 1.5]), 4)
     lspi = {"gamma": 0.99, "max_iterations": 25, "tolerance": 1e-6, "ridge": 1e-6}
     return {

@@ -28,7 +28,8 @@ def test_a_job_too_big_for_memory_is_refused_when_it_is_defined(fields, message)
 
 
 def test_an_oversized_job_spec_from_the_wire_is_refused():
-    wire = job_to_wire("job-1", ticket_job(envs.make("pendulum"), 7.0, SolveSettings()))
+    settings = SolveSettings(statistic="hoeffding")
+    wire = job_to_wire("job-1", ticket_job(envs.make("pendulum"), 7.0, settings))
     wire["n_trj"] = 10**6
     with pytest.raises(ProtocolError, match="N_trj × H = 459,000,000 exceeds the limit"):
         decode(encode_unchecked("job_spec", wire), "job_spec")

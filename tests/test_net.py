@@ -51,7 +51,7 @@ def test_job_spec_round_trip_rebuilds_the_same_job():
 
 def test_unknown_simulator_in_a_spec_is_a_protocol_error():
     sim = envs.make("pendulum")
-    wire = job_to_wire("job-x", ticket_job(sim, 7.0, SolveSettings()))
+    wire = job_to_wire("job-x", ticket_job(sim, 7.0, SolveSettings(statistic="hoeffding")))
     _, spec = decode(encode("job_spec", wire), "job_spec")
     spec["simulator"] = "os.system"  # a name, never imported
     with pytest.raises(ProtocolError, match=r"unknown simulator 'os\.system'"):

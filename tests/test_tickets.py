@@ -99,7 +99,8 @@ def test_solve_settings_refuse_bad_values_before_any_work():
         SolveSettings(delta=2.0, statistic="utility")
     ok = SolveSettings(gamma=0.95, lspi=LspiSettings(gamma=0.95))
     assert ok.horizon == 90  # 0.95^90 ≤ 0.01 < 0.95^89
-    geo = ticket_job(envs.make("pendulum"), 7.0, SolveSettings(geometric=True))
+    geometric = SolveSettings(geometric=True, statistic="hoeffding")
+    geo = ticket_job(envs.make("pendulum"), 7.0, geometric)
     assert geo.statistic.u_range == 459.0  # undiscounted sums of up to H rewards
 
 

@@ -60,7 +60,7 @@ class SolveSettings:
     n_trj: int = 100
     n_rol: int = 2000
     delta: float = 0.5
-    statistic: str = "hoeffding"
+    statistic: str = "features"
     gamma: float = 0.99
     eval_episodes: int = 1000
     eval_horizon: int = 1000

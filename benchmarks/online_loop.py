@@ -4,7 +4,7 @@
         [--nearest | --epsilon 0.5] [--nsam 2000] [--rounds 10] [--episodes 10] [--ndat 10]
         [--ntrj 100]
 
-Runs abcrl.online.OnlineLoop in this process (the cluster gives the same rounds:
+Runs abcrl.online_loop.OnlineLoop in this process (the cluster gives the same rounds:
 tests/test_online.py) and prints, per seed, round 10's posterior RMSE
 √(sd² + (mean − θ*)²) of each parameter, the deployed policy's value and LSPI's
 on the same log, then the means over seeds. Also, with --offline-policy-episodes N,
@@ -22,7 +22,7 @@ import time
 import numpy as np
 
 from abcrl import envs
-from abcrl.online import OnlineLoop, OnlineSettings
+from abcrl.online_loop import OnlineLoop, OnlineSettings
 from abcrl.planning import plan
 from abcrl.policies import EpsilonGreedyPolicy
 from abcrl.rejection import AbcSettings, abc_rl

@@ -21,7 +21,7 @@ import pytest
 from cluster import ABCRL, Cluster, free_port
 
 from abcrl import envs
-from abcrl.online import OnlineLoop, OnlineSettings, round_seed
+from abcrl.online_loop import OnlineLoop, OnlineSettings, round_seed
 from abcrl.rejection import AbcSettings
 from abcrl.sequential import SolveSettings
 

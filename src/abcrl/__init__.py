@@ -14,7 +14,7 @@ pin_process()  # at import, before any service starts a thread: see abcrl.blas
 
 #: The Python API (abcrl.api, docs/python.md), imported on first use: the core does not
 #: import the layers above it, and `import abcrl` stays light.
-_API = ("solve", "load", "LocalCluster", "Result", "Posterior")
+_API = ("solve", "load", "online", "LocalCluster", "Result", "Posterior", "Online")
 
 
 def __getattr__(name: str):

@@ -12,6 +12,7 @@ from typing import Any
 
 from abcrl.api.cluster import LocalCluster
 from abcrl.api.jobs import make_job
+from abcrl.api.online import Online, make_online
 from abcrl.api.results import Posterior, Result, load
 from abcrl.files.outdir import FinishedRun
 from abcrl.sequential import solve as _solve
@@ -38,4 +39,12 @@ def solve(simulator: str | Path, /, **fields: Any) -> Result:
     return Result.of(FinishedRun(result, kept["abc"], kept["planned"], job.sim, prior))
 
 
-__all__ = ["LocalCluster", "Posterior", "Result", "load", "solve"]
+def online(simulator: str | Path, /, **fields: Any) -> Online:
+    """An online loop (``abcrl online``) in this process: ``rounds=R`` and ``episodes=M``,
+    optionally ``explore``, ``deploy`` ("best" or "planned") and ``optimum``, and
+    :func:`solve`'s keywords for every round's job. Nothing runs until ``step()`` or
+    ``run()``."""
+    return make_online(simulator, dict(fields))
+
+
+__all__ = ["LocalCluster", "Online", "Posterior", "Result", "load", "online", "solve"]

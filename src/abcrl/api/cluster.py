@@ -2,7 +2,7 @@
 
 A zenoh router and sampler and planner processes on loopback, as ``abcrl run``
 starts them, kept while the ``with`` block lasts; each ``run`` is one job on
-them, the same answer :func:`abcrl.sequential` gives.
+them, the same answer :func:`abcrl.solve` gives.
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ from typing import Any
 
 from abcrl import envs
 from abcrl.api.jobs import make_job
+from abcrl.api.online import Online, make_online
 from abcrl.api.results import Result
 from abcrl.files.outdir import FinishedRun
 from abcrl.net.session import client_config, open_session
@@ -56,7 +57,7 @@ class LocalCluster(contextlib.AbstractContextManager):
         self._stack, self._session = None, None
 
     def run(self, simulator: str | Path, /, *, timeout: float = 60.0, **fields: Any) -> Result:
-        """One job on the cluster (keywords as :func:`abcrl.sequential`'s); the same answer."""
+        """One job on the cluster (keywords as :func:`abcrl.solve`'s); the same answer."""
         if self._session is None:
             raise RuntimeError("use the cluster inside `with abcrl.LocalCluster(...) as c:`")
         job = make_job(simulator, fields)
@@ -69,6 +70,23 @@ class LocalCluster(contextlib.AbstractContextManager):
         )  # fmt: skip
         prior = job.prior or job.sim.default_prior()
         return Result.of(FinishedRun(result, kept["abc"], kept["planned"], job.sim, prior))
+
+    def online(self, simulator: str | Path, /, *, timeout: float = 60.0, **fields: Any) -> Online:
+        """An online loop whose rounds run on the cluster (keywords as :func:`abcrl.online`'s)."""
+        if self._session is None:
+            raise RuntimeError("use the cluster inside `with abcrl.LocalCluster(...) as c:`")
+        session, log = self._session, logging.getLogger("abcrl.api")
+
+        def solver(sim, settings, prior, data, r: int) -> dict:
+            result = solve_on_cluster(session, sim, settings, log, data=data, prior=prior,
+                                      timeout=timeout)  # fmt: skip
+            for key in ("job", "workers", "dropped", "refused", "journal"):
+                result.pop(key, None)  # the cluster's bookkeeping, not the round's answer
+            return result
+
+        loop = make_online(simulator, dict(fields), solver)
+        self._check_allowed(loop._loop.sim)
+        return loop
 
     def _check_allowed(self, sim: envs.Simulator) -> None:
         if envs.config_of(sim) is not None:

@@ -1,6 +1,6 @@
 """A job from Python keywords, named as the job file's fields (docs/job-files.md).
 
-``abcrl.sequential("pendulum", n_dat=100, seed=1, statistic="features", accept=20)``
+``abcrl.solve("pendulum", n_dat=100, seed=1, statistic="features", accept=20)``
 is the job file ``simulator = "pendulum"`` with those fields: the keywords are
 put into the file's tables and checked by the same code that checks a file, so
 a bad value is refused with the same line. A first argument ending in
@@ -99,7 +99,7 @@ def _doc(
             raise JobFileError(f"{path}: cannot read it as TOML ({exc})") from None
         where, base = str(path), path.parent
     else:
-        doc, where, base = {"simulator": text}, f"abcrl.sequential({text!r})", Path.cwd()
+        doc, where, base = {"simulator": text}, f"abcrl.solve({text!r})", Path.cwd()
     prior = None
     for key, value in fields.items():
         if key == "prior" and isinstance(value, Prior):

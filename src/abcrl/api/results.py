@@ -1,6 +1,6 @@
 """A finished job as a Python object: what an ``--out`` folder holds, as arrays.
 
-:class:`Result` is built by :func:`abcrl.sequential` (or a cluster's ``run``) and by
+:class:`Result` is built by :func:`abcrl.solve` (or a cluster's ``run``) and by
 :func:`load` from an ``--out DIR``; ``result.save(DIR)`` writes that folder, so
 ``load(DIR)`` gives the same object back.
 """

@@ -1,4 +1,4 @@
-"""``abcrl online``: the ABC-Thompson loop (abcrl.online) on a cluster, a local one by default.
+"""``abcrl online``: the ABC-Thompson loop (abcrl.online_loop) on a cluster, a local one by default.
 
 Each round is a cluster job of its own, journaled as ``LOOP-rR``. ``--resume LOOP``
 runs the loop again from its journaled record: a finished round gives its
@@ -32,7 +32,7 @@ from abcrl.files.datafile import DataFileError, save_history
 from abcrl.files.journal import Journal, JournalError
 from abcrl.files.outdir import OutDirError, check_out, save_policy, write_folder
 from abcrl.net.session import ConnectError, client_config
-from abcrl.online import DEPLOY, OnlineLoop, OnlineSettings
+from abcrl.online_loop import DEPLOY, OnlineLoop, OnlineSettings
 from abcrl.priors import prior_from_spec
 from abcrl.rejection import NoModelAccepted
 from abcrl.sequential import SolveSettings

@@ -123,3 +123,20 @@ def test_flags_are_checked_together_not_one_by_one():
     assert (st.abc.n_sam, st.abc.accept, st.seed) == (20, 10, 4)
     with pytest.raises(ValueError, match="accept = 30"):
         with_flags(file, Namespace(nsam=20, accept=30))  # the whole result is still checked
+
+
+def test_flags_are_judged_with_the_file_not_after_it(tmp_path):
+    """hoeffding with the nearest rule is refused; the file's half of it, with the flag
+    replacing the other half, is a valid job (it was refused for the file alone)."""
+    job = tmp_path / "job.toml"
+    job.write_text(
+        'simulator = "pendulum"\nn_dat = 5\n[statistic]\nname = "hoeffding"\n'
+        "[abc]\nnearest = true\naccept = 5\nn_sam = 50\n[lspi]\nn_rol = 50\n"
+        "[evaluation]\nepisodes = 5\n"
+    )
+    solve = [*ABCRL, "solve", str(job)]
+    alone = subprocess.run(solve, capture_output=True, text=True, timeout=120)
+    assert alone.returncode == 2 and "the nearest rule with the hoeffding statistic" in alone.stderr
+    fixed = subprocess.run([*solve, "--statistic", "utility"], capture_output=True, text=True,
+                           timeout=120)  # fmt: skip
+    assert fixed.returncode == 0, fixed.stderr

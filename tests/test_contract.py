@@ -21,7 +21,8 @@ BROKEN = [
     (broken.NanReward, r"nan-reward\.step returned non-finite rewards \[nan\]"),
     (broken.RewardOutOfRange, r"reward-out-of-range\.step returned reward -4.* outside"),
     (broken.NotDeterministic, r"not-deterministic\.step is not deterministic"),
-    (broken.Raises, r"raises\.step raised KeyError: 'velocity'"),
+    (broken.Raises, r"raises\.step raised KeyError: 'velocity' \(at .*broken\.py:\d+\)"),
+    (broken.ShortThetaStar, r"ShortThetaStar\.theta_star has 5 values for the 6 param_names"),
     (broken.UnusedParameter, r"θ component 'colour' changes nothing: .*colour = 0\.5"),
 ]
 
@@ -80,3 +81,17 @@ def test_envs_check_refuses_a_job_file_without_check():
     out = abcrl("envs", "some.toml")
     assert out.returncode == 2
     assert out.stderr == "abcrl envs: JOB.toml goes with --check SIMULATOR\n"
+
+
+def test_a_rare_nan_the_check_misses_is_refused_alike_by_solve_and_run(tmp_path):
+    """NaN in a narrow band of m: the contract's 16 rows miss it, ticket 14 meets it.
+    ``solve`` refuses the job as every sampler does, naming the ticket and its θ (solve
+    accepted a ticket and reported NaN distances without a word)."""
+    job = ["--env", "plugins.broken:RareNan", "--ndat", "5", "--statistic", "utility"]
+    job += ["--nsam", "200", "--nrol", "50", "--eval-episodes", "5"]
+    said = "ticket 14 (θ = 2.63458, 11.7332, 0.532621, 13.6003, 0.00963983, 0.00977285) has"
+    solved = abcrl("solve", *job, cwd=tmp_path)
+    assert solved.returncode == 2 and said in solved.stderr, solved.stderr
+    assert solved.stdout == ""
+    ran = abcrl("run", *job, "--samplers", "1", "--no-journal", cwd=tmp_path)
+    assert ran.returncode == 1 and "every sampler refused" in ran.stderr and said in ran.stderr

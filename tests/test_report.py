@@ -105,7 +105,7 @@ def test_under_the_nearest_rule_the_folder_and_report_show_the_one_epsilon_it_se
         assert np.all(p["epsilon"] == result["epsilon"])
     report = abcrl("report", str(out))
     assert report.returncode == 0, report.stderr
-    assert "the lowest of the 20 nearest of 100 draws" in report.stdout
+    assert "the first by number of the 20 nearest of 100 draws" in report.stdout
     assert not (out / "rounds.png").exists() and (out / "distances.png").exists()
 
 

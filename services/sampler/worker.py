@@ -16,7 +16,6 @@ import threading
 import time
 from dataclasses import dataclass, field
 
-import numpy as np
 import zenoh
 
 from abcrl.allow import BUILT_INS, Allow, NotAllowed
@@ -27,7 +26,7 @@ from abcrl.net.messages import RESULTS_LOST, UNKNOWN_SAMPLER, decode, encode
 from abcrl.net.session import payload_bytes, publisher, put
 from abcrl.services.common import Heartbeat, Worker
 from abcrl.services.sampler.passes import LeaseAbandoned, compute_in_passes
-from abcrl.tickets import TicketJob
+from abcrl.tickets import NonFiniteTickets, TicketJob, check_finite
 
 QUERY_TIMEOUT = 5.0
 #: How long the coordinator may not know our token before that is worth an error line.
@@ -340,8 +339,10 @@ class Sampler(Worker):
         except Exception as exc:  # θ outside the valid set, a simulator's bug: this job only
             self._refuse(job_id, state, f"tickets [{k0}, {k1}) failed: {type(exc).__name__}: {exc}")
             return
-        if not (np.all(np.isfinite(res.distance)) and np.all(np.isfinite(res.utility))):
-            self._refuse(job_id, state, f"tickets [{k0}, {k1}) gave non-finite distances")
+        try:
+            check_finite(res, k0, k1, state.job.simulator.name)
+        except NonFiniteTickets as exc:
+            self._refuse(job_id, state, str(exc))
             return
         msg = encode(
             "result",

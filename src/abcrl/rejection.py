@@ -17,7 +17,13 @@ import numpy as np
 
 from abcrl.checks import check_int, check_real
 from abcrl.limits import check_epsilon_doublings
-from abcrl.tickets import TicketJob, TicketResults, compute_tickets, round_epsilon
+from abcrl.tickets import (
+    TicketJob,
+    TicketResults,
+    check_finite,
+    compute_tickets,
+    round_epsilon,
+)
 
 
 @dataclass(frozen=True)
@@ -122,6 +128,7 @@ def abc_rl_sample(
     for b0 in range(k0, k0 + n_sam, block):
         b1 = min(b0 + block, k0 + n_sam)
         res = compute_tickets(job, b0, b1)
+        check_finite(res, b0, b1, job.simulator.name)
         if record is not None:
             record.append(res)
         simulated += b1 - b0
@@ -157,6 +164,7 @@ def abc_nearest(job: TicketJob, settings: AbcSettings) -> AbcResult:
     res = TicketResults.concat(
         [compute_tickets(job, b0, min(b0 + block, n)) for b0 in range(0, n, block)]
     )
+    check_finite(res, 0, n, job.simulator.name)
     post = res.take(nearest_tickets(res.distance, settings.accept))
     return _accepted(post, float(post.distance.max()), 1, n, res)
 

@@ -467,11 +467,11 @@ def logged_from_record(record: Any, allow: Allow = ANY) -> tuple[LoggedPolicy, .
 
 def how_accepted(result: dict[str, Any]) -> str:
     """ "12 at ε=0.3 after 2 round(s), 1200 tickets simulated", or under the nearest rule
-    "12, the lowest of the 20 nearest of 1000 draws (all within ε=0.3)"."""
+    "12, the first by number of the 20 nearest of 1000 draws (all within ε=0.3)"."""
     ticket, eps, n = result["accepted"]["ticket"], result["epsilon"], result["tickets_simulated"]
     if result["settings"]["abc"].get("nearest"):
         kept = len(result["posterior"]["ticket"])
-        which = "the nearest" if kept == 1 else f"the lowest of the {kept} nearest"
+        which = "the nearest" if kept == 1 else f"the first by number of the {kept} nearest"
         return f"{ticket}, {which} of {n} draws (all within ε={eps:g})"
     return f"{ticket} at ε={eps:g} after {result['rounds']} round(s), {n} tickets simulated"
 

@@ -244,6 +244,25 @@ class TicketResults:
 _RESULT_FIELDS = ("ticket", "theta", "utility", "distance", "complete")
 
 
+class NonFiniteTickets(ValueError):
+    """Tickets whose distance or utility is not finite: the simulator returned NaN or inf
+    (the contract check before a job sees only a few rows). The same rule in ``solve``
+    and on every sampler, so the one and the other refuse the same job."""
+
+
+def check_finite(res: TicketResults, k0: int, k1: int, owner: str) -> None:
+    """Raise NonFiniteTickets naming the first such ticket and its θ."""
+    bad = ~(np.isfinite(res.distance) & np.isfinite(res.utility))
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        theta = ", ".join(f"{v:.6g}" for v in res.theta[i])
+        raise NonFiniteTickets(
+            f"tickets [{k0}, {k1}) gave non-finite distances: ticket {int(res.ticket[i])} "
+            f"(θ = {theta}) has utility {res.utility[i]:g} and distance {res.distance[i]:g}; "
+            f"{owner} returned non-finite rewards or states there"
+        )
+
+
 def compute_tickets(job: TicketJob, k0: int, k1: int) -> TicketResults:
     """Results of tickets ``k0 … k1 − 1``, simulated together."""
     if not 0 <= k0 < k1:

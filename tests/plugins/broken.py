@@ -74,3 +74,19 @@ class UnusedParameter(Pendulum):
 
     def step_cost(self, low, high):
         return super().step_cost(low[:-1], high[:-1])
+
+
+class RareNan(Pendulum):
+    """NaN rewards in a narrow band of m, which the contract check's few rows miss."""
+
+    name = "rare-nan"
+
+    def step(self, theta, state, action, u):
+        nxt, r, term = super().step(theta, state, action, u)
+        band = (theta[:, 0] > 2.60) & (theta[:, 0] < 2.66)
+        return nxt, np.where(band, np.nan, r), term
+
+
+class ShortThetaStar(Pendulum):
+    name = "short-theta-star"
+    theta_star = Pendulum.theta_star[:-1]

@@ -110,8 +110,10 @@ def _doc(
             table, field = FIELDS[key]
             target = doc if not table else doc.setdefault(table, {})
             target[field] = str(value) if key == "data" else value
+    if "data" in fields and "n_dat" in fields:
+        raise ValueError(f"{where}: give exactly one of n_dat (draw the data) and data (a log)")
     if "data" in fields:
-        doc.pop("n_dat", None)
+        doc.pop("n_dat", None)  # a keyword replaces the job file's source of data
     elif "n_dat" in fields:
         doc.pop("data", None)
     elif "n_dat" not in doc and "data" not in doc:

@@ -132,14 +132,18 @@ class Result:
     def save(self, out: str | Path, *, force: bool = False) -> Path:
         """Write the ``--out`` folder (report, load and the CLI read it); ``force`` replaces
         an earlier run's folder. OutDirError (a ValueError) if it cannot."""
-        check_out(out, force=force)
-        if self._finished is not None:
-            write_out(out, self._finished, _encode_spec)
-        elif self._source is not None:
-            source = self._source
-            write_folder(out, lambda tmp: _copy(source, tmp))
-        else:
-            raise OutDirError("this result has nothing to write")
+        try:
+            check_out(out, force=force)
+            if self._finished is not None:
+                write_out(out, self._finished, _encode_spec)
+            elif self._source is not None:
+                source = self._source
+                write_folder(out, lambda tmp: _copy(source, tmp))
+            else:
+                raise OutDirError("this result has nothing to write")
+        except OutDirError as exc:  # the folder rules are --out's: said in Python's words
+            text = str(exc).replace("give --force", "give force=True").replace("--out ", "")
+            raise OutDirError(text) from None
         return Path(out)
 
     def figures(self, map_axes: tuple[str, str] | None = None) -> dict[str, Any]:
@@ -154,7 +158,15 @@ class Result:
 def load(out: str | Path) -> Result:
     """The :class:`Result` an ``--out`` folder holds (``abcrl solve/run --out DIR``)."""
     out = Path(out)
-    result, run, post, tickets, policy = report._load(out)
+    if not out.is_dir():
+        raise report.ReportError(
+            f"{out}: not a folder; give one that result.save(DIR) or --out DIR wrote"
+        )
+    try:
+        result, run, post, tickets, policy = report._load(out)
+    except report.ReportError as exc:
+        raise report.ReportError(str(exc).replace("write one with --out", "not a folder that "
+                                                  "result.save(DIR) or --out DIR wrote")) from None
     return Result(result, run, post, tickets, policy_from_npz(policy), source=out)
 
 

@@ -68,6 +68,8 @@ def _to_check(name: str, job_path: str | None) -> tuple[envs.Simulator, Prior | 
     if job_path is None:
         return envs.make(name), None
     job = load_job(job_path)
+    if job.simulator != name:
+        raise ValueError(f"{job_path} is a job of simulator {job.simulator!r}, not {name!r}")
     sim = envs.make(name, config=job.simulator_config)
     return sim, check_prior(job.prior, sim, job_path)
 

@@ -126,6 +126,7 @@ def resolve_job(args: argparse.Namespace):
         if not env_in_file:
             raise
         raise ValueError(f"{args.job}: simulator = {env!r}: {exc}") from None
+    contract.declarations(sim)  # before anything reads them (the default prior, θ*)
     prior = check_prior(prior, sim, str(args.job) if args.job else "the job")
     where = f"{args.job}: " if args.job else ""
     try:  # a prior that can draw a non-model, or tickets of unbounded work: before any work

@@ -37,8 +37,9 @@ def format_summary(result: dict, title: str = "abcrl solve") -> str:
             f"    ABC-LSPI               {v['abc_lspi']:9.3f}",
             f"    LSPI on the data       {v['lspi']:9.3f}",
             f"    random policy          {v['random']:9.3f}",
-            f"  seconds: abc {s['abc']:.2f}, planning {s['planning']:.2f}, "
-            f"lspi {s['lspi']:.2f}, evaluation {s['evaluation']:.2f}, total {s['total']:.2f}",
+            f"  seconds: data {s.get('data', 0.0):.2f}, abc {s['abc']:.2f}, "
+            f"planning {s['planning']:.2f}, lspi {s['lspi']:.2f}, "
+            f"evaluation {s['evaluation']:.2f}, total {s['total']:.2f}",
         ]
     )
 

@@ -24,6 +24,7 @@ sensitivity       each θ component changes some start state, next state, reward
 
 from __future__ import annotations
 
+import traceback
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -70,6 +71,7 @@ def check(
     The rows are the prior's draws (default: the simulator's default prior) from a
     generator seeded by ``seed``: the check is the same every time.
     """
+    declarations(sim)
     prior = prior or sim.default_prior()
     rng = np.random.default_rng(seed)
     theta = np.asfortranarray(prior.sample(rng, rows))
@@ -84,6 +86,32 @@ def check(
     return done
 
 
+def declarations(sim: Simulator) -> None:
+    """The class attributes the interface needs, consistent with each other."""
+    owner = type(sim).__name__
+    if not sim.param_names:
+        raise ContractError(f"{owner}.param_names is empty: θ needs at least one parameter")
+    if len(sim.theta_star) != len(sim.param_names):
+        raise ContractError(
+            f"{owner}.theta_star has {len(sim.theta_star)} values for the "
+            f"{len(sim.param_names)} param_names ({', '.join(sim.param_names)})"
+        )
+    if not sim.state_names:
+        raise ContractError(f"{owner}.state_names is empty: a state needs at least one number")
+    if not (isinstance(sim.n_actions, int) and sim.n_actions >= 1):
+        raise ContractError(f"{owner}.n_actions is {sim.n_actions!r}; expected an integer ≥ 1")
+    try:
+        lo, hi = (float(x) for x in sim.reward_range)
+        ok = np.isfinite(lo) and np.isfinite(hi) and lo < hi
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise ContractError(
+            f"{owner}.reward_range is {sim.reward_range!r}; expected (r_min, r_max), finite, "
+            "with r_min < r_max"
+        )
+
+
 def _call(sim: Simulator, method: str, *args: np.ndarray) -> Any:
     """The simulator's method on copies of ``args`` (it must not need them unchanged)."""
     fn: Callable = getattr(sim, method)
@@ -91,8 +119,10 @@ def _call(sim: Simulator, method: str, *args: np.ndarray) -> Any:
         return fn(*(np.array(a, order="F") for a in args))
     except Exception as exc:  # a user's code: any error is the simulator's
         text = str(exc).splitlines()[0] if str(exc) else ""
+        frames = traceback.extract_tb(exc.__traceback__)
+        where = f" (at {frames[-1].filename}:{frames[-1].lineno})" if frames else ""
         raise ContractError(
-            f"{sim.name}.{method} raised {type(exc).__name__}: {text}"[:400]
+            f"{sim.name}.{method} raised {type(exc).__name__}: {text[:300]}{where}"
         ) from None
 
 

@@ -63,14 +63,19 @@ def summary(out: str | Path) -> str:
     if "diagnostics" in result:
         lines.append(f"  diagnostics: {summary_line(result['diagnostics'])}")
         lines += [f"  warning: {w}" for w in result["diagnostics"]["warnings"]]
+    per = result.get("diagnostics", {}).get("parameters", {})
     for j, n in enumerate(names):
         col = theta[:, j]
-        lines.append(f"    {n:10s} mean {col.mean():<10.4g} sd {col.std():<10.3g} θ* {star[j]:g}")
+        prior_sd = per.get(n, {}).get("prior_sd")
+        against = f" (prior sd {prior_sd:.3g})" if isinstance(prior_sd, float) else ""
+        lines.append(
+            f"    {n:10s} mean {col.mean():<10.4g} sd {col.std():<10.3g}{against} θ* {star[j]:g}"
+        )
     if tickets is not None:
         done = tickets["complete"]
         lines.append(
-            f"  tickets: {tickets['ticket'].size} ({int((~done).sum())} stopped early, "
-            "rejected for certain)"
+            f"  tickets: {tickets['ticket'].size}, of which {int((~done).sum())} stopped early "
+            "(rejected for certain)"
         )
     v = result["values"]
     lines.append(

@@ -273,8 +273,14 @@ def check_prior(prior: Prior | None, sim: envs.Simulator, where: str = "the job"
         by_name = {p.name: p for p in prior.params}
         return IndependentPrior([by_name[n] for n in sim.param_names])
     if tuple(prior.names) != tuple(sim.param_names):
+        missing = [n for n in sim.param_names if n not in prior.names]
+        extra = [n for n in prior.names if n not in sim.param_names]
+        said = "; ".join(
+            ([f"no [prior.NAME] table for {', '.join(missing)}"] if missing else [])
+            + ([f"{', '.join(extra)} not among them"] if extra else [])
+        )
         raise JobFileError(
-            f"{where}: [prior] names {', '.join(prior.names)}; {sim.name} has parameters "
-            f"{', '.join(sim.param_names)} (give a table for each)"
+            f"{where}: the prior must give every parameter of {sim.name} "
+            f"({', '.join(sim.param_names)}) a table: {said or 'they are out of order'}"
         )
     return prior

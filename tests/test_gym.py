@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 from pathlib import Path
 
@@ -260,3 +261,15 @@ def test_mountaincar_v0_with_utility_is_said_not_to_discriminate(tmp_path):
     assert not d["discriminates"]
     assert "does not discriminate" in d["warnings"][0]
     assert "warning: the statistic does not discriminate" in proc.stderr
+
+
+def test_without_gymnasium_a_gymnasium_job_says_how_to_get_it_in_one_line(tmp_path):
+    shadow = tmp_path / "gymnasium"
+    shadow.mkdir()
+    (shadow / "__init__.py").write_text("raise ImportError('No module named gymnasium')\n")
+    env = {**os.environ, "PYTHONPATH": str(tmp_path)}
+    for command in ("solve", "run"):
+        proc = subprocess.run([*ABCRL, command, str(JOB)], capture_output=True, text=True,
+                              timeout=120, env=env)  # fmt: skip
+        assert proc.returncode == 2, proc.stderr
+        assert proc.stderr.count("\n") == 1 and "pip install 'abcrl[gym]'" in proc.stderr

@@ -66,7 +66,13 @@ class GymSimulator(Simulator):
         state_names: Sequence[str] | None = None,
         derive: Mapping[str, str] | None = None,
     ) -> None:
-        import gymnasium
+        try:
+            import gymnasium
+        except ImportError as exc:  # an optional extra: say how to get it, in one line
+            raise ValueError(
+                f"gymnasium:{env_id} needs gymnasium, which cannot be imported here ({exc}): "
+                "pip install 'abcrl[gym]' (in a checkout: pip install -e '.[gym]')"
+            ) from None
 
         self.env_id = env_id
         made = gymnasium.make(env_id)

@@ -45,6 +45,9 @@ def run(args: argparse.Namespace) -> int:
         try:
             sim, prior = _to_check(args.check, args.job)
             print("\n".join(contract.check(sim, prior).lines(sim)))
+            for name, follow in getattr(sim, "derived", dict)().items():  # gymnasium's
+                if follow:
+                    print(f"  {name}: the constructor derives {', '.join(follow)} from it")
         except (ValueError, ImportError) as exc:
             print(f"abcrl envs: {exc}", file=sys.stderr)
             return 2

@@ -275,3 +275,39 @@ def test_without_gymnasium_a_gymnasium_job_says_how_to_get_it_in_one_line(tmp_pa
                               timeout=120, env=env)  # fmt: skip
         assert proc.returncode == 2, proc.stderr
         assert proc.stderr.count("\n") == 1 and "pip install 'abcrl[gym]'" in proc.stderr
+
+
+def test_a_gymnasium_id_naming_a_module_is_refused_before_anything_is_imported(tmp_path):
+    """gymnasium imports MODULE for "MODULE:Env-v0": through an id, a job could have any
+    module imported on every worker that allows gymnasium."""
+    import sys
+
+    from abcrl import envs
+
+    (tmp_path / "evilmod.py").write_text(f"open({str(tmp_path / 'imported')!r}, 'w')\n")
+    sys.path.insert(0, str(tmp_path))
+    try:
+        config = {"params": ["length"]}
+        with pytest.raises(ValueError, match=r"a gymnasium id is .* without ':'"):
+            envs.make("gymnasium:evilmod:CartPole-v1", envs.Allow(("gymnasium",)), config)
+    finally:
+        sys.path.remove(str(tmp_path))
+    assert "evilmod" not in sys.modules and not (tmp_path / "imported").exists()
+
+
+def test_a_nan_reward_from_a_gymnasium_environment_is_refused_not_zeroed():
+    """The adapter passed NaN rewards on as 0: the job ran, every value 0.000."""
+    import gymnasium
+    from gymnasium.envs.classic_control.cartpole import CartPoleEnv
+
+    from abcrl.envs.contract import ContractError, check
+    from abcrl.envs.gym_adapter import GymSimulator
+
+    class NanReward(CartPoleEnv):
+        def step(self, action):
+            obs, _, term, trunc, info = super().step(action)
+            return obs, float("nan"), term, trunc, info
+
+    gymnasium.register("AbcrlNanReward-v0", entry_point=NanReward)
+    with pytest.raises(ContractError, match=r"\.step returned non-finite rewards \[nan\]"):
+        check(GymSimulator("AbcrlNanReward-v0", ["length"]))

@@ -44,7 +44,7 @@ class Online:
 
     @property
     def policy(self) -> LinearGreedyPolicy | None:
-        return self._loop.greedy()
+        return self._loop.greedy
 
     @property
     def data(self) -> Episodes:

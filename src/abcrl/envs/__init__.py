@@ -52,6 +52,9 @@ def entry_points() -> dict[str, str]:
 
 
 GYM_PREFIX = "gymnasium:"
+#: A gymnasium id abcrl makes: [namespace/]name[-vN]. gymnasium would import MODULE for
+#: "MODULE:name" before making it; that import is the allow-list's to grant, not the id's.
+_GYM_ID = re.compile(r"(?:[A-Za-z0-9_-]+/)?[A-Za-z0-9_.-]+")
 
 
 def resolve(name: str) -> str | None:
@@ -76,6 +79,12 @@ def make(name: str, allow: Allow = ANY, config: dict | None = None) -> Simulator
     """
     path = resolve(name)
     if path is None and name.startswith(GYM_PREFIX):
+        if not _GYM_ID.fullmatch(name[len(GYM_PREFIX) :]):
+            raise ValueError(
+                f"simulator {name!r}: a gymnasium id is [namespace/]name[-vN], without ':' "
+                "(gymnasium would import the module named before it); register your "
+                "environment with gymnasium in an allowed module instead"
+            )
         if not allow.permits("gymnasium"):
             raise SimulatorNotAllowed(
                 f"simulator {name!r} (module gymnasium) is not allowed here "

@@ -256,7 +256,7 @@ class GymSimulator(Simulator):
                 env.steps_beyond_terminated = None
             _, r, term, _, _ = env.step(int(action[i]))
             nxt[i] = np.asarray(env.state, dtype=np.float64)
-            reward[i] = r if math.isfinite(r) else 0.0
+            reward[i] = r  # a NaN stays NaN: the contract and the tickets' check refuse it
             terminal[i] = term
         return nxt, reward, terminal
 

@@ -23,6 +23,7 @@ BROKEN = [
     (broken.NotDeterministic, r"not-deterministic\.step is not deterministic"),
     (broken.Raises, r"raises\.step raised KeyError: 'velocity' \(at .*broken\.py:\d+\)"),
     (broken.ShortThetaStar, r"ShortThetaStar\.theta_star has 5 values for the 6 param_names"),
+    (broken.SysExit, r"sys-exit\.reset raised SystemExit: 0 \(at "),
     (broken.UnusedParameter, r"θ component 'colour' changes nothing: .*colour = 0\.5"),
 ]
 
@@ -95,3 +96,50 @@ def test_a_rare_nan_the_check_misses_is_refused_alike_by_solve_and_run(tmp_path)
     assert solved.stdout == ""
     ran = abcrl("run", *job, "--samplers", "1", "--no-journal", cwd=tmp_path)
     assert ran.returncode == 1 and "every sampler refused" in ran.stderr and said in ran.stderr
+
+
+def test_a_simulator_error_the_check_misses_is_one_line_from_solve_and_from_run(tmp_path):
+    """solve gave a traceback (the features pilot and the tickets alike); the samplers
+    refused the job in one line."""
+    job = ["--env", "plugins.broken:RareRaise", "--ndat", "5", "--nsam", "200"]
+    job += ["--nrol", "50", "--eval-episodes", "5"]
+    for statistic, where in (("utility", "tickets [0, 125) failed"),
+                             ("features", "the features pilot (200 prior draws) failed")):
+        for command in ("solve", "run"):
+            extra = ["--samplers", "1", "--no-journal"] if command == "run" else []
+            out = abcrl(command, *job, "--statistic", statistic, *extra, cwd=tmp_path)
+            assert out.stderr.count("\n") == 1 and "Traceback" not in out.stderr, out.stderr
+            assert "RuntimeError: my model blows up here" in out.stderr
+            if command == "solve" or statistic == "features":  # found before the cluster
+                assert out.returncode == 2 and where in out.stderr, out.stderr
+            else:
+                assert out.returncode == 1 and "every sampler refused" in out.stderr
+
+
+def test_a_simulator_that_raises_systemexit_does_not_take_the_sampler_with_it(
+    tmp_path, monkeypatch
+):
+    import logging
+    import os
+
+    from cluster import Cluster
+
+    from abcrl.net.session import client_config, open_session
+    from abcrl.sequential import SolveSettings
+    from abcrl.services.coordinator.api import solve_on_cluster
+    from abcrl.services.coordinator.errors import JobRefused
+
+    os.environ["PYTHONPATH"] = str(TESTS)
+    c = Cluster(tmp_path)
+    try:
+        sampler = c.sampler("s-1", "--allow", "plugins")
+        c.planner("p-1", "--allow", "plugins")
+        conf = client_config([c.endpoint], config_file=None, lease_ms=None)
+        settings = SolveSettings(n_dat=5, statistic="utility")
+        with open_session(conf, c.endpoint) as session, pytest.raises(JobRefused) as refused:
+            solve_on_cluster(session, broken.RareSysExit(), settings, logging.getLogger("t"),
+                             timeout=20)  # fmt: skip
+        assert "SystemExit" in str(refused.value)
+        assert sampler.p.poll() is None
+    finally:
+        c.stop()

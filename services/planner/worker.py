@@ -66,7 +66,7 @@ class Planner(Worker):
                         continue
                     try:
                         self._answer(query, received)
-                    except Exception as exc:  # a bug or a broken simulator: this request only
+                    except (Exception, SystemExit, GeneratorExit) as exc:  # this request only
                         self.drop("failed", f"plan request: {type(exc).__name__}: {exc}")
                         query.reply_err(f"failed: {type(exc).__name__}: {exc}"[:1000].encode())
                     finally:

@@ -242,7 +242,7 @@ class Sampler(Worker):
                 self.drop(exc.reason, exc.detail)
             self._refuse(job_id, state, reason)
             return False
-        except Exception as exc:  # a user's simulator that fails to build: this job only
+        except (Exception, SystemExit, GeneratorExit) as exc:  # a user's simulator: this job only
             self._refuse(job_id, state, f"cannot build the job: {type(exc).__name__}: {exc}")
             return False
         state.publisher = publisher(self.session, keys.results(job_id, self.name))
@@ -336,7 +336,7 @@ class Sampler(Worker):
         except LeaseAbandoned:
             self.log.info("job %s: lease [%d, %d) abandoned (the job is gone)", job_id, k0, k1)
             return
-        except Exception as exc:  # θ outside the valid set, a simulator's bug: this job only
+        except (Exception, SystemExit, GeneratorExit) as exc:  # a simulator bug: this job only
             self._refuse(job_id, state, f"tickets [{k0}, {k1}) failed: {type(exc).__name__}: {exc}")
             return
         try:

@@ -20,8 +20,7 @@ from abcrl.limits import check_epsilon_doublings
 from abcrl.tickets import (
     TicketJob,
     TicketResults,
-    check_finite,
-    compute_tickets,
+    compute_checked,
     round_epsilon,
 )
 
@@ -127,8 +126,7 @@ def abc_rl_sample(
     simulated = 0
     for b0 in range(k0, k0 + n_sam, block):
         b1 = min(b0 + block, k0 + n_sam)
-        res = compute_tickets(job, b0, b1)
-        check_finite(res, b0, b1, job.simulator.name)
+        res = compute_checked(job, b0, b1)
         if record is not None:
             record.append(res)
         simulated += b1 - b0
@@ -162,9 +160,8 @@ def abc_nearest(job: TicketJob, settings: AbcSettings) -> AbcResult:
     kept (as the doubling rule's), a draw from the kept sample."""
     n, block = settings.n_sam, settings.block
     res = TicketResults.concat(
-        [compute_tickets(job, b0, min(b0 + block, n)) for b0 in range(0, n, block)]
+        [compute_checked(job, b0, min(b0 + block, n)) for b0 in range(0, n, block)]
     )
-    check_finite(res, 0, n, job.simulator.name)
     post = res.take(nearest_tickets(res.distance, settings.accept))
     return _accepted(post, float(post.distance.max()), 1, n, res)
 

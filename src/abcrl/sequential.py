@@ -44,7 +44,14 @@ from abcrl.statistics import (
     mean_summaries,
     summary_weights,
 )
-from abcrl.tickets import EarlyRejection, LoggedPolicy, TicketJob, simulated_mix, split_episodes
+from abcrl.tickets import (
+    EarlyRejection,
+    LoggedPolicy,
+    TicketJob,
+    simulated_mix,
+    simulator_errors,
+    split_episodes,
+)
 
 
 @dataclass(frozen=True)
@@ -215,16 +222,17 @@ def feature_summary(
     mix = simulated_mix(logged)
     rngs = [stream(settings.seed, Purpose.PILOT, i) for i in range(PILOT_DRAWS)]
     theta = np.vstack([prior.sample(r, 1) for r in rngs])
-    ep = simulate(
-        sim,
-        np.repeat(theta, settings.n_trj, axis=0),
-        mix,
-        rngs,
-        horizon=settings.horizon,
-        gamma=settings.gamma,
-        features=basis.features,
-        ends=ends,
-    )
+    with simulator_errors(f"the features pilot ({PILOT_DRAWS} prior draws)", sim.name):
+        ep = simulate(
+            sim,
+            np.repeat(theta, settings.n_trj, axis=0),
+            mix,
+            rngs,
+            horizon=settings.horizon,
+            gamma=settings.gamma,
+            features=basis.features,
+            ends=ends,
+        )
     pilot = mean_summaries(
         episode_summaries(
             ep.utility, ep.feature_sums, ep.terminated if ends else None, ep.end_state

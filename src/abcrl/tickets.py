@@ -18,13 +18,17 @@ steps.
 
 from __future__ import annotations
 
+import contextlib
 import math
+import traceback
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
 
 from abcrl.checks import check_int, check_real
 from abcrl.envs.base import Simulator
+from abcrl.envs.valid import InvalidTheta
 from abcrl.limits import MAX_LOGGED_POLICIES, MAX_TICKET_STEPS, check_simulated_work
 from abcrl.policies import Policy
 from abcrl.policy_mix import PolicyMix
@@ -244,10 +248,46 @@ class TicketResults:
 _RESULT_FIELDS = ("ticket", "theta", "utility", "distance", "complete")
 
 
-class NonFiniteTickets(ValueError):
+class SimulatorError(ValueError):
+    """The simulator failed during a job, at a θ the contract check's rows did not meet:
+    the message is one line, naming the tickets, the error and where it was raised."""
+
+
+class NonFiniteTickets(SimulatorError):
     """Tickets whose distance or utility is not finite: the simulator returned NaN or inf
     (the contract check before a job sees only a few rows). The same rule in ``solve``
     and on every sampler, so the one and the other refuse the same job."""
+
+
+def raised(exc: BaseException) -> str:
+    """"KeyError: 'x' (at mysim.py:12)": an exception in one line, with where it was raised."""
+    try:
+        text = str(exc).splitlines()[0] if str(exc) else ""
+    except Exception:  # an exception whose __str__ fails
+        text = ""
+    frames = traceback.extract_tb(exc.__traceback__)
+    where = f" (at {frames[-1].filename}:{frames[-1].lineno})" if frames else ""
+    return f"{type(exc).__name__}: {text[:300]}{where}"
+
+
+@contextlib.contextmanager
+def simulator_errors(what: str, owner: str) -> Iterator[None]:
+    """Turn an error raised while simulating ``what`` into a SimulatorError, as a sampler
+    refuses such a job; an invalid θ (the prior's fault) passes through as it is."""
+    try:
+        yield
+    except (InvalidTheta, SimulatorError):
+        raise
+    except (Exception, SystemExit, GeneratorExit) as exc:  # a user's simulator's code
+        raise SimulatorError(f"{what} failed: {owner} raised {raised(exc)}") from None
+
+
+def compute_checked(job: TicketJob, k0: int, k1: int) -> TicketResults:
+    """:func:`compute_tickets`, with the simulator's errors and non-finite results refused."""
+    with simulator_errors(f"tickets [{k0}, {k1})", job.simulator.name):
+        res = compute_tickets(job, k0, k1)
+    check_finite(res, k0, k1, job.simulator.name)
+    return res
 
 
 def check_finite(res: TicketResults, k0: int, k1: int, owner: str) -> None:

@@ -90,3 +90,32 @@ class RareNan(Pendulum):
 class ShortThetaStar(Pendulum):
     name = "short-theta-star"
     theta_star = Pendulum.theta_star[:-1]
+
+
+class RareRaise(Pendulum):
+    """Raises in a narrow band of m, which the contract check's few rows miss."""
+
+    name = "rare-raise"
+
+    def step(self, theta, state, action, u):
+        if np.any((theta[:, 0] > 2.60) & (theta[:, 0] < 2.66)):
+            raise RuntimeError("my model blows up here")
+        return super().step(theta, state, action, u)
+
+
+class SysExit(Pendulum):
+    name = "sys-exit"
+
+    def reset(self, theta, u):
+        raise SystemExit(0)
+
+
+class RareSysExit(Pendulum):
+    """SystemExit in a narrow band of m (not at θ*): on a sampler, mid-job."""
+
+    name = "rare-sys-exit"
+
+    def step(self, theta, state, action, u):
+        if np.any((theta[:, 0] > 2.60) & (theta[:, 0] < 2.66)):
+            raise SystemExit(3)
+        return super().step(theta, state, action, u)

@@ -38,6 +38,7 @@ from abcrl.rejection import NoModelAccepted
 from abcrl.sequential import SolveSettings
 from abcrl.services.coordinator.api import solve_on_cluster
 from abcrl.services.coordinator.errors import JobRefused, JobTimeout
+from abcrl.tickets import SimulatorError
 
 
 def add(sub) -> None:
@@ -223,6 +224,9 @@ def _online(args: argparse.Namespace, log, journal: Journal | None) -> int:
     except (ConnectError, NoModelAccepted, JobTimeout, JobRefused) as exc:
         print(f"abcrl online: round {len(loop.rounds) + 1}: {exc}", file=sys.stderr)
         return 1
+    except SimulatorError as exc:  # e.g. in a round's features pilot: as solve says it
+        print(f"abcrl online: round {len(loop.rounds) + 1}: {exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         resume = options.resume_command("online", loop_id, args)
         again = f"; {resume} goes on" if journaled[0] else ""

@@ -27,6 +27,7 @@ from abcrl.services.common import setup_logging
 from abcrl.services.coordinator.api import JobElsewhere, solve_on_cluster
 from abcrl.services.coordinator.cluster import LocalCluster
 from abcrl.services.coordinator.errors import JobRefused, JobTimeout
+from abcrl.tickets import SimulatorError
 
 #: A local cluster's processes by default: one sampler per core of a 2-core laptop.
 SAMPLERS, PLANNERS = 2, 1
@@ -184,6 +185,9 @@ def _run(args: argparse.Namespace, log, journal: Journal | None) -> int:
     except (ConnectError, NoModelAccepted, JobTimeout, JobRefused) as exc:
         print(f"abcrl run: {exc}", file=sys.stderr)
         return 1
+    except SimulatorError as exc:  # here, e.g. in the features pilot: as solve says it
+        print(f"abcrl run: {exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         if progress is not None:
             sys.stderr.write("\n")  # off the progress line

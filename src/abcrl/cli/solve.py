@@ -11,7 +11,7 @@ from abcrl.cli.output import keep_for_out, print_result
 from abcrl.envs.valid import InvalidTheta
 from abcrl.rejection import NoModelAccepted
 from abcrl.sequential import solve
-from abcrl.tickets import NonFiniteTickets
+from abcrl.tickets import SimulatorError
 
 
 def add(sub) -> None:
@@ -43,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
     except InvalidTheta as exc:  # e.g. a prior whose draws overflow to inf
         print(f"abcrl solve: the prior drew an invalid model: {exc}", file=sys.stderr)
         return 2
-    except NonFiniteTickets as exc:  # a simulator's NaN the contract check's rows missed
+    except SimulatorError as exc:  # a simulator's error or NaN the contract's rows missed
         print(f"abcrl solve: {exc}", file=sys.stderr)
         return 2
     written = write_out(result)

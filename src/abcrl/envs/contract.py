@@ -24,7 +24,6 @@ sensitivity       each θ component changes some start state, next state, reward
 
 from __future__ import annotations
 
-import traceback
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -34,6 +33,7 @@ import numpy as np
 from abcrl.envs.base import Simulator
 from abcrl.envs.valid import InvalidTheta
 from abcrl.priors import Prior
+from abcrl.tickets import raised
 
 #: Rows per check, steps per episode checked, and θ values tried per component.
 ROWS, STEPS, VALUES = 16, 20, 5
@@ -117,13 +117,8 @@ def _call(sim: Simulator, method: str, *args: np.ndarray) -> Any:
     fn: Callable = getattr(sim, method)
     try:
         return fn(*(np.array(a, order="F") for a in args))
-    except Exception as exc:  # a user's code: any error is the simulator's
-        text = str(exc).splitlines()[0] if str(exc) else ""
-        frames = traceback.extract_tb(exc.__traceback__)
-        where = f" (at {frames[-1].filename}:{frames[-1].lineno})" if frames else ""
-        raise ContractError(
-            f"{sim.name}.{method} raised {type(exc).__name__}: {text[:300]}{where}"
-        ) from None
+    except (Exception, SystemExit, GeneratorExit) as exc:  # a user's code: the simulator's
+        raise ContractError(f"{sim.name}.{method} raised {raised(exc)}") from None
 
 
 def _array(

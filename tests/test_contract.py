@@ -24,6 +24,9 @@ BROKEN = [
     (broken.Raises, r"raises\.step raised KeyError: 'velocity' \(at .*broken\.py:\d+\)"),
     (broken.ShortThetaStar, r"ShortThetaStar\.theta_star has 5 values for the 6 param_names"),
     (broken.SysExit, r"sys-exit\.reset raised SystemExit: 0 \(at "),
+    (broken.MutatesTheta, r"mutates-theta\.step changed its θ argument"),
+    (broken.BadBounds, r"bad-bounds\.state_bounds returned low bounds of shape \(16, 1\)"),
+    (broken.StringRewardRange, r"StringRewardRange\.reward_range is \('0', '1'\)"),
     (broken.UnusedParameter, r"θ component 'colour' changes nothing: .*colour = 0\.5"),
 ]
 

@@ -55,6 +55,10 @@ def load_class(path: str, allow: Allow, base: type, what: str, refused: type = N
         cls = getattr(importlib.import_module(module), name)
     except (ImportError, AttributeError) as exc:
         raise ValueError(f"cannot load {what} {path!r}: {exc}") from None
+    except Exception as exc:  # the module's own code failed as it was imported
+        raise ValueError(
+            f"cannot load {what} {path!r}: importing {module} raised {type(exc).__name__}: {exc}"
+        ) from None
     if not (isinstance(cls, type) and issubclass(cls, base)):
         raise ValueError(f"{path} is not a subclass of {base.__module__}.{base.__name__}")
     return cls

@@ -119,3 +119,27 @@ class RareSysExit(Pendulum):
         if np.any((theta[:, 0] > 2.60) & (theta[:, 0] < 2.66)):
             raise SystemExit(3)
         return super().step(theta, state, action, u)
+
+
+class MutatesTheta(Pendulum):
+    """Scales θ in place: the engine's next step would read the changed θ."""
+
+    name = "mutates-theta"
+
+    def step(self, theta, state, action, u):
+        out = super().step(theta, state, action, u)
+        theta *= 1.5
+        return out
+
+
+class BadBounds(Pendulum):
+    name = "bad-bounds"
+
+    def state_bounds(self, theta):
+        low, high = super().state_bounds(theta)
+        return low[..., :1], high[..., :1]
+
+
+class StringRewardRange(Pendulum):
+    name = "string-reward-range"
+    reward_range = ("0", "1")

@@ -34,16 +34,22 @@ class LocalCluster(contextlib.AbstractContextManager):
         samplers: int = 2,
         planners: int = 1,
         *,
-        allow: tuple[str, ...] | list[str] = (),
+        allow: str | tuple[str, ...] | list[str] = (),
         verbose: bool = False,
     ) -> None:
+        for name, n in (("samplers", samplers), ("planners", planners)):
+            if not isinstance(n, int) or isinstance(n, bool):
+                raise TypeError(f"{name} must be an integer, got {n!r}")
+        allow = (allow,) if isinstance(allow, str) else tuple(allow)
         self._processes = _Processes(samplers, planners, verbose=verbose, allow=list(allow))
-        self.allow = tuple(allow)
+        self.allow = allow
         self._stack: contextlib.ExitStack | None = None
         self._session = None
         self.endpoint = ""
 
     def __enter__(self) -> LocalCluster:
+        if self._stack is not None:
+            raise RuntimeError("this LocalCluster is already running; make another")
         with contextlib.ExitStack() as stack:
             self.endpoint = stack.enter_context(self._processes)
             conf = client_config([self.endpoint], config_file=None, lease_ms=None)

@@ -105,7 +105,12 @@ def _doc(
         if key == "prior" and isinstance(value, Prior):
             prior = value
         elif key in TABLES:
+            if not isinstance(value, Mapping):
+                kind = "a dict of [prior.NAME] tables, or a Prior" if key == "prior" else "a dict"
+                raise TypeError(f"{key} must be {kind}, got {type(value).__name__}")
             doc[key] = dict(value)
+        elif key == "data" and not isinstance(value, (str, Path)):
+            raise TypeError(f"data must be a path to a log (.npz or .jsonl), got {value!r}")
         else:
             table, field = FIELDS[key]
             target = doc if not table else doc.setdefault(table, {})

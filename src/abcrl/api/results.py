@@ -142,7 +142,8 @@ class Result:
             else:
                 raise OutDirError("this result has nothing to write")
         except OutDirError as exc:  # the folder rules are --out's: said in Python's words
-            text = str(exc).replace("give --force", "give force=True").replace("--out ", "")
+            text = str(exc).removeprefix("--out ").replace("give --force", "give force=True")
+            text = text.replace("an earlier --out", "an earlier save or --out")
             raise OutDirError(text) from None
         return Path(out)
 
@@ -167,7 +168,14 @@ def load(out: str | Path) -> Result:
     except report.ReportError as exc:
         raise report.ReportError(str(exc).replace("write one with --out", "not a folder that "
                                                   "result.save(DIR) or --out DIR wrote")) from None
-    return Result(result, run, post, tickets, policy_from_npz(policy), source=out)
+    except EOFError:
+        raise report.ReportError(f"{out}: unreadable (an empty .npz file)") from None
+    try:
+        return Result(result, run, post, tickets, policy_from_npz(policy), source=out)
+    except (KeyError, TypeError, ValueError, IndexError) as exc:  # a hand-edited folder
+        raise report.ReportError(
+            f"{out}: unreadable: its files do not hold a result ({type(exc).__name__}: {exc})"
+        ) from None
 
 
 def _encode_spec(job_id: str, job) -> bytes:

@@ -106,7 +106,13 @@ def make(name: str, allow: Allow = ANY, config: dict | None = None) -> Simulator
             f"simulator {name!r} (module {module}) is not allowed here "
             f"(allowed: {allow.describe()}); start the worker with --allow {module}"
         )
-    return load_class(path, allow, Simulator, "simulator", SimulatorNotAllowed)()
+    cls = load_class(path, allow, Simulator, "simulator", SimulatorNotAllowed)
+    try:
+        return cls()
+    except Exception as exc:  # a user's class that cannot be made (abstract, or it raises)
+        raise ValueError(
+            f"simulator {name!r}: {path}() raised {type(exc).__name__}: {exc}"
+        ) from None
 
 
 def config_of(sim: Simulator) -> dict | None:

@@ -75,6 +75,7 @@ def check(
     prior = prior or sim.default_prior()
     rng = np.random.default_rng(seed)
     theta = np.asfortranarray(prior.sample(rng, rows))
+    _bounds(sim, theta)
     try:
         sim.check_theta(theta)
     except InvalidTheta as exc:  # the prior's fault, not the simulator's: said as such
@@ -96,29 +97,46 @@ def declarations(sim: Simulator) -> None:
             f"{owner}.theta_star has {len(sim.theta_star)} values for the "
             f"{len(sim.param_names)} param_names ({', '.join(sim.param_names)})"
         )
+    if not all(_real(v) for v in sim.theta_star):
+        raise ContractError(f"{owner}.theta_star is {sim.theta_star!r}; expected finite numbers")
     if not sim.state_names:
         raise ContractError(f"{owner}.state_names is empty: a state needs at least one number")
-    if not (isinstance(sim.n_actions, int) and sim.n_actions >= 1):
-        raise ContractError(f"{owner}.n_actions is {sim.n_actions!r}; expected an integer ≥ 1")
-    try:
-        lo, hi = (float(x) for x in sim.reward_range)
-        ok = np.isfinite(lo) and np.isfinite(hi) and lo < hi
-    except (TypeError, ValueError):
-        ok = False
-    if not ok:
+    n = sim.n_actions
+    if not (isinstance(n, (int, np.integer)) and not isinstance(n, bool) and n >= 1):
+        raise ContractError(f"{owner}.n_actions is {n!r}; expected an integer ≥ 1")
+    rr = sim.reward_range
+    ok = isinstance(rr, (tuple, list)) and len(rr) == 2 and all(_real(x) for x in rr)
+    if not (ok and rr[0] < rr[1]):
         raise ContractError(
             f"{owner}.reward_range is {sim.reward_range!r}; expected (r_min, r_max), finite, "
             "with r_min < r_max"
         )
 
 
+def _real(x: Any) -> bool:
+    """A finite real number (not a bool, not a string)."""
+    return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, bool) and (
+        bool(np.isfinite(x))
+    )
+
+
 def _call(sim: Simulator, method: str, *args: np.ndarray) -> Any:
-    """The simulator's method on copies of ``args`` (it must not need them unchanged)."""
+    """The simulator's method on copies of ``args``; it must leave them as they were (the
+    engine passes its own arrays, and a row's next step reads them)."""
     fn: Callable = getattr(sim, method)
+    copies = [np.array(a, order="F") for a in args]
     try:
-        return fn(*(np.array(a, order="F") for a in args))
+        out = fn(*copies)
     except (Exception, SystemExit, GeneratorExit) as exc:  # a user's code: the simulator's
         raise ContractError(f"{sim.name}.{method} raised {raised(exc)}") from None
+    names = ("θ", "states", "actions", "uniforms") if method == "step" else ("θ", "uniforms")
+    for name, a, c in zip(names, args, copies, strict=False):
+        if not np.array_equal(a, c, equal_nan=True):
+            raise ContractError(
+                f"{sim.name}.{method} changed its {name} argument; it must leave its inputs "
+                "as they are (copy before changing them)"
+            )
+    return out
 
 
 def _array(
@@ -149,6 +167,22 @@ def _array(
             f"(row {row}) from finite inputs"
         )
     return a
+
+
+def _bounds(sim: Simulator, theta: np.ndarray) -> None:
+    """state_bounds gives two (n, D) arrays of numbers (the box is checked by check_theta)."""
+    out = _call(sim, "state_bounds", theta)
+    if not isinstance(out, tuple) or len(out) != 2:
+        raise ContractError(
+            f"{sim.name}.state_bounds returned {type(out).__name__}; expected a tuple (low, high)"
+        )
+    for what, b in zip(("low bounds", "high bounds"), out, strict=True):
+        a = np.asarray(b) if not isinstance(b, np.ndarray) else b
+        if a.shape != (theta.shape[0], sim.state_dim) or a.dtype.kind not in "fiu":
+            raise ContractError(
+                f"{sim.name}.state_bounds returned {what} of shape {a.shape} and dtype "
+                f"{a.dtype}; expected numbers of shape ({theta.shape[0]}, {sim.state_dim})"
+            )
 
 
 def _reset(sim: Simulator, theta: np.ndarray, u: np.ndarray) -> np.ndarray:

@@ -75,7 +75,11 @@ class GymSimulator(Simulator):
             ) from None
 
         self.env_id = env_id
-        made = gymnasium.make(env_id)
+        try:
+            made = gymnasium.make(env_id)
+        except Exception as exc:  # gymnasium's own errors (unknown id, deprecated…)
+            why = f"{type(exc).__name__}: {exc}"
+            raise ValueError(f"gymnasium cannot make {env_id!r}: {why}") from None
         self._env = made.unwrapped
         self._kwargs = dict(getattr(made.spec, "kwargs", None) or {})
         space = self._env.observation_space

@@ -46,11 +46,11 @@ def test_saving_over_an_earlier_run_needs_force(tmp_path):
 
 
 def test_junk_keywords_and_hand_edited_folders_are_refused_naming_what(tmp_path):
-    with pytest.raises(TypeError, match="prior must be a dict of .prior.NAME. tables, or a Prior"):
+    with pytest.raises(TypeError, match=r"prior must be a dict of .prior.NAME. tables, or a Prior"):
         abcrl.solve("pendulum", prior="junk")
     with pytest.raises(TypeError, match="data must be a path to a log"):
         abcrl.solve("pendulum", data=None)
-    with pytest.raises(ValueError, match="give exactly one of n_dat .* and data"):
+    with pytest.raises(ValueError, match=r"give exactly one of n_dat .* and data"):
         abcrl.solve("pendulum", n_dat=5, data="log.jsonl")
     result = abcrl.solve("pendulum", n_dat=5, n_sam=50, accept=5, nearest=True, n_rol=50,
                          eval_episodes=5, statistic="utility")  # fmt: skip
@@ -58,5 +58,5 @@ def test_junk_keywords_and_hand_edited_folders_are_refused_naming_what(tmp_path)
     (tmp_path / "a" / "result.json").write_text("[]")
     with pytest.raises(ValueError, match="unreadable: its files do not hold a result"):
         abcrl.load(tmp_path / "a")
-    with pytest.raises(ValueError, match="not a folder; give one that result.save"):
+    with pytest.raises(ValueError, match=r"not a folder; give one that result\.save"):
         abcrl.load(tmp_path / "nowhere")

@@ -170,7 +170,10 @@ def load(out: str | Path) -> Result:
                                                   "result.save(DIR) or --out DIR wrote")) from None
     except EOFError:
         raise report.ReportError(f"{out}: unreadable (an empty .npz file)") from None
+    needed = {"env", "seed", "values", "accepted", "epsilon"}
     try:
+        if not (isinstance(result, dict) and needed <= result.keys() and isinstance(run, dict)):
+            raise ValueError("result.json or run.json is not a result's")
         return Result(result, run, post, tickets, policy_from_npz(policy), source=out)
     except (KeyError, TypeError, ValueError, IndexError) as exc:  # a hand-edited folder
         raise report.ReportError(

@@ -185,6 +185,8 @@ def test_the_state_is_unwrapped_state_not_the_observation():
 def test_a_job_file_may_declare_derived_constants_as_arithmetic(tmp_path):
     from abcrl.envs.gym_adapter import GymSimulator
 
+    with pytest.raises(ValueError, match="params names 'length' twice"):
+        GymSimulator("CartPole-v1", ["length", "length"])  # it was "changes nothing"
     found = GymSimulator("CartPole-v1", ["masscart", "masspole"]).derived()  # by its __init__
     assert found == {"masscart": ["total_mass"], "masspole": ["polemass_length", "total_mass"]}
     sim = GymSimulator("CartPole-v1", ["masscart"], derive={"total_mass": "masscart + 2 * 0.05"})

@@ -87,6 +87,9 @@ class GymSimulator(Simulator):
             raise ValueError(f"{env_id}: abcrl needs a Discrete action space")
         if not isinstance(space, gymnasium.spaces.Box) or len(space.shape) != 1:
             raise ValueError(f"{env_id}: abcrl needs a 1-D Box observation space")
+        twice = sorted({p for p in params if list(params).count(p) > 1})
+        if twice:
+            raise ValueError(f"{env_id}: params names {', '.join(map(repr, twice))} twice")
         for p in params:
             if not isinstance(getattr(self._env, p, None), (int, float)):
                 raise ValueError(f"{env_id}: {p!r} is not a numeric attribute of the environment")

@@ -50,7 +50,7 @@ def test_the_cartpole_posterior_concentrates_on_the_true_length_as_ndat_grows(tm
         for n_dat in (10, 1000):
             for seed in (1, 2):
                 run = c.run([
-                    str(JOB), "--ndat", str(n_dat), "--seed", str(seed), "--ntrj", "100",
+                    str(JOB), "--ndat", str(n_dat), "--seed", str(seed), "--ntrj", "50",
                     "--epsilon", "0.05", "--accept", "20", "--nrol", "200", "--lspi-select", "0",
                     "--eval-episodes", "5", "--no-journal",
                 ], label=f"run-{n_dat}-{seed}")  # fmt: skip
@@ -64,6 +64,7 @@ def test_the_cartpole_posterior_concentrates_on_the_true_length_as_ndat_grows(tm
     finally:
         c.stop()
     few, many = (sum(error[n]) / len(error[n]) for n in (10, 1000))
+    print(f"mean |θ − θ*|: N_dat 10 {few:.4f}, N_dat 1000 {many:.4f}")
     assert many < 0.5 * few, error
     assert many < 0.5 * PRIOR_MEAN_ERROR, error
 

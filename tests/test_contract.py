@@ -146,3 +146,15 @@ def test_a_simulator_that_raises_systemexit_does_not_take_the_sampler_with_it(
         assert sampler.p.poll() is None
     finally:
         c.stop()
+
+
+def test_a_simulator_that_never_returns_is_said_to_hang_not_waited_on(monkeypatch):
+    import time
+
+    from abcrl.envs import contract
+
+    monkeypatch.setattr(contract, "CALL_SECONDS", 0.5)
+    started = time.monotonic()
+    with pytest.raises(ContractError, match=r"hangs\.reset did not return within 0\.5 s on 16"):
+        check(broken.Hangs())
+    assert time.monotonic() - started < 5

@@ -143,3 +143,14 @@ class BadBounds(Pendulum):
 class StringRewardRange(Pendulum):
     name = "string-reward-range"
     reward_range = ("0", "1")
+
+
+class Hangs(Pendulum):
+    """reset waits on something that never comes."""
+
+    name = "hangs"
+
+    def reset(self, theta, u):
+        import time
+
+        time.sleep(3600)

@@ -24,7 +24,11 @@ sensitivity       each θ component changes some start state, next state, reward
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import contextlib
+import signal
+import threading
+import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -37,6 +41,9 @@ from abcrl.tickets import raised
 
 #: Rows per check, steps per episode checked, and θ values tried per component.
 ROWS, STEPS, VALUES = 16, 20, 5
+#: The longest one call on the check's few rows may take: a simulator that waits on
+#: something forever is said so, not waited on (main thread only, where a timer can stop it).
+CALL_SECONDS = 60.0
 
 
 class ContractError(ValueError):
@@ -126,7 +133,10 @@ def _call(sim: Simulator, method: str, *args: np.ndarray) -> Any:
     fn: Callable = getattr(sim, method)
     copies = [np.array(a, order="F") for a in args]
     try:
-        out = fn(*copies)
+        with _time_limit(f"{sim.name}.{method}", args[0].shape[0]):
+            out = fn(*copies)
+    except ContractError:
+        raise
     except (Exception, SystemExit, GeneratorExit) as exc:  # a user's code: the simulator's
         raise ContractError(f"{sim.name}.{method} raised {raised(exc)}") from None
     names = ("θ", "states", "actions", "uniforms") if method == "step" else ("θ", "uniforms")
@@ -137,6 +147,34 @@ def _call(sim: Simulator, method: str, *args: np.ndarray) -> Any:
                 "as they are (copy before changing them)"
             )
     return out
+
+
+@contextlib.contextmanager
+def _time_limit(what: str, rows: int) -> Iterator[None]:
+    """ContractError if the block outlasts CALL_SECONDS (a SIGALRM timer; off the main
+    thread, or where there is no such signal, no limit)."""
+    usable = hasattr(signal, "setitimer") and threading.current_thread() is threading.main_thread()
+    if not usable:
+        yield
+        return
+
+    def expired(signum, frame):
+        raise ContractError(
+            f"{what} did not return within {CALL_SECONDS:g} s on {rows} rows: a simulator "
+            "must return (is it waiting for something?)"
+        )
+
+    previous = signal.signal(signal.SIGALRM, expired)
+    started = time.monotonic()
+    delay, interval = signal.setitimer(signal.ITIMER_REAL, CALL_SECONDS)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+        if delay > 0:  # someone else's timer (pytest-timeout's, say): give back what is left
+            left = max(delay - (time.monotonic() - started), 1e-3)
+            signal.setitimer(signal.ITIMER_REAL, left, interval)
 
 
 def _array(

@@ -186,6 +186,8 @@ def test_the_state_is_unwrapped_state_not_the_observation():
 def test_a_job_file_may_declare_derived_constants_as_arithmetic(tmp_path):
     from abcrl.envs.gym_adapter import GymSimulator
 
+    with pytest.raises(ValueError, match=r"theta_star has 2 values for the 1 params \(length\)"):
+        GymSimulator("CartPole-v1", ["length"], theta_star=[0.5, 1.0])  # it was a zip() error
     with pytest.raises(ValueError, match="params names 'length' twice"):
         GymSimulator("CartPole-v1", ["length", "length"])  # it was "changes nothing"
     found = GymSimulator("CartPole-v1", ["masscart", "masspole"]).derived()  # by its __init__

@@ -60,3 +60,11 @@ def test_junk_keywords_and_hand_edited_folders_are_refused_naming_what(tmp_path)
         abcrl.load(tmp_path / "a")
     with pytest.raises(ValueError, match=r"not a folder; give one that result\.save"):
         abcrl.load(tmp_path / "nowhere")
+
+
+def test_the_diagnostics_warnings_reach_python_as_warnings():
+    from abcrl.api.results import DiagnosticsWarning
+
+    with pytest.warns(DiagnosticsWarning, match="the statistic does not discriminate"):
+        abcrl.solve("pendulum", n_dat=20, statistic="hoeffding", n_sam=100, n_rol=50,
+                    eval_episodes=5)  # fmt: skip

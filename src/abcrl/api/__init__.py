@@ -13,7 +13,7 @@ from typing import Any
 from abcrl.api.cluster import LocalCluster
 from abcrl.api.jobs import make_job
 from abcrl.api.online import Online, make_online
-from abcrl.api.results import Posterior, Result, load
+from abcrl.api.results import Posterior, Result, load, warn
 from abcrl.files.outdir import FinishedRun
 from abcrl.sequential import solve as _solve
 
@@ -36,7 +36,7 @@ def solve(simulator: str | Path, /, **fields: Any) -> Result:
         on_abc=lambda abc, planned: kept.update(abc=abc, planned=planned),
     )  # fmt: skip
     prior = job.prior or job.sim.default_prior()
-    return Result.of(FinishedRun(result, kept["abc"], kept["planned"], job.sim, prior))
+    return warn(Result.of(FinishedRun(result, kept["abc"], kept["planned"], job.sim, prior)))
 
 
 def online(simulator: str | Path, /, **fields: Any) -> Online:

@@ -15,7 +15,7 @@ from typing import Any
 from abcrl import envs
 from abcrl.api.jobs import make_job
 from abcrl.api.online import Online, make_online
-from abcrl.api.results import Result
+from abcrl.api.results import Result, warn
 from abcrl.files.outdir import FinishedRun
 from abcrl.net.session import client_config, open_session
 from abcrl.services.coordinator.api import solve_on_cluster
@@ -75,7 +75,7 @@ class LocalCluster(contextlib.AbstractContextManager):
             on_abc=lambda abc, planned: kept.update(abc=abc, planned=planned),
         )  # fmt: skip
         prior = job.prior or job.sim.default_prior()
-        return Result.of(FinishedRun(result, kept["abc"], kept["planned"], job.sim, prior))
+        return warn(Result.of(FinishedRun(result, kept["abc"], kept["planned"], job.sim, prior)))
 
     def online(self, simulator: str | Path, /, *, timeout: float = 60.0, **fields: Any) -> Online:
         """An online loop whose rounds run on the cluster (keywords as :func:`abcrl.online`'s)."""

@@ -8,6 +8,7 @@
 from __future__ import annotations
 
 import shutil
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -154,6 +155,17 @@ class Result:
         policy |= {"k": np.array(d["basis"]["k"]), "weights": np.asarray(d["weights"])}
         loaded = (self._result, self._run, self._post, self._tickets, policy)
         return report.figures(loaded, map_axes)
+
+
+class DiagnosticsWarning(UserWarning):
+    """A result's diagnostics found that the inference learnt little (result.diagnostics)."""
+
+
+def warn(result: Result) -> Result:
+    """Each of the diagnostics' warnings as a Python warning, as the CLI prints them."""
+    for text in result.diagnostics.get("warnings", []):
+        warnings.warn(text, DiagnosticsWarning, stacklevel=3)
+    return result
 
 
 def load(out: str | Path) -> Result:

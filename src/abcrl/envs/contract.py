@@ -219,7 +219,8 @@ def _bounds(sim: Simulator, theta: np.ndarray) -> None:
         if a.shape != (theta.shape[0], sim.state_dim) or a.dtype.kind not in "fiu":
             raise ContractError(
                 f"{sim.name}.state_bounds returned {what} of shape {a.shape} and dtype "
-                f"{a.dtype}; expected numbers of shape ({theta.shape[0]}, {sim.state_dim})"
+                f"{a.dtype}; expected numbers of shape ({theta.shape[0]}, {sim.state_dim}), "
+                f"{sim.state_dim} = len(state_names) (are state_names the state's?)"
             )
 
 

@@ -95,6 +95,11 @@ class GymSimulator(Simulator):
                 raise ValueError(f"{env_id}: {p!r} is not a numeric attribute of the environment")
         self.name = PREFIX + env_id
         self.param_names = tuple(params)
+        if theta_star is not None and len(theta_star) != len(params):
+            raise ValueError(
+                f"{env_id}: theta_star has {len(theta_star)} values for the {len(params)} "
+                f"params ({', '.join(params)})"
+            )
         self.theta_star = tuple(
             float(getattr(self._env, p)) for p in params
         ) if theta_star is None else tuple(float(x) for x in theta_star)  # fmt: skip

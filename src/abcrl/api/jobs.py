@@ -16,13 +16,11 @@ from pathlib import Path
 from typing import Any
 
 from abcrl import envs
-from abcrl.envs import contract
 from abcrl.files.datafile import load_history
-from abcrl.files.jobfile import JobFileError, check_prior, job_from_doc
+from abcrl.files.jobfile import JobFileError, check_model, job_from_doc
 from abcrl.priors import Prior
 from abcrl.rollout import Episodes
 from abcrl.sequential import SolveSettings
-from abcrl.tickets import check_model_work
 
 #: keyword → (table, field) of the job file.
 FIELDS: dict[str, tuple[str, str]] = {
@@ -70,9 +68,7 @@ def make_job(simulator: str | Path, fields: Mapping[str, Any]) -> Job:
         sim = envs.make(job.simulator, config=job.simulator_config)
     except ImportError as exc:
         raise ValueError(f"{where}: simulator {job.simulator!r} cannot be made: {exc}") from None
-    prior = check_prior(prior if prior is not None else job.prior, sim, where)
-    check_model_work(sim, prior or sim.default_prior(), settings.n_trj, settings.horizon)
-    contract.check(sim, prior)
+    prior = check_model(sim, prior if prior is not None else job.prior, settings, where)
     data = None
     if job.data is not None:
         data = load_history(job.data, sim, gamma=settings.gamma, horizon=settings.horizon)

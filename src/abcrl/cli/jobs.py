@@ -18,14 +18,12 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 from abcrl import envs
-from abcrl.envs import contract
 from abcrl.files.datafile import DataFileError, load_history
-from abcrl.files.jobfile import check_prior, load_job
+from abcrl.files.jobfile import check_model, load_job
 from abcrl.files.journal import Journal, JournaledJob, JournalError
 from abcrl.priors import prior_from_spec
 from abcrl.rollout import Episodes
 from abcrl.sequential import SolveSettings, logged_policies
-from abcrl.tickets import check_model_work
 
 
 class UsageError(ValueError):
@@ -126,14 +124,7 @@ def resolve_job(args: argparse.Namespace):
         if not env_in_file:
             raise
         raise ValueError(f"{args.job}: simulator = {env!r}: {exc}") from None
-    contract.declarations(sim)  # before anything reads them (the default prior, θ*)
-    prior = check_prior(prior, sim, str(args.job) if args.job else "the job")
-    where = f"{args.job}: " if args.job else ""
-    try:  # a prior that can draw a non-model, or tickets of unbounded work: before any work
-        check_model_work(sim, prior or sim.default_prior(), settings.n_trj, settings.horizon)
-    except ValueError as exc:
-        raise ValueError(f"{where}{exc}") from None
-    contract.check(sim, prior)  # a simulator that breaks its interface: said here, in one line
+    prior = check_model(sim, prior, settings, str(args.job) if args.job else None)
     data = None
     if data_file:
         try:

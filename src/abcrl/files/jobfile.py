@@ -31,12 +31,14 @@ from typing import Any
 
 from abcrl import envs
 from abcrl.checks import BadValue, check_choice, check_int, check_real
+from abcrl.envs import contract
 from abcrl.limits import MAX_SEED
 from abcrl.lspi import MAX_LSPI_ITERATIONS, MAX_RBF_PER_DIM, LspiSettings
 from abcrl.priors import ALLOWED_DISTRIBUTIONS, IndependentPrior, ParamDistribution, Prior
 from abcrl.rejection import AbcSettings
 from abcrl.sequential import SolveSettings
 from abcrl.statistics import STATISTICS
+from abcrl.tickets import check_model_work
 
 
 class JobFileError(ValueError):
@@ -263,6 +265,23 @@ def _prior(where: str, table: dict | None) -> Prior | None:
         except (TypeError, ValueError) as exc:
             raise JobFileError(f"{where}: {field}: {exc}") from None
     return IndependentPrior(params)
+
+
+def check_model(
+    sim: envs.Simulator, prior: Prior | None, settings: SolveSettings, where: str | None = None
+) -> Prior | None:
+    """Everything about a job's model that can be refused before any work, in one line each
+    (``where``: the job file, or how the job was given): the simulator's declarations, its
+    prior (put in θ's order, which is returned), the work a ticket can cost, and the
+    simulator's contract on a few rows. ``abcrl solve/run/online`` and ``abcrl.solve`` alike."""
+    contract.declarations(sim)  # before anything reads them (the default prior, θ*)
+    prior = check_prior(prior, sim, where or "the job")
+    try:  # a prior that can draw a non-model, or tickets of unbounded work
+        check_model_work(sim, prior or sim.default_prior(), settings.n_trj, settings.horizon)
+    except ValueError as exc:
+        raise ValueError(f"{where}: {exc}" if where else str(exc)) from None
+    contract.check(sim, prior)  # a simulator that breaks its interface
+    return prior
 
 
 def check_prior(prior: Prior | None, sim: envs.Simulator, where: str = "the job") -> Prior | None:

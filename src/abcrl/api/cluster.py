@@ -95,13 +95,10 @@ class LocalCluster(contextlib.AbstractContextManager):
         return loop
 
     def _check_allowed(self, sim: envs.Simulator) -> None:
-        if envs.config_of(sim) is not None:
-            need = "gymnasium"
-        else:
-            path = envs.resolve(envs.spec_of(sim))
-            need = path.split(":")[0] if path else None
-        if need and not any(need == a or need.startswith(a + ".") for a in self.allow):
-            raise ValueError(
-                f"the cluster's workers do not allow {need!r}: "
-                f"start it with LocalCluster(..., allow=[{need!r}])"
-            )
+        allowed = envs.Allow(self.allow)
+        for need in envs.modules_needed(sim):
+            if not allowed.permits(need):
+                raise ValueError(
+                    f"the cluster's workers do not allow {need!r}: "
+                    f"start it with LocalCluster(..., allow=[{need!r}])"
+                )

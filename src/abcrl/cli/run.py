@@ -230,25 +230,9 @@ def cluster_session(args: argparse.Namespace, sim, data) -> Iterator:
         else:
             local = LocalCluster(
                 getattr(args, "samplers", SAMPLERS), getattr(args, "planners", PLANNERS),
-                verbose=args.verbose, allow=allow_for(sim, data),
+                verbose=args.verbose, allow=envs.modules_needed(sim, data),
             )  # fmt: skip
             endpoints = [stack.enter_context(local)]
         conf = client_config(endpoints, config_file=args.config, lease_ms=None)
         yield stack.enter_context(open_session(conf, ", ".join(endpoints)))
 
-
-def allow_for(sim, data=None) -> list[str]:
-    """What a local cluster's workers must allow: a user's simulator's module (or
-    gymnasium), and the modules of users' policies in the log."""
-    if envs.config_of(sim) is not None:
-        modules = ["gymnasium"]
-    else:
-        path = envs.resolve(envs.spec_of(sim))
-        modules = [path.split(":")[0]] if path else []
-    for policy in getattr(data, "policies", ()):
-        d = policy.to_dict()
-        while d.get("kind") == "epsilon-greedy":
-            d = d["base"]
-        if ":" in d.get("kind", "") and d["kind"].split(":")[0] not in modules:
-            modules.append(d["kind"].split(":")[0])
-    return modules

@@ -120,6 +120,23 @@ def config_of(sim: Simulator) -> dict | None:
     return sim.config() if hasattr(sim, "config") and sim.name.startswith(GYM_PREFIX) else None
 
 
+def modules_needed(sim: Simulator, data=None) -> list[str]:
+    """What workers must allow to run a job of ``sim`` on ``data``: a user's simulator's
+    module (or gymnasium), and the modules of users' policies in the log."""
+    if config_of(sim) is not None:
+        modules = ["gymnasium"]
+    else:
+        path = resolve(spec_of(sim))
+        modules = [path.split(":")[0]] if path else []
+    for policy in getattr(data, "policies", ()):
+        d = policy.to_dict()
+        while d.get("kind") == "epsilon-greedy":
+            d = d["base"]
+        if ":" in d.get("kind", "") and d["kind"].split(":")[0] not in modules:
+            modules.append(d["kind"].split(":")[0])
+    return modules
+
+
 def spec_of(sim: Simulator) -> str:
     """The name that makes ``sim`` again in another process."""
     if sim.name.startswith(GYM_PREFIX):
@@ -143,6 +160,7 @@ __all__ = [
     "SimulatorNotAllowed",
     "config_of",
     "make",
+    "modules_needed",
     "names",
     "register",
     "resolve",

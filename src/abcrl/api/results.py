@@ -21,6 +21,7 @@ from abcrl.files.outdir import (
     OutDirError,
     check_out,
     contents,
+    policy_arrays,
     policy_from_npz,
     write_folder,
     write_out,
@@ -150,10 +151,7 @@ class Result:
 
     def figures(self, map_axes: tuple[str, str] | None = None) -> dict[str, Any]:
         """``abcrl report``'s figures as matplotlib figures, by name (needs matplotlib)."""
-        d = self.policy.to_dict()
-        policy = {"low": np.asarray(d["basis"]["low"]), "high": np.asarray(d["basis"]["high"])}
-        policy |= {"k": np.array(d["basis"]["k"]), "weights": np.asarray(d["weights"])}
-        loaded = (self._result, self._run, self._post, self._tickets, policy)
+        loaded = (self._result, self._run, self._post, self._tickets, policy_arrays(self.policy))
         return report.figures(loaded, map_axes)
 
 

@@ -275,15 +275,19 @@ def contents(finished: FinishedRun) -> tuple[dict, dict | None, dict]:
 
 def save_policy(path: Path, policy: Policy) -> None:
     """policy.npz: a linear-greedy policy's basis low/high/k and weights."""
+    _save_npz(path, **policy_arrays(policy))
+
+
+def policy_arrays(policy: Policy) -> dict[str, np.ndarray]:
+    """policy.npz's arrays (low, high, k, weights) of a linear-greedy policy."""
     d = policy.to_dict()
     basis = d["basis"]
-    _save_npz(
-        path,
-        low=np.asarray(basis["low"]),
-        high=np.asarray(basis["high"]),
-        k=np.array(basis["k"]),
-        weights=np.asarray(d["weights"]),
-    )
+    return {
+        "low": np.asarray(basis["low"]),
+        "high": np.asarray(basis["high"]),
+        "k": np.array(basis["k"]),
+        "weights": np.asarray(d["weights"]),
+    }
 
 
 def policy_from_npz(arrays) -> Policy:

@@ -89,8 +89,9 @@ def check(
         raise InvalidTheta(f"the prior drew an invalid model: {exc}") from None
     _episodes(sim, theta, rng)
     done = Checked(rows, STEPS)
+    draws = prior.sample(np.random.default_rng(1), 1000)  # each component's values, and base
     for j, name in enumerate(sim.param_names):
-        done.values[name] = _sensitive(sim, prior, j, name, rng)
+        done.values[name] = _sensitive(sim, draws, j, name, rng)
     return done
 
 
@@ -180,7 +181,7 @@ def _time_limit(what: str, rows: int) -> Iterator[None]:
 def _array(
     sim: Simulator, method: str, what: str, value: Any, shape: tuple[int, ...]
 ) -> np.ndarray:
-    a = np.asarray(value) if not isinstance(value, np.ndarray) else value
+    a = np.asarray(value)
     if a.shape != shape:
         raise ContractError(
             f"{sim.name}.{method} returned {what} of shape {a.shape}; expected {shape} "
@@ -215,7 +216,7 @@ def _bounds(sim: Simulator, theta: np.ndarray) -> None:
             f"{sim.name}.state_bounds returned {type(out).__name__}; expected a tuple (low, high)"
         )
     for what, b in zip(("low bounds", "high bounds"), out, strict=True):
-        a = np.asarray(b) if not isinstance(b, np.ndarray) else b
+        a = np.asarray(b)
         if a.shape != (theta.shape[0], sim.state_dim) or a.dtype.kind not in "fiu":
             raise ContractError(
                 f"{sim.name}.state_bounds returned {what} of shape {a.shape} and dtype "
@@ -284,14 +285,14 @@ def _episodes(sim: Simulator, theta: np.ndarray, rng: np.random.Generator) -> No
 
 
 def _sensitive(
-    sim: Simulator, prior: Prior, j: int, name: str, rng: np.random.Generator
+    sim: Simulator, draws: np.ndarray, j: int, name: str, rng: np.random.Generator
 ) -> list[float]:
-    """The values of θ_j tried; ContractError if none changed anything.
+    """The values of θ_j tried (quantiles of the prior's ``draws``); ContractError if none
+    changed anything.
 
     The other components stay at the prior's median; states are spread over the state
     box and every action is taken from each, with the same uniforms for every value.
     """
-    draws = prior.sample(np.random.default_rng(1), 1000)
     base = np.median(draws, axis=0)
     values = np.unique(np.quantile(draws[:, j], np.linspace(0.02, 0.98, VALUES)))
     thetas = np.repeat(base[None, :], values.size, axis=0)

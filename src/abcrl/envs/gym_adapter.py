@@ -213,13 +213,12 @@ class GymSimulator(Simulator):
                     f"{self.env_id}: {name} has {b.size} entries for a {dim}-component state "
                     "(unwrapped.state)"
                 )
-        same = space.shape == (dim,)
-        lo = given[0] if given[0] is not None else (
-            np.asarray(space.low, np.float64) if same else np.full(dim, -np.inf)
-        )  # fmt: skip
-        hi = given[1] if given[1] is not None else (
-            np.asarray(space.high, np.float64) if same else np.full(dim, np.inf)
-        )  # fmt: skip
+        # The observation's bounds are the state's only when it is the state's size.
+        observed = (space.low, space.high) if space.shape == (dim,) else (-np.inf, np.inf)
+        lo, hi = (
+            b if b is not None else np.broadcast_to(np.asarray(o, np.float64), (dim,))
+            for b, o in zip(given, observed, strict=True)
+        )
         unknown = ~(np.isfinite(lo) & np.isfinite(hi))
         if unknown.any():
             m_lo, m_hi = self._measured_bounds(dim)

@@ -91,7 +91,7 @@ class LocalCluster(contextlib.AbstractContextManager):
             return result
 
         loop = make_online(simulator, dict(fields), solver)
-        self._check_allowed(loop._loop.sim)
+        self._check_allowed(loop.simulator)
         return loop
 
     def _check_allowed(self, sim: envs.Simulator) -> None:

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from abcrl.api.jobs import make_job
+from abcrl.envs.base import Simulator
 from abcrl.online_loop import OnlineLoop, OnlineSettings, Solver, solve_locally
 from abcrl.policies import LinearGreedyPolicy
 from abcrl.rollout import Episodes
@@ -45,6 +46,10 @@ class Online:
     @property
     def policy(self) -> LinearGreedyPolicy | None:
         return self._loop.greedy
+
+    @property
+    def simulator(self) -> Simulator:
+        return self._loop.sim
 
     @property
     def data(self) -> Episodes:

@@ -121,7 +121,10 @@ def test_a_cut_sampler_link_is_survived_and_its_work_redone_once(hosts, tmp_path
         same_answer(result, solve(LONG_JOB))
         # Every ticket counted once: the workers' fresh tickets add up to the total.
         assert sum(w["tickets"] for w in result["workers"].values()) == result["tickets_simulated"]
-        assert result["workers"]["s-2"]["tickets"] > result["workers"]["s-1"]["tickets"] > 0
+        # Both did work; which did more depends on the host's load (s-1 resumes after the
+        # cut), so that is not asserted.
+        assert result["workers"]["s-1"]["tickets"] > 0
+        assert result["workers"]["s-2"]["tickets"] > 0
         assert s1.p.poll() is None  # the cut sampler survived the partition
     finally:
         for proc in reversed(procs):

@@ -206,8 +206,7 @@ def _solved(args: tuple[str, ...]) -> dict:
 def same_answer(a: dict, b: dict) -> None:
     assert a["accepted"] == b["accepted"]
     assert a["epsilon"] == b["epsilon"] and a["rounds"] == b["rounds"]
-    assert a["policy"]["weights"] == b["policy"]["weights"]
-    assert a["policy"]["basis"] == b["policy"]["basis"]
+    assert a["policy"] == b["policy"]
     assert a["values"] == b["values"]
     assert a["diagnostics"] == b["diagnostics"]
 

@@ -21,10 +21,15 @@ def abcrl(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([*ABCRL, *args], capture_output=True, text=True, timeout=600)
 
 
+#: The job file's plan at a third of its rollouts and half its judging: still ≈ 99 (the
+#: file's own settings are docs/gymnasium.md's), in half the time.
+LIGHTER = ("--nrol", "600", "--lspi-select", "10")
+
+
 def test_cartpole_runs_on_two_samplers_as_in_solve_and_plans_better_than_random():
-    solved = abcrl("solve", str(JOB), "--json")
+    solved = abcrl("solve", str(JOB), *LIGHTER, "--json")
     assert solved.returncode == 0, solved.stderr
-    ran = abcrl("run", str(JOB), "--samplers", "2", "--json", "--no-journal")
+    ran = abcrl("run", str(JOB), *LIGHTER, "--samplers", "2", "--json", "--no-journal")
     assert ran.returncode == 0, ran.stderr
     a, b = json.loads(solved.stdout), json.loads(ran.stdout)
     same_answer(a, b)

@@ -26,6 +26,14 @@ MAX_TICKET_STEPS = 10_000_000
 MAX_JOB_TICKETS = 10_000_000
 #: Transitions the planner records and fits, N_rol × H [2000 × 459]; ~300 bytes each.
 MAX_PLAN_TRANSITIONS = 5_000_000
+#: Grid value iteration's Q table, grid points × actions [101² × 3]: it travels in a
+#: plan reply (8 bytes each, under MAX_MESSAGE_BYTES) and is kept with the result.
+MAX_GRID_TABLE = 1 << 20
+#: Values in a job's logged policies' plain forms (a grid policy's Q table, LSPI's
+#: weights): the job spec carries them, ~9 bytes each, under MAX_MESSAGE_BYTES.
+MAX_LOGGED_VALUES = 1_000_000
+#: Models one plan may pool (--plan-models K): each is simulated in the plan.
+MAX_PLAN_MODELS = 64
 #: Transitions of the observed data, N_dat × H [100 × 459]: recorded and fitted by
 #: the LSPI baseline as the planner's rollouts are, so the same limit.
 MAX_DATA_TRANSITIONS = MAX_PLAN_TRANSITIONS

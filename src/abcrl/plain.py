@@ -50,6 +50,15 @@ def from_plain(cls: type[T], d: Any, where: str = "") -> T:
         raise ValueError(f"{where or cls.__name__}: {exc}") from None
 
 
+def count_values(d: Any) -> int:
+    """The values in plain data, containers included (what the wire's budget counts)."""
+    if isinstance(d, dict):
+        return 1 + sum(count_values(v) for v in d.values())
+    if isinstance(d, (list, tuple)):
+        return 1 + sum(count_values(v) for v in d)
+    return 1
+
+
 @cache
 def field_types(cls: type) -> dict[str, type]:
     """Each init field's type: a scalar type or a nested settings class."""

@@ -1,23 +1,72 @@
 """Planning in a model and judging a policy: ABC-LSPI's plan, the LSPI baseline, evaluation.
 
-:func:`plan` is what a planner worker computes for a request; :func:`baseline`
-fits LSPI to the observed episodes; :func:`evaluate` is the value of a policy
-in the real environment. Each draws from its own stream of the job's seed.
+:func:`plan_model` is what a planner worker computes for a request, with the
+planner the job names (:data:`PLANNERS`): :func:`plan` (LSPI, the paper's),
+grid value iteration (abcrl.value_iteration) or fitted Q-iteration (abcrl.fqi)
+on the rollouts LSPI gets. :func:`baseline` fits LSPI to
+the observed episodes; :func:`evaluate` is the value of a policy in the real
+environment. Each draws from its own stream of the job's seed.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Protocol
 
 import numpy as np
 
 from abcrl.basis import RBFBasis
 from abcrl.envs.base import Simulator
+from abcrl.fqi import FqiResult, FqiSettings, fqi
 from abcrl.limits import MAX_PLAN_STEPS, check_simulated_work
 from abcrl.lspi import LspiResult, LspiSettings, lspi
 from abcrl.policies import Policy, RandomPolicy
-from abcrl.rollout import Episodes, episodes_in_model
+from abcrl.rollout import Episodes, episodes_in_model, episodes_in_models
 from abcrl.seeding import Purpose, stream
+from abcrl.value_iteration import GridSettings, value_iteration
+
+#: The planners a job may name; ``lspi`` is the default and the paper's.
+PLANNERS = ("lspi", "value-iteration", "fqi")
+
+
+class Planned(Protocol):
+    """What any planner returns (LspiResult, GridResult, FqiResult)."""
+
+    policy: Policy
+    iterations: int  # LSPI iterations, or value-iteration or FQI sweeps
+    converged: bool
+
+
+def plan_model(
+    sim: Simulator,
+    theta: np.ndarray,
+    *,
+    planner: str,
+    n_rol: int,
+    horizon: int,
+    seed: int,
+    lspi: LspiSettings = LspiSettings(),
+    grid: GridSettings = GridSettings(),
+    fqi: FqiSettings = FqiSettings(),
+    should_stop: Callable[[], bool] | None = None,
+) -> Planned:
+    """The plan of the named planner in μ_θ, or in K models pooled (θ ``(K, P)``: each
+    planner's docstring says how); ValueError for an unknown planner."""
+    if planner == "lspi":
+        return plan(
+            sim, theta, n_rol=n_rol, horizon=horizon, seed=seed, settings=lspi,
+            should_stop=should_stop,
+        )  # fmt: skip
+    if planner == "value-iteration":
+        return value_iteration(
+            sim, theta, gamma=lspi.gamma, seed=seed, settings=grid, should_stop=should_stop
+        )
+    if planner == "fqi":
+        return plan_fqi(
+            sim, theta, n_rol=n_rol, horizon=horizon, seed=seed, gamma=lspi.gamma,
+            settings=fqi, should_stop=should_stop,
+        )  # fmt: skip
+    raise ValueError(f"planner = {planner!r}: must be one of {', '.join(PLANNERS)}")
 
 
 def plan(
@@ -32,50 +81,75 @@ def plan(
 ) -> LspiResult:
     """ABC-LSPI's planning: N_rol random-policy rollouts in μ_θ from uniform states, then LSPI.
 
+    θ of shape ``(K, P)`` pools the rollouts: rollout i is in model i mod K (from a
+    uniform state of that model's box), and the basis spans the union of their boxes.
     ``should_stop`` is asked between LSPI iterations; when it says so the plan ends with
     PlanCancelled (a planner whose requester has given up stops computing).
     """
-    theta = np.asarray(theta, dtype=np.float64)
-    sim.check_theta(theta)
-    check_simulated_work("N_rol", n_rol, horizon, sim.step_cost(theta, theta), MAX_PLAN_STEPS)
-    rollouts = episodes_in_model(
-        sim,
-        theta,
-        n_rol,
-        RandomPolicy(sim.n_actions),
-        stream(seed, Purpose.PLAN),
-        horizon=horizon,
-        gamma=settings.gamma,
-        start="uniform",
-        record=True,
-    )
-    low, high = sim.state_bounds(theta)
-    basis = RBFBasis(low, high, settings.rbf_per_dim)
+    models, rollouts = _rollouts(sim, theta, n_rol=n_rol, horizon=horizon, seed=seed,
+                                 gamma=settings.gamma)  # fmt: skip
+    low, high = sim.state_bounds(models)
+    basis = RBFBasis(low.min(axis=0), high.max(axis=0), settings.rbf_per_dim)
     res = lspi(rollouts.transitions, basis, sim.n_actions, settings, should_stop)
     if settings.select_episodes and not res.converged and res.earlier:
-        res = _best_of_last(sim, theta, res, horizon=horizon, seed=seed, settings=settings)
+        res = _best_of_last(sim, models, res, horizon=horizon, seed=seed, settings=settings)
     return res
+
+
+def plan_fqi(
+    sim: Simulator,
+    theta: np.ndarray,
+    *,
+    n_rol: int,
+    horizon: int,
+    seed: int,
+    gamma: float,
+    settings: FqiSettings = FqiSettings(),
+    should_stop: Callable[[], bool] | None = None,
+) -> FqiResult:
+    """Fitted Q-iteration on the rollouts :func:`plan` gives LSPI (pooled alike for θ
+    ``(K, P)``); its samples and trees draw from the stream (seed, PLAN, 5)."""
+    _, rollouts = _rollouts(sim, theta, n_rol=n_rol, horizon=horizon, seed=seed, gamma=gamma)
+    rng = stream(seed, Purpose.PLAN, 5)
+    return fqi(rollouts.transitions, sim.n_actions, gamma, settings, rng, should_stop)
+
+
+def _rollouts(
+    sim: Simulator, theta: np.ndarray, *, n_rol: int, horizon: int, seed: int, gamma: float
+) -> tuple[np.ndarray, Episodes]:
+    """The models ``(K, P)`` and N_rol random-policy rollouts from uniform states, rollout
+    i in model i mod K, from the stream (seed, PLAN)."""
+    models = np.atleast_2d(np.asarray(theta, dtype=np.float64))
+    sim.check_theta(models)
+    cost = sim.step_cost(models.min(axis=0), models.max(axis=0))
+    check_simulated_work("N_rol", n_rol, horizon, cost, MAX_PLAN_STEPS)
+    rollouts = episodes_in_models(
+        sim, models, n_rol, RandomPolicy(sim.n_actions), stream(seed, Purpose.PLAN),
+        horizon=horizon, gamma=gamma, start="uniform", record=True,
+    )  # fmt: skip
+    return models, rollouts
 
 
 def _best_of_last(
     sim: Simulator,
-    theta: np.ndarray,
+    models: np.ndarray,
     res: LspiResult,
     *,
     horizon: int,
     seed: int,
     settings: LspiSettings,
 ) -> LspiResult:
-    """Judge a non-converged LSPI's last iterates in μ_θ (common random numbers); keep the best.
+    """Judge a non-converged LSPI's last iterates in the planning models (common random
+    numbers); keep the best.
 
     Ties go to the later iterate, so a policy that is as good as the last is
     never swapped for it.
     """
     candidates = (res.policy, *res.earlier)
     values = [
-        episodes_in_model(
+        episodes_in_models(
             sim,
-            theta,
+            models,
             settings.select_episodes,
             pol,
             stream(seed, Purpose.PLAN, 1),

@@ -1,4 +1,5 @@
-"""Policies: the uniformly random one, LSPI's linear greedy one, ε-greedy mixes, users' own.
+"""Policies: the uniformly random one, LSPI's linear greedy one, grid value iteration's
+and fitted Q-iteration's greedy ones, ε-greedy mixes, users' own.
 
 A policy maps a batch of states, plus ``n_uniforms`` uniforms per row, to
 actions. Taking its randomness as uniforms keeps episodes reproducible per row.
@@ -11,7 +12,9 @@ kind              fields
 ================  ==========================================================
 ``random``        ``n_actions``
 ``linear-greedy`` ``basis`` (RBFBasis.to_dict), ``weights`` (n_actions × features)
-``epsilon-greedy`` ``epsilon`` in [0, 1], ``base`` (a random or linear-greedy policy)
+``grid-greedy``   ``grid`` (Grid.to_dict), ``q`` (n_actions × grid points)
+``forest-greedy`` ``n_actions``, ``forest`` (Forest.to_dict: trees over (s, a))
+``epsilon-greedy`` ``epsilon`` in [0, 1], ``base`` (a random or greedy policy)
 ``pkg.mod:Class`` ``params``: a user's Policy subclass, built by its ``from_params``
 ================  ==========================================================
 
@@ -30,6 +33,8 @@ import numpy as np
 from abcrl.allow import ANY, Allow, load_class
 from abcrl.basis import RBFBasis
 from abcrl.checks import check_int, check_real
+from abcrl.forest import Forest
+from abcrl.grid import Grid
 
 
 class Policy(ABC):
@@ -80,6 +85,10 @@ class LinearGreedyPolicy(Policy):
         object.__setattr__(self, "weights", w)
 
     @property
+    def state_dim(self) -> int:
+        return self.basis.dim
+
+    @property
     def n_actions(self) -> int:  # type: ignore[override]
         return self.weights.shape[0]
 
@@ -95,6 +104,84 @@ class LinearGreedyPolicy(Policy):
             "basis": self.basis.to_dict(),
             "weights": self.weights.tolist(),
         }
+
+
+@dataclass(frozen=True)
+class GridGreedyPolicy(Policy):
+    """π(s) = argmax_a Q(s, a), Q interpolated multilinearly from a table on a grid
+    (abcrl.value_iteration); the lowest action wins ties."""
+
+    grid: Grid
+    q: np.ndarray  # (n_actions, grid points)
+    n_uniforms: int = 0
+
+    def __post_init__(self) -> None:
+        q = np.asarray(self.q, dtype=np.float64)
+        if q.ndim != 2 or q.shape[1] != self.grid.n_points or q.shape[0] < 1:
+            raise ValueError(
+                f"q must have shape (n_actions, {self.grid.n_points}) for a grid of "
+                f"{self.grid.cells}^{self.grid.dim} points, got {q.shape}"
+            )
+        if not np.all(np.isfinite(q)):
+            raise ValueError("a grid policy's q values must be finite")
+        object.__setattr__(self, "q", q)
+
+    @property
+    def n_actions(self) -> int:  # type: ignore[override]
+        return self.q.shape[0]
+
+    @property
+    def state_dim(self) -> int:
+        return self.grid.dim
+
+    def q_values(self, states: np.ndarray) -> np.ndarray:
+        return self.grid.interpolate(self.q, states)
+
+    def act(self, states: np.ndarray, u: np.ndarray | None = None) -> np.ndarray:
+        return np.argmax(self.q_values(states), axis=1)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"kind": "grid-greedy", "grid": self.grid.to_dict(), "q": self.q.tolist()}
+
+
+@dataclass(frozen=True)
+class ForestGreedyPolicy(Policy):
+    """π(s) = argmax_a Q(s, a), Q a tree ensemble over (s, a) (abcrl.fqi); the lowest
+    action wins ties."""
+
+    forest: Forest
+    n_actions: int
+    n_uniforms: int = 0
+
+    def __post_init__(self) -> None:
+        check_int("n_actions", self.n_actions, low=1, high=4096)
+        if self.forest.inputs < 2:
+            raise ValueError("a forest policy's trees read the state and the action: ≥ 2 inputs")
+
+    @property
+    def state_dim(self) -> int:
+        return self.forest.inputs - 1
+
+    def q_values(self, states: np.ndarray) -> np.ndarray:
+        states = np.asarray(states, dtype=np.float64)
+        if states.ndim != 2 or states.shape[1] != self.state_dim:
+            raise ValueError(f"states must be (n, {self.state_dim}), got {states.shape}")
+        n = len(states)
+        x = np.empty((n * self.n_actions, self.forest.inputs))
+        x[:, :-1] = np.repeat(states, self.n_actions, axis=0)
+        x[:, -1] = np.tile(np.arange(self.n_actions), n)
+        return self.forest.predict(x).reshape(n, self.n_actions)
+
+    def act(self, states: np.ndarray, u: np.ndarray | None = None) -> np.ndarray:
+        return np.argmax(self.q_values(states), axis=1)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"kind": "forest-greedy", "n_actions": self.n_actions,
+                "forest": self.forest.to_dict()}  # fmt: skip
+
+
+#: What a planner returns: each reads ``state_dim`` state variables and has ``q_values``.
+PlannedPolicy = LinearGreedyPolicy | GridGreedyPolicy | ForestGreedyPolicy
 
 
 @dataclass(frozen=True)
@@ -182,6 +269,8 @@ class UserPolicy(Policy):
 _FIELDS = {
     "random": ("n_actions",),
     "linear-greedy": ("basis", "weights"),
+    "grid-greedy": ("grid", "q"),
+    "forest-greedy": ("n_actions", "forest"),
     "epsilon-greedy": ("epsilon", "base"),
 }
 
@@ -207,6 +296,10 @@ def policy_from_dict(d: dict[str, Any], allow: Allow = ANY) -> Policy:
             return LinearGreedyPolicy(
                 RBFBasis.from_dict(d["basis"]), np.asarray(d["weights"], dtype=np.float64)
             )
+        if kind == "grid-greedy":
+            return GridGreedyPolicy(Grid.from_dict(d["grid"]), np.asarray(d["q"], np.float64))
+        if kind == "forest-greedy":
+            return ForestGreedyPolicy(Forest.from_dict(d["forest"]), d["n_actions"])
         if kind == "epsilon-greedy":
             return EpsilonGreedyPolicy(policy_from_dict(d["base"], allow), d["epsilon"])
     except KeyError as exc:
@@ -225,6 +318,6 @@ def policy_from_dict(d: dict[str, Any], allow: Allow = ANY) -> Policy:
             raise ValueError(f"policy {kind!r}: from_params returned {type(policy).__name__}")
         return policy
     raise ValueError(
-        f"unknown policy kind {kind!r}; allowed: random, linear-greedy, epsilon-greedy, "
-        "package.module:Class"
+        f"unknown policy kind {kind!r}; allowed: random, linear-greedy, grid-greedy, "
+        "forest-greedy, epsilon-greedy, package.module:Class"
     )

@@ -347,3 +347,13 @@ def episodes_in_model(
     """``n`` episodes of one model θ (shape ``(P,)``) from a single stream."""
     rows = np.broadcast_to(np.asarray(theta, dtype=np.float64), (n, sim.n_params))
     return simulate(sim, rows, policy, [rng], **kwargs)
+
+
+def episodes_in_models(
+    sim: Simulator, models: np.ndarray, n: int, policy: Policy, rng: np.random.Generator, **kw
+) -> Episodes:
+    """``n`` episodes from one stream, episode i in model i mod K of ``models`` ``(K, P)``
+    (one model: :func:`episodes_in_model`'s episodes, number for number)."""
+    if models.shape[0] == 1:
+        return episodes_in_model(sim, models[0], n, policy, rng, **kw)
+    return simulate(sim, models[np.arange(n) % models.shape[0]], policy, [rng], **kw)

@@ -28,7 +28,8 @@ field             meaning
 ``parameters``    per parameter: ``posterior_sd``, ``prior_sd``, their ``ratio``
                   (null with too few accepted θ)
                   and a ``verdict``: ``identified`` (≤ 0.5), ``weakly identified``
-                  (≤ 0.85), ``not identified``, ``too few accepted`` (under 5 θ), or
+                  (≤ 0.85), ``not identified``, ``too few accepted`` (under 5 θ, or a weighted
+                  ABC-SMC sample of effective size 1/Σw² under 5), or
                   ``fixed by the prior`` (a prior narrower than rounding: no ratio)
 ``warnings``      one line each, empty when all is well
 ================  ==========================================================
@@ -79,11 +80,13 @@ def diagnose(
     *,
     bound: float,
     nearest: bool = False,
+    weights: np.ndarray | None = None,
 ) -> dict[str, Any]:
     """The result's ``diagnostics`` from the job's ``first`` draws (see the module docstring).
 
     A draw passes below ε, as ε doubling accepts; under the ``nearest`` rule at or below
-    it, ε being the largest distance kept."""
+    it, ε being the largest distance kept. ``weights``: the accepted sample's (ABC-SMC's),
+    for its spread."""
     d = first.distance[first.complete & np.isfinite(first.distance)]
     spread = float(np.subtract(*np.percentile(d, [90, 10]))) if d.size >= 2 else float("nan")
     within = first.distance <= accepted.epsilon if nearest else first.distance < accepted.epsilon
@@ -96,7 +99,7 @@ def diagnose(
             "prior draws. Try --statistic features (or ends), more data, or a logging "
             "policy that explores"
         )
-    parameters = _parameters(accepted, prior, names)
+    parameters = _parameters(accepted, prior, names, weights)
     loose = [n for n, p in parameters.items() if p["verdict"] == "not identified"]
     if loose and not why:
         warnings.append(
@@ -138,19 +141,34 @@ def _why_not(
     return ""
 
 
-def _parameters(accepted: AbcResult, prior: Prior, names: Sequence[str]) -> dict[str, dict]:
+def weighted_moments(
+    theta: np.ndarray, weights: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per column, the sample's mean and sd; weighted by ``weights`` (summing to 1) when
+    given (ABC-SMC's sample)."""
+    if weights is None:
+        return theta.mean(axis=0), theta.std(axis=0)
+    mean = weights @ theta
+    return mean, np.sqrt(np.maximum(weights @ (theta - mean) ** 2, 0.0))
+
+
+def _parameters(
+    accepted: AbcResult, prior: Prior, names: Sequence[str], weights: np.ndarray | None
+) -> dict[str, dict]:
     theta = accepted.posterior.theta
     draws = prior.sample(np.random.default_rng(0), _PRIOR_DRAWS)
     prior_sd = draws.std(axis=0)
     # A prior narrower than rounding pins the parameter: its sd ratio would be noise.
     pinned = prior_sd <= 1e-9 * np.maximum(np.abs(draws.mean(axis=0)), 1e-300)
-    post_sd = theta.std(axis=0)
+    post_sd = weighted_moments(theta, weights)[1]
+    # A weighted sample counts as its effective size, 1/Σw²: one heavy θ is one θ.
+    size = theta.shape[0] if weights is None else 1.0 / float(np.sum(weights**2))
     out = {}
     for j, name in enumerate(names):
         ratio = float(post_sd[j] / prior_sd[j]) if prior_sd[j] > 0 else float("nan")
         if pinned[j]:
             ratio, verdict = float("nan"), "fixed by the prior"
-        elif theta.shape[0] < MIN_ACCEPTED:
+        elif size < MIN_ACCEPTED:
             ratio, verdict = float("nan"), "too few accepted"
         elif ratio <= IDENTIFIED:
             verdict = "identified"

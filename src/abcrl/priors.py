@@ -53,6 +53,11 @@ class Prior(ABC):
     def to_spec(self) -> dict[str, Any]:
         """Plain data that :func:`prior_from_spec` turns back into this prior."""
 
+    @abstractmethod
+    def log_density(self, theta: np.ndarray) -> np.ndarray:
+        """log π(θ) up to a constant, shape ``(n,)`` for θ ``(n, dim)``; −inf outside the
+        support (ABC-SMC's importance weights)."""
+
 
 @dataclass(frozen=True)
 class BoxUniform(Prior):
@@ -99,6 +104,10 @@ class BoxUniform(Prior):
 
     def support(self) -> tuple[np.ndarray, np.ndarray]:
         return self.low.copy(), self.high.copy()
+
+    def log_density(self, theta: np.ndarray) -> np.ndarray:
+        inside = np.all((theta >= self.low) & (theta <= self.high), axis=-1)
+        return np.where(inside, 0.0, -np.inf)
 
     def to_spec(self) -> dict[str, Any]:
         return {
@@ -178,6 +187,10 @@ class IndependentPrior(Prior):
     def support(self) -> tuple[np.ndarray, np.ndarray]:
         bounds = np.array([d.support() for d in self._frozen], dtype=np.float64)
         return bounds[:, 0].copy(), bounds[:, 1].copy()
+
+    def log_density(self, theta: np.ndarray) -> np.ndarray:
+        theta = np.atleast_2d(theta)
+        return sum(d.logpdf(theta[:, j]) for j, d in enumerate(self._frozen))
 
     def to_spec(self) -> dict[str, Any]:
         return {

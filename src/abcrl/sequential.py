@@ -19,19 +19,22 @@ from abcrl.basis import RBFBasis
 from abcrl.checks import check_choice, check_int, check_real
 from abcrl.diagnostics import FIRST_DRAWS, diagnose, first_draws
 from abcrl.envs.base import Simulator
+from abcrl.fqi import FqiSettings, require_sklearn
 from abcrl.limits import (
+    MAX_PLAN_MODELS,
     check_data_size,
     check_job_size,
     check_judge_size,
 )
-from abcrl.lspi import LspiResult, LspiSettings
+from abcrl.lspi import LspiSettings
 from abcrl.plain import from_plain, to_plain
-from abcrl.planning import baseline, evaluate, plan
-from abcrl.policies import Policy, RandomPolicy, policy_from_dict
+from abcrl.planning import PLANNERS, Planned, baseline, evaluate, plan_model
+from abcrl.policies import LinearGreedyPolicy, Policy, RandomPolicy, policy_from_dict
 from abcrl.priors import Prior
 from abcrl.rejection import AbcResult, AbcSettings, abc_rl
 from abcrl.rollout import Episodes, episodes_in_model, horizon_for, simulate, utility_range
 from abcrl.seeding import Purpose, check_seed, stream
+from abcrl.smc import SmcSettings, abc_smc
 from abcrl.statistics import (
     STATISTICS,
     SUMMARY_STATISTICS,
@@ -52,6 +55,10 @@ from abcrl.tickets import (
     simulator_errors,
     split_episodes,
 )
+from abcrl.value_iteration import GridSettings, check_grid_size
+
+#: How models are accepted: the paper's rejection sampler, or ABC-SMC.
+SAMPLERS = ("rejection", "smc")
 
 
 @dataclass(frozen=True)
@@ -73,9 +80,61 @@ class SolveSettings:
     eval_horizon: int = 1000
     geometric: bool = False
     lspi: LspiSettings = field(default_factory=LspiSettings)
+    #: How the accepted model is planned in (abcrl.planning.PLANNERS).
+    planner: str = "lspi"
+    grid: GridSettings = field(default_factory=GridSettings)
+    fqi: FqiSettings = field(default_factory=FqiSettings)
+    #: Plan in the first K models of the posterior sample pooled (1: the paper's one
+    #: accepted model, Thompson's step).
+    plan_models: int = 1
+    #: How models are accepted (SAMPLERS): rejection with ε doubling (the paper's), or
+    #: ABC-SMC (abcrl.smc) with ``smc``'s settings.
+    sampler: str = "rejection"
+    smc: SmcSettings = field(default_factory=SmcSettings)
 
     def __post_init__(self) -> None:
         check_seed(self.seed)
+        check_choice("planner", self.planner, PLANNERS)
+        if self.planner != "value-iteration" and self.grid != GridSettings():
+            raise ValueError(
+                f"grid settings ({_changed(self.grid)}) are value iteration's: "
+                f"with --planner {self.planner} they would do nothing"
+            )
+        if self.planner != "fqi" and self.fqi != FqiSettings():
+            raise ValueError(
+                f"fqi settings ({_changed(self.fqi)}) are fitted Q-iteration's: "
+                f"with --planner {self.planner} they would do nothing"
+            )
+        check_int("plan_models", self.plan_models, low=1, high=MAX_PLAN_MODELS)
+        check_choice("sampler", self.sampler, SAMPLERS)
+        if self.sampler == "rejection" and self.smc != SmcSettings():
+            raise ValueError(
+                f"smc settings ({_changed(self.smc)}) are ABC-SMC's: with --sampler rejection "
+                "they would do nothing"
+            )
+        if self.sampler == "smc":
+            rejection_only = replace(self.abc, block=AbcSettings().block)  # block: speed only
+            if rejection_only != AbcSettings():
+                raise ValueError(
+                    f"abc settings ({_changed(rejection_only)}) are the rejection sampler's: "
+                    "with --sampler smc they would do nothing (its generations are set by "
+                    "--smc-population, --smc-quantile and --smc-generations)"
+                )
+            self.smc.check_size(1)  # the tickets; the kernel's size once θ's is known
+            if self.statistic == "hoeffding":
+                raise ValueError(
+                    "ABC-SMC with the hoeffding statistic: its distances are shifted by the "
+                    "bound term, so ε's quantiles fall below 0 and no generation follows the "
+                    "first; use --statistic utility (the same ranking) or features"
+                )
+        kept = self.smc.population if self.sampler == "smc" else self.abc.accept
+        if self.plan_models > kept:
+            which = "smc population" if self.sampler == "smc" else "accept"
+            raise ValueError(
+                f"plan_models = {self.plan_models} is larger than the posterior sample "
+                f"({which} = {kept}): keep at least as many models"
+                + (" (--accept)" if self.sampler == "rejection" else "")
+            )
         for name in ("n_dat", "n_trj", "n_rol", "eval_episodes", "eval_horizon"):
             check_int(name, getattr(self, name), low=1)
         check_real("gamma", self.gamma, low=0, high=1, low_open=True, high_open=True)
@@ -108,6 +167,19 @@ class SolveSettings:
         check_judge_size("eval_episodes × eval_horizon", self.eval_episodes, self.eval_horizon)
         check_judge_size("select_episodes × H", self.lspi.select_episodes, self.horizon)
 
+    def check_planning(self, sim: Simulator, prior: Prior | None = None) -> None:
+        """ValueError if the planner cannot plan in ``sim`` (its models drawn from
+        ``prior``, default the simulator's), or ABC-SMC's proposals would not fit, within
+        the limits."""
+        if self.sampler == "smc":
+            self.smc.check_size(sim.n_params)
+        if self.planner == "value-iteration":
+            low, high = (prior or sim.default_prior()).support()
+            cost = sim.step_cost(np.asarray(low), np.asarray(high))
+            check_grid_size(self.grid, sim.state_dim, sim.n_actions, self.plan_models, cost)
+        if self.planner == "fqi":
+            require_sklearn()  # checked where the job is given, not after its ABC
+
     @property
     def horizon(self) -> int:
         """H_sim for data and ABC episodes."""
@@ -123,9 +195,20 @@ class SolveSettings:
         d = dict(d)
         d.pop("horizon", None)
         for part in ("abc", "lspi"):  # written whole, always: a missing one is damage
+            # (grid and planner came later: a result without them planned with LSPI)
             if part not in d:
                 raise ValueError(f"not a SolveSettings dict: no {part!r}")
         return from_plain(cls, d)
+
+
+def _changed(settings: Any) -> str:
+    """ "cells 51, samples 4": the fields of a settings object that differ from the defaults."""
+    default = type(settings)()
+    return ", ".join(
+        f"{f} {getattr(settings, f)}"
+        for f in settings.__dataclass_fields__
+        if getattr(settings, f) != getattr(default, f)
+    )
 
 
 def observe(
@@ -305,21 +388,47 @@ def ticket_job(
     )
 
 
+def plan_posterior(
+    sim: Simulator, accepted: AbcResult, settings: SolveSettings, planner: Planner
+) -> tuple[Planned, dict[str, Any] | None]:
+    """The plan to return and, with K > 1, the models it was planned in.
+
+    K = 1 plans in the accepted model (the paper's Thompson step). Otherwise the plan
+    is in the first K models of the posterior sample pooled (the accepted one first):
+    LSPI's and FQI's rollouts are shared out among them, value iteration averages
+    their successors (abcrl.planning.plan_model). A deciding round that kept fewer than K
+    models pools those it kept.
+    """
+    if settings.plan_models == 1:
+        return planner(sim, accepted.theta, settings), None
+    post = accepted.posterior
+    k = min(settings.plan_models, len(post.ticket))
+    record = {"asked": settings.plan_models, "tickets": [int(t) for t in post.ticket[:k]]}
+    return planner(sim, post.theta[:k], settings), record
+
+
 #: How ABC-RL is run: in this process (the default) or on a cluster.
 Sampler = Callable[[TicketJob, AbcSettings], AbcResult]
-#: How the accepted model is planned in: (simulator, θ̂, settings) → LSPI result.
-Planner = Callable[[Simulator, np.ndarray, "SolveSettings"], LspiResult]
+#: How the accepted model is planned in: (simulator, θ̂, settings) → the plan.
+Planner = Callable[[Simulator, np.ndarray, "SolveSettings"], Planned]
 
 
-def plan_locally(sim: Simulator, theta: np.ndarray, settings: SolveSettings) -> LspiResult:
-    return plan(
-        sim,
-        theta,
-        n_rol=settings.n_rol,
-        horizon=settings.horizon,
-        seed=settings.seed,
-        settings=settings.lspi,
-    )
+def plan_locally(sim: Simulator, theta: np.ndarray, settings: SolveSettings) -> Planned:
+    return plan_model(sim, theta, **plan_arguments(settings))
+
+
+def plan_arguments(settings: SolveSettings) -> dict[str, Any]:
+    """The keywords of abcrl.planning.plan_model for a job's settings: what a plan request
+    carries."""
+    return {
+        "planner": settings.planner,
+        "n_rol": settings.n_rol,
+        "horizon": settings.horizon,
+        "seed": settings.seed,
+        "lspi": settings.lspi,
+        "grid": settings.grid,
+        "fqi": settings.fqi,
+    }
 
 
 def solve(
@@ -330,13 +439,15 @@ def solve(
     data: Episodes | None = None,
     sampler: Sampler = abc_rl,
     planner: Planner = plan_locally,
-    on_abc: Callable[[AbcResult, LspiResult], None] | None = None,
+    on_abc: Callable[[AbcResult, Planned], None] | None = None,
+    on_policy: Callable[[int, Policy], None] | None = None,
 ) -> dict[str, Any]:
     """Run the whole experiment once; returns the JSON-ready result.
 
     ``data`` replaces the N_dat episodes drawn from the real environment (a
     logged history); ``sampler`` and ``planner`` let the distributed service
-    run the same experiment with its workers.
+    run the same experiment with its workers. ``on_policy(ticket, policy)`` hears the
+    returned policy and the accepted ticket.
     """
     t_start = time.perf_counter()
     if data is None:
@@ -351,15 +462,27 @@ def solve(
     job = ticket_job(sim, data, settings, prior)
 
     t0 = time.perf_counter()
-    accepted = sampler(job, settings.abc)
+    smc = None
+    if settings.sampler == "smc":
+        smc = abc_smc(job, settings.smc, sampler=sampler, block=settings.abc.block)
+        accepted = smc.accepted
+    else:
+        accepted = sampler(job, settings.abc)
     n_sam = settings.abc.n_sam  # never more than a round's draws: as dear as one round, at most
-    first = first_draws(job, accepted, n_sam if settings.abc.nearest else min(FIRST_DRAWS, n_sam))
+    if smc is not None:  # generation 0 holds the prior draws
+        first = first_draws(job, smc.first, min(FIRST_DRAWS, settings.smc.first_draws))
+    else:
+        first = first_draws(
+            job, accepted, n_sam if settings.abc.nearest else min(FIRST_DRAWS, n_sam)
+        )
     diagnostics = diagnose(
         first, accepted, job.prior, sim.param_names, bound=float(job.bounds.max()),
-        nearest=settings.abc.nearest,
+        nearest=settings.abc.nearest, weights=None if smc is None else smc.weights,
     )  # fmt: skip
     t1 = time.perf_counter()
-    planned = planner(sim, accepted.theta, settings)
+    planned, plan_models = plan_posterior(sim, accepted, settings, planner)
+    if on_policy is not None:
+        on_policy(accepted.ticket, planned.policy)
     if on_abc is not None:  # e.g. abcrl.files.outdir keeps every ticket and the policy
         on_abc(accepted, planned)
     t2 = time.perf_counter()
@@ -400,14 +523,14 @@ def solve(
             "distance": accepted.distance,
             "utility": accepted.utility,
         },
-        # The deciding round's lowest accepted tickets (abc.accept of them at most).
-        "posterior": _posterior(accepted),
+        # The deciding round's lowest accepted tickets (abc.accept of them at most); with
+        # ABC-SMC the last generation, its tickets numbered within it, and its weights.
+        "posterior": _posterior(accepted, None if smc is None else smc.weights),
+        **({"smc": {"generations": smc.generations}} if smc is not None else {}),
         "theta_star": list(sim.theta_star),
-        "policy": {
-            **_without_kind(planned.policy.to_dict()),
-            "lspi_iterations": planned.iterations,
-            "converged": planned.converged,
-        },
+        "policy": policy_record(planned),
+        # With --plan-models K > 1: K, and the tickets of the models the plan pooled.
+        **({"plan_models": plan_models} if plan_models is not None else {}),
         # LSPI on the log alone (the baseline): a policy the online loop may deploy.
         "lspi_policy": _without_kind(base.policy.to_dict()),
         "values": values,
@@ -484,6 +607,22 @@ def how_accepted(result: dict[str, Any]) -> str:
     return f"{ticket} at ε={eps:g} after {result['rounds']} round(s), {n} tickets simulated"
 
 
+def planned_label(result: dict[str, Any]) -> str:
+    """What the returned policy is called in summaries: "ABC-LSPI", "ABC + value iteration"
+    or "ABC + FQI"."""
+    planner = result["settings"].get("planner", "lspi")
+    named = {"lspi": "ABC-LSPI", "fqi": "ABC + FQI"}
+    return named.get(planner, f"ABC + {planner.replace('-', ' ')}")
+
+
+def pooled_line(record: dict[str, Any]) -> str:
+    """ "3 posterior models pooled (tickets 75, 328, 593)" for a result's ``plan_models``,
+    saying so when the deciding round kept fewer than asked."""
+    tickets = record["tickets"]
+    short = f" of --plan-models {record['asked']}" if len(tickets) < record["asked"] else ""
+    return f"{len(tickets)}{short} posterior models pooled (tickets {', '.join(map(str, tickets))})"
+
+
 def posterior_shortfall(result: dict[str, Any]) -> str | None:
     """A line for a result that kept fewer θ than ``--accept`` asked for, else None.
 
@@ -500,18 +639,50 @@ def posterior_shortfall(result: dict[str, Any]) -> str | None:
     )
 
 
-def _posterior(accepted: AbcResult) -> dict[str, list]:
+def _posterior(accepted: AbcResult, weights: np.ndarray | None = None) -> dict[str, list]:
     post = accepted.posterior
-    return {
+    record = {
         "ticket": post.ticket.tolist(),
         "theta": post.theta.tolist(),
         "distance": post.distance.tolist(),
         "utility": post.utility.tolist(),
     }
+    if weights is not None:
+        record["weight"] = weights.tolist()
+    return record
+
+
+def policy_record(planned: Planned) -> dict[str, Any]:
+    """The result's ``policy``: the plan's policy as plain data and how the planner ended.
+
+    LSPI's record is as it always was: its basis, weights and ``lspi_iterations``, no
+    kind. Value iteration's says its kind, grid, q and ``sweeps``; FQI's its kind,
+    n_actions, forest and ``sweeps``.
+    """
+    if isinstance(planned.policy, LinearGreedyPolicy):
+        return {
+            **_without_kind(planned.policy.to_dict()),
+            "lspi_iterations": planned.iterations,
+            "converged": planned.converged,
+        }
+    record = planned.policy.to_dict()
+    return {**record, "sweeps": planned.iterations, "converged": planned.converged}
+
+
+#: A policy record's fields that say how it was planned, not what it is.
+_PLAN_FIELDS = ("lspi_iterations", "sweeps", "converged")
+
+
+def policy_from_record(record: Any) -> Policy:
+    """The policy of a result's ``policy`` or ``lspi_policy`` record (ValueError)."""
+    if not isinstance(record, dict):
+        raise ValueError(f"a policy record is a table, got {record!r:.100}")
+    d = {k: v for k, v in record.items() if k not in _PLAN_FIELDS}
+    return policy_from_dict({"kind": "linear-greedy", **d} if "kind" not in d else d)
 
 
 def _without_kind(policy: dict[str, Any]) -> dict[str, Any]:
-    """The returned policy is always linear-greedy: its record says so by its basis."""
+    """A linear-greedy policy's record has no kind: it says so by its basis."""
     return {k: v for k, v in policy.items() if k != "kind"}
 
 

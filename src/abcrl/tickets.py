@@ -29,10 +29,17 @@ import numpy as np
 from abcrl.checks import check_int, check_real
 from abcrl.envs.base import Simulator
 from abcrl.envs.valid import InvalidTheta
-from abcrl.limits import MAX_LOGGED_POLICIES, MAX_TICKET_STEPS, check_simulated_work
+from abcrl.limits import (
+    MAX_LOGGED_POLICIES,
+    MAX_LOGGED_VALUES,
+    MAX_TICKET_STEPS,
+    check_simulated_work,
+)
+from abcrl.plain import count_values
 from abcrl.policies import Policy
 from abcrl.policy_mix import PolicyMix
 from abcrl.priors import Prior
+from abcrl.proposal import Proposal
 from abcrl.rollout import StopGroups, simulate
 from abcrl.seeding import Purpose, check_seed, stream
 from abcrl.statistics import (
@@ -132,6 +139,8 @@ class TicketJob:
     early_rejection: EarlyRejection | None = None
     #: The ``features`` statistic's observed summary and weights (docs/algorithm.md#features).
     features: FeatureSummary | None = None
+    #: ABC-SMC's generation g ≥ 1: θ from its proposal instead of the prior (abcrl.smc).
+    proposal: Proposal | None = None
 
     def __post_init__(self) -> None:
         check_seed(self.seed)
@@ -175,6 +184,26 @@ class TicketJob:
                 f"the prior has {self.prior.dim} parameters, {self.simulator.name} needs "
                 f"{self.simulator.n_params} ({', '.join(self.simulator.param_names)})"
             )
+        values = sum(count_values(lp.policy.to_dict()) for lp in self.logged)
+        if values > MAX_LOGGED_VALUES:
+            raise ValueError(
+                f"the logged policies hold {values:,} values (Q tables, weights); a job "
+                f"carries at most {MAX_LOGGED_VALUES:,}: log fewer or smaller policies "
+                "(a grid policy holds actions × cells^D)"
+            )
+        if self.proposal is not None:
+            if self.proposal.theta.shape[1] != self.prior.dim:
+                raise ValueError(
+                    f"the proposal's θ has {self.proposal.theta.shape[1]} entries, the prior "
+                    f"{self.prior.dim}"
+                )
+            outside = ~np.isfinite(self.prior.log_density(self.proposal.theta))
+            if outside.any():  # its draws must be the prior's models, with their costs
+                i = int(np.flatnonzero(outside)[0])
+                raise ValueError(
+                    f"the proposal's θ {self.proposal.theta[i].tolist()} is outside the prior's "
+                    "support"
+                )
         if self.n_trj < 1 or self.horizon < 1:
             raise ValueError(f"n_trj and horizon must be ≥ 1, got {self.n_trj}, {self.horizon}")
         check_model_work(self.simulator, self.prior, self.n_trj, self.horizon)
@@ -307,10 +336,24 @@ def compute_tickets(job: TicketJob, k0: int, k1: int) -> TicketResults:
     """Results of tickets ``k0 … k1 − 1``, simulated together."""
     if not 0 <= k0 < k1:
         raise ValueError(f"need 0 ≤ k0 < k1, got [{k0}, {k1})")
-    sim = job.simulator
     tickets = np.arange(k0, k1, dtype=np.int64)
-    streams = [stream(job.seed, Purpose.TICKET, int(k)) for k in tickets]
-    theta = np.vstack([job.prior.sample(rng, 1) for rng in streams])
+    proposal = job.proposal
+    if proposal is None:
+        streams = [stream(job.seed, Purpose.TICKET, int(k)) for k in tickets]
+        theta = np.vstack([job.prior.sample(rng, 1) for rng in streams])
+    else:  # ABC-SMC: the generation's own streams, θ from its proposal
+        streams = [stream(job.seed, Purpose.TICKET, proposal.stream_key(k)) for k in tickets]
+        theta = np.vstack([proposal.draw(rng, job.prior) for rng in streams])
+    return results_at(job, tickets, theta, streams)
+
+
+def results_at(
+    job: TicketJob, tickets: np.ndarray, theta: np.ndarray, streams: list[np.random.Generator]
+) -> TicketResults:
+    """The results of models ``theta`` ``(n, P)``, each simulating its episodes from the
+    generator beside it after its θ was drawn: :func:`compute_tickets`' work once θ is
+    known (an outside sampler's model function can call it too)."""
+    sim = job.simulator
     sim.check_theta(theta)  # e.g. a prior whose draws overflow to inf
     rows = np.repeat(theta, job.n_trj, axis=0)
     stop = None

@@ -21,7 +21,7 @@ from abcrl.net.jobspec import job_to_wire
 from abcrl.net.messages import encode
 from abcrl.net.session import client_config, open_session
 from abcrl.rejection import AbcSettings
-from abcrl.sequential import solve
+from abcrl.sequential import plan_arguments, solve
 from abcrl.services.coordinator.job import ClusterJob
 
 
@@ -56,6 +56,10 @@ def solve_on_cluster(
     """
     check_timeout("timeout", timeout)
     check_timeout("plan_timeout", plan_timeout)
+    if settings.sampler == "smc":  # each generation is a job: the journal keeps single jobs
+        if resume is not None:
+            raise ValueError("an ABC-SMC run is not journaled, so it cannot be resumed")
+        journal = None
     jobs: list[ClusterJob] = []
 
     def sampler(job, abc: AbcSettings):
@@ -78,18 +82,16 @@ def solve_on_cluster(
         return cj.sample()
 
     def planner(sim_, theta, st):
-        cj = jobs[-1]
-        res = cj.plan(
-            theta, n_rol=st.n_rol, horizon=st.horizon, seed=st.seed, settings=st.lspi,
-            plan_timeout=plan_timeout,
-        )  # fmt: skip
-        cj.publish_policy(cj.ledger.decision.ticket, res.policy)
-        return res
+        return jobs[-1].plan(theta, plan_timeout=plan_timeout, **plan_arguments(st))
+
+    def on_policy(ticket, policy):
+        jobs[-1].publish_policy(ticket, policy)
 
     try:
         result = solve(
-            sim, settings, prior, data=data, sampler=sampler, planner=planner, on_abc=on_abc
-        )
+            sim, settings, prior, data=data, sampler=sampler, planner=planner, on_abc=on_abc,
+            on_policy=on_policy,
+        )  # fmt: skip
     finally:
         for cj in jobs:
             cj.close()

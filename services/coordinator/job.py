@@ -21,13 +21,13 @@ import numpy as np
 import zenoh
 
 from abcrl.files.journal import Journal, JournaledJob
-from abcrl.lspi import LspiResult
 from abcrl.net import keys
 from abcrl.net.codec import ProtocolError
 from abcrl.net.jobspec import job_to_wire
 from abcrl.net.messages import RESULTS_LOST, UNKNOWN_SAMPLER, decode, encode, policy_fields
 from abcrl.net.session import payload_bytes, put
-from abcrl.policies import LinearGreedyPolicy
+from abcrl.planning import Planned
+from abcrl.policies import Policy
 from abcrl.rejection import AbcResult, AbcSettings, check_early_rejection
 from abcrl.services.common import DropLog, Inbox
 from abcrl.services.coordinator import planning
@@ -366,13 +366,13 @@ class ClusterJob:
 
     # -- planning -----------------------------------------------------------
 
-    def plan(self, theta: np.ndarray, *, plan_timeout: float = 600.0, **rollouts) -> LspiResult:
-        """Ask live planners in turn until one answers (see :mod:`planning`); ``rollouts``:
-        n_rol, horizon, seed and the LSPI settings, as :func:`planning.plan_request` takes them."""
-        request = planning.plan_request(self, theta, plan_timeout=plan_timeout, **rollouts)
+    def plan(self, theta: np.ndarray, *, plan_timeout: float = 600.0, **how) -> Planned:
+        """Ask live planners in turn until one answers (see :mod:`planning`); ``how``: the
+        planner and its settings, as :func:`planning.plan_request` takes them."""
+        request = planning.plan_request(self, theta, plan_timeout=plan_timeout, **how)
         return planning.plan(self, request, plan_timeout)
 
-    def publish_policy(self, ticket: int, policy: LinearGreedyPolicy) -> None:
+    def publish_policy(self, ticket: int, policy: Policy) -> None:
         body = {"job": self.job_id, "ticket": ticket, **policy_fields(policy)}
         put(self.session, keys.policy(self.job_id), encode("policy", body))
 

@@ -11,20 +11,26 @@ from __future__ import annotations
 
 import queue
 import time
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 import zenoh
 
 from abcrl import envs
-from abcrl.lspi import LspiResult, LspiSettings
+from abcrl.files.datafile import check_policy
+from abcrl.fqi import FqiSettings
+from abcrl.lspi import LspiSettings
 from abcrl.net import keys
 from abcrl.net.codec import ProtocolError
 from abcrl.net.messages import PLAN_NOT_ALLOWED, decode, encode, policy_of
 from abcrl.net.session import payload_bytes, put
 from abcrl.plain import to_plain
+from abcrl.planning import Planned
+from abcrl.policies import Policy
 from abcrl.services.coordinator.errors import JobCancelled, JobRefused
 from abcrl.services.coordinator.members import WorkerWait
+from abcrl.value_iteration import GridSettings
 
 if TYPE_CHECKING:
     from abcrl.services.coordinator.job import ClusterJob
@@ -33,33 +39,53 @@ if TYPE_CHECKING:
 BUSY_RETRY = 1.0
 
 
+@dataclass
+class PlanReply:
+    """A planner's answer (an abcrl.planning.Planned)."""
+
+    policy: Policy
+    iterations: int
+    converged: bool
+
+
 def plan_request(
     job: ClusterJob,
     theta: np.ndarray,
     *,
+    planner: str,
     n_rol: int,
     horizon: int,
     seed: int,
-    settings: LspiSettings,
+    lspi: LspiSettings,
+    grid: GridSettings,
+    fqi: FqiSettings,
     plan_timeout: float,
 ) -> bytes:
+    """The request for abcrl.planning.plan_model's plan with these keywords; θ ``(K, P)``
+    asks for the K models pooled (``models``; ``theta`` is the first)."""
+    models = np.atleast_2d(np.asarray(theta, dtype=np.float64))
     body = {
         "job": job.job_id,
         "simulator": envs.spec_of(job.job.simulator),
-        "theta": np.asarray(theta, dtype=np.float64),
+        "theta": models[0],
+        "planner": planner,
         "n_rol": n_rol,
         "horizon": horizon,
         "seed": seed,
-        "lspi": to_plain(settings),
+        "lspi": to_plain(lspi),
+        "grid": to_plain(grid),
+        "fqi": to_plain(fqi),
         "deadline": min(float(plan_timeout), 86_400.0),
     }
+    if models.shape[0] > 1:
+        body["models"] = models
     config = envs.config_of(job.job.simulator)
     if config is not None:
         body["simulator_config"] = config
     return encode("plan_request", body)
 
 
-def plan(job: ClusterJob, request: bytes, plan_timeout: float) -> LspiResult:
+def plan(job: ClusterJob, request: bytes, plan_timeout: float) -> Planned:
     """The plan :func:`plan_request` asks for, from the first live planner that answers."""
     members = job.members
     #: planner → why it will not be asked again for this job (failed, timed out, gone)
@@ -96,7 +122,7 @@ def plan(job: ClusterJob, request: bytes, plan_timeout: float) -> LspiResult:
             continue
         name = candidates[0]
         outcome = _ask(job, name, request, plan_timeout)
-        if isinstance(outcome, LspiResult):
+        if isinstance(outcome, PlanReply):
             return outcome
         kind, why = outcome
         if kind == "busy":
@@ -108,7 +134,7 @@ def plan(job: ClusterJob, request: bytes, plan_timeout: float) -> LspiResult:
 
 
 def _ask(job: ClusterJob, name: str, request: bytes, plan_timeout: float):
-    """One request to one planner: its plan (an LspiResult), or (``busy``|``failed``, why)."""
+    """One request to one planner: its plan (a PlanReply), or (``busy``|``failed``, why)."""
     job.log.info("asking planner %s", name)
     replies: queue.SimpleQueue = queue.SimpleQueue()
     job.session.get(
@@ -151,10 +177,14 @@ def _ask(job: ClusterJob, name: str, request: bytes, plan_timeout: float):
             if msg["job"] != job.job_id:
                 raise ProtocolError("job", f"plan for {msg['job']!r}")
             policy = policy_of(msg)
+            try:  # a planner's policy for another simulator would be evaluated as this one's
+                check_policy(policy, job.job.simulator)
+            except ValueError as exc:
+                raise ProtocolError("field", f"the planned policy {exc}") from None
         except (ProtocolError, ValueError) as exc:
             job.drop(getattr(exc, "reason", "field"), f"plan reply: {exc}")
             continue
-        return LspiResult(policy, msg["iterations"], msg["converged"])
+        return PlanReply(policy, msg["iterations"], msg["converged"])
 
 
 def _why_give_up(job: ClusterJob, name: str, late: bool, plan_timeout: float) -> str | None:

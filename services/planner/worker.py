@@ -1,8 +1,10 @@
-"""The planner: a queryable that plans with LSPI in the simulator it is given.
+"""The planner: a queryable that plans in the simulator it is given.
 
-A request names a registered simulator, θ̂, the rollout and LSPI settings and a
-seed; the reply is the greedy policy (basis spec + weights). The same request
-gives the same policy: this is :func:`abcrl.planning.plan`.
+A request names a registered simulator, θ̂, the planner (LSPI, grid value
+iteration or fitted Q-iteration), its settings and a seed; the reply is the
+greedy policy (LSPI's basis and weights, value iteration's grid and Q table, or
+FQI's tree arrays). The same request
+gives the same policy: this is :func:`abcrl.planning.plan_model`.
 
 No single request may take the planner away from others: a request that fails
 is answered with an error and counted, never fatal; a plan nobody waits for
@@ -20,14 +22,16 @@ import time
 import zenoh
 
 from abcrl import envs
+from abcrl.fqi import FqiSettings
 from abcrl.lspi import LspiSettings, PlanCancelled
 from abcrl.net import keys
 from abcrl.net.codec import ProtocolError
 from abcrl.net.messages import PLAN_NOT_ALLOWED, decode, encode, policy_fields
 from abcrl.net.session import payload_bytes
 from abcrl.plain import from_plain
-from abcrl.planning import plan
+from abcrl.planning import plan_model
 from abcrl.services.common import Heartbeat, Inbox, Worker
+from abcrl.value_iteration import GridSettings
 
 #: Plan requests waiting beyond this are answered "busy" (the coordinator tries
 #: the next planner); each one can take seconds.
@@ -106,7 +110,10 @@ class Planner(Worker):
                 raise ProtocolError(
                     "field", f"θ has {req['theta'].size} entries, {sim.name} needs {sim.n_params}"
                 )
+            theta = req.get("models", req["theta"])  # K models pooled, or the one
             settings = from_plain(LspiSettings, req["lspi"], "lspi")
+            grid = from_plain(GridSettings, req.get("grid", {}), "grid")
+            fqi = from_plain(FqiSettings, req.get("fqi", {}), "fqi")
         except ProtocolError as exc:
             self.drop(exc.reason, exc.detail)
             query.reply_err(f"refused: {exc}".encode())
@@ -128,13 +135,16 @@ class Planner(Worker):
         self.log.info("planning job=%s in %s", job, sim.name)
         t0 = time.perf_counter()
         try:
-            res = plan(
+            res = plan_model(
                 sim,
-                req["theta"],
+                theta,
+                planner=req.get("planner", "lspi"),
                 n_rol=req["n_rol"],
                 horizon=req["horizon"],
                 seed=req["seed"],
-                settings=settings,
+                lspi=settings,
+                grid=grid,
+                fqi=fqi,
                 should_stop=lambda: self._abandoned(job, received, deadline),
             )
         except PlanCancelled:
@@ -158,8 +168,9 @@ class Planner(Worker):
         )
         query.reply(query.key_expr, reply)
         self.log.info(
-            "planned job=%s in %.2f s (%d LSPI iterations)",
+            "planned job=%s in %.2f s (%s, %d iterations)",
             req["job"],
             time.perf_counter() - t0,
+            req.get("planner", "lspi"),
             res.iterations,
         )

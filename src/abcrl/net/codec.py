@@ -175,7 +175,10 @@ def plain(max_items: int = 1 << 20, max_depth: int = 8) -> Validator:
                 return [walk(y, f"{where}[{i}]", depth + 1) for i, y in enumerate(x)]
             if isinstance(x, (bool, str)):
                 return text(1 << 16)(x, where) if isinstance(x, str) else x
-            if isinstance(x, (int, float)):
+            if isinstance(x, int):  # an integer stays one (a grid's cells, n_actions)
+                number()(x, where)
+                return x
+            if isinstance(x, float):
                 return number()(x, where)
             raise _fail(where, f"expected plain data, got {type(x).__name__}")
 

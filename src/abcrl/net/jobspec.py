@@ -11,6 +11,7 @@ from abcrl.basis import RBFBasis
 from abcrl.net.codec import ProtocolError, encode_array
 from abcrl.policies import policy_from_dict
 from abcrl.priors import prior_from_spec
+from abcrl.proposal import Proposal
 from abcrl.statistics import FeatureSummary, UtilityStatistic
 from abcrl.tickets import EarlyRejection, LoggedPolicy, TicketJob
 
@@ -44,6 +45,14 @@ def job_to_wire(job_id: str, job: TicketJob) -> dict:
     if job.early_rejection is not None:
         er = job.early_rejection
         wire["early_rejection"] = {"epsilon0": float(er.epsilon0), "n_sam": er.n_sam}
+    if job.proposal is not None:  # ABC-SMC's generation g ≥ 1
+        pr = job.proposal
+        wire["proposal"] = {
+            "generation": int(pr.generation),
+            "theta": encode_array(pr.theta, "<f8"),
+            "weights": encode_array(pr.weights, "<f8"),
+            "chol": encode_array(pr.chol, "<f8"),
+        }
     if job.features is not None:
         f = job.features
         wire["features"] = {
@@ -66,6 +75,12 @@ def _features(spec: dict | None) -> FeatureSummary | None:
         basis, spec["data"], spec["weights"], spec["ends"],
         spec.get("shares"), spec.get("log_weights"),
     )  # fmt: skip
+
+
+def _proposal(spec: dict | None) -> Proposal | None:
+    if spec is None:
+        return None
+    return Proposal(spec["generation"], spec["theta"], spec["weights"], spec["chol"])
 
 
 def job_from_wire(spec: dict, allow: envs.Allow = envs.BUILT_INS) -> TicketJob:
@@ -95,6 +110,7 @@ def job_from_wire(spec: dict, allow: envs.Allow = envs.BUILT_INS) -> TicketJob:
                 EarlyRejection(**spec["early_rejection"]) if "early_rejection" in spec else None
             ),
             features=_features(spec.get("features")),
+            proposal=_proposal(spec.get("proposal")),
         )
     except NotAllowed:
         raise

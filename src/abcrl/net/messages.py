@@ -12,9 +12,15 @@ from typing import Any
 import numpy as np
 
 from abcrl.envs.arith import MAX_LENGTH as FORMULA_LENGTH
+from abcrl.forest import MAX_FOREST_NODES, MAX_TREES
+from abcrl.fqi import FqiSettings
+from abcrl.grid import MAX_GRID_DIM
 from abcrl.limits import (
     MAX_BLOCK,
+    MAX_GRID_TABLE,
     MAX_LOGGED_POLICIES,
+    MAX_LOGGED_VALUES,
+    MAX_PLAN_MODELS,
     MAX_PLAN_TRANSITIONS,
     MAX_SEED,
     MAX_SUMMARY,
@@ -41,9 +47,19 @@ from abcrl.net.codec import (
     text,
     unpack,
 )
-from abcrl.policies import LinearGreedyPolicy, linear_greedy
+from abcrl.planning import PLANNERS
+from abcrl.policies import (
+    ForestGreedyPolicy,
+    GridGreedyPolicy,
+    LinearGreedyPolicy,
+    PlannedPolicy,
+    Policy,
+    policy_from_dict,
+)
 from abcrl.priors import ALLOWED_DISTRIBUTIONS
+from abcrl.proposal import MAX_KERNEL_VALUES, MAX_POPULATION
 from abcrl.statistics import STATISTICS
+from abcrl.value_iteration import GridSettings
 
 JOB_ID = r"[A-Za-z0-9_-]{1,64}"
 NAME = r"[A-Za-z0-9_.-]{1,128}"
@@ -84,15 +100,47 @@ _gamma = number(0.0, 1.0, open_lo=True, open_hi=True)
 _numbers = listof(number(), MAX_PARAMS)
 
 
+_grid = mapping(
+    {
+        "low": listof(number(), MAX_GRID_DIM),
+        "high": listof(number(), MAX_GRID_DIM),
+        "cells": integer(2, MAX_GRID_TABLE),
+    }
+)
+
 #: The fields of a policy's plain form besides its kind (abcrl.policies' table).
 _POLICY_FIELDS: dict[str, Validator] = {
     "n_actions": integer(1, 4096),
     "basis": plain(4096, 3),
     "weights": plain(MAX_SUMMARY, 2),
     "epsilon": number(0.0, 1.0),
-    "base": plain(MAX_SUMMARY, 4),
+    "base": plain(MAX_LOGGED_VALUES, 4),
     "params": plain(MAX_SUMMARY),
+    "grid": _grid,
+    "q": plain(MAX_LOGGED_VALUES, 2),
+    "forest": plain(MAX_LOGGED_VALUES, 3),
 }
+
+_basis = mapping({"kind": one_of("rbf"), "low": _numbers, "high": _numbers, "k": integer(1, 64)})
+_forest = mapping(
+    {
+        "inputs": integer(2, 1 << 12),  # state dimensions + the action
+        "roots": listof(integer(0, MAX_FOREST_NODES - 1), MAX_TREES),
+        "n_actions": integer(1, 4096),
+    }
+)
+#: A planned policy on the wire: LSPI's basis and weights, value iteration's grid and q
+#: table, or FQI's forest and its nodes, the arrays binary (bit for bit); exactly one
+#: pair (checked by _check_policy).
+_PLANNED = {
+    "basis": _basis,
+    "weights": array("<f8", 2, 10**7),
+    "grid": _grid,
+    "q": array("<f8", 2, MAX_GRID_TABLE),
+    "forest": _forest,
+    "nodes": array("<f8", 2, 3 * MAX_FOREST_NODES),
+}
+_PAIRS = (("basis", "weights"), ("grid", "q"), ("forest", "nodes"))
 
 
 def _prior(v: Any, path: str) -> dict:
@@ -156,6 +204,15 @@ SCHEMAS: dict[str, Validator] = {
                 {"epsilon0": number(0.0, open_lo=True), "n_sam": _count},
             ),
             "simulator_config": _sim_config,
+            # ABC-SMC's generation g ≥ 1 (abcrl.proposal checks the shapes and values)
+            "proposal": mapping(
+                {
+                    "generation": integer(1, 1 << 20),
+                    "theta": array("<f8", 2, MAX_POPULATION * MAX_PARAMS),
+                    "weights": array("<f8", 1, MAX_POPULATION),
+                    "chol": array("<f8", 3, MAX_KERNEL_VALUES),
+                }
+            ),
             "features": mapping(
                 {
                     "basis": mapping(
@@ -207,7 +264,16 @@ SCHEMAS: dict[str, Validator] = {
     "refusal": mapping({"job": _job, "worker": _name, "reason": text(1000)}),
     "plan_request": mapping(
         # deadline: seconds the coordinator waits; the planner stops after that (≤ a day)
-        optional={"simulator_config": _sim_config, "deadline": number(0.0, 86_400.0)},
+        optional={
+            "simulator_config": _sim_config,
+            "deadline": number(0.0, 86_400.0),
+            # absent: lspi (a coordinator from before planners were a choice)
+            "planner": one_of(*PLANNERS),
+            "grid": settings(GridSettings),
+            "fqi": settings(FqiSettings),
+            # --plan-models K > 1: the K models to pool, theta first
+            "models": array("<f8", 2, MAX_PLAN_MODELS * MAX_PARAMS),
+        },
         schema={
             "job": _job,
             "simulator": _sim,
@@ -220,26 +286,10 @@ SCHEMAS: dict[str, Validator] = {
         },
     ),
     "plan_reply": mapping(
-        {
-            "job": _job,
-            "basis": mapping(
-                {"kind": one_of("rbf"), "low": _numbers, "high": _numbers, "k": integer(1, 64)}
-            ),
-            "weights": array("<f8", 2, 10**7),
-            "iterations": integer(0, 10**6),
-            "converged": boolean(),
-        }
+        {"job": _job, "iterations": integer(0, 10**6), "converged": boolean()},
+        optional=_PLANNED,
     ),
-    "policy": mapping(
-        {
-            "job": _job,
-            "ticket": _ticket,
-            "basis": mapping(
-                {"kind": one_of("rbf"), "low": _numbers, "high": _numbers, "k": integer(1, 64)}
-            ),
-            "weights": array("<f8", 2, 10**7),
-        }
-    ),
+    "policy": mapping({"job": _job, "ticket": _ticket}, optional=_PLANNED),
 }
 
 
@@ -266,6 +316,14 @@ def _check_job_spec(m: dict) -> None:
 
 
 def _check_plan_request(m: dict) -> None:
+    models = m.get("models")
+    if models is not None:
+        if not 2 <= models.shape[0] <= MAX_PLAN_MODELS:
+            raise _fail("models", f"{models.shape[0]} rows: must be 2 … {MAX_PLAN_MODELS}")
+        if models.shape[1] != m["theta"].size:
+            raise _fail("models", f"rows of {models.shape[1]}: must be θ's length")
+        if models[0].tobytes() != m["theta"].tobytes():
+            raise _fail("models", "the first row must be θ itself")
     if m["n_rol"] * m["horizon"] > MAX_PLAN_TRANSITIONS:
         raise _fail(
             "plan_request",
@@ -280,26 +338,53 @@ def _check_box(m: dict, key: str) -> None:
         raise _fail(key, "low, high and names differ in length")
 
 
-def policy_fields(policy: LinearGreedyPolicy) -> dict[str, Any]:
+def policy_fields(policy: Policy) -> dict[str, Any]:
     """The fields a plan reply and a published policy carry: :meth:`Policy.to_dict`'s, the
-    weights as a binary array (bit for bit) and no kind (on the wire it is always linear-greedy)."""
-    d = policy.to_dict()
-    return {"basis": d["basis"], "weights": np.asarray(d["weights"], dtype="<f8")}
+    table as a binary array (bit for bit) and no kind (the fields say it)."""
+    if isinstance(policy, LinearGreedyPolicy):
+        return {"basis": policy.basis.to_dict(), "weights": policy.weights.astype("<f8")}
+    if isinstance(policy, GridGreedyPolicy):
+        return {"grid": policy.grid.to_dict(), "q": policy.q.astype("<f8")}
+    if isinstance(policy, ForestGreedyPolicy):
+        f = policy.forest
+        forest = {"inputs": f.inputs, "roots": f.roots.tolist(), "n_actions": policy.n_actions}
+        return {"forest": forest, "nodes": f.nodes.astype("<f8")}
+    raise TypeError(f"a planned policy is linear-, grid- or forest-greedy, not {type(policy)}")
 
 
-def policy_of(msg: Mapping[str, Any]) -> LinearGreedyPolicy:
+def policy_of(msg: Mapping[str, Any]) -> PlannedPolicy:
     """The inverse of :func:`policy_fields` (ValueError)."""
-    return linear_greedy(msg["basis"], msg["weights"])
+    if "basis" in msg:
+        d = {"kind": "linear-greedy", "basis": msg["basis"], "weights": msg["weights"]}
+    elif "grid" in msg:
+        d = {"kind": "grid-greedy", "grid": msg["grid"], "q": msg["q"]}
+    else:
+        f = msg["forest"]
+        forest = {"inputs": f["inputs"], "roots": f["roots"], "nodes": msg["nodes"]}
+        d = {"kind": "forest-greedy", "n_actions": f["n_actions"], "forest": forest}
+    return policy_from_dict(d)  # type: ignore[return-value]
 
 
-def _check_basis(m: dict) -> None:
-    b = m["basis"]
-    if len(b["low"]) != len(b["high"]) or not all(
-        lo < hi for lo, hi in zip(b["low"], b["high"], strict=True)
+def _check_policy(m: dict) -> None:
+    pairs = [pair for pair in _PAIRS if set(pair) & set(m)]
+    if len(pairs) != 1 or not set(pairs[0]) <= set(m):
+        raise _fail(
+            "policy", "needs basis and weights, grid and q, or forest and nodes (one pair)"
+        )
+    if pairs[0] == ("forest", "nodes"):
+        if m["nodes"].shape[1] != 3:
+            raise _fail("nodes", "a forest's nodes have 3 columns: feature, split, child")
+        return
+    box = m[pairs[0][0]]
+    if len(box["low"]) != len(box["high"]) or not all(
+        lo < hi for lo, hi in zip(box["low"], box["high"], strict=True)
     ):
-        raise _fail("basis", "low and high must have equal length with low < high")
-    if m["weights"].shape[1] != 1 + b["k"] ** len(b["low"]):
-        raise _fail("weights", "column count does not match the basis")
+        raise _fail(pairs[0][0], "low and high must have equal length with low < high")
+    if pairs[0] == ("basis", "weights"):
+        if m["weights"].shape[1] != 1 + box["k"] ** len(box["low"]):
+            raise _fail("weights", "column count does not match the basis")
+    elif m["q"].shape[1] != box["cells"] ** len(box["low"]):
+        raise _fail("q", "column count does not match the grid")
 
 
 _CROSS = {
@@ -307,8 +392,8 @@ _CROSS = {
     "lease": _check_lease,
     "job_spec": _check_job_spec,
     "plan_request": _check_plan_request,
-    "plan_reply": _check_basis,
-    "policy": _check_basis,
+    "plan_reply": _check_policy,
+    "policy": _check_policy,
 }
 
 

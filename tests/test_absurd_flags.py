@@ -62,6 +62,9 @@ def refused(args: list[str], cwd: Path) -> str:
     return lines[0]
 
 
+#: 101² points × 3 actions × 20 samples × 10 models: 6.1 million simulated transitions.
+POOLED_TOO_MANY = ["--grid-samples", "20", "--plan-models", "10", "--accept", "10"]
+
 SOLVE_AND_RUN = [
     (["--ndat", "10", "--eval-episodes", BIG], "eval_episodes × eval_horizon"),
     (["--ndat", BIG], "N_dat × H"),
@@ -71,6 +74,15 @@ SOLVE_AND_RUN = [
     (["--ndat", "10", "--epsilon", "1", "--max-rounds", "1100", "--nsam", "1"], "2^(max_rounds"),
     (["--ndat", "10", "--nearest", "--statistic", "hoeffding"], "nearest rule with the hoeffding"),
     (["--ndat", "10", "--nearest", "--accept", "50", "--nsam", "20"], "accept = 50"),
+    (["--ndat", "10", "--planner", "value-iteration", "--grid-cells", "5000"], "grid points"),
+    (["--ndat", "10", "--plan-models", "5", "--accept", "4"], "larger than the posterior sample"),
+    (["--ndat", "10", "--grid-samples", "4"], "with --planner lspi they would do nothing"),
+    (["--ndat", "10", "--sampler", "smc", "--smc-population", "0"], "integer ≥ 2"),
+    (["--ndat", "10", "--sampler", "smc", "--nsam", "500"], "(n_sam 500) are the rejection"),
+    (["--ndat", "10", "--planner", "lspi", "--fqi-trees", "4"], "with --planner lspi they"),
+    (["--ndat", "10", "--planner", "fqi", "--fqi-trees", "100"], "nodes: at most 524288"),
+    (["--ndat", "10", "--planner", "fqi", "--fqi-min-leaf", str(2**63)], "fqi min_leaf"),
+    (["--ndat", "10", "--planner", "value-iteration", *POOLED_TOO_MANY], "× models"),
 ]
 
 
@@ -108,6 +120,8 @@ def test_run_refuses_absurd_workers_and_timeouts(args, named, tmp_path):
         (["experiment", "offline", "--env", "pendulum", "--ndat", f"1,{BIG}"], "N_dat × H"),
         (["experiment", "offline", "--env", "pendulum", "--runs", "1000000000"], "runs"),
         (["experiment", "offline", "--env", "pendulum", "--seed", SEED], SEED),
+        (["experiment", "offline", *ENV, "--planner", "value-iteration", "--grid-cells", "5000"],
+         "grid points × actions"),
         (["experiment", "value-distribution", "--true-episodes", BIG], "true_episodes × H"),
         (["experiment", "value-distribution", "--ndat", BIG], "N_dat × H"),
     ],

@@ -419,10 +419,50 @@ def test_a_job_without_samplers_waits_then_gives_up(cluster):
     assert any("no sampler alive for 2.5 s" in line for line in run.lines)
 
 
-def test_run_passes_planner_options_through(tmp_path):
-    job = [*EQUALITY_JOBS["pendulum"], "--lspi-select", "50"]
-    proc = Proc([*ABCRL, "run", "--json", "--samplers", "1", *job], tmp_path, "run")
-    same_answer(proc.json(), solve(job))
+VALUE_ITERATION_OVER_3_MODELS = [
+    *["--planner", "value-iteration", "--grid-cells", "41"],
+    *["--plan-models", "3", "--accept", "3", "--epsilon", "0.1"],
+]
+
+
+SMC = ["--sampler", "smc", "--smc-population", "30", "--smc-generations", "3"]
+
+FQI_OVER_2_MODELS = [
+    *["--planner", "fqi", "--fqi-samples", "2000", "--fqi-trees", "4", "--fqi-refits", "2"],
+    *["--plan-models", "2", "--accept", "2", "--epsilon", "0.1"],
+]
+
+
+@pytest.mark.parametrize(
+    "options",
+    [["--lspi-select", "50"], VALUE_ITERATION_OVER_3_MODELS, SMC, FQI_OVER_2_MODELS],
+    ids=["lspi", "value-iteration-over-3-models", "smc", "fqi-over-2-models"],
+)
+def test_run_passes_planner_and_sampler_options_through(options, tmp_path):
+    job = [*EQUALITY_JOBS["pendulum"], *options]
+    if options is SMC:  # the rejection sampler's --epsilon and --nsam are refused with it
+        job = [a for i, a in enumerate(job) if "--epsilon" not in job[i - 1 : i + 1]]
+        job = [a for i, a in enumerate(job) if "--nsam" not in job[i - 1 : i + 1]]
+    proc = Proc([*ABCRL, "run", "--json", "--samplers", "2", *job], tmp_path, "run")
+    result = proc.json()
+    ref = solve(job)
+    same_answer(result, ref)
+    assert result.get("plan_models") == ref.get("plan_models")
+    assert result.get("smc") == ref.get("smc") and result["posterior"] == ref["posterior"]
+    if options is SMC:  # three generations, each a job of the cluster's own
+        assert [g["accepted"] for g in result["smc"]["generations"]] == [30, 30, 30]
+        assert len(result["posterior"]["weight"]) == 30
+        return
+    if options is VALUE_ITERATION_OVER_3_MODELS:
+        assert result["policy"]["kind"] == "grid-greedy"
+        assert len(result["plan_models"]["tickets"]) == 3
+        assert result["plan_models"]["tickets"] == result["posterior"]["ticket"]
+    elif options is FQI_OVER_2_MODELS:
+        assert result["policy"]["kind"] == "forest-greedy"
+        assert len(result["policy"]["forest"]["roots"]) == 4
+        assert len(result["plan_models"]["tickets"]) == 2
+    else:
+        assert "kind" not in result["policy"] and "plan_models" not in result
 
 
 def test_run_keeps_the_same_posterior_sample_as_solve(cluster):

@@ -27,13 +27,14 @@ import numpy as np
 
 from abcrl.checks import check_choice, check_int, check_real
 from abcrl.envs.base import Simulator
+from abcrl.fqi import max_tree_nodes
 from abcrl.history import join
-from abcrl.limits import check_data_size
-from abcrl.policies import EpsilonGreedyPolicy, LinearGreedyPolicy, Policy, linear_greedy
+from abcrl.limits import MAX_LOGGED_VALUES, check_data_size
+from abcrl.policies import EpsilonGreedyPolicy, Policy
 from abcrl.priors import Prior
 from abcrl.rollout import Episodes, episodes_in_model
 from abcrl.seeding import Purpose, check_seed, stream
-from abcrl.sequential import SolveSettings, observe, solve
+from abcrl.sequential import SolveSettings, observe, policy_from_record, solve
 
 
 @dataclass(frozen=True)
@@ -84,11 +85,10 @@ def solve_locally(
 CANDIDATES = ("abc_lspi", "lspi")
 
 
-def policy_of(result: dict[str, Any], name: str = "abc_lspi") -> LinearGreedyPolicy:
-    """A policy a solve result returned: ABC-LSPI's (its ``policy`` record) or LSPI's on
-    the log (``lspi_policy``)."""
-    record = result["policy"] if name == "abc_lspi" else result["lspi_policy"]
-    return linear_greedy(record["basis"], record["weights"])
+def policy_of(result: dict[str, Any], name: str = "abc_lspi") -> Policy:
+    """A policy a solve result returned: the one planned in the accepted model (its
+    ``policy`` record) or LSPI's on the log (``lspi_policy``)."""
+    return policy_from_record(result["policy"] if name == "abc_lspi" else result["lspi_policy"])
 
 
 class OnlineLoop:
@@ -131,6 +131,26 @@ class OnlineLoop:
                 f"{start + online.rounds - 1} logged policies of round {online.rounds} a "
                 f"simulated episode; raise --ntrj to at least {start + online.rounds - 1}"
             )
+        if settings.planner == "value-iteration":  # each round logs its grid policy's table
+            per_round = sim.n_actions * settings.grid.cells**sim.state_dim
+            if online.rounds * per_round > MAX_LOGGED_VALUES:
+                raise ValueError(
+                    f"{online.rounds} rounds would log {online.rounds} grid policies of "
+                    f"{per_round:,} Q values each, over the {MAX_LOGGED_VALUES:,} a job carries: "
+                    f"at most {MAX_LOGGED_VALUES // per_round} rounds at --grid-cells "
+                    f"{settings.grid.cells}"
+                )
+        if settings.planner == "fqi":  # each round logs its forest: a row of 3 a node
+            per_round = 4 * settings.fqi.trees * max_tree_nodes(
+                settings.fqi.samples, settings.fqi.min_leaf
+            )
+            if online.rounds * per_round > MAX_LOGGED_VALUES:
+                raise ValueError(
+                    f"--rounds {online.rounds} would log as many forest policies of up to "
+                    f"{per_round:,} values each, over the {MAX_LOGGED_VALUES:,} a job carries: "
+                    "lower --fqi-trees or --fqi-samples, or raise --fqi-min-leaf (e.g. "
+                    f"--fqi-trees 4 --fqi-samples {MAX_LOGGED_VALUES // (4 * 4 * online.rounds)})"
+                )
         if data is None:
             data = observe(
                 sim, settings.n_dat, settings.seed, horizon=settings.horizon, gamma=settings.gamma
@@ -140,7 +160,7 @@ class OnlineLoop:
         self.results: list[dict[str, Any]] = []
         self.policy: Policy | None = None
         #: The last deployed policy, greedy, and its value when it was chosen.
-        self._greedy: tuple[LinearGreedyPolicy, float] | None = None
+        self._greedy: tuple[Policy, float] | None = None
         self._regret = 0.0
         self._seconds = 0.0
 
@@ -188,7 +208,7 @@ class OnlineLoop:
         return record
 
     def _choose(
-        self, result: dict, st: SolveSettings, candidates: dict[str, LinearGreedyPolicy]
+        self, result: dict, st: SolveSettings, candidates: dict[str, Policy]
     ) -> tuple[str, dict[str, float]]:
         """Which of the round's ``candidates`` to deploy, and each one's mean utility in the
         accepted model (common random numbers; ties to the planned policy). Judged in
@@ -240,7 +260,7 @@ class OnlineLoop:
         return record
 
     @property
-    def greedy(self) -> LinearGreedyPolicy | None:
+    def greedy(self) -> Policy | None:
         """The last round's deployed policy without its exploration (what policy.npz holds)."""
         return None if self._greedy is None else self._greedy[0]
 

@@ -16,7 +16,7 @@ import numpy as np
 from abcrl.api.jobs import make_job
 from abcrl.envs.base import Simulator
 from abcrl.online_loop import OnlineLoop, OnlineSettings, Solver, solve_locally
-from abcrl.policies import LinearGreedyPolicy
+from abcrl.policies import Policy
 from abcrl.rollout import Episodes
 
 
@@ -44,7 +44,7 @@ class Online:
         return list(self._loop.rounds)
 
     @property
-    def policy(self) -> LinearGreedyPolicy | None:
+    def policy(self) -> Policy | None:
         return self._loop.greedy
 
     @property

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from abcrl.diagnostics import weighted_moments
 from abcrl.experiments import report
 from abcrl.files.outdir import (
     FinishedRun,
@@ -31,13 +32,23 @@ from abcrl.net.messages import encode
 from abcrl.policies import Policy
 
 
+def _weights(result: dict) -> np.ndarray | None:
+    w = result.get("posterior", {}).get("weight")
+    return None if w is None else np.asarray(w, dtype=np.float64)
+
+
 @dataclass(frozen=True, eq=False)
 class Posterior:
-    """The accepted θ (``--accept K``): ``theta`` (K, P) with its parameter ``names``."""
+    """The accepted θ (``--accept K``): ``theta`` (K, P) with its parameter ``names``;
+    ABC-SMC's sample has ``weight`` (K,), and mean and sd are then weighted."""
 
     theta: np.ndarray
     names: tuple[str, ...]
     distance: np.ndarray
+    weight: np.ndarray | None = None
+
+    def _moments(self) -> tuple[np.ndarray, np.ndarray]:
+        return weighted_moments(self.theta, self.weight)
 
     def __len__(self) -> int:
         return self.theta.shape[0]
@@ -46,13 +57,13 @@ class Posterior:
         return self.theta if dtype is None else self.theta.astype(dtype)
 
     def mean(self) -> dict[str, float]:
-        return dict(zip(self.names, self.theta.mean(axis=0).tolist(), strict=True))
+        return dict(zip(self.names, self._moments()[0].tolist(), strict=True))
 
     def sd(self) -> dict[str, float]:
-        return dict(zip(self.names, self.theta.std(axis=0).tolist(), strict=True))
+        return dict(zip(self.names, self._moments()[1].tolist(), strict=True))
 
     def __repr__(self) -> str:
-        mean, sd = self.theta.mean(axis=0), self.theta.std(axis=0)
+        mean, sd = self._moments()
         shown = ", ".join(
             f"{n}={m:.4g}±{s:.2g}" for n, m, s in zip(self.names, mean, sd, strict=True)
         )
@@ -81,6 +92,7 @@ class Result:
             np.asarray(posterior["theta"], dtype=np.float64),
             tuple(run["param_names"]),
             np.asarray(posterior["distance"], dtype=np.float64),
+            _weights(result),
         )
 
     @classmethod

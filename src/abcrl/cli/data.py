@@ -14,7 +14,7 @@ import numpy as np
 from abcrl import envs
 from abcrl.cli.options import number, positive_int, seed, simulator
 from abcrl.files.datafile import DataFileError, check_policy, load_history, save_history
-from abcrl.files.outdir import policy_from_npz
+from abcrl.files.outdir import npz_fields, policy_from_npz
 from abcrl.history import join
 from abcrl.limits import check_data_size
 from abcrl.policies import EpsilonGreedyPolicy, Policy, policy_from_dict
@@ -132,12 +132,16 @@ def _policy_npz(path: Path) -> Policy:
     try:
         z = np.load(path, allow_pickle=False)
     except (ValueError, OSError, zipfile.BadZipFile, EOFError):
-        raise ValueError("not an npz file (a policy.npz holds low, high, k, weights)") from None
+        raise ValueError(
+            "not an npz file (a policy.npz holds low, high and k, weights or cells, q)"
+        ) from None
     with z:
-        missing = [k for k in ("low", "high", "k", "weights") if k not in z.files]
+        missing = [k for k in npz_fields(z.files) if k not in z.files]
         if missing:
             raise ValueError(
-                f"no array {missing[0]!r}: a policy.npz holds low, high, k and weights"
+                f"no array {missing[0]!r}: a policy.npz holds low, high and k, weights "
+                "(LSPI's), cells, q (value iteration's) or n_actions, inputs, roots, nodes "
+                "(FQI's)"
             )
         try:
             return policy_from_npz({k: z[k] for k in z.files})

@@ -15,6 +15,7 @@ from abcrl.cli.options import (
     comma_list,
     count,
     epsilon,
+    integer,
     number,
     positive_int,
     seed,
@@ -25,12 +26,17 @@ from abcrl.experiments.offline import OtherSetup, check_experiment, run_offline,
 from abcrl.experiments.plots import fig3
 from abcrl.experiments.value_distribution import fig2_settings, plot_fig2, value_distribution
 from abcrl.files import atomic
+from abcrl.fqi import FqiSettings
+from abcrl.limits import MAX_PLAN_MODELS
 from abcrl.lspi import LspiSettings
 from abcrl.net.session import client_config
+from abcrl.planning import PLANNERS
 from abcrl.rejection import AbcSettings
 from abcrl.sequential import SolveSettings
 from abcrl.services.coordinator.api import ClusterSolver
 from abcrl.services.coordinator.cluster import LocalCluster
+from abcrl.smc import SmcSettings
+from abcrl.value_iteration import GridSettings
 
 PAPER_NDATS = "1,2,5,10,20,50,100,200,500,1000"
 
@@ -47,6 +53,7 @@ def _add_offline(exp) -> None:
     p = exp.add_parser(
         "offline",
         help="Fig. 3: ABC-LSPI and LSPI against N_dat, many runs, resumable",
+        allow_abbrev=False,  # --sampler is not --samplers
         description="The paper's Fig. 3 protocol (docs/algorithm.md). Each run is seeded from "
         "(--seed, N_dat, run); rows already in DIR/runs.csv are not redone.",
     )
@@ -96,6 +103,37 @@ def _add_offline(exp) -> None:
         default=LspiSettings().select_episodes,
         metavar="EPISODES",
         help="see abcrl solve --help (default %(default)s; 0: the paper's last iterate)",
+    )
+    p.add_argument(
+        "--planner", choices=PLANNERS, default="lspi", help="as solve's (default %(default)s)"
+    )
+    p.add_argument(
+        "--grid-cells", type=integer(2), metavar="N", help="as solve's (with --planner "
+        "value-iteration)",
+    )  # fmt: skip
+    p.add_argument(
+        "--grid-samples", type=positive_int, metavar="N", help="as solve's (with --planner "
+        "value-iteration)",
+    )  # fmt: skip
+    p.add_argument(
+        "--fqi-trees", type=positive_int, metavar="N", help="as solve's (with --planner fqi)"
+    )
+    p.add_argument(
+        "--fqi-samples", type=positive_int, metavar="N", help="as solve's (with --planner fqi)"
+    )
+    p.add_argument(
+        "--plan-models", type=integer(1, MAX_PLAN_MODELS), default=1, metavar="K",
+        help="as solve's (default %(default)s)",
+    )  # fmt: skip
+    p.add_argument(
+        "--accept", type=positive_int, metavar="K", help="as solve's (default: --plan-models)"
+    )
+    p.add_argument(
+        "--sampler", choices=("rejection", "smc"), default="rejection",
+        help="as solve's (default %(default)s)",
+    )  # fmt: skip
+    p.add_argument(
+        "--smc-population", type=integer(2), metavar="N", help="as solve's (with --sampler smc)"
     )
     where = p.add_mutually_exclusive_group()
     where.add_argument(
@@ -181,10 +219,31 @@ def offline(args: argparse.Namespace) -> int:
         "eval_episodes": args.eval_episodes,
         "lspi": {"select_episodes": args.lspi_select},
     }
+    # Only what differs from the defaults, by value: a folder of earlier runs keeps its options.
+    accept = args.accept or (args.plan_models if args.sampler == "rejection" else 1)
+    if accept > 1:
+        options["abc"]["accept"] = accept
+    if args.plan_models > 1:
+        options["plan_models"] = args.plan_models
+    if args.planner != "lspi":
+        options["planner"] = args.planner
+    if args.sampler != "rejection":
+        options["sampler"] = args.sampler
+    if args.smc_population is not None and args.smc_population != SmcSettings().population:
+        options["smc"] = {"population": args.smc_population}
+    grid = {"cells": args.grid_cells, "samples": args.grid_samples}
+    default = GridSettings()
+    grid = {k: v for k, v in grid.items() if v is not None and v != getattr(default, k)}
+    if grid:
+        options["grid"] = grid
+    fqi = {"trees": args.fqi_trees, "samples": args.fqi_samples}
+    fqi = {k: v for k, v in fqi.items() if v is not None and v != getattr(FqiSettings(), k)}
+    if fqi:
+        options["fqi"] = fqi
     try:
         check_experiment(
-            statistics=args.statistic, n_dats=args.ndat, runs=args.runs, seed=args.seed,
-            options=options,
+            env=args.env, statistics=args.statistic, n_dats=args.ndat, runs=args.runs,
+            seed=args.seed, options=options,
         )  # fmt: skip
         if args.connect:
             client_config([args.connect])  # a bad endpoint: ConfigError, before any work

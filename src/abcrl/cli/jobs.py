@@ -57,6 +57,21 @@ OVERRIDES: dict[str, tuple[str, Callable[[Any], Any]]] = {
     "eval_episodes": ("eval_episodes", _as_given),
     "lspi_select": ("lspi.select_episodes", _as_given),
     "lspi_select_iterates": ("lspi.select_iterates", _as_given),
+    "planner": ("planner", _as_given),
+    "grid_cells": ("grid.cells", _as_given),
+    "grid_samples": ("grid.samples", _as_given),
+    "plan_models": ("plan_models", _as_given),
+    "fqi_samples": ("fqi.samples", _as_given),
+    "fqi_trees": ("fqi.trees", _as_given),
+    "fqi_min_leaf": ("fqi.min_leaf", _as_given),
+    "fqi_refits": ("fqi.refits", _as_given),
+    "sampler": ("sampler", _as_given),
+    "smc_population": ("smc.population", _as_given),
+    "smc_quantile": ("smc.quantile", _as_given),
+    "smc_generations": ("smc.generations", _as_given),
+    "smc_epsilon": ("smc.epsilon", _as_given),
+    "smc_budget": ("smc.budget", _as_given),
+    "smc_min_acceptance": ("smc.min_acceptance", _as_given),
 }
 
 
@@ -167,7 +182,14 @@ def resume_conflict(
         if not given(args, dest):
             continue
         value = getattr(args, dest)
-        new = _leaves(apply_flags(settings, {dest: value}).to_dict())
+        try:
+            new = _leaves(apply_flags(settings, {dest: value}).to_dict())
+        except ValueError as exc:  # a flag the journaled settings cannot take at all
+            option = "--" + dest.replace("_", "-")
+            return (
+                f"{option} {value} cannot apply to {what} {args.resume}'s journaled settings "
+                f"({exc}); --resume runs the {what} as journaled: drop the flag"
+            )
         changed = [f"{k} = {old[k]!r}" for k in old if new.get(k) != old[k]]
         if changed:
             option = "--" + dest.replace("_", "-")

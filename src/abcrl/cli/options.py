@@ -15,12 +15,16 @@ from collections.abc import Callable
 
 from abcrl import envs
 from abcrl.checks import BadValue, check_int, check_real
-from abcrl.limits import check_local_workers, check_timeout
+from abcrl.fqi import FqiSettings
+from abcrl.limits import MAX_PLAN_MODELS, check_local_workers, check_timeout
 from abcrl.lspi import LspiSettings
+from abcrl.planning import PLANNERS
 from abcrl.rejection import AbcSettings
 from abcrl.seeding import check_seed
-from abcrl.sequential import SolveSettings
+from abcrl.sequential import SAMPLERS, SolveSettings
+from abcrl.smc import SmcSettings
 from abcrl.statistics import STATISTICS
+from abcrl.value_iteration import GridSettings
 
 SUPPRESS = argparse.SUPPRESS
 
@@ -186,7 +190,7 @@ def add_job(p: argparse.ArgumentParser) -> None:
     Every setting defaults to SUPPRESS: absent unless given, so that it
     overrides a job file only when it is on the command line.
     """
-    d, abc, lspi = SolveSettings(), AbcSettings(), LspiSettings()
+    d, abc, lspi, grid = SolveSettings(), AbcSettings(), LspiSettings(), GridSettings()
     p.add_argument("job", nargs="?", metavar="JOB.toml", help="a job file (docs/job-files.md)")
     p.add_argument(
         "--env",
@@ -256,6 +260,67 @@ def add_job(p: argparse.ArgumentParser) -> None:
         f"{lspi.select_iterates}, a 2-cycle's members; the iteration budget, "
         f"{lspi.max_iterations}, judges them all)",
     )
+    opt(
+        "--planner",
+        choices=PLANNERS,
+        help=f"how the accepted model is planned in (docs/algorithm.md#planners; default "
+        f"{d.planner}, the paper's; value-iteration: a grid, for up to 3 state dimensions; "
+        "fqi: fitted Q-iteration with extra-trees, which needs scikit-learn)",
+    )
+    opt(
+        "--grid-cells",
+        type=integer(2),
+        metavar="N",
+        help=f"value iteration's grid points per state dimension (default {grid.cells})",
+    )
+    opt(
+        "--grid-samples",
+        type=positive_int,
+        metavar="N",
+        help=f"value iteration's simulated successors per grid point and action (default "
+        f"{grid.samples})",
+    )
+    fqi = FqiSettings()
+    for flag, field, what in (
+        ("--fqi-samples", "samples", "transitions of the rollouts it regresses on"),
+        ("--fqi-trees", "trees", "trees in its ensemble"),
+        ("--fqi-min-leaf", "min_leaf", "fewest samples in a tree's leaf"),
+        ("--fqi-refits", "refits", "times its trees are grown"),
+    ):
+        opt(
+            flag,
+            type=positive_int,
+            metavar="N",
+            help=f"fitted Q-iteration's {what} (default {getattr(fqi, field)})",
+        )
+    opt(
+        "--plan-models",
+        type=integer(1, MAX_PLAN_MODELS),
+        metavar="K",
+        help="plan in the first K models of the posterior sample pooled (--accept ≥ K; "
+        "docs/algorithm.md#planning-over-the-posterior; "
+        f"default {d.plan_models}: the accepted model alone, as the paper)",
+    )
+    smc = SmcSettings()
+    opt(
+        "--sampler",
+        choices=SAMPLERS,
+        help=f"how models are accepted (default {d.sampler}, the paper's; smc: ABC-SMC, "
+        "docs/algorithm.md#abc-smc)",
+    )
+    opt("--smc-population", type=integer(2), metavar="N",
+        help=f"ABC-SMC's population (default {smc.population})")  # fmt: skip
+    opt("--smc-quantile", type=number(low=0, high=1, low_open=True, high_open=True),
+        metavar="Q", help=f"ε_t: this quantile of the last generation's distances (default "
+        f"{smc.quantile:g})")  # fmt: skip
+    opt("--smc-generations", type=integer(1, 1000), metavar="G",
+        help=f"at most this many generations (default {smc.generations})")  # fmt: skip
+    opt("--smc-epsilon", type=number(low=0), metavar="E",
+        help="stop once ε is at or below E (default 0: never)")  # fmt: skip
+    opt("--smc-budget", type=integer(0, 10**12), metavar="TICKETS",
+        help="stop once this many tickets are needed (default 0: no budget)")  # fmt: skip
+    opt("--smc-min-acceptance", type=number(low=0, high=1, low_open=True), metavar="RATE",
+        help=f"stop at a generation accepting fewer (default {smc.min_acceptance:g})")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument(
         "--out",

@@ -10,7 +10,7 @@ from abcrl.diagnostics import summary_line
 from abcrl.files.outdir import FinishedRun, OutDirError, check_out, write_out
 from abcrl.net.jobspec import job_to_wire
 from abcrl.net.messages import encode
-from abcrl.sequential import how_accepted, posterior_shortfall
+from abcrl.sequential import how_accepted, planned_label, pooled_line, posterior_shortfall
 
 
 def format_summary(result: dict, title: str = "abcrl solve") -> str:
@@ -18,6 +18,7 @@ def format_summary(result: dict, title: str = "abcrl solve") -> str:
     params = ", ".join(f"{k}={v:.4g}" for k, v in acc["params"].items())
     star = ", ".join(f"{v:.4g}" for v in result["theta_star"])
     v, s = result["values"], result["seconds"]
+    planned = planned_label(result)
     return "\n".join(
         [
             f"{title}  env={result['env']}  seed={result['seed']}  N_dat={result['n_dat']}",
@@ -33,8 +34,13 @@ def format_summary(result: dict, title: str = "abcrl solve") -> str:
                 if "diagnostics" in result
                 else []
             ),
+            *(
+                [f"  planned in               {pooled_line(result['plan_models'])}"]
+                if "plan_models" in result
+                else []
+            ),
             "  value in the real environment (mean discounted utility):",
-            f"    ABC-LSPI               {v['abc_lspi']:9.3f}",
+            f"    {planned:<23}{v['abc_lspi']:9.3f}",
             f"    LSPI on the data       {v['lspi']:9.3f}",
             f"    random policy          {v['random']:9.3f}",
             f"  seconds: data {s.get('data', 0.0):.2f}, abc {s['abc']:.2f}, "

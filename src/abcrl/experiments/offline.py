@@ -21,11 +21,14 @@ import numpy as np
 from abcrl import envs
 from abcrl.experiments.paper import paper_value
 from abcrl.files import atomic
+from abcrl.fqi import FqiSettings
 from abcrl.limits import check_experiment_size
 from abcrl.lspi import LspiSettings
 from abcrl.rejection import AbcSettings
 from abcrl.seeding import check_seed
 from abcrl.sequential import SolveSettings, solve
+from abcrl.smc import SmcSettings
+from abcrl.value_iteration import GridSettings
 
 METHODS = ("abc_lspi", "lspi", "random")
 COLUMNS = (
@@ -203,19 +206,28 @@ def run_settings(statistic: str, n_dat: int, seed: int, options: dict):
     """One run's SolveSettings from the experiment's options (ValueError: a field or a limit)."""
     abc = AbcSettings(**options.get("abc", {}))
     lspi = LspiSettings(**options.get("lspi", {}))
-    rest = {k: v for k, v in options.items() if k not in ("abc", "lspi")}
-    return SolveSettings(n_dat=n_dat, seed=seed, statistic=statistic, abc=abc, lspi=lspi, **rest)
+    grid = GridSettings(**options.get("grid", {}))
+    smc = SmcSettings(**options.get("smc", {}))
+    fqi = FqiSettings(**options.get("fqi", {}))
+    rest = {k: v for k, v in options.items() if k not in ("abc", "lspi", "grid", "smc", "fqi")}
+    return SolveSettings(
+        n_dat=n_dat, seed=seed, statistic=statistic, abc=abc, lspi=lspi, grid=grid, smc=smc,
+        fqi=fqi, **rest,
+    )
 
 
 def check_experiment(
-    *, statistics: Sequence[str], n_dats: Sequence[int], runs: int, seed: int, options: dict
-) -> None:
-    """Raise ValueError, before any run starts, if a run's settings or the run count is refused."""
+    *, env: str, statistics: Sequence[str], n_dats: Sequence[int], runs: int, seed: int,
+    options: dict,
+) -> None:  # fmt: skip
+    """Raise ValueError, before any run starts, if a run's settings or the run count is
+    refused, or the planner cannot plan in ``env``."""
     check_seed(seed)
     check_experiment_size(statistics=len(statistics), n_dats=len(n_dats), runs=runs)
+    sim = envs.make(env)
     for st in statistics:
         for n in n_dats:
-            run_settings(st, n, 0, options)
+            run_settings(st, n, 0, options).check_planning(sim)
 
 
 #: A solver backend: one run's answer for (simulator, settings), as solve() gives it.
@@ -287,7 +299,9 @@ def run_offline(
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
-    check_experiment(statistics=statistics, n_dats=n_dats, runs=runs, seed=seed, options=options)
+    check_experiment(
+        env=env, statistics=statistics, n_dats=n_dats, runs=runs, seed=seed, options=options
+    )
     out.mkdir(parents=True, exist_ok=True)
     check_same_setup(out, env=env, seed=seed, options=options)
     book = RunsFile(out / "runs.csv")

@@ -15,11 +15,12 @@ from typing import Any
 
 import numpy as np
 
-from abcrl.diagnostics import summary_line
+from abcrl.diagnostics import summary_line, weighted_moments
 from abcrl.experiments.plots import pyplot, save_png
 from abcrl.files.outdir import policy_from_npz
+from abcrl.policies import ForestGreedyPolicy, Policy
 from abcrl.priors import prior_from_spec
-from abcrl.sequential import how_accepted, posterior_shortfall
+from abcrl.sequential import how_accepted, planned_label, pooled_line, posterior_shortfall
 from abcrl.tickets import round_epsilon
 
 
@@ -43,7 +44,34 @@ def _load(out: Path) -> tuple[dict, dict, dict, dict | None, dict]:
         raise ReportError(f"{out}: no {Path(exc.filename).name}; write one with --out") from None
     except (OSError, ValueError) as exc:
         raise ReportError(f"{out}: unreadable ({exc})") from None
+    try:
+        pol = policy_from_npz(policy)
+    except ValueError as exc:  # a hand-edited folder
+        raise ReportError(f"{out}: unreadable: {exc}") from None
+    dims = len(run.get("state_names", ()))
+    if pol.state_dim != dims:
+        raise ReportError(
+            f"{out}: policy.npz's policy reads {pol.state_dim} state variables; "
+            f"run.json's simulator has {dims}"
+        )
     return result, run, post, tickets, policy
+
+
+def _policy_box(policy: Policy, arrays: dict) -> tuple[np.ndarray, np.ndarray]:
+    """Where the policy map is drawn: the basis's or grid's box, or, for trees, the span of
+    their splits on each state variable (where the policy can change)."""
+    if not isinstance(policy, ForestGreedyPolicy):
+        return arrays["low"], arrays["high"]
+    nodes = policy.forest.nodes
+    low, high = np.full(policy.state_dim, -1.0), np.full(policy.state_dim, 1.0)
+    for d in range(policy.state_dim):
+        splits = nodes[nodes[:, 0] == d, 1]
+        if splits.size and splits.max() > splits.min():
+            pad = 0.05 * (splits.max() - splits.min())
+            low[d], high[d] = splits.min() - pad, splits.max() + pad
+        elif splits.size:
+            low[d], high[d] = splits[0] - 1.0, splits[0] + 1.0
+    return low, high
 
 
 def summary(out: str | Path) -> str:
@@ -64,12 +92,13 @@ def summary(out: str | Path) -> str:
         lines.append(f"  diagnostics: {summary_line(result['diagnostics'])}")
         lines += [f"  warning: {w}" for w in result["diagnostics"]["warnings"]]
     per = result.get("diagnostics", {}).get("parameters", {})
+    w = result.get("posterior", {}).get("weight")  # ABC-SMC's sample is weighted
+    means, sds = weighted_moments(theta, None if w is None else np.asarray(w, np.float64))
     for j, n in enumerate(names):
-        col = theta[:, j]
         prior_sd = per.get(n, {}).get("prior_sd")
         against = f" (prior sd {prior_sd:.3g})" if isinstance(prior_sd, float) else ""
         lines.append(
-            f"    {n:10s} mean {col.mean():<10.4g} sd {col.std():<10.3g}{against} θ* {star[j]:g}"
+            f"    {n:10s} mean {means[j]:<10.4g} sd {sds[j]:<10.3g}{against} θ* {star[j]:g}"
         )
     if tickets is not None:
         done = tickets["complete"]
@@ -77,9 +106,12 @@ def summary(out: str | Path) -> str:
             f"  tickets: {tickets['ticket'].size}, of which {int((~done).sum())} stopped early "
             "(rejected for certain)"
         )
+    if "plan_models" in result:
+        lines.append(f"  planned in {pooled_line(result['plan_models'])}")
     v = result["values"]
     lines.append(
-        f"  values: ABC-LSPI {v['abc_lspi']:.3f}, LSPI {v['lspi']:.3f}, random {v['random']:.3f}"
+        f"  values: {planned_label(result)} {v['abc_lspi']:.3f}, LSPI {v['lspi']:.3f}, "
+        f"random {v['random']:.3f}"
     )
     return "\n".join(lines)
 
@@ -193,7 +225,8 @@ def figures(loaded: tuple, map_axes: tuple[str, ...] | None = None) -> dict[str,
         made["posterior-pairs"] = fig
 
     nearest = bool(result["settings"]["abc"].get("nearest"))
-    if tickets is not None and not nearest:  # the nearest rule has one level, no doubling
+    # The nearest rule has one level, no doubling; ABC-SMC's generations are not rounds.
+    if tickets is not None and not nearest and "smc" not in result:
         n_sam = run["n_sam"]
         r = tickets["ticket"] // n_sam
         rounds = np.arange(r.max() + 1)
@@ -234,8 +267,8 @@ def figures(loaded: tuple, map_axes: tuple[str, ...] | None = None) -> dict[str,
         fig.tight_layout()
         made["distances"] = fig
 
-    pol = policy_from_npz(policy)
-    low, high = policy["low"], policy["high"]
+    pol = policy_from_npz(policy)  # _load made sure it is one
+    low, high = _policy_box(pol, policy)
     fig, ax = plt.subplots(figsize=(5, 4))
     if low.size == 1:
         xs = np.linspace(low[0], high[0], 400)[:, None]

@@ -39,9 +39,14 @@ import numpy as np
 from abcrl.allow import ANY, Allow
 from abcrl.envs.base import Simulator
 from abcrl.files.atomic import atomic_path
+from abcrl.limits import MAX_LOGGED_VALUES
+from abcrl.plain import count_values
 from abcrl.policies import (
     EpsilonGreedyPolicy,
+    ForestGreedyPolicy,
+    GridGreedyPolicy,
     LinearGreedyPolicy,
+    PlannedPolicy,
     Policy,
     RandomPolicy,
     policy_from_dict,
@@ -127,6 +132,12 @@ def _policies(path: Path, policies: object, sim: Simulator, allow: Allow) -> tup
         except ValueError as exc:
             raise DataFileError(f"{path}: policy {i} {exc}") from None
         out.append(pol)
+    values = sum(count_values(p.to_dict()) for p in out)
+    if values > MAX_LOGGED_VALUES:  # what a job carries: refused here, before any work
+        raise DataFileError(
+            f"{path}: its policies hold {values:,} values (Q tables, weights, tree nodes); "
+            f"a job carries at most {MAX_LOGGED_VALUES:,}: log fewer or smaller policies"
+        )
     return tuple(out)
 
 
@@ -162,11 +173,11 @@ def _check_actions(transitions, policies, index: np.ndarray, where: list[str]) -
             )
 
 
-def _greedy_part(policy: Policy) -> LinearGreedyPolicy | None:
-    """The linear-greedy policy a deterministic ``policy`` is, else None."""
+def _greedy_part(policy: Policy) -> PlannedPolicy | None:
+    """The linear-, grid- or forest-greedy policy a deterministic ``policy`` is, else None."""
     if isinstance(policy, EpsilonGreedyPolicy) and policy.epsilon == 0:
         policy = policy.base
-    return policy if isinstance(policy, LinearGreedyPolicy) else None
+    return policy if isinstance(policy, tuple(_READS)) else None
 
 
 def check_policy(policy: Policy, sim: Simulator) -> None:
@@ -174,10 +185,15 @@ def check_policy(policy: Policy, sim: Simulator) -> None:
     if policy.n_actions != sim.n_actions:
         raise ValueError(f"has {policy.n_actions} actions; {sim.name} has {sim.n_actions}")
     base = getattr(policy, "base", policy)
-    if isinstance(base, LinearGreedyPolicy) and base.basis.dim != sim.state_dim:
+    what = _READS.get(type(base))
+    if what is not None and base.state_dim != sim.state_dim:
         raise ValueError(
-            f"has a basis over {base.basis.dim} state variables; {sim.name} has {sim.state_dim}"
+            f"has {what} over {base.state_dim} state variables; {sim.name} has {sim.state_dim}"
         )
+
+
+#: What each planned kind's states go through, for check_policy's line.
+_READS = {LinearGreedyPolicy: "a basis", GridGreedyPolicy: "a grid", ForestGreedyPolicy: "trees"}
 
 
 def _read_jsonl(path: Path) -> tuple[list[tuple], list | None]:

@@ -11,9 +11,14 @@
 
     [statistic]                         # name, delta, n_trj, geometric
     [abc]                               # n_sam, epsilon, max_rounds, early_rejection,
-                                        # accept, nearest
+                                        # accept, nearest, sampler ("rejection" or "smc")
+    [smc]                               # population, quantile, generations, epsilon, budget,
+                                        # min_acceptance, kernel (with sampler = "smc")
     [lspi]                              # n_rol, select_episodes, select_iterates, max_iterations,
                                         # rbf_per_dim
+    [planner]                           # kind ("lspi", "value-iteration" or "fqi"),
+                                        # models (K), and the grid's cells, samples
+    [fqi]                               # samples, trees, min_leaf, refits (kind = "fqi")
     [evaluation]                        # episodes, horizon
 
 Every error names the file, the field, the value and what is allowed.
@@ -32,13 +37,18 @@ from typing import Any
 from abcrl import envs
 from abcrl.checks import BadValue, check_choice, check_int, check_real
 from abcrl.envs import contract
-from abcrl.limits import MAX_SEED
+from abcrl.forest import MAX_TREES
+from abcrl.fqi import FqiSettings
+from abcrl.limits import MAX_PLAN_MODELS, MAX_PLAN_TRANSITIONS, MAX_SEED
 from abcrl.lspi import MAX_LSPI_ITERATIONS, MAX_RBF_PER_DIM, LspiSettings
+from abcrl.planning import PLANNERS
 from abcrl.priors import ALLOWED_DISTRIBUTIONS, IndependentPrior, ParamDistribution, Prior
 from abcrl.rejection import AbcSettings
-from abcrl.sequential import SolveSettings
+from abcrl.sequential import SAMPLERS, SolveSettings
+from abcrl.smc import KERNELS, SmcSettings
 from abcrl.statistics import STATISTICS
 from abcrl.tickets import check_model_work
+from abcrl.value_iteration import GridSettings
 
 
 class JobFileError(ValueError):
@@ -109,6 +119,16 @@ _CHECKS: dict[str, dict[str, Any]] = {
         "early_rejection": _BOOL,
         "accept": _int(),
         "nearest": _BOOL,
+        "sampler": lambda v: check_choice("value", v, SAMPLERS),
+    },
+    "smc": {
+        "population": _int(2),
+        "quantile": _real(low=0, high=1, low_open=True, high_open=True),
+        "generations": _int(1, 1000),
+        "epsilon": _real(low=0),
+        "budget": _int(0),
+        "min_acceptance": _real(low=0, high=1, low_open=True),
+        "kernel": lambda v: check_choice("value", v, KERNELS),
     },
     "lspi": {
         "n_rol": _int(),
@@ -116,6 +136,18 @@ _CHECKS: dict[str, dict[str, Any]] = {
         "select_iterates": _int(2, MAX_LSPI_ITERATIONS),
         "max_iterations": _int(1, MAX_LSPI_ITERATIONS),
         "rbf_per_dim": _int(1, MAX_RBF_PER_DIM),
+    },
+    "planner": {
+        "kind": lambda v: check_choice("value", v, PLANNERS),
+        "cells": _int(2),
+        "samples": _int(),
+        "models": _int(1, MAX_PLAN_MODELS),
+    },
+    "fqi": {
+        "samples": _int(1, MAX_PLAN_TRANSITIONS),
+        "trees": _int(1, MAX_TREES),
+        "min_leaf": _int(),
+        "refits": _int(1, 1000),
     },
     "evaluation": {
         "episodes": _int(),
@@ -202,7 +234,9 @@ def job_from_doc(
     except ValueError as exc:
         raise JobFileError(f"{where}: simulator = {top['simulator']!r}: {exc}") from None
 
-    st, ab, ls, ev = (values[t] for t in ("statistic", "abc", "lspi", "evaluation"))
+    st, ab, ls, ev, pl, sm, fq = (
+        values[t] for t in ("statistic", "abc", "lspi", "evaluation", "planner", "smc", "fqi")
+    )
     defaults = SolveSettings()
     fields: dict[str, Any] = {
         "n_dat": top.get("n_dat", defaults.n_dat),
@@ -214,15 +248,23 @@ def job_from_doc(
         "eval_episodes": ev.get("episodes", defaults.eval_episodes),
         "eval_horizon": ev.get("horizon", defaults.eval_horizon),
         "geometric": st.get("geometric", False),
-        "abc": dict(ab),
+        "abc": {k: v for k, v in ab.items() if k != "sampler"},
+        "sampler": ab.get("sampler", defaults.sampler),
+        "smc": dict(sm),
         "lspi": {k: ls[k] for k in ls if k != "n_rol"},
+        "planner": pl.get("kind", defaults.planner),
+        "grid": {k: pl[k] for k in pl if k not in ("kind", "models")},
+        "plan_models": pl.get("models", defaults.plan_models),
+        "fqi": dict(fq),
     }
     for path, value in (overrides or {}).items():  # the flags, before anything is judged
         part, _, name = path.rpartition(".")
         (fields[part] if part else fields)[name] = value
     try:
         abc, lspi = AbcSettings(**fields.pop("abc")), LspiSettings(**fields.pop("lspi"))
-        settings = SolveSettings(**fields, abc=abc, lspi=lspi)
+        grid, smc = GridSettings(**fields.pop("grid")), SmcSettings(**fields.pop("smc"))
+        fqi = FqiSettings(**fields.pop("fqi"))
+        settings = SolveSettings(**fields, abc=abc, lspi=lspi, grid=grid, smc=smc, fqi=fqi)
     except ValueError as exc:  # combinations (limits) no single field can check
         flags = " with the flags given" if overrides else ""
         raise JobFileError(f"{where}{flags}: {exc}") from None
@@ -276,8 +318,9 @@ def check_model(
     simulator's contract on a few rows. ``abcrl solve/run/online`` and ``abcrl.solve`` alike."""
     contract.declarations(sim)  # before anything reads them (the default prior, θ*)
     prior = check_prior(prior, sim, where or "the job")
-    try:  # a prior that can draw a non-model, or tickets of unbounded work
+    try:  # a prior that can draw a non-model, tickets of unbounded work, a grid too large
         check_model_work(sim, prior or sim.default_prior(), settings.n_trj, settings.horizon)
+        settings.check_planning(sim, prior)
     except ValueError as exc:
         raise ValueError(f"{where}: {exc}" if where else str(exc)) from None
     contract.check(sim, prior)  # a simulator that breaks its interface

@@ -39,8 +39,15 @@ from abcrl.basis import RBFBasis
 from abcrl.envs import Simulator, spec_of
 from abcrl.files import atomic
 from abcrl.files.journal import Journal, JournalError
-from abcrl.lspi import LspiResult
-from abcrl.policies import Policy, linear_greedy
+from abcrl.planning import Planned
+from abcrl.policies import (
+    ForestGreedyPolicy,
+    GridGreedyPolicy,
+    PlannedPolicy,
+    Policy,
+    linear_greedy,
+    policy_from_dict,
+)
 from abcrl.priors import Prior
 from abcrl.rejection import AbcResult, round_epsilon
 from abcrl.sequential import SolveSettings, logged_from_record, ticket_job
@@ -129,7 +136,7 @@ class FinishedRun:
 
     result: dict
     abc: AbcResult
-    planned: LspiResult
+    planned: Planned
     sim: Simulator
     prior: Prior
 
@@ -274,12 +281,22 @@ def contents(finished: FinishedRun) -> tuple[dict, dict | None, dict]:
 
 
 def save_policy(path: Path, policy: Policy) -> None:
-    """policy.npz: a linear-greedy policy's basis low/high/k and weights."""
+    """policy.npz: a linear-greedy policy's basis low/high/k and weights, a grid-greedy
+    one's grid low/high/cells and q table, or a forest-greedy one's n_actions, inputs,
+    roots and nodes."""
     _save_npz(path, **policy_arrays(policy))
 
 
 def policy_arrays(policy: Policy) -> dict[str, np.ndarray]:
-    """policy.npz's arrays (low, high, k, weights) of a linear-greedy policy."""
+    """policy.npz's arrays: low, high and k, weights (linear-greedy), cells, q (grid), or
+    n_actions, inputs, roots, nodes (forest)."""
+    if isinstance(policy, ForestGreedyPolicy):
+        f = policy.forest
+        return {"n_actions": np.array(policy.n_actions), "inputs": np.array(f.inputs),
+                "roots": f.roots, "nodes": f.nodes}  # fmt: skip
+    if isinstance(policy, GridGreedyPolicy):
+        g = policy.grid
+        return {"low": g.low, "high": g.high, "cells": np.array(g.cells), "q": policy.q}
     d = policy.to_dict()
     basis = d["basis"]
     return {
@@ -290,10 +307,35 @@ def policy_arrays(policy: Policy) -> dict[str, np.ndarray]:
     }
 
 
-def policy_from_npz(arrays) -> Policy:
-    """policy.npz's arrays (low, high, k, weights) back to the policy."""
-    basis = {"kind": "rbf", "low": arrays["low"], "high": arrays["high"], "k": int(arrays["k"])}
-    return linear_greedy(basis, arrays["weights"])
+def npz_fields(files) -> tuple[str, ...]:
+    """The arrays a policy.npz holding ``files`` must have, by the kind they say it is."""
+    if "nodes" in files:
+        return ("n_actions", "inputs", "roots", "nodes")
+    if "q" in files:
+        return ("low", "high", "cells", "q")
+    return ("low", "high", "k", "weights")
+
+
+def policy_from_npz(arrays) -> PlannedPolicy:
+    """policy.npz's arrays back to the policy (ValueError, whatever is wrong with them)."""
+    try:
+        if "nodes" in arrays:
+            forest = {"inputs": int(arrays["inputs"]), "roots": arrays["roots"],
+                      "nodes": arrays["nodes"]}  # fmt: skip
+            n_actions = int(arrays["n_actions"])
+            return policy_from_dict(
+                {"kind": "forest-greedy", "n_actions": n_actions, "forest": forest}
+            )
+        if "q" in arrays:
+            cells = int(arrays["cells"])
+            grid = {"low": arrays["low"], "high": arrays["high"], "cells": cells}
+            return policy_from_dict({"kind": "grid-greedy", "grid": grid, "q": arrays["q"]})
+        k = int(arrays["k"])
+        basis = {"kind": "rbf", "low": arrays["low"], "high": arrays["high"], "k": k}
+        return linear_greedy(basis, arrays["weights"])
+    except (KeyError, TypeError, ValueError, OverflowError, IndexError) as exc:
+        why = f"{type(exc).__name__}: {exc}"
+        raise ValueError(f"policy.npz does not hold a policy ({why})") from None
 
 
 def _journal(path: Path, finished: FinishedRun, encode_spec: SpecEncoder) -> None:

@@ -1,0 +1,98 @@
+"""ABC-SMC against rejection: the simulations each needs for the same posterior error.
+
+Per data seed: the rejection sampler keeps the K nearest of --nsam prior draws (the
+nearest rule: its best posterior for that many simulations); its error per
+parameter is the mean |θ − θ*| over the kept sample. ABC-SMC (population K) runs
+generation by generation on the same job; after each generation its weighted
+error is compared with rejection's. Printed: the tickets SMC needed until its
+error was at or below rejection's for every parameter, and the ratio to
+rejection's --nsam. θ* is used only to score, never by either sampler.
+
+    python benchmarks/smc.py --env mountain-car --ndat 100 --seeds 0-2
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+import warnings
+
+import numpy as np
+
+from abcrl import envs
+from abcrl.rejection import AbcSettings, abc_rl
+from abcrl.sequential import SolveSettings, observe, ticket_job
+from abcrl.smc import SmcSettings, abc_smc
+
+
+def seeds(text: str) -> list[int]:
+    lo, _, hi = text.partition("-")
+    return list(range(int(lo), int(hi or lo) + 1))
+
+
+def error(theta: np.ndarray, weights: np.ndarray, star: np.ndarray) -> np.ndarray:
+    return (weights[:, None] * np.abs(theta - star)).sum(axis=0)
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--env", default="mountain-car", choices=envs.names())
+    p.add_argument("--ndat", type=int, default=100)
+    p.add_argument("--statistic", default="features")
+    p.add_argument("--nsam", type=int, default=10_000, help="rejection's prior draws")
+    p.add_argument("--keep", type=int, default=100, help="K: rejection keeps, SMC's population")
+    p.add_argument("--generations", type=int, default=12)
+    p.add_argument("--kernel", default="local", choices=("local", "global"))
+    p.add_argument("--quantile", type=float, default=0.3)
+    p.add_argument("--seeds", type=seeds, default=seeds("0-2"))
+    args = p.parse_args()
+    print("command: python " + " ".join(sys.argv), flush=True)
+    warnings.simplefilter("ignore")
+    sim = envs.make(args.env)
+    star = sim.theta_star_array()
+    names = sim.param_names
+    ratios = []
+    for seed in args.seeds:
+        st = SolveSettings(n_dat=args.ndat, seed=seed, statistic=args.statistic)
+        data = observe(sim, st.n_dat, seed, horizon=st.horizon, gamma=st.gamma)
+        job = ticket_job(sim, data, st)
+        t0 = time.perf_counter()
+        rej = abc_rl(job, AbcSettings(n_sam=args.nsam, nearest=True, accept=args.keep,
+                                      early_rejection=False))  # fmt: skip
+        t1 = time.perf_counter()
+        post = rej.posterior.theta
+        e_rej = error(post, np.full(len(post), 1 / len(post)), star)
+        print(f"seed {seed}: rejection, {args.keep} nearest of {args.nsam}: "
+              f"{t1 - t0:.1f} s; error " + " ".join(f"{n} {e:.3g}" for n, e in
+                                                   zip(names, e_rej, strict=True)), flush=True)
+        reached: list[int] = []
+
+        def heard(record, pop, weights, e_rej=e_rej, reached=reached) -> None:
+            e = error(pop.theta, weights, star)
+            ok = bool(np.all(e <= e_rej))
+            print(f"  smc: needed {record['needed']:6d} tickets, ε {record['epsilon']:.3g}, "
+                  "error/rejection's " + " ".join(f"{x:.2f}" for x in e / e_rej)
+                  + ("  <= everywhere" if ok else ""), flush=True)  # fmt: skip
+            if ok and not reached:
+                reached.append(record["needed"])
+
+        t2 = time.perf_counter()
+        settings = SmcSettings(population=args.keep, generations=args.generations,
+                               kernel=args.kernel, quantile=args.quantile)  # fmt: skip
+        abc_smc(job, settings, on_generation=heard)
+        print(f"  smc: {time.perf_counter() - t2:.1f} s for {args.generations} generations")
+        reached = reached[0] if reached else None
+        if reached is not None:
+            ratios.append(reached / args.nsam)
+            print(f"  reached rejection's error with {reached} tickets: "
+                  f"{reached / args.nsam:.3f} of its {args.nsam}", flush=True)
+        else:
+            print("  not reached", flush=True)
+    if ratios:
+        print(f"ratio of tickets (SMC / rejection), per seed: {[round(r, 3) for r in ratios]}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

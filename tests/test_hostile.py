@@ -32,7 +32,7 @@ def valid_messages() -> dict[str, dict]:
     lspi = {"gamma": 0.99, "max_iterations": 25, "tolerance": 1e-6, "ridge": 1e-6}
     return {
         "job_spec": job_to_wire("job-1", job),
-        "lease_request": {"job": "job-1", "worker": "s-1"},
+        "lease_request": {"job": "job-1", "worker": "s-1", "sent": 0},
         "lease": {"job": "job-1", "status": "lease", "lease": 1, "k0": 0, "k1": 3},
         "result": result_msg(),
         "done": {"job": "job-1", "ticket": 5},

@@ -8,7 +8,7 @@ import pytest
 from abcrl import envs
 from abcrl.rejection import AbcSettings, NoModelAccepted, abc_rl
 from abcrl.sequential import SolveSettings, ticket_job
-from abcrl.services.coordinator.ledger import TicketLedger
+from abcrl.services.coordinator.ledger import RESULT_GRACE, TicketLedger
 from abcrl.tickets import compute_tickets
 
 
@@ -83,10 +83,29 @@ def test_ledger_gives_no_more_leases_to_a_worker_whose_results_never_arrive():
     lost = led.issue("denied", 0)
     assert lost.deadline == led.first_lease_seconds  # not the full lease time
     assert led.expire(led.first_lease_seconds + 1) == [lost]
-    assert led.issue("denied", 40) is None
+    # It says it sent a result: late or lost, it gets nothing; lost once the grace is over.
+    assert led.issue("denied", 40, sent=1) is None
+    assert not led.results_lost("denied", 1, 40)
+    assert led.results_lost("denied", 1, 40 + RESULT_GRACE + 1)
     rows = (np.zeros((4, 1)), np.zeros(4), np.full(4, 9.0))
-    led.record(lost.id, "denied", lost.k0, lost.k1, *rows, 41)  # one arrives after all
-    assert led.issue("denied", 42) is not None
+    led.record(lost.id, "denied", lost.k0, lost.k1, *rows, 50)  # one arrives after all
+    assert not led.results_lost("denied", 1, 51)
+    assert led.issue("denied", 51, sent=1) is not None
+
+
+def test_a_worker_slower_than_its_first_lease_is_not_called_lost():
+    """A slow simulator (or a loaded host) outlasts the first lease; the sampler has sent
+    nothing yet. Its result then trails the lease request sent right after it."""
+    led = TicketLedger(n_sam=100, epsilon=1.0, max_rounds=3, n_params=1, first_block=4)
+    slow = led.issue("slow", 0)
+    led.expire(led.first_lease_seconds + 1)
+    assert not led.results_lost("slow", 0, 35)  # still computing: nothing sent
+    assert not led.results_lost("slow", 1, 38)  # sent, overtaken by this request
+    assert led.issue("slow", 38, sent=1) is None  # wait for it
+    rows = (np.zeros((4, 1)), np.zeros(4), np.full(4, 9.0))
+    led.record(slow.id, "slow", slow.k0, slow.k1, *rows, 38.01)
+    assert not led.results_lost("slow", 1, 60)
+    assert led.issue("slow", 38.02, sent=1) is not None
 
 
 def test_ledger_gives_up_like_abc_rl():

@@ -4,6 +4,7 @@ Real router, real worker processes, and hostile or broken clients speaking
 zenoh from the test process. Each test failed on the code before the fix.
 """
 
+import itertools
 import signal
 import threading
 import time
@@ -14,9 +15,13 @@ import pytest
 import zenoh
 from cluster import ABCRL, LONG_JOB, PLAN_JOB, SMALL, Cluster, Proc, same_answer, solve
 
+from abcrl import envs
 from abcrl.net import keys
+from abcrl.net.jobspec import job_to_wire
 from abcrl.net.messages import decode, encode
 from abcrl.net.session import client_config, payload_bytes, put
+from abcrl.rejection import AbcSettings
+from abcrl.sequential import SolveSettings, ticket_job
 
 MOUNTAIN_CAR_PRIOR = {
     "x_max": (0.25, 0.5),
@@ -261,6 +266,64 @@ def test_a_job_of_slow_tickets_yields_the_sampler_to_another_job_between_passes(
     slow.signal(signal.SIGTERM)
 
 
+def test_a_job_whose_coordinator_answers_slowly_still_gets_its_share_beside_slow_tickets(
+    cluster, client, monkeypatch, tmp_path
+):
+    """On a loaded host a lease query can take longer than the sampler used to wait
+    for it between two passes (0.1 s): the other job then got one lease per pass of
+    the slow job. Here a coordinator answering in 0.4 s, in the test process, must
+    get several leases per 1-s-or-longer pass of a SlowWalk lease."""
+    marker = tmp_path / "slow-walk-stepping"
+    monkeypatch.setenv("PYTHONPATH", str(Path(__file__).resolve().parent))
+    monkeypatch.setenv("ABCRL_TEST_STEP_MARKER", str(marker))
+    sampler = cluster.sampler("s-a", "--allow", "plugins", "--verbose")
+    cluster.planner("p", "--allow", "plugins")
+    abc = AbcSettings(n_sam=100_000, epsilon=1e-9)
+    settings = SolveSettings(n_dat=5, statistic="utility", seed=3, abc=abc)
+    spec = job_to_wire("job-patient", ticket_job(envs.make("mountain-car"), -50.0, settings))
+    start = threading.Event()  # leases once a SlowWalk lease is being computed
+    leased = itertools.count()
+
+    def answer_spec(query: zenoh.Query) -> None:
+        query.reply(query.key_expr, encode("job_spec", spec))
+
+    def answer_lease(query: zenoh.Query) -> None:
+        time.sleep(0.4)
+        body = {"job": "job-patient", "status": "wait", "lease": 0, "k0": 0, "k1": 0}
+        if start.is_set():
+            k = next(leased)
+            body.update(status="lease", lease=k + 1, k0=k, k1=k + 1)
+        query.reply(query.key_expr, encode("lease", body))
+
+    declared = [
+        client.liveliness().declare_token(keys.alive("job", "job-patient")),
+        client.declare_queryable(keys.spec("job-patient"), answer_spec),
+        client.declare_queryable(keys.lease("job-patient"), answer_lease),
+        client.declare_subscriber(keys.results_all("job-patient"), lambda sample: None),
+    ]
+    try:
+        sampler.wait_for_line("job job-patient: mountain-car", timeout=60)
+        slow = cluster.run(["--env", "plugins.drift:SlowWalk", "--ndat", "5", "--nsam", "50",
+                            "--statistic", "utility", "--no-early-rejection"], "slow")  # fmt: skip
+        slow_job = slow.job_id()
+        deadline = time.monotonic() + 120
+        while not marker.exists() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert marker.exists(), "the slow job's tickets never ran"
+        start.set()
+        sampler.wait_for_line(f"job {slow_job}: tickets [", timeout=300)
+        sent = [x for x in sampler.lines if "tickets [" in x and " sent" in x]
+        first_slow = next(i for i, x in enumerate(sent) if slow_job in x)
+        served = sum("job-patient" in x for x in sent[:first_slow])
+        # 3 turns between the 4 passes of the slow job's first lease [0, 4), each as long
+        # as a pass (≥ 1 s): ≥ 2 leases a turn at 0.4 s an answer (the old wait: ≤ 1).
+        assert served >= 6, sent[: first_slow + 1]
+        slow.signal(signal.SIGTERM)
+    finally:
+        for d in declared:
+            d.undeclare()
+
+
 # -- 5. leases only for live samplers ---------------------------------------
 
 
@@ -275,7 +338,7 @@ def test_lease_requests_under_made_up_names_get_nothing(cluster, client):
         for i in range(600):
             if run.p.poll() is not None:
                 return
-            request = encode("lease_request", {"job": job, "worker": f"fake-{i}"})
+            request = encode("lease_request", {"job": job, "worker": f"fake-{i}", "sent": 0})
             kind, body = _ask(client, keys.lease(job), request)
             if kind == "ok" and decode(body, "lease")[1]["status"] == "lease":
                 leased.append(i)

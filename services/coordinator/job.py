@@ -165,8 +165,8 @@ class ClusterJob:
                         lease.k0,
                         lease.k1,
                         lease.worker,
-                        " (none of its results ever arrived: is its results key denied by "
-                        "the router's ACL? it gets no more leases until one does)"
+                        " (none of its results has arrived yet: a slow simulator or host, or "
+                        "a router's ACL denying its results key)"
                         if never
                         else "",
                     )
@@ -314,7 +314,7 @@ class ClusterJob:
             return
         elif req["worker"] in self.members.silent:
             pass  # a sampler called hung gets no lease until it beats again
-        elif self.ledger.results_lost(req["worker"]):
+        elif self.ledger.results_lost(req["worker"], req["sent"], now):
             query.reply_err(
                 f"{RESULTS_LOST} no result of sampler {req['worker']} ever reached job "
                 f"{self.job_id}'s coordinator: does the router's ACL deny its results key "
@@ -322,7 +322,7 @@ class ClusterJob:
             )
             return
         else:
-            lease = self.ledger.issue(req["worker"], now)
+            lease = self.ledger.issue(req["worker"], now, req["sent"])
             if lease is not None:
                 body.update(status="lease", lease=lease.id, k0=lease.k0, k1=lease.k1)
         query.reply(query.key_expr, encode("lease", body))

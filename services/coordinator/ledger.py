@@ -62,6 +62,12 @@ class WorkerStats:
     #: worker gets no more until one arrives (results that never arrive, e.g. an
     #: ACL denying its results key, must not stall the job lease after lease).
     expired: int = 0
+    #: When the worker first said it had sent results none of which had arrived.
+    claimed_at: float | None = None
+
+
+#: How long a worker's results may trail its word that it sent them.
+RESULT_GRACE = 5.0
 
 
 @dataclass
@@ -153,13 +159,16 @@ class TicketLedger:
             return self.first_block
         return int(np.clip(stats.next_size, 1, self.max_block))
 
-    def issue(self, worker: str, now: float) -> Lease | None:
-        """The next lease for ``worker``, or None when nothing may be handed out now."""
+    def issue(self, worker: str, now: float, sent: int = 0) -> Lease | None:
+        """The next lease for ``worker``, or None when nothing may be handed out now.
+
+        ``sent``: the result messages the worker says it has published.
+        """
         if self.decision is not None:
             return None
-        self.workers.setdefault(worker, WorkerStats())
-        if self.results_lost(worker):
-            return None
+        stats = self.workers.setdefault(worker, WorkerStats())
+        if stats.expired and not stats.blocks and sent:
+            return None  # its results are late or lost: results_lost decides which
         if self.holding.get(worker, 0) >= self.max_leases_per_worker:
             return None  # its results are still on their way (or it is not what it says)
         size = self.block_size(worker)
@@ -179,10 +188,21 @@ class TicketLedger:
         self.frontier = k1
         return self._new_lease(k0, k1, worker, now)
 
-    def results_lost(self, worker: str) -> bool:
-        """A lease of ``worker`` timed out and none of its results ever arrived."""
+    def results_lost(self, worker: str, sent: int, now: float) -> bool:
+        """Did ``worker``'s results stop on their way (e.g. a router's ACL denies its key)?
+
+        Yes when a lease of it timed out, it says it has published ``sent`` > 0
+        results, and none has arrived ``RESULT_GRACE`` seconds after it first said
+        so (a result may be overtaken by the lease request sent after it). A
+        worker that has sent nothing yet is slow, not lost: a simulator taking
+        longer than a lease lasts (or a loaded host) must not cost it the job.
+        """
         stats = self.workers.get(worker)
-        return stats is not None and stats.expired > 0 and stats.blocks == 0
+        if stats is None or stats.blocks or not stats.expired or not sent:
+            return False
+        if stats.claimed_at is None:
+            stats.claimed_at = now
+        return now - stats.claimed_at > RESULT_GRACE
 
     def _first_unknown(self, k0: int, k1: int) -> int:
         while k0 < k1 and self._known[k0]:

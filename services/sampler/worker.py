@@ -32,9 +32,6 @@ QUERY_TIMEOUT = 5.0
 #: How long the coordinator may not know our token before that is worth an error line.
 UNKNOWN_WARNING_AFTER = 3.0
 IDLE_SLEEP = 0.02
-#: How long a sampler, between two passes of a lease, waits for other jobs'
-#: coordinators to answer queries it has just sent them.
-YIELD_WAIT = 0.1
 #: Longest pause before asking a silent coordinator again.
 MAX_BACKOFF = 8.0
 #: How long a new job's results publisher may wait for its coordinator's subscriber.
@@ -61,6 +58,11 @@ class JobState:
     spec_at: float = 0.0
     wait_until: float = 0.0
     tickets: int = 0
+    #: Result messages published: lease requests say it, so that a coordinator can tell
+    #: a slow first lease (nothing sent yet) from results that never reach it.
+    sent: int = 0
+    #: Its coordinator's last lease answer was "wait": nothing to wait for between passes.
+    idle: bool = False
     #: Since when its coordinator says it knows no token of ours (None: it does).
     unknown_since: float | None = None
     #: Queries in a row its coordinator left unanswered (stopped, overloaded, gone).
@@ -181,7 +183,7 @@ class Sampler(Worker):
         if state.job is None:
             selector, payload, kind = keys.spec(job_id), b"", "job_spec"
         else:
-            body = {"job": job_id, "worker": self.name}
+            body = {"job": job_id, "worker": self.name, "sent": state.sent}
             selector, payload, kind = keys.lease(job_id), encode("lease_request", body), "lease"
         asking = state.asking = Asking(kind)
 
@@ -211,9 +213,9 @@ class Sampler(Worker):
         elif lease["status"] == "done":
             self._forget(job_id, "the coordinator said done")
         elif lease["status"] == "wait":
-            state.wait_until = now + 0.05
+            state.wait_until, state.idle = now + 0.05, True
         else:
-            state.lease = lease
+            state.lease, state.idle = lease, False
 
     def _first_answer(self, asking: Asking) -> dict | str | None:
         """The decoded reply, None, or the error text of a refusal that says results are lost."""
@@ -299,31 +301,35 @@ class Sampler(Worker):
         return self._still_wanted(job_id)
 
     def _serve_others(self, job_id: str, budget: float) -> None:
-        """Leases of other jobs for about ``budget`` seconds.
+        """Leases of other jobs for about ``budget`` seconds (as long as the pass took).
 
-        An answering job whose next lease is not here yet (a query on its way,
-        its publisher not yet matched) is given up to YIELD_WAIT: otherwise each
-        of its steps (spec, lease) would take a whole pass of this job. A job
-        whose coordinator went silent is not waited for.
+        The budget is the other jobs' share whether or not their coordinators are
+        quick to answer: on a loaded host a lease query can take longer than a
+        pass, and giving up on it would leave them one lease per pass. Waiting
+        stops early when no other job has work on its way: its coordinator silent
+        (a query timed out), its last answer "wait", or nothing asked.
         """
-        started = time.monotonic()
-        window = started + YIELD_WAIT
+        deadline = time.monotonic() + budget
         while True:
             self._wake.clear()
-            if self._work_once(skip=job_id):
-                now = time.monotonic()
-                if now - started >= budget:
-                    return
-                window = now + YIELD_WAIT
+            worked = self._work_once(skip=job_id)
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return
+            if worked:
                 continue
-            left = window - time.monotonic()
-            answering = any(
-                other != job_id and state.silent == 0 and not state.refused
-                for other, state in self.jobs.items()
-            )
-            if left <= 0 or not answering:
+            if not any(
+                self._expecting(state) for other, state in self.jobs.items() if other != job_id
+            ):
                 return
             self._wake.wait(min(left, IDLE_SLEEP))
+
+    @staticmethod
+    def _expecting(state: JobState) -> bool:
+        """Is a lease of this job on its way (a query out to a coordinator that answers)?"""
+        if state.refused or state.silent > 0 or state.idle:
+            return False
+        return state.lease is not None or state.asking is not None
 
     def _compute(self, job_id: str, state: JobState, lease: dict) -> None:
         k0, k1 = lease["k0"], lease["k1"]
@@ -359,6 +365,7 @@ class Sampler(Worker):
             },
         )
         state.publisher.put(msg)
+        state.sent += 1
         state.tickets += k1 - k0
         self.log.debug("job %s: tickets [%d, %d) sent", job_id, k0, k1)
 

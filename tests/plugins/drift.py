@@ -61,11 +61,18 @@ class BrokenWalk(DriftWalk):
 
 
 class SlowWalk(DriftWalk):
-    """DriftWalk taking 20 ms a step, as a simulator driving another process might."""
+    """DriftWalk taking 20 ms a step, as a simulator driving another process might.
+
+    Its first step touches the file named by ``$ABCRL_TEST_STEP_MARKER`` (when
+    set): a test can tell that a lease of it is being computed.
+    """
 
     name = "slow-walk"
 
     def step(self, theta, state, action, u):
+        marker = os.environ.get("ABCRL_TEST_STEP_MARKER")
+        if marker and not os.path.exists(marker):
+            Path(marker).touch()
         time.sleep(0.02)
         return super().step(theta, state, action, u)
 

@@ -234,7 +234,8 @@ SCHEMAS: dict[str, Validator] = {
             ),
         },
     ),
-    "lease_request": mapping({"job": _job, "worker": _name}),
+    # sent: result messages the sampler has published to this job so far.
+    "lease_request": mapping({"job": _job, "worker": _name, "sent": integer(0, 2**62)}),
     "lease": mapping(
         {
             "job": _job,

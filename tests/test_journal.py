@@ -393,7 +393,7 @@ def test_abcrl_jobs_lists_the_journals_jobs_and_how_to_resume_the_interrupted(tm
         f"interrupted, 0 tickets journaled: abcrl online --resume loop-abc --journal {path}"
     )
     assert "job-done" in lines[2] and lines[2].endswith(
-        "finished: ticket 3 at ε=0.02, ABC-LSPI value 99.500"
+        "finished: ticket 3 at ε=0.02, its policy's value 99.500"
     )
     listed = json_.loads(subprocess.run([*jobs, "--json"], capture_output=True, text=True,
                                         timeout=60, check=True).stdout)  # fmt: skip

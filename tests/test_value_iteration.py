@@ -261,6 +261,8 @@ def test_grid_policies_are_checked_against_the_simulator_and_npz_damage_is_named
     arrays = policy_arrays(res.policy)
     with pytest.raises(ValueError, match=r"policy\.npz does not hold a policy"):
         policy_from_npz({**arrays, "cells": np.array(np.inf)})
+    with pytest.raises(ValueError, match=r"cells must be one integer, got float64"):
+        policy_from_npz({**arrays, "cells": np.array(5.7)})  # not quietly 5
 
 
 def test_integers_in_a_logged_policy_stay_integers_on_the_wire():

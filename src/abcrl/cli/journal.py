@@ -90,7 +90,8 @@ def _state(r: dict) -> str:
     if not isinstance(ticket, int) or isinstance(ticket, bool):
         return "finished (its result in the journal is unreadable)"
     shown = f" at ε={eps:.4g}" if _is_number(eps) else ""
-    shown += f", ABC-LSPI value {value:.3f}" if _is_number(value) else ""
+    # Whichever planner planned it (--planner): the value of the policy it handed back.
+    shown += f", its policy's value {value:.3f}" if _is_number(value) else ""
     return f"finished: ticket {ticket}{shown}"
 
 

@@ -320,22 +320,30 @@ def policy_from_npz(arrays) -> PlannedPolicy:
     """policy.npz's arrays back to the policy (ValueError, whatever is wrong with them)."""
     try:
         if "nodes" in arrays:
-            forest = {"inputs": int(arrays["inputs"]), "roots": arrays["roots"],
+            forest = {"inputs": _count(arrays, "inputs"), "roots": arrays["roots"],
                       "nodes": arrays["nodes"]}  # fmt: skip
-            n_actions = int(arrays["n_actions"])
+            n_actions = _count(arrays, "n_actions")
             return policy_from_dict(
                 {"kind": "forest-greedy", "n_actions": n_actions, "forest": forest}
             )
         if "q" in arrays:
-            cells = int(arrays["cells"])
+            cells = _count(arrays, "cells")
             grid = {"low": arrays["low"], "high": arrays["high"], "cells": cells}
             return policy_from_dict({"kind": "grid-greedy", "grid": grid, "q": arrays["q"]})
-        k = int(arrays["k"])
+        k = _count(arrays, "k")
         basis = {"kind": "rbf", "low": arrays["low"], "high": arrays["high"], "k": k}
         return linear_greedy(basis, arrays["weights"])
     except (KeyError, TypeError, ValueError, OverflowError, IndexError) as exc:
         why = f"{type(exc).__name__}: {exc}"
         raise ValueError(f"policy.npz does not hold a policy ({why})") from None
+
+
+def _count(arrays, name: str) -> int:
+    """A count stored as one integer (int(3.7) would quietly make it 3)."""
+    value = np.asarray(arrays[name])
+    if value.shape != () or value.dtype.kind not in "iu":
+        raise ValueError(f"{name} must be one integer, got {value.dtype} of shape {value.shape}")
+    return int(value)
 
 
 def _journal(path: Path, finished: FinishedRun, encode_spec: SpecEncoder) -> None:

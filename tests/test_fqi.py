@@ -165,6 +165,8 @@ def test_without_scikit_learn_fqi_is_refused_saying_how_to_install_it(monkeypatc
     with pytest.raises(MissingDependency):
         SolveSettings(planner="fqi").check_planning(sim)
     SolveSettings(planner="lspi").check_planning(sim)  # the others do not need it
+    # A job for a running cluster's planners (run --connect) needs it there, not here.
+    SolveSettings(planner="fqi").check_planning(sim, plans_here=False)
 
 
 def test_a_forest_of_one_leaf_acts_and_values_every_state_alike():

@@ -167,17 +167,20 @@ class SolveSettings:
         check_judge_size("eval_episodes × eval_horizon", self.eval_episodes, self.eval_horizon)
         check_judge_size("select_episodes × H", self.lspi.select_episodes, self.horizon)
 
-    def check_planning(self, sim: Simulator, prior: Prior | None = None) -> None:
+    def check_planning(
+        self, sim: Simulator, prior: Prior | None = None, plans_here: bool = True
+    ) -> None:
         """ValueError if the planner cannot plan in ``sim`` (its models drawn from
         ``prior``, default the simulator's), or ABC-SMC's proposals would not fit, within
-        the limits."""
+        the limits. ``plans_here``: this machine plans (not a remote cluster's planners,
+        which check their own dependencies)."""
         if self.sampler == "smc":
             self.smc.check_size(sim.n_params)
         if self.planner == "value-iteration":
             low, high = (prior or sim.default_prior()).support()
             cost = sim.step_cost(np.asarray(low), np.asarray(high))
             check_grid_size(self.grid, sim.state_dim, sim.n_actions, self.plan_models, cost)
-        if self.planner == "fqi":
+        if self.planner == "fqi" and plans_here:
             require_sklearn()  # checked where the job is given, not after its ABC
 
     @property

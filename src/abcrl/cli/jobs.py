@@ -139,7 +139,9 @@ def resolve_job(args: argparse.Namespace):
         if not env_in_file:
             raise
         raise ValueError(f"{args.job}: simulator = {env!r}: {exc}") from None
-    prior = check_model(sim, prior, settings, str(args.job) if args.job else None)
+    # Given to a running cluster (--connect), its planners plan: not this machine.
+    plans_here = not getattr(args, "connect", None)
+    prior = check_model(sim, prior, settings, str(args.job) if args.job else None, plans_here)
     data = None
     if data_file:
         try:

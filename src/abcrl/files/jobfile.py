@@ -310,17 +310,22 @@ def _prior(where: str, table: dict | None) -> Prior | None:
 
 
 def check_model(
-    sim: envs.Simulator, prior: Prior | None, settings: SolveSettings, where: str | None = None
+    sim: envs.Simulator,
+    prior: Prior | None,
+    settings: SolveSettings,
+    where: str | None = None,
+    plans_here: bool = True,
 ) -> Prior | None:
     """Everything about a job's model that can be refused before any work, in one line each
     (``where``: the job file, or how the job was given): the simulator's declarations, its
     prior (put in θ's order, which is returned), the work a ticket can cost, and the
-    simulator's contract on a few rows. ``abcrl solve/run/online`` and ``abcrl.solve`` alike."""
+    simulator's contract on a few rows. ``abcrl solve/run/online`` and ``abcrl.solve`` alike;
+    ``plans_here`` is False for a job given to a running cluster's planners."""
     contract.declarations(sim)  # before anything reads them (the default prior, θ*)
     prior = check_prior(prior, sim, where or "the job")
     try:  # a prior that can draw a non-model, tickets of unbounded work, a grid too large
         check_model_work(sim, prior or sim.default_prior(), settings.n_trj, settings.horizon)
-        settings.check_planning(sim, prior)
+        settings.check_planning(sim, prior, plans_here)
     except ValueError as exc:
         raise ValueError(f"{where}: {exc}" if where else str(exc)) from None
     contract.check(sim, prior)  # a simulator that breaks its interface

@@ -182,6 +182,42 @@ def test_a_crashed_coordinator_resumes_without_simulating_journaled_tickets(clus
     assert again["accepted"] == result["accepted"]  # a finished job answers from the journal
 
 
+SMC_JOB = [
+    *["--env", "mountain-car", "--ndat", "10", "--statistic", "utility", *SMALL],
+    *["--sampler", "smc", "--smc-population", "200", "--smc-generations", "4"],
+]
+
+
+def test_an_smc_run_resumes_every_generation_from_the_journal(cluster, tmp_path):
+    """Generation 0 is the job --resume names; generation g ≥ 1 is journaled as ID-gG."""
+    journal = tmp_path / "journal.sqlite"
+    cluster.sampler("s-a")
+    cluster.sampler("s-b")
+    cluster.planner("p")
+    first = cluster.run([*SMC_JOB, "--journal", str(journal)], "run-1")
+    job_id = first.job_id()
+    wait_until_journaled(journal, f"{job_id}-g1", 0)  # into generation 1, however slow
+    first.signal(signal.SIGKILL)
+    assert first.p.wait(timeout=10) == -signal.SIGKILL
+    with sqlite3.connect(journal) as db:
+        (journaled,) = db.execute("SELECT COUNT(*) FROM tickets").fetchone()
+    refused = subprocess.run(
+        [*ABCRL, "run", "--resume", f"{job_id}-g1", "--journal", str(journal)],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert refused.returncode == 2
+    assert f"generation 1 of the ABC-SMC run {job_id}: resume the run" in refused.stderr
+
+    result = cluster.run(["--resume", job_id, "--journal", str(journal)], "run-2").json()
+    same_answer(result, solve(SMC_JOB))
+    assert result["smc"] == solve(SMC_JOB)["smc"]
+    assert result["job"] == job_id
+    assert result["journal"]["resumed_tickets"] == journaled > 0
+    assert result["journal"]["resimulated_tickets"] == 0
+    again = cluster.run(["--resume", job_id, "--journal", str(journal)], "run-3").json()
+    assert again["accepted"] == result["accepted"]  # a finished run answers from the journal
+
+
 def test_resume_of_an_unknown_job_or_a_missing_journal_exits_2(tmp_path):
     from abcrl.files.journal import Journal
 

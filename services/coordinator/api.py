@@ -22,7 +22,7 @@ from abcrl.net.messages import encode
 from abcrl.net.session import client_config, open_session
 from abcrl.rejection import AbcSettings
 from abcrl.sequential import plan_arguments, solve
-from abcrl.services.coordinator.job import ClusterJob
+from abcrl.services.coordinator.job import ClusterJob, new_job_id
 
 
 class JobElsewhere(RuntimeError):
@@ -56,30 +56,50 @@ def solve_on_cluster(
     """
     check_timeout("timeout", timeout)
     check_timeout("plan_timeout", plan_timeout)
-    if settings.sampler == "smc":  # each generation is a job: the journal keeps single jobs
-        if resume is not None:
-            raise ValueError("an ABC-SMC run is not journaled, so it cannot be resumed")
-        journal = None
     jobs: list[ClusterJob] = []
+    # ABC-SMC: generation 0 is the job (its id, its record: what --resume names);
+    # generation g ≥ 1 is journaled as the job ID-gG, resumed along with it.
+    smc = settings.sampler == "smc"
+    base = resume.id if resume is not None else (job_id or new_job_id())
+    known = {j["id"] for j in journal.jobs()} if smc and journal is not None else set()
+
+    def generation(g: int) -> tuple[str, JournaledJob | None, dict]:
+        """Generation g's job id, what the journal holds of it, and its record."""
+        if g == 0:
+            return base, resume, run_record or {}
+        gen_id = smc_generation_id(base, g)
+        record = {**(run_record or {}), "smc_run": base, "smc_generation": g}
+        if gen_id not in known:
+            return gen_id, None, record
+        held = journal.load(gen_id)
+        if not held.finished:
+            journal.lock(gen_id)  # one coordinator per job; JobLocked says who has it
+        return gen_id, held, record
 
     def sampler(job, abc: AbcSettings):
-        if resume is not None:  # before any lease: is the journal what this job would compute?
-            spec = encode("job_spec", job_to_wire(resume.id, job))
-            check_resumable(resume, job, spec, abc.n_sam * abc.max_rounds)
-            if job_alive(session, resume.id):  # a coordinator with another copy of the journal
+        g = len(jobs) if smc else 0
+        this_id, this_resume, record = generation(g)
+        if this_resume is not None:  # before any lease: is the journal what this job computes?
+            spec = encode("job_spec", job_to_wire(this_resume.id, job))
+            check_resumable(this_resume, job, spec, abc.n_sam * abc.max_rounds)
+            if job_alive(session, this_resume.id):  # a coordinator with another copy of it
                 raise JobElsewhere(
-                    f"job {resume.id} is being run by another coordinator on this cluster (its "
-                    f"token {keys.alive('job', resume.id)} is up); wait for it to finish, or stop "
-                    "it first"
+                    f"job {this_resume.id} is being run by another coordinator on this cluster "
+                    f"(its token {keys.alive('job', this_resume.id)} is up); wait for it to "
+                    "finish, or stop it first"
                 )
         cj = ClusterJob(
             session, job, abc, log, timeout=timeout, on_progress=on_progress, journal=journal,
-            resume=resume, run_record=run_record or {}, job_id=job_id,
+            resume=this_resume, run_record=record, job_id=this_id,
         )  # fmt: skip
         jobs.append(cj)
-        if on_start is not None:
+        if on_start is not None and g == 0:
             on_start(cj.job_id)
-        return cj.sample()
+        res = cj.sample()
+        if g > 0 and journal is not None and not (this_resume and this_resume.finished):
+            journal.finish(this_id, {"accepted": {"ticket": res.ticket}, "epsilon": res.epsilon,
+                                     "smc_run": base, "smc_generation": g})  # fmt: skip
+        return res
 
     def planner(sim_, theta, st):
         return jobs[-1].plan(theta, plan_timeout=plan_timeout, **plan_arguments(st))
@@ -97,14 +117,20 @@ def solve_on_cluster(
             cj.close()
     cj = jobs[-1]
     result.update(
-        job=cj.job_id, workers=cj.workers(), dropped=dict(cj.drop.counts), refused=dict(cj.refused)
-    )
-    result["journal"] = {
+        job=jobs[0].job_id, workers=cj.workers(), dropped=dict(cj.drop.counts),
+        refused=dict(cj.refused),
+    )  # fmt: skip
+    result["journal"] = {  # over every generation of an ABC-SMC run
         "path": None if journal is None else str(journal.path),
-        "resumed_tickets": cj.ledger.preloaded,
-        "resimulated_tickets": cj.ledger.released_preloaded,
+        "resumed_tickets": sum(j.ledger.preloaded for j in jobs),
+        "resimulated_tickets": sum(j.ledger.released_preloaded for j in jobs),
     }
     return result
+
+
+def smc_generation_id(run_id: str, g: int) -> str:
+    """The journal's id for generation g ≥ 1 of the ABC-SMC run ``run_id``."""
+    return f"{run_id}-g{g}"
 
 
 def submit(session, sim, settings, log: logging.Logger, **options) -> Future:

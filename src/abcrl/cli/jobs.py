@@ -239,6 +239,11 @@ def _resumed(args: argparse.Namespace, journal: Journal | None) -> JobToRun:
     if journal is None:
         raise UsageError("--resume needs the journal; drop --no-journal")
     jj = journal.load(args.resume)
+    if isinstance(jj.run, dict) and "smc_run" in jj.run:  # ABC-SMC generation g ≥ 1
+        raise UsageError(
+            f"job {args.resume} is generation {jj.run.get('smc_generation')} of the ABC-SMC "
+            f"run {jj.run['smc_run']}: resume the run, --resume {jj.run['smc_run']}"
+        )
     try:
         settings = SolveSettings.from_dict(jj.run["settings"])
     except (KeyError, ValueError, TypeError, AttributeError) as exc:

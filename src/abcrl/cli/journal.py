@@ -69,8 +69,9 @@ def _row(journal: Journal, job: dict, args: argparse.Namespace) -> dict:
         "coordinator": job["running"],
     }
     if state == "interrupted":
-        loop = re.fullmatch(r"(.+)-r\d+", job["id"]) if job["id"].startswith("loop-") else None
-        row["resume"] = resume_command(*(("online", loop[1]) if loop else ("run", job["id"])), args)
+        run_id = re.sub(r"-g\d+$", "", job["id"])  # ABC-SMC's generation g ≥ 1: its run
+        loop = re.fullmatch(r"(.+)-r\d+", run_id) if run_id.startswith("loop-") else None
+        row["resume"] = resume_command(*(("online", loop[1]) if loop else ("run", run_id)), args)
     if isinstance(result, dict) and isinstance(result.get("accepted"), dict):
         row["result"] = {
             "ticket": result["accepted"].get("ticket"),

@@ -179,10 +179,6 @@ def _online(args: argparse.Namespace, log, journal: Journal | None) -> int:
         check_out(args.out, force=args.force)
     loop, record = _resumed_loop(args, journal) if args.resume else _new_loop(args)
     loop_id = record["loop"]
-    if loop.settings.sampler == "smc" and journal is not None:
-        # Each generation of a round is a job of its own; the journal keeps single jobs.
-        print("abcrl online: ABC-SMC loops are not journaled (no --resume)", file=sys.stderr)
-        journal = None
     known = {j["id"] for j in journal.jobs()} if journal is not None else set()
     journaled = [f"{loop_id}-r1" in known]
 

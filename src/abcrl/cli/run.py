@@ -147,10 +147,6 @@ def _run(args: argparse.Namespace, log, journal: Journal | None) -> int:
         print_result(job.finished, args, "abcrl run")
         return 0
     progress = round_progress if (sys.stderr.isatty() and not args.json) else None
-    if job.settings.sampler == "smc" and journal is not None:
-        # Each generation is a job of its own; the journal resumes single jobs only.
-        print("abcrl run: ABC-SMC runs are not journaled (no --resume)", file=sys.stderr)
-        journal = None
     try:
         on_abc, write_out = keep_for_out(args, job.sim, job.prior)
     except ValueError as exc:  # an --out DIR the run may not replace

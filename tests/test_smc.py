@@ -14,7 +14,15 @@ from abcrl.priors import BoxUniform
 from abcrl.proposal import Proposal
 from abcrl.seeding import Purpose, stream
 from abcrl.sequential import SolveSettings
-from abcrl.smc import SmcSettings, abc_smc, weighted_order, weights_of
+from abcrl.smc import (
+    RESAMPLE_BELOW,
+    SmcSettings,
+    abc_smc,
+    effective_size,
+    resampled,
+    weighted_order,
+    weights_of,
+)
 from abcrl.statistics import UtilityStatistic
 from abcrl.tickets import LoggedPolicy, TicketJob, compute_tickets
 
@@ -94,6 +102,21 @@ def test_the_model_planned_in_is_a_draw_by_weight_not_the_lowest_ticket():
     w = np.array([0.05, 0.05, 0.9])
     firsts = [int(weighted_order(w, stream(s, Purpose.PLAN, 6))[0]) for s in range(400)]
     assert 0.85 < firsts.count(2) / 400 < 0.95
+
+
+def test_degenerate_weights_are_resampled_before_the_next_generation_proposes():
+    theta = np.arange(10.0)[:, None]
+    distance = np.arange(10.0) / 10
+    even = np.full(10, 0.1)
+    same = resampled(theta, even, distance, stream(0, Purpose.SMC, 1))
+    assert same[0] is theta and same[1] is even  # effective size 10: kept as it is
+    heavy = np.array([0.91] + [0.01] * 9)
+    assert effective_size(heavy) < RESAMPLE_BELOW * 10
+    t, w, d = resampled(theta, heavy, distance, stream(0, Purpose.SMC, 1))
+    np.testing.assert_array_equal(w, np.full(10, 0.1))
+    assert (t[:, 0] == 0).sum() >= 6 and np.array_equal(d, t[:, 0] / 10)  # rows kept whole
+    again = resampled(theta, heavy, distance, stream(0, Purpose.SMC, 1))
+    np.testing.assert_array_equal(again[0], t)  # its stream alone decides
 
 
 def test_smc_stops_on_its_budget_and_on_its_epsilon_target():

@@ -24,6 +24,7 @@ class Purpose(IntEnum):
     EVAL = 3  # evaluation episodes in the real environment
     PILOT = 4  # the features statistic's pilot draws, keyed by draw i
     ONLINE = 5  # the online loop's round seeds, keyed by round r
+    SMC = 6  # ABC-SMC's resampling of a generation's ancestors, keyed by generation g
 
 
 def check_seed(seed: int) -> int:

@@ -42,6 +42,9 @@ from abcrl.seeding import Purpose, stream
 
 #: Numbers of the (N, N, P) arrays a generation's kernels and weights take (~0.5 GB).
 MAX_PAIR_VALUES = 1 << 26
+#: A generation whose effective size 1/Σw² is below this share of N is resampled before
+#: the next proposes from it (the usual SMC rule; docs/results.md#smc measured it).
+RESAMPLE_BELOW = 0.5
 #: SmcSettings.kernel's choices.
 KERNELS = ("local", "global")
 
@@ -165,9 +168,10 @@ def abc_smc(
         if not eps_g > 0:  # the population matches the data exactly: ε cannot shrink
             break
         local = settings.kernel == "local"
+        rng = stream(job.seed, Purpose.SMC, g)
+        theta, w, dist = resampled(pop.theta, weights, pop.distance, rng)
         proposal = Proposal.of(
-            g, pop.theta, weights, distance=pop.distance if local else None,
-            epsilon=eps_g if local else None,
+            g, theta, w, distance=dist if local else None, epsilon=eps_g if local else None,
         )  # fmt: skip
         try:
             acc = sampler(replace(job, proposal=proposal), AbcSettings(
@@ -201,6 +205,25 @@ def abc_smc(
     return SmcResult(accepted, weights, generations, first)
 
 
+def effective_size(weights: np.ndarray) -> float:
+    """1 / Σ w², for normalised weights: how many equal-weight models they are worth."""
+    return float(1.0 / np.sum(np.square(weights)))
+
+
+def resampled(
+    theta: np.ndarray, weights: np.ndarray, distance: np.ndarray, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The ancestors the next generation proposes from: the population as it is, or, when
+    its effective size is below RESAMPLE_BELOW × N, N of its models drawn by weight, with
+    equal weights. Degenerate weights otherwise narrow the local kernel (a few heavy
+    models set every ancestor's covariance) and the next weights degenerate further."""
+    n = len(weights)
+    if effective_size(weights) >= RESAMPLE_BELOW * n:
+        return theta, weights, distance
+    pick = np.sort(rng.choice(n, size=n, replace=True, p=weights / weights.sum()))
+    return theta[pick], np.full(n, 1.0 / n), distance[pick]
+
+
 def weighted_order(weights: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """The population's rows drawn one by one without replacement, each with probability
     its weight among those left: the first is a draw from the weighted posterior (the
@@ -213,4 +236,7 @@ def weighted_order(weights: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return rng.choice(w.size, size=w.size, replace=False, p=w / w.sum())
 
 
-__all__ = ["SmcResult", "SmcSettings", "abc_smc", "weighted_order", "weights_of"]
+__all__ = [
+    "SmcResult", "SmcSettings", "abc_smc", "effective_size", "resampled", "weighted_order",
+    "weights_of",
+]

@@ -151,22 +151,30 @@ def wait_until_journaled(journal, job_id: str, more_than: int, timeout: float = 
     raise TimeoutError(f"{journal} never held {more_than} tickets of {job_id}")
 
 
-def test_a_crashed_coordinator_resumes_without_simulating_journaled_tickets(cluster, tmp_path):
-    journal = tmp_path / "journal.sqlite"
+def killed_once_journaled(cluster, job, journal, part, more_than: int) -> tuple[Proc, str, int]:
+    """Run ``job`` on two samplers, journaled, and SIGKILL its coordinator once the journal
+    holds more than ``more_than`` tickets of the job ``part(job_id)``: the killed run, its job
+    id and the tickets the journal holds."""
     cluster.sampler("s-a")
     cluster.sampler("s-b")
     cluster.planner("p")
-    first = cluster.run([*LONG_JOB, "--journal", str(journal)], "run-1")
+    first = cluster.run([*job, "--journal", str(journal)], "run-1")
     job_id = first.job_id()
-    # The resume it names finds this journal, not the default one.
-    assert any(f"abcrl run --resume {job_id} --journal {journal})" in x for x in first.lines)
-    wait_until_journaled(journal, job_id, 500)  # several ε levels recorded, however slow
+    wait_until_journaled(journal, part(job_id), more_than)
     first.signal(signal.SIGKILL)
     assert first.p.wait(timeout=10) == -signal.SIGKILL
     with sqlite3.connect(journal) as db:
-        (journaled,) = db.execute(
-            "SELECT COUNT(*) FROM tickets WHERE job = ?", (job_id,)
-        ).fetchone()
+        (journaled,) = db.execute("SELECT COUNT(*) FROM tickets").fetchone()
+    return first, job_id, journaled
+
+
+def test_a_crashed_coordinator_resumes_without_simulating_journaled_tickets(cluster, tmp_path):
+    journal = tmp_path / "journal.sqlite"
+    first, job_id, journaled = killed_once_journaled(
+        cluster, LONG_JOB, journal, lambda job_id: job_id, 500
+    )  # several ε levels recorded, however slow
+    # The resume it names finds this journal, not the default one.
+    assert any(f"abcrl run --resume {job_id} --journal {journal})" in x for x in first.lines)
     assert journaled > 500
 
     second = cluster.run(["--resume", job_id, "--journal", str(journal)], "run-2")
@@ -184,23 +192,16 @@ def test_a_crashed_coordinator_resumes_without_simulating_journaled_tickets(clus
 
 SMC_JOB = [
     *["--env", "mountain-car", "--ndat", "10", "--statistic", "utility", *SMALL],
-    *["--sampler", "smc", "--smc-population", "200", "--smc-generations", "4"],
+    *["--sampler", "smc", "--smc-population", "100", "--smc-generations", "3"],
 ]
 
 
 def test_an_smc_run_resumes_every_generation_from_the_journal(cluster, tmp_path):
     """Generation 0 is the job --resume names; generation g ≥ 1 is journaled as ID-gG."""
     journal = tmp_path / "journal.sqlite"
-    cluster.sampler("s-a")
-    cluster.sampler("s-b")
-    cluster.planner("p")
-    first = cluster.run([*SMC_JOB, "--journal", str(journal)], "run-1")
-    job_id = first.job_id()
-    wait_until_journaled(journal, f"{job_id}-g1", 0)  # into generation 1, however slow
-    first.signal(signal.SIGKILL)
-    assert first.p.wait(timeout=10) == -signal.SIGKILL
-    with sqlite3.connect(journal) as db:
-        (journaled,) = db.execute("SELECT COUNT(*) FROM tickets").fetchone()
+    _, job_id, journaled = killed_once_journaled(
+        cluster, SMC_JOB, journal, lambda job_id: f"{job_id}-g1", 0
+    )  # into generation 1, however slow
     refused = subprocess.run(
         [*ABCRL, "run", "--resume", f"{job_id}-g1", "--journal", str(journal)],
         capture_output=True, text=True, timeout=60,

@@ -156,6 +156,29 @@ DAMAGE = {
 }
 
 
+def test_a_ticket_forged_into_the_models_kept_is_caught_however_many_are_kept():
+    """ABC-SMC keeps its population (--accept K likewise): a row edited, checksum and all, to
+    rank 7th of the distances joined the answer while only the 4 lowest were recomputed."""
+    from abcrl import envs
+    from abcrl.files.journal import JournaledJob, JournalError
+    from abcrl.files.resume import check_resumable
+    from abcrl.net.jobspec import job_to_wire
+    from abcrl.net.messages import encode
+    from abcrl.sequential import SolveSettings, ticket_job
+    from abcrl.tickets import compute_tickets
+
+    job = ticket_job(envs.make("pendulum"), 50.0, SolveSettings(n_dat=5, statistic="utility"))
+    spec = encode("job_spec", job_to_wire("job-forged", job))
+    res = compute_tickets(job, 0, 40)
+    ranked = np.argsort(res.distance, kind="stable")
+    forged = int(ranked[21])
+    res.distance[forged] = (res.distance[ranked[5]] + res.distance[ranked[6]]) / 2
+    held = JournaledJob("job-forged", spec, {}, False, None, res)
+    check_resumable(held, job, spec, 1000, keeps=1)  # the 4 lowest and 4 at random miss it
+    with pytest.raises(JournalError, match=f"journaled ticket {forged} differs"):
+        check_resumable(held, job, spec, 1000, keeps=10)
+
+
 @pytest.mark.parametrize("case", DAMAGE)
 def test_resume_of_a_damaged_or_edited_journal_exits_2_with_one_line(interrupted, tmp_path, case):
     """Each damage is named in one line (exit 2), before any lease; none changes the answer."""

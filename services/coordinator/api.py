@@ -81,7 +81,7 @@ def solve_on_cluster(
         this_id, this_resume, record = generation(g)
         if this_resume is not None:  # before any lease: is the journal what this job computes?
             spec = encode("job_spec", job_to_wire(this_resume.id, job))
-            check_resumable(this_resume, job, spec, abc.n_sam * abc.max_rounds)
+            check_resumable(this_resume, job, spec, abc.n_sam * abc.max_rounds, abc.accept)
             if job_alive(session, this_resume.id):  # a coordinator with another copy of it
                 raise JobElsewhere(
                     f"job {this_resume.id} is being run by another coordinator on this cluster "

@@ -9,20 +9,28 @@ import numpy as np
 from abcrl.files.journal import JournaledJob, JournalError
 from abcrl.tickets import TicketJob, compute_tickets
 
-#: Journaled tickets a resumed job recomputes before trusting the rest.
+#: Journaled tickets a resumed job recomputes before trusting the rest: this many drawn
+#: at random, and at least as many of the lowest distances.
 RECHECKED_TICKETS = 8
+#: At most this many of the lowest are recomputed, however many models the job keeps.
+MAX_RECHECKED_LOWEST = 256
 
 
-def check_resumable(jj: JournaledJob, job: TicketJob, spec: bytes, limit: int) -> None:
+def check_resumable(
+    jj: JournaledJob, job: TicketJob, spec: bytes, limit: int, keeps: int = 1
+) -> None:
     """Refuse (JournalError, one line) a journaled job this abcrl would not finish faithfully.
 
     The job spec must be the one rebuilt from the journaled settings (another
     version computes other tickets), every ticket must lie in 0 … ``limit``−1,
-    and a sample of the tickets, recomputed, must match bit for bit: the
-    :data:`RECHECKED_TICKETS` // 2 whose distance is lowest against their
-    round's ε (those that could decide the answer) and as many others, drawn
-    from a stream seeded by the job id. A row edited along with its checksum
-    is caught this way.
+    and tickets, recomputed, must match bit for bit: the ``keeps`` (the models
+    the job keeps: --accept, ABC-SMC's population; at least
+    :data:`RECHECKED_TICKETS` // 2, at most :data:`MAX_RECHECKED_LOWEST`) whose
+    distance is lowest against their round's ε, and as many others as that
+    lower bound, drawn from a stream seeded by the job id. So a row edited,
+    checksum and all, to join the models kept is caught; the checksums catch
+    damage, not an editor who recomputes them (the journal is the user's own
+    file, not a boundary of trust).
     """
     res = jj.results
     if spec != jj.spec:
@@ -45,7 +53,7 @@ def check_resumable(jj: JournaledJob, job: TicketJob, spec: bytes, limit: int) -
     )
     order = np.argsort(ratio, kind="stable")
     half = RECHECKED_TICKETS // 2
-    picked = list(order[:half])
+    picked = list(order[: max(half, min(keeps, MAX_RECHECKED_LOWEST))])
     rest = np.setdiff1d(np.arange(len(res)), picked)
     seed = int.from_bytes(hashlib.sha256(jj.id.encode()).digest()[:8], "little")
     rng = np.random.default_rng(seed)
@@ -62,6 +70,7 @@ def check_resumable(jj: JournaledJob, job: TicketJob, spec: bytes, limit: int) -
         if not same:
             raise JournalError(
                 f"job {jj.id}: journaled ticket {k} differs from its recomputation (d = "
-                f"{res.distance[i]!r} journaled, {fresh.distance[0]!r} computed): the journal "
+                f"{float(res.distance[i])!r} journaled, {float(fresh.distance[0])!r} computed): "
+                "the journal "
                 "was edited, or written by another version; it cannot be resumed"
             )

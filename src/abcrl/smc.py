@@ -69,7 +69,7 @@ class SmcSettings:
         check_real("smc quantile", self.quantile, low=0, high=1, low_open=True, high_open=True)
         check_int("smc generations", self.generations, low=1, high=1000)
         check_real("smc epsilon", self.epsilon, low=0)
-        check_int("smc budget", self.budget, low=0)
+        check_int("smc budget", self.budget, low=0, high=MAX_JOB_TICKETS)
         check_real("smc min_acceptance", self.min_acceptance, low=0, high=1, low_open=True)
         check_choice("smc kernel", self.kernel, KERNELS)
 

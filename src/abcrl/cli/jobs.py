@@ -239,6 +239,12 @@ def _resumed(args: argparse.Namespace, journal: Journal | None) -> JobToRun:
     if journal is None:
         raise UsageError("--resume needs the journal; drop --no-journal")
     jj = journal.load(args.resume)
+    loop = jj.run.get("online_loop") if isinstance(jj.run, dict) else None
+    if isinstance(loop, dict) and "loop" in loop:  # a round (or its generation) of a loop
+        raise UsageError(
+            f"job {args.resume} is part of round {jj.run.get('round')} of the online loop "
+            f"{loop['loop']}: resume the loop, abcrl online --resume {loop['loop']}"
+        )
     if isinstance(jj.run, dict) and "smc_run" in jj.run:  # ABC-SMC generation g ≥ 1
         raise UsageError(
             f"job {args.resume} is generation {jj.run.get('smc_generation')} of the ABC-SMC "

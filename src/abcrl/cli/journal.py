@@ -9,7 +9,7 @@ import sys
 import time
 from pathlib import Path
 
-from abcrl.cli.options import resume_command
+from abcrl.cli.options import file_path, resume_command
 from abcrl.files.journal import Journal, JournalError, default_path
 
 
@@ -24,6 +24,7 @@ def add(sub) -> None:
     )
     p.add_argument(
         "--journal",
+        type=file_path,
         metavar="FILE",
         help="the journal (default $ABCRL_JOURNAL or ~/.local/state/abcrl/journal.sqlite)",
     )

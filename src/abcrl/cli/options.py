@@ -16,9 +16,10 @@ from collections.abc import Callable
 from abcrl import envs
 from abcrl.checks import BadValue, check_int, check_real
 from abcrl.fqi import FqiSettings
-from abcrl.limits import MAX_PLAN_MODELS, check_local_workers, check_timeout
+from abcrl.limits import MAX_JOB_TICKETS, MAX_PLAN_MODELS, check_local_workers, check_timeout
 from abcrl.lspi import LspiSettings
 from abcrl.planning import PLANNERS
+from abcrl.proposal import MAX_POPULATION
 from abcrl.rejection import AbcSettings
 from abcrl.seeding import check_seed
 from abcrl.sequential import SAMPLERS, SolveSettings
@@ -54,6 +55,13 @@ def typed(parse: Callable[[str], object], check: Callable[[object], object]):
         return value if out is None else out
 
     return parse_and_check
+
+
+def file_path(text: str) -> str:
+    """A file's path: not empty (``--journal ""`` was taken as the default journal)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError(f"must be a file's path, got {text!r}")
+    return text
 
 
 def identifier(text: str) -> str:
@@ -308,7 +316,7 @@ def add_job(p: argparse.ArgumentParser) -> None:
         help=f"how models are accepted (default {d.sampler}, the paper's; smc: ABC-SMC, "
         "docs/algorithm.md#abc-smc)",
     )
-    opt("--smc-population", type=integer(2), metavar="N",
+    opt("--smc-population", type=integer(2, MAX_POPULATION), metavar="N",
         help=f"ABC-SMC's population (default {smc.population})")  # fmt: skip
     opt("--smc-quantile", type=number(low=0, high=1, low_open=True, high_open=True),
         metavar="Q", help=f"ε_t: this quantile of the last generation's distances (default "
@@ -317,7 +325,7 @@ def add_job(p: argparse.ArgumentParser) -> None:
         help=f"at most this many generations (default {smc.generations})")  # fmt: skip
     opt("--smc-epsilon", type=number(low=0), metavar="E",
         help="stop once ε is at or below E (default 0: never)")  # fmt: skip
-    opt("--smc-budget", type=integer(0, 10**12), metavar="TICKETS",
+    opt("--smc-budget", type=integer(0, MAX_JOB_TICKETS), metavar="TICKETS",
         help="stop once this many tickets are needed (default 0: no budget)")  # fmt: skip
     opt("--smc-min-acceptance", type=number(low=0, high=1, low_open=True), metavar="RATE",
         help=f"stop at a generation accepting fewer (default {smc.min_acceptance:g})")

@@ -80,6 +80,7 @@ def add_cluster(p, what: str) -> None:
     )
     p.add_argument(
         "--journal",
+        type=options.file_path,
         metavar="FILE",
         help="SQLite journal of job specs and ticket results "
         "(default $ABCRL_JOURNAL or ~/.local/state/abcrl/journal.sqlite)",

@@ -77,7 +77,7 @@ SOLVE_AND_RUN = [
     (["--ndat", "10", "--planner", "value-iteration", "--grid-cells", "5000"], "grid points"),
     (["--ndat", "10", "--plan-models", "5", "--accept", "4"], "larger than the posterior sample"),
     (["--ndat", "10", "--grid-samples", "4"], "with --planner lspi they would do nothing"),
-    (["--ndat", "10", "--sampler", "smc", "--smc-population", "0"], "integer ≥ 2"),
+    (["--ndat", "10", "--sampler", "smc", "--smc-population", "0"], "integer in 2 … 20000"),
     (["--ndat", "10", "--sampler", "smc", "--nsam", "500"], "(n_sam 500) are the rejection"),
     (["--ndat", "10", "--planner", "lspi", "--fqi-trees", "4"], "with --planner lspi they"),
     (["--ndat", "10", "--planner", "fqi", "--fqi-trees", "100"], "nodes: at most 524288"),

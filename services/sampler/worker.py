@@ -63,6 +63,9 @@ class JobState:
     sent: int = 0
     #: Its coordinator's last lease answer was "wait": nothing to wait for between passes.
     idle: bool = False
+    #: Seconds of this sampler spent on the job: computing its leases, and waiting for its
+    #: next lease while another job's was ready. The least-served job's lease goes next.
+    used: float = 0.0
     #: Since when its coordinator says it knows no token of ours (None: it does).
     unknown_since: float | None = None
     #: Queries in a row its coordinator left unanswered (stopped, overloaded, gone).
@@ -74,7 +77,7 @@ class JobState:
 
 
 class Sampler(Worker):
-    """Serves every announced job, one lease at a time, round-robin.
+    """Serves every announced job, one lease at a time, the least-served job first.
 
     Queries to coordinators never block the loop: a coordinator that is
     stopped, slow or fake (a token and a queryable that never answers) costs
@@ -94,6 +97,11 @@ class Sampler(Worker):
         self._yielding = False  # serving other jobs between two passes of a lease
         self._wake = threading.Event()  # set when a query is over: no idle sleep then
         self._pass_started = 0.0  # when the pass of the lease being computed began
+        self._yield_seconds = 0.0  # time spent serving other jobs between passes, in all
+        #: The job whose lease on its way was waited for (another's was ready), and since when.
+        self._waiting_for: tuple[str, float] | None = None
+        #: The lease being computed outside a yield: its job, when it began, yields so far.
+        self._computing: tuple[JobState, float, float] = (JobState(), 0.0, 0.0)
 
     def run(self, stop: threading.Event) -> None:
         s = self.session
@@ -124,7 +132,9 @@ class Sampler(Worker):
             if sample.kind == zenoh.SampleKind.PUT:
                 if job not in self.jobs:
                     self.log.info("job %s announced", job)
-                    self.jobs[job] = JobState()
+                    # A new job starts level with the least-served one, not ahead of all.
+                    start = min((st.used for st in self.jobs.values()), default=0.0)
+                    self.jobs[job] = JobState(used=start)
             else:
                 self._forget(job, "its coordinator left")
         while (sample := done_events.try_recv()) is not None:
@@ -144,12 +154,24 @@ class Sampler(Worker):
                 state.publisher.undeclare()
             self.log.info("dropped job %s (%s) after %d tickets", job, why, state.tickets)
 
-    def _work_once(self, skip: str | None = None) -> bool:
-        """Move every job's query along, then compute one lease (not of ``skip``).
+    def _work_once(self, skip: str | None = None, below: float | None = None) -> bool:
+        """Move every job's query along, then compute one lease (not of ``skip``; only of a
+        job that has used less than ``below`` seconds, when given).
 
-        False when no lease was ready.
+        Fair by time, not by leases: a job of 1-s tickets and one of 10-ms tickets
+        alternating lease by lease would give the second 1 % of the sampler. The
+        lease of the job with the least ``used`` time goes next; a job that has
+        used less and whose coordinator answers is waited for (its next lease may be
+        on the way, or come after a "wait"), and the wait is counted as its time: so
+        waiting never takes more than its share from the others.
+        False when no lease was computed.
         """
         now = time.monotonic()
+        if self._waiting_for is not None:
+            waited, since = self._waiting_for
+            self._waiting_for = None
+            if (state := self.jobs.get(waited)) is not None:
+                state.used += now - since
         for job_id in list(self.jobs):
             state = self.jobs.get(job_id)
             if state is None or state.refused or state.busy or state.lease is not None:
@@ -159,19 +181,29 @@ class Sampler(Worker):
                     self._answered(job_id, state)
             elif state.wait_until <= now and self._may_ask(state, now):
                 self._ask(job_id, state)
-        for job_id in list(self.jobs):
-            state = self.jobs.get(job_id)
-            if job_id == skip or state is None or state.lease is None:
-                continue
-            self.jobs[job_id] = self.jobs.pop(job_id)  # round-robin: to the back
-            lease, state.lease = state.lease, None
-            state.busy = True
-            try:
-                self._compute(job_id, state, lease)
-            finally:
-                state.busy = False
-            return True
-        return False
+        others = [(job_id, st) for job_id, st in self.jobs.items() if job_id != skip]
+        if below is not None:  # between passes of a lease: only the jobs behind it
+            others = [(job_id, st) for job_id, st in others if st.used < below]
+        ready = [(st.used, job_id) for job_id, st in others if st.lease is not None]
+        if not ready:
+            return False
+        used, job_id = min(ready)
+        behind = [
+            (st.used, other)
+            for other, st in others
+            if st.lease is None and not st.busy and _answering(st) and st.used < used
+        ]
+        if behind:
+            self._waiting_for = (min(behind)[1], now)
+            return False
+        state = self.jobs[job_id]
+        lease, state.lease = state.lease, None
+        state.busy = True
+        try:
+            self._compute(job_id, state, lease)
+        finally:
+            state.busy = False
+        return True
 
     def _may_ask(self, state: JobState, now: float) -> bool:
         if state.job is None or state.publisher is None:
@@ -293,33 +325,41 @@ class Sampler(Worker):
             return False
         if not self._yielding:
             self._yielding = True
+            began = time.monotonic()
+            state, started, yielded = self._computing
+            used = state.used + began - started - (self._yield_seconds - yielded)
             try:
-                self._serve_others(job_id, time.monotonic() - self._pass_started)
+                self._serve_others(job_id, began - self._pass_started, used)
             finally:
                 self._yielding = False
-            self._pass_started = time.monotonic()
+                self._pass_started = time.monotonic()
+                self._yield_seconds += self._pass_started - began
         return self._still_wanted(job_id)
 
-    def _serve_others(self, job_id: str, budget: float) -> None:
+    def _serve_others(self, job_id: str, budget: float, used: float) -> None:
         """Leases of other jobs for about ``budget`` seconds (as long as the pass took).
 
         The budget is the other jobs' share whether or not their coordinators are
         quick to answer: on a loaded host a lease query can take longer than a
         pass, and giving up on it would leave them one lease per pass. Waiting
         stops early when no other job has work on its way: its coordinator silent
-        (a query timed out), its last answer "wait", or nothing asked.
+        (a query timed out), its last answer "wait", or nothing asked. Only jobs
+        that have used less than ``used`` (this job's time so far) are served: a
+        lease of 1-s tickets between two 10-ms passes would take their whole turn.
         """
         deadline = time.monotonic() + budget
         while True:
             self._wake.clear()
-            worked = self._work_once(skip=job_id)
+            worked = self._work_once(skip=job_id, below=used)
             left = deadline - time.monotonic()
             if left <= 0:
                 return
             if worked:
                 continue
             if not any(
-                self._expecting(state) for other, state in self.jobs.items() if other != job_id
+                self._expecting(state) and state.used < used
+                for other, state in self.jobs.items()
+                if other != job_id
             ):
                 return
             self._wake.wait(min(left, IDLE_SLEEP))
@@ -333,8 +373,10 @@ class Sampler(Worker):
 
     def _compute(self, job_id: str, state: JobState, lease: dict) -> None:
         k0, k1 = lease["k0"], lease["k1"]
+        started, yielded = time.monotonic(), self._yield_seconds
         if not self._yielding:
-            self._pass_started = time.monotonic()
+            self._pass_started = started
+            self._computing = (state, started, yielded)
         try:
             res = compute_in_passes(
                 state.job, k0, k1, keep_going=lambda: self._between_passes(job_id)
@@ -345,6 +387,8 @@ class Sampler(Worker):
         except (Exception, SystemExit, GeneratorExit) as exc:  # a simulator bug: this job only
             self._refuse(job_id, state, f"tickets [{k0}, {k1}) failed: {type(exc).__name__}: {exc}")
             return
+        finally:  # its own time: not the other jobs' leases served between its passes
+            state.used += time.monotonic() - started - (self._yield_seconds - yielded)
         try:
             check_finite(res, k0, k1, state.job.simulator.name)
         except NonFiniteTickets as exc:
@@ -368,6 +412,11 @@ class Sampler(Worker):
         state.sent += 1
         state.tickets += k1 - k0
         self.log.debug("job %s: tickets [%d, %d) sent", job_id, k0, k1)
+
+
+def _answering(state: JobState) -> bool:
+    """Does the job's coordinator answer (its queries do not time out), its spec taken?"""
+    return state.job is not None and not state.refused and state.silent == 0
 
 
 def _backoff(silent: int) -> float:

@@ -100,8 +100,6 @@ class Sampler(Worker):
         self._yield_seconds = 0.0  # time spent serving other jobs between passes, in all
         #: The job whose lease on its way was waited for (another's was ready), and since when.
         self._waiting_for: tuple[str, float] | None = None
-        #: The lease being computed outside a yield: its job, when it began, yields so far.
-        self._computing: tuple[JobState, float, float] = (JobState(), 0.0, 0.0)
 
     def run(self, stop: threading.Event) -> None:
         s = self.session
@@ -191,7 +189,11 @@ class Sampler(Worker):
         behind = [
             (st.used, other)
             for other, st in others
-            if st.lease is None and not st.busy and _answering(st) and st.used < used
+            if st.lease is None
+            and not st.busy
+            and st.job is not None
+            and _answers(st)
+            and st.used < used
         ]
         if behind:
             self._waiting_for = (min(behind)[1], now)
@@ -314,7 +316,11 @@ class Sampler(Worker):
         self._drain(*self._events)
         return job_id in self.jobs and not self._stop.is_set()
 
-    def _between_passes(self, job_id: str) -> bool:
+    def _own_seconds(self, started: float, yielded: float) -> float:
+        """Time since ``started`` not spent serving other jobs (``yielded``: the total then)."""
+        return time.monotonic() - started - (self._yield_seconds - yielded)
+
+    def _between_passes(self, job_id: str, state: JobState, started: float, yielded: float) -> bool:
         """Between two passes of a lease: other jobs' leases for as long as the pass took.
 
         So a job with heavy tickets, or a lease made long by a slow simulator,
@@ -325,9 +331,8 @@ class Sampler(Worker):
             return False
         if not self._yielding:
             self._yielding = True
+            used = state.used + self._own_seconds(started, yielded)
             began = time.monotonic()
-            state, started, yielded = self._computing
-            used = state.used + began - started - (self._yield_seconds - yielded)
             try:
                 self._serve_others(job_id, began - self._pass_started, used)
             finally:
@@ -357,30 +362,23 @@ class Sampler(Worker):
             if worked:
                 continue
             if not any(
-                self._expecting(state) and state.used < used
+                _expecting(state) and state.used < used
                 for other, state in self.jobs.items()
                 if other != job_id
             ):
                 return
             self._wake.wait(min(left, IDLE_SLEEP))
 
-    @staticmethod
-    def _expecting(state: JobState) -> bool:
-        """Is a lease of this job on its way (a query out to a coordinator that answers)?"""
-        if state.refused or state.silent > 0 or state.idle:
-            return False
-        return state.lease is not None or state.asking is not None
-
     def _compute(self, job_id: str, state: JobState, lease: dict) -> None:
         k0, k1 = lease["k0"], lease["k1"]
         started, yielded = time.monotonic(), self._yield_seconds
         if not self._yielding:
             self._pass_started = started
-            self._computing = (state, started, yielded)
         try:
             res = compute_in_passes(
-                state.job, k0, k1, keep_going=lambda: self._between_passes(job_id)
-            )
+                state.job, k0, k1,
+                keep_going=lambda: self._between_passes(job_id, state, started, yielded),
+            )  # fmt: skip
         except LeaseAbandoned:
             self.log.info("job %s: lease [%d, %d) abandoned (the job is gone)", job_id, k0, k1)
             return
@@ -388,7 +386,7 @@ class Sampler(Worker):
             self._refuse(job_id, state, f"tickets [{k0}, {k1}) failed: {type(exc).__name__}: {exc}")
             return
         finally:  # its own time: not the other jobs' leases served between its passes
-            state.used += time.monotonic() - started - (self._yield_seconds - yielded)
+            state.used += self._own_seconds(started, yielded)
         try:
             check_finite(res, k0, k1, state.job.simulator.name)
         except NonFiniteTickets as exc:
@@ -414,9 +412,16 @@ class Sampler(Worker):
         self.log.debug("job %s: tickets [%d, %d) sent", job_id, k0, k1)
 
 
-def _answering(state: JobState) -> bool:
-    """Does the job's coordinator answer (its queries do not time out), its spec taken?"""
-    return state.job is not None and not state.refused and state.silent == 0
+def _answers(state: JobState) -> bool:
+    """Does the job's coordinator answer (its queries do not time out; not refused)?"""
+    return not state.refused and state.silent == 0
+
+
+def _expecting(state: JobState) -> bool:
+    """Is a lease of this job on its way (a query out to a coordinator that answers)?"""
+    return (
+        _answers(state) and not state.idle and (state.lease is not None or state.asking is not None)
+    )
 
 
 def _backoff(silent: int) -> float:

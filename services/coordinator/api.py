@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import atexit
 import logging
+import re
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 
@@ -131,6 +132,11 @@ def solve_on_cluster(
 def smc_generation_id(run_id: str, g: int) -> str:
     """The journal's id for generation g ≥ 1 of the ABC-SMC run ``run_id``."""
     return f"{run_id}-g{g}"
+
+
+def smc_run_of(job_id: str) -> str:
+    """The inverse: the run a journaled job belongs to (itself, unless a generation)."""
+    return re.sub(r"-g\d+$", "", job_id)
 
 
 def submit(session, sim, settings, log: logging.Logger, **options) -> Future:

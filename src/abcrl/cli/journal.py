@@ -11,6 +11,7 @@ from pathlib import Path
 
 from abcrl.cli.options import file_path, resume_command
 from abcrl.files.journal import Journal, JournalError, default_path
+from abcrl.services.coordinator.api import smc_run_of
 
 
 def add(sub) -> None:
@@ -70,7 +71,7 @@ def _row(journal: Journal, job: dict, args: argparse.Namespace) -> dict:
         "coordinator": job["running"],
     }
     if state == "interrupted":
-        run_id = re.sub(r"-g\d+$", "", job["id"])  # ABC-SMC's generation g ≥ 1: its run
+        run_id = smc_run_of(job["id"])  # ABC-SMC's generation g ≥ 1: its run
         loop = re.fullmatch(r"(.+)-r\d+", run_id) if run_id.startswith("loop-") else None
         row["resume"] = resume_command(*(("online", loop[1]) if loop else ("run", run_id)), args)
     if isinstance(result, dict) and isinstance(result.get("accepted"), dict):

@@ -70,6 +70,11 @@ class WorkerStats:
 RESULT_GRACE = 5.0
 
 
+def _unseen_results(stats: WorkerStats, sent: int) -> bool:
+    """A lease of the worker timed out, it says it sent results, and none has arrived."""
+    return bool(stats.expired and not stats.blocks and sent)
+
+
 @dataclass
 class TicketLedger:
     n_sam: int
@@ -166,8 +171,7 @@ class TicketLedger:
         """
         if self.decision is not None:
             return None
-        stats = self.workers.setdefault(worker, WorkerStats())
-        if stats.expired and not stats.blocks and sent:
+        if _unseen_results(self.workers.setdefault(worker, WorkerStats()), sent):
             return None  # its results are late or lost: results_lost decides which
         if self.holding.get(worker, 0) >= self.max_leases_per_worker:
             return None  # its results are still on their way (or it is not what it says)
@@ -198,7 +202,7 @@ class TicketLedger:
         longer than a lease lasts (or a loaded host) must not cost it the job.
         """
         stats = self.workers.get(worker)
-        if stats is None or stats.blocks or not stats.expired or not sent:
+        if stats is None or not _unseen_results(stats, sent):
             return False
         if stats.claimed_at is None:
             stats.claimed_at = now

@@ -182,9 +182,7 @@ def simulate(
     stop_p = 1.0 - gamma
     disc = 1.0
     recorded: list[tuple[np.ndarray, ...]] = []
-    n_seg = len(mix.counts)
-    seg_start, seg_rows = mix.starts(), np.asarray(mix.counts, dtype=np.float64)
-    stopped = np.full((n_groups, 2, n_seg), np.nan) if stop_groups is not None else None
+    stopped = np.full((n_groups, 2, len(mix.counts)), np.nan) if stop_groups is not None else None
 
     def flush(mask: np.ndarray) -> None:
         utility[rows[mask]] = acc[mask]
@@ -202,26 +200,12 @@ def simulate(
         """Rows of the groups ``stop_groups`` stops now (their bounds go into ``stopped``)."""
         partial = utility.copy()  # rows already flushed hold their final utility
         partial[rows] = acc
-        per_group = partial.reshape(n_groups, g)
-        total = np.column_stack(
-            [
-                per_group[:, a : a + c].sum(axis=1)
-                for a, c in zip(seg_start, mix.counts, strict=True)
-            ]
-        )
-        alive = rows[live]
-        running = np.bincount(
-            (alive // g) * n_seg + mix.segment_of_rows(alive), minlength=n_groups * n_seg
-        ).reshape(n_groups, n_seg)
         if geometric:  # undiscounted, at most horizon − t more rewards
             left = float(horizon - t)
         else:  # Σ_{τ=t}^{H−1} γ^τ
             left = disc * (1.0 - gamma ** (horizon - t)) / (1.0 - gamma)
-        lo = (total + running * (r_min * left)) / seg_rows
-        hi = (total + running * (r_max * left)) / seg_rows
-        now = np.asarray(stop_groups(lo, hi), dtype=bool) & (running.sum(axis=1) > 0)
-        stopped[now, 0], stopped[now, 1] = lo[now], hi[now]
-        return now[rows // g]
+        span = (r_min * left, r_max * left)
+        return stop_groups_now(stop_groups, partial, rows[live], mix, span, stopped)[rows // g]
 
     draws = _UniformChunks(streams, g, n_u)
     n_live = n
@@ -306,6 +290,33 @@ def simulate(
     return Episodes(
         utility, length, terminated, transitions, stopped, feature_sums, end_state=end_state
     )
+
+
+def stop_groups_now(
+    stop_groups: StopGroups,
+    partial: np.ndarray,
+    alive: np.ndarray,
+    mix: PolicyMix,
+    span: tuple[float, float],
+    stopped: np.ndarray,
+) -> np.ndarray:
+    """Which groups ``stop_groups`` stops now, from every row's utility so far
+    (``partial``), the rows still running (``alive``) and the least and most the rest of
+    one episode can add (``span``); the bounds of the groups stopped go into ``stopped``."""
+    n_groups, g, n_seg = stopped.shape[0], mix.group_size, len(mix.counts)
+    per_group = partial.reshape(n_groups, g)
+    total = np.column_stack(
+        [per_group[:, a : a + c].sum(axis=1) for a, c in zip(mix.starts(), mix.counts, strict=True)]
+    )
+    running = np.bincount(
+        (alive // g) * n_seg + mix.segment_of_rows(alive), minlength=n_groups * n_seg
+    ).reshape(n_groups, n_seg)
+    seg_rows = np.asarray(mix.counts, dtype=np.float64)
+    lo = (total + running * span[0]) / seg_rows
+    hi = (total + running * span[1]) / seg_rows
+    now = np.asarray(stop_groups(lo, hi), dtype=bool) & (running.sum(axis=1) > 0)
+    stopped[now, 0], stopped[now, 1] = lo[now], hi[now]
+    return now
 
 
 class _UniformChunks:

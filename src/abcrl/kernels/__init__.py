@@ -1,0 +1,10 @@
+"""The fast engine (engine = "fast"): counter-based random numbers, polynomial sin and
+cos, and each domain's steps as formulas that numba compiles and numpy runs alike.
+
+    jit.py            the numba/numpy switch, compiled lazily
+    counter.py        the uniforms: a hash of (row key, step)
+    trig.py           sin and cos from + − × alone
+    mountain_car.py   the domains' steps and lockstep chunks
+    pendulum.py
+    engine.py         ticket episodes through them (abcrl.tickets calls it)
+"""

@@ -1,0 +1,170 @@
+"""The fast engine: ticket episodes stepped by compiled kernels (numba) or, without
+numba, by numpy running the same formulas, with the same numbers either way.
+
+It covers what ABC's tickets spend their time on: a built-in domain
+(mountain car, the pendulum) under uniformly random logged policies, the discounted
+episode model, early rejection. Its random numbers are counter-based hashes
+(abcrl.kernels.counter) and its sin and cos polynomials (abcrl.kernels.trig), so its
+episodes are not the reference engine's (abcrl.rollout): the engine is part of the
+job, and ``engine = "fast"`` gives the same answer on every worker, compiled or not.
+See docs/algorithm.md#engines.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from abcrl.envs.base import Simulator
+from abcrl.envs.mountain_car import MountainCar
+from abcrl.envs.pendulum import Pendulum
+from abcrl.kernels import mountain_car, pendulum
+from abcrl.kernels.counter import FIRST_STEP, row_keys, salts, uniforms
+from abcrl.kernels.jit import compiled_available
+from abcrl.policies import RandomPolicy
+from abcrl.policy_mix import PolicyMix
+from abcrl.rollout import CHUNK_STEPS, Episodes, StopGroups, stop_groups_now
+
+#: The engines a job may name: the reference (numpy's generators, any simulator and
+#: policy) and the fast one (this module).
+ENGINES = ("reference", "fast")
+_COMPACT_BELOW = 0.75
+
+
+@dataclass(frozen=True)
+class Domain:
+    """A simulator's kernels: its per-row constants, start state and chunk of steps."""
+
+    columns: Callable[[np.ndarray], np.ndarray]  # θ (n, P) → (C, n) constants
+    reset: Callable  # (u, u, columns) → the state's coordinates
+    chunk_numpy: Callable
+    chunk_compiled: Callable
+    #: Steps per kernel call: rows that finished are dropped between calls, so domains
+    #: whose episodes are short step fewer at a time.
+    steps_per_call: int = CHUNK_STEPS
+    #: The column rows are sorted by before stepping (None: left in order), so that
+    #: the rows of a block have about the same number of substeps.
+    sort_by: int | None = None
+
+
+def _theta_columns(theta: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(theta.T)
+
+
+DOMAINS: dict[type, Domain] = {
+    MountainCar: Domain(
+        _theta_columns, mountain_car.reset, mountain_car.chunk_numpy, mountain_car.chunk_compiled
+    ),
+    Pendulum: Domain(
+        pendulum.columns,
+        pendulum.reset,
+        pendulum.chunk_numpy,
+        pendulum.chunk_compiled,
+        steps_per_call=2,
+        sort_by=pendulum.SUBSTEPS,
+    ),
+}
+
+
+def unsupported(sim: Simulator, mix: PolicyMix, *, geometric: bool, features: bool) -> str | None:
+    """Why the fast engine cannot run these tickets (None: it can)."""
+    if type(sim) not in DOMAINS:
+        names = ", ".join(sorted(s.name for s in DOMAINS))
+        return f"the fast engine has kernels for the built-in {names} only, not {sim.name}"
+    if not all(isinstance(p, RandomPolicy) for p in mix.policies):
+        return "the fast engine simulates uniformly random logged policies only"
+    if geometric:
+        return "the fast engine runs the discounted episode model only (drop --geometric)"
+    if features:
+        return "the fast engine does not compute the features statistics yet"
+    return None
+
+
+def ticket_keys(streams: list[np.random.Generator]) -> np.ndarray:
+    """Each ticket's 64-bit key, the next draw of its stream after its θ."""
+    return np.array([rng.integers(2**64, dtype=np.uint64) for rng in streams], dtype=np.uint64)
+
+
+def simulate_fast(
+    sim: Simulator,
+    theta: np.ndarray,
+    mix: PolicyMix,
+    keys: np.ndarray,
+    *,
+    horizon: int,
+    gamma: float,
+    stop_groups: StopGroups | None = None,
+    compiled: bool | None = None,
+) -> Episodes:
+    """One episode per row of ``theta`` (n, P): group j (ticket j, ``mix.group_size``
+    rows) from ``keys[j]``. The fields of abcrl.rollout.simulate's Episodes it fills
+    (utility, length, terminated, stopped) mean what they mean there. ``compiled``:
+    the numba kernels (None: when numba is there) or numpy's, with the same numbers."""
+    domain = DOMAINS[type(sim)]
+    n, g = theta.shape[0], mix.group_size
+    n_groups = keys.size
+    if n != n_groups * g:
+        raise ValueError(f"{n} rows are not {n_groups} tickets of {g} episodes")
+    if compiled is None:
+        compiled = compiled_available()
+    chunk = domain.chunk_compiled if compiled else domain.chunk_numpy
+    n_act = float(mix.policies[0].n_actions)
+    hi, lo = row_keys(keys, g)
+    cols = domain.columns(np.asarray(theta, dtype=np.float64))
+    state = np.array(domain.reset(*uniforms(hi, lo, salts(0, 1)[0]), cols))
+    step_salts = salts(FIRST_STEP, horizon)
+    discs = np.empty(horizon)
+    disc = 1.0
+    for t in range(horizon):
+        discs[t] = disc
+        disc *= gamma
+
+    utility, length, terminated = np.zeros(n), np.zeros(n, dtype=np.int64), np.zeros(n, bool)
+    ret, steps, ended = np.zeros(n), np.zeros(n, dtype=np.int64), np.zeros(n, bool)
+    live, rows = np.ones(n, dtype=bool), np.arange(n)
+    if domain.sort_by is not None:  # a row's numbers do not depend on its place
+        rows = np.argsort(cols[domain.sort_by], kind="stable")
+        hi, lo = hi[rows], lo[rows]
+        cols, state = np.ascontiguousarray(cols[:, rows]), np.ascontiguousarray(state[:, rows])
+    stopped = np.full((n_groups, 2, len(mix.counts)), np.nan) if stop_groups else None
+    r_min, r_max = min(0.0, sim.reward_range[0]), max(0.0, sim.reward_range[1])
+
+    def flush(mask: np.ndarray) -> None:
+        utility[rows[mask]], length[rows[mask]] = ret[mask], steps[mask]
+        terminated[rows[mask]] = ended[mask]
+
+    for t0 in range(0, horizon, domain.steps_per_call):
+        if stopped is not None and t0 and t0 % CHUNK_STEPS == 0:
+            partial = utility.copy()
+            partial[rows] = ret
+            left = discs[t0] * (1.0 - gamma ** (horizon - t0)) / (1.0 - gamma)
+            now = stop_groups_now(
+                stop_groups, partial, rows[live], mix, (r_min * left, r_max * left), stopped
+            )
+            live &= ~now[rows // g]
+        if live.sum() < _COMPACT_BELOW * live.size:
+            flush(~live)
+            keep = np.flatnonzero(live)
+            rows, ret, steps, ended = rows[keep], ret[keep], steps[keep], ended[keep]
+            hi, lo, live = hi[keep], lo[keep], live[keep]
+            cols, state = np.ascontiguousarray(cols[:, keep]), np.ascontiguousarray(state[:, keep])
+        if not live.any():
+            break
+        t1 = min(horizon, t0 + domain.steps_per_call)
+        chunk(state, ret, steps, live, ended, hi, lo, step_salts[t0:t1], discs[t0:t1], cols, n_act)
+    flush(np.ones(rows.size, dtype=bool))
+    return Episodes(utility, length, terminated, stopped=stopped)
+
+
+def warm() -> None:
+    """Compile (or load from numba's disk cache) every domain's kernel, on a row and a
+    step: a sampler does it in the background when it starts, not in a job's first lease."""
+    if not compiled_available():
+        return
+    for sim_type in DOMAINS:
+        sim = sim_type()
+        theta = np.asarray(sim.theta_star, dtype=np.float64)[None, :]
+        mix = PolicyMix((RandomPolicy(sim.n_actions),), (1,))
+        simulate_fast(sim, theta, mix, np.zeros(1, np.uint64), horizon=1, gamma=0.5, compiled=True)

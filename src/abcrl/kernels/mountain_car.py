@@ -1,0 +1,115 @@
+"""Mountain car in the fast engine: abcrl.envs.mountain_car's dynamics, cos from
+abcrl.kernels.trig, random logged policies drawn in the kernel."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from abcrl.kernels.counter import uniforms
+from abcrl.kernels.jit import inline, kernel, select
+from abcrl.kernels.trig import cos
+
+#: Rows a compiled kernel steps together before moving on (they stay in L1).
+BLOCK = 256
+
+
+@inline
+def reset(u_x, u_v, theta):
+    """The start state, uniform over the model's box, from two uniforms."""
+    x_max, x_min, v_max, v_min = theta[0], theta[1], theta[2], theta[3]
+    return x_min + (x_max - x_min) * u_x, v_min + (v_max - v_min) * u_v
+
+
+@inline
+def random_push(u, n_actions):
+    """The random policy's action a = min(⌊u·n⌋, n − 1), as the push a − 1."""
+    return np.minimum(np.floor(u * n_actions), n_actions - 1.0) - 1.0
+
+
+@inline
+def step(x, v, push, u, x_max, x_min, v_max, v_min, accel, gravity, noise):
+    """(x', v', reward, goal) after ``push`` ∈ {−1, 0, 1} with the noise uniform ``u``."""
+    c = cos(x)
+    cos3x = (c * c * 4.0 - 3.0) * c  # cos 3x = cos x (4 cos² x − 3)
+    v_new = (push + (u * 2.0 - 1.0) * noise) * accel + v - cos3x * gravity
+    v_new = np.maximum(np.minimum(v_new, v_max), v_min)
+    x_new = x + v_new
+    inside = x_new >= x_min  # the wall stops the car
+    x_new = np.maximum(x_new, x_min)
+    v_new = v_new * inside
+    goal = x_new >= x_max
+    x_new = np.minimum(x_new, x_max)
+    return x_new, v_new, goal - 1.0, goal
+
+
+@inline
+def advance(
+    x, v, ret, steps, live, ended, hi, lo, salt, disc, n_actions,
+    x_max, x_min, v_max, v_min, accel, gravity, noise,
+):  # fmt: skip
+    """One step of a row (or of arrays of rows); a finished row keeps its numbers."""
+    u_act, u_noise = uniforms(hi, lo, salt)
+    xn, vn, r, goal = step(
+        x, v, random_push(u_act, n_actions), u_noise, x_max, x_min, v_max, v_min, accel,
+        gravity, noise,
+    )  # fmt: skip
+    return (
+        select(live, xn, x),
+        select(live, vn, v),
+        ret + select(live, disc * r, 0.0),
+        steps + live,
+        ended | (goal & live),
+        select(goal, False, live),
+    )
+
+
+def chunk_numpy(state, ret, steps, live, ended, hi, lo, salts, discs, theta, n_actions):
+    """Advance every row ``len(discs)`` steps (step t with ``salts[t]``), in place."""
+    th = tuple(theta)
+    for t in range(discs.size):
+        out = advance(
+            state[0], state[1], ret, steps, live, ended, hi, lo, salts[t], discs[t], n_actions,
+            *th,
+        )  # fmt: skip
+        state[0], state[1], ret[:], steps[:], ended[:], live[:] = out
+
+
+def _chunk(state, ret, steps, live, ended, hi, lo, salts, discs, theta, n_actions):
+    """chunk_numpy compiled: blocks of rows in lockstep, the same numbers.
+
+    A block works on slices, in loops from 0, with each step's salt and discount read
+    before the loop over rows, two steps of a row at a time: the form LLVM vectorises
+    and keeps in registers (otherwise it cannot prove the stores independent of the
+    loads and stays scalar, at a third of the speed).
+    """
+    n = ret.size
+    for b in range(0, n, BLOCK):
+        e = min(n, b + BLOCK)
+        x, v, r, k = state[0, b:e], state[1, b:e], ret[b:e], steps[b:e]
+        lv, en, h, lw = live[b:e], ended[b:e], hi[b:e], lo[b:e]
+        t0, t1, t2, t3 = theta[0, b:e], theta[1, b:e], theta[2, b:e], theta[3, b:e]
+        t4, t5, t6 = theta[4, b:e], theta[5, b:e], theta[6, b:e]
+        t = 0
+        while t + 2 <= discs.size:  # two steps of a row, with no stores between
+            s0, s1, d0, d1 = salts[t], salts[t + 1], discs[t], discs[t + 1]
+            for i in range(e - b):
+                a0, a1, a2, a3, a4, a5, a6 = t0[i], t1[i], t2[i], t3[i], t4[i], t5[i], t6[i]
+                xi, vi, ri, ki, ei, li = advance(
+                    x[i], v[i], r[i], k[i], lv[i], en[i], h[i], lw[i], s0, d0, n_actions,
+                    a0, a1, a2, a3, a4, a5, a6,
+                )  # fmt: skip
+                x[i], v[i], r[i], k[i], en[i], lv[i] = advance(
+                    xi, vi, ri, ki, li, ei, h[i], lw[i], s1, d1, n_actions,
+                    a0, a1, a2, a3, a4, a5, a6,
+                )  # fmt: skip
+            t += 2
+        if t < discs.size:
+            s0, d0 = salts[t], discs[t]
+            for i in range(e - b):
+                x[i], v[i], r[i], k[i], en[i], lv[i] = advance(
+                    x[i], v[i], r[i], k[i], lv[i], en[i], h[i], lw[i], s0, d0, n_actions,
+                    t0[i], t1[i], t2[i], t3[i], t4[i], t5[i], t6[i],
+                )  # fmt: skip
+
+
+chunk_compiled = kernel(_chunk)

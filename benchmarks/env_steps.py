@@ -1,17 +1,22 @@
 """Env-steps per second per core, both domains, logged random policy, RNG included.
 
-The ticket engine (``compute_tickets``: a block of tickets × N_trj episodes in
-lockstep, each ticket with its own stream) against the same dynamics stepped
-one episode at a time the way a gymnasium classic-control ``Env.step`` does
-(Python floats, ``random.Random``). Same work: N_trj = 100, H = 459.
+The ticket engines (``compute_tickets``: a block of tickets × N_trj episodes in
+lockstep): the reference engine, the fast engine through numpy, and the fast engine
+compiled by numba, on the same tickets in each repeat (same θ, same N_trj = 100,
+H = 459, one core, every engine warmed first); and the same dynamics stepped one
+episode at a time the way a gymnasium classic-control ``Env.step`` does (Python
+floats, ``random.Random``). The engines draw other random numbers, so their episodes
+(and step counts) differ: each rate is its own steps over its own seconds.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
 import random
 import statistics
+import sys
 import time
 
 from _common import header, pin_to_one_core
@@ -21,6 +26,8 @@ pin_to_one_core()
 import numpy as np  # noqa: E402
 
 from abcrl import envs  # noqa: E402
+from abcrl.kernels import jit  # noqa: E402
+from abcrl.kernels.engine import simulate_fast, ticket_keys  # noqa: E402
 from abcrl.policies import RandomPolicy  # noqa: E402
 from abcrl.rollout import utility_range  # noqa: E402
 from abcrl.statistics import UtilityStatistic  # noqa: E402
@@ -80,9 +87,9 @@ class ScalarPendulum:
 SCALAR = {"mountain-car": ScalarMountainCar, "pendulum": ScalarPendulum}
 
 
-def engine_rate(name: str, tickets: int, repeats: int) -> tuple[float, int]:
+def ticket_job(name: str, engine: str = "reference") -> TicketJob:
     sim = envs.make(name)
-    job = TicketJob(
+    return TicketJob(
         simulator=sim,
         prior=sim.default_prior(),
         logged=(LoggedPolicy(RandomPolicy(3), 100, 0.0, 100),),
@@ -91,20 +98,59 @@ def engine_rate(name: str, tickets: int, repeats: int) -> tuple[float, int]:
         horizon=459,
         gamma=0.99,
         seed=1,
+        engine=engine,
     )
-    # Count the steps the engine takes for the same tickets with a scalar replay.
-    rates = []
-    steps = 0
+
+
+#: The engines compared: (label, the job's engine, whether numba's kernels run).
+ENGINES = (
+    ("reference", "reference", False),
+    ("fast (numpy)", "fast", False),
+    ("fast (numba)", "fast", True),
+)
+
+
+def engine_rates(name: str, tickets: int, repeats: int) -> dict[str, list[float]]:
+    """Steps/s of each engine on blocks r·tickets … (r + 1)·tickets, r < repeats."""
+    rates: dict[str, list[float]] = {label: [] for label, _, _ in ENGINES}
+    for _, engine, compiled in ENGINES:  # warm-up: numba compiles, caches fill
+        with kernels(compiled):
+            compute_tickets(ticket_job(name, engine), 10**6, 10**6 + 2)
     for r in range(repeats):
-        t0 = time.perf_counter()
-        res = compute_tickets(job, r * tickets, (r + 1) * tickets)
-        dt = time.perf_counter() - t0
-        steps = count_steps(sim, job, res)
-        rates.append(steps / dt)
-    return statistics.median(rates), steps
+        for label, engine, compiled in ENGINES:
+            job = ticket_job(name, engine)
+            with kernels(compiled):
+                t0 = time.perf_counter()
+                res = compute_tickets(job, r * tickets, (r + 1) * tickets)
+                dt = time.perf_counter() - t0
+            rates[label].append(count_steps(job.simulator, job, res) / dt)
+    return rates
+
+
+def engine_rate(name: str, tickets: int, repeats: int) -> tuple[float, int]:
+    """The reference engine's median steps/s (benchmarks/compiled_limit.py uses it)."""
+    return statistics.median(engine_rates(name, tickets, repeats)["reference"]), 0
+
+
+class kernels:
+    """Run the fast engine's compiled kernels (or its numpy ones) inside the block."""
+
+    def __init__(self, compiled: bool) -> None:
+        self.compiled = compiled
+
+    def __enter__(self) -> None:
+        self.old = os.environ.pop("ABCRL_NO_NUMBA", None)
+        if not self.compiled:
+            os.environ["ABCRL_NO_NUMBA"] = "1"
+
+    def __exit__(self, *exc) -> None:
+        os.environ.pop("ABCRL_NO_NUMBA", None)
+        if self.old is not None:
+            os.environ["ABCRL_NO_NUMBA"] = self.old
 
 
 def count_steps(sim, job, res) -> int:
+    """The steps the job's engine took for these tickets, replayed (no early rejection)."""
     from abcrl.rollout import simulate
     from abcrl.seeding import Purpose, stream
 
@@ -112,7 +158,12 @@ def count_steps(sim, job, res) -> int:
     streams = [stream(job.seed, Purpose.TICKET, int(k)) for k in res.ticket]
     for rng in streams:  # the prior draw comes first on each stream
         job.prior.sample(rng, 1)
-    ep = simulate(sim, rows, job.policies, streams, horizon=job.horizon, gamma=job.gamma)
+    if job.engine == "fast":
+        ep = simulate_fast(
+            sim, rows, job.policies, ticket_keys(streams), horizon=job.horizon, gamma=job.gamma
+        )
+    else:
+        ep = simulate(sim, rows, job.policies, streams, horizon=job.horizon, gamma=job.gamma)
     return int(ep.length.sum())
 
 
@@ -141,14 +192,27 @@ def main() -> None:
     p.add_argument("--scalar-episodes", type=int, default=300)
     args = p.parse_args()
     header("env-steps per second on one core, logged random policy, RNG included")
-    print(f"{'domain':14s} {'engine steps/s':>15s} {'scalar steps/s':>15s} {'ratio':>7s}")
+    if not jit.compiled_available():
+        sys.exit("this benchmark needs numba for the compiled kernels: pip install -e '.[fast]'")
+    labels = [label for label, _, _ in ENGINES]
+    print(f"{'domain':14s}" + "".join(f"{label:>15s}" for label in labels), end="")
+    print(f"{'scalar loop':>13s} {'numba/ref':>10s} {'numba/numpy':>12s}")
     for name in ("mountain-car", "pendulum"):
-        fast, _ = engine_rate(name, args.tickets, args.repeats)
+        rates = engine_rates(name, args.tickets, args.repeats)
+        med = {label: statistics.median(rates[label]) for label in labels}
         slow = scalar_rate(name, args.scalar_episodes * (10 if name == "pendulum" else 1))
-        print(f"{name:14s} {fast:15.3g} {slow:15.3g} {fast / slow:6.0f}×")
+        # ratios repeat by repeat (the same tickets, back to back), then their median
+        vs_ref = statistics.median(
+            a / b for a, b in zip(rates["fast (numba)"], rates["reference"], strict=True)
+        )
+        vs_np = statistics.median(
+            a / b for a, b in zip(rates["fast (numba)"], rates["fast (numpy)"], strict=True)
+        )
+        print(f"{name:14s}" + "".join(f"{med[label]:15.3g}" for label in labels), end="")
+        print(f"{slow:13.3g} {vs_ref:9.2f}× {vs_np:11.2f}×")
     print(
-        f"(engine: blocks of {args.tickets} tickets × 100 episodes, median of {args.repeats}; "
-        "mountain car target ≥ 3e7)"
+        f"(blocks of {args.tickets} tickets × 100 episodes, median of {args.repeats}; targets "
+        "for the fast engine compiled: mountain car ≥ 1e8, pendulum ≥ 1e7)"
     )
 
 

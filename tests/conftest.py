@@ -17,6 +17,20 @@ def _journal_in_a_temporary_directory(tmp_path_factory):
         os.environ["ABCRL_JOURNAL"] = old
 
 
+@pytest.fixture(autouse=True, scope="session")
+def _fast_engine_through_numpy():
+    """The fast engine's numpy kernels give its compiled kernels' numbers
+    (tests/test_fast_engine.py checks it): the suite's processes use them, and do not
+    each spend ~20 s compiling; the tests about compiling say so themselves."""
+    old = os.environ.get("ABCRL_NO_NUMBA")
+    os.environ["ABCRL_NO_NUMBA"] = "1"
+    yield
+    if old is None:
+        os.environ.pop("ABCRL_NO_NUMBA", None)
+    else:
+        os.environ["ABCRL_NO_NUMBA"] = old
+
+
 @pytest.fixture
 def small_disk(tmp_path):
     """A 4 MiB tmpfs of its own, to fill (root only; the test is skipped where mounting fails)."""

@@ -470,10 +470,13 @@ FQI_OVER_2_MODELS = [
 ]
 
 
+FAST_ENGINE = ["--engine", "fast"]
+
+
 @pytest.mark.parametrize(
     "options",
-    [["--lspi-select", "50"], VALUE_ITERATION_OVER_3_MODELS, SMC, FQI_OVER_2_MODELS],
-    ids=["lspi", "value-iteration-over-3-models", "smc", "fqi-over-2-models"],
+    [["--lspi-select", "50"], VALUE_ITERATION_OVER_3_MODELS, SMC, FQI_OVER_2_MODELS, FAST_ENGINE],
+    ids=["lspi", "value-iteration-over-3-models", "smc", "fqi-over-2-models", "fast-engine"],
 )
 def test_run_passes_planner_and_sampler_options_through(options, tmp_path):
     job = [*EQUALITY_JOBS["pendulum"], *options]
@@ -498,6 +501,8 @@ def test_run_passes_planner_and_sampler_options_through(options, tmp_path):
         assert result["policy"]["kind"] == "forest-greedy"
         assert len(result["policy"]["forest"]["roots"]) == 4
         assert len(result["plan_models"]["tickets"]) == 2
+    elif options is FAST_ENGINE:  # the engine travelled with the job: not the reference answer
+        assert result["accepted"] != solve(EQUALITY_JOBS["pendulum"])["accepted"]
     else:
         assert "kind" not in result["policy"] and "plan_models" not in result
 

@@ -1,6 +1,7 @@
 """The layers' import rules, checked over the AST (imports inside functions count too).
 
-    core         abcrl/*.py, abcrl/envs/     imports nothing else of abcrl
+    core         abcrl/*.py, abcrl/envs/,    imports nothing else of abcrl
+                 abcrl/kernels/
     net          abcrl/net/                  core
     files        abcrl/files/                core
     experiments  abcrl/experiments/          core, files

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 import zenoh
 
 from abcrl.allow import BUILT_INS, Allow, NotAllowed
+from abcrl.kernels.engine import warm as warm_kernels
 from abcrl.net import keys
 from abcrl.net.codec import ProtocolError
 from abcrl.net.jobspec import job_from_wire
@@ -108,6 +109,9 @@ class Sampler(Worker):
         done_events = s.declare_subscriber(keys.DONE_ALL)
         self._events = (job_events, done_events)
         self._stop = stop
+        # The fast engine's kernels compile once per machine (~20 s, then cached): not
+        # inside a job's first lease.
+        threading.Thread(target=warm_kernels, name="warm-kernels", daemon=True).start()
         self.log.info("sampler %s ready", self.name)
         try:
             with Heartbeat(s, "sampler", self.name):

@@ -20,6 +20,7 @@ from abcrl.checks import check_choice, check_int, check_real
 from abcrl.diagnostics import FIRST_DRAWS, diagnose, first_draws
 from abcrl.envs.base import Simulator
 from abcrl.fqi import FqiSettings, require_sklearn
+from abcrl.kernels.engine import ENGINES
 from abcrl.limits import (
     MAX_PLAN_MODELS,
     check_data_size,
@@ -91,9 +92,13 @@ class SolveSettings:
     #: ABC-SMC (abcrl.smc) with ``smc``'s settings.
     sampler: str = "rejection"
     smc: SmcSettings = field(default_factory=SmcSettings)
+    #: Which engine simulates the tickets (abcrl.kernels.engine.ENGINES): the reference,
+    #: or the fast one (compiled kernels for the built-in domains; other numbers).
+    engine: str = "reference"
 
     def __post_init__(self) -> None:
         check_seed(self.seed)
+        check_choice("engine", self.engine, ENGINES)
         check_choice("planner", self.planner, PLANNERS)
         if self.planner != "value-iteration" and self.grid != GridSettings():
             raise ValueError(
@@ -148,6 +153,12 @@ class SolveSettings:
             raise ValueError(
                 f"the {self.statistic} statistic goes with the discounted episode model: "
                 "drop --geometric"
+            )
+        if self.engine == "fast" and (self.geometric or self.statistic in SUMMARY_STATISTICS):
+            what = "--geometric" if self.geometric else f"the {self.statistic} statistic"
+            raise ValueError(
+                f"the fast engine does not run {what} yet: use --engine reference"
+                + ("" if self.geometric else " or --statistic utility")
             )
         check_real("delta", self.delta, low=0, high=1, low_open=True, high_open=True)
         if self.abc.nearest and self.statistic == "hoeffding":
@@ -388,6 +399,7 @@ def ticket_job(
             else None
         ),
         features=features,
+        engine=settings.engine,
     )
 
 

@@ -26,9 +26,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from abcrl.checks import check_int, check_real
+from abcrl.checks import check_choice, check_int, check_real
 from abcrl.envs.base import Simulator
 from abcrl.envs.valid import InvalidTheta
+from abcrl.kernels.engine import ENGINES, simulate_fast, ticket_keys
+from abcrl.kernels.engine import unsupported as fast_unsupported
 from abcrl.limits import (
     MAX_LOGGED_POLICIES,
     MAX_LOGGED_VALUES,
@@ -141,9 +143,13 @@ class TicketJob:
     features: FeatureSummary | None = None
     #: ABC-SMC's generation g ≥ 1: θ from its proposal instead of the prior (abcrl.smc).
     proposal: Proposal | None = None
+    #: Which engine simulates the episodes (abcrl.kernels.engine.ENGINES): a part of the
+    #: job, since the fast one draws other random numbers than the reference.
+    engine: str = "reference"
 
     def __post_init__(self) -> None:
         check_seed(self.seed)
+        check_choice("engine", self.engine, ENGINES)
         object.__setattr__(self, "logged", tuple(self.logged))
         if not 1 <= len(self.logged) <= MAX_LOGGED_POLICIES:
             raise ValueError(
@@ -207,6 +213,15 @@ class TicketJob:
         if self.n_trj < 1 or self.horizon < 1:
             raise ValueError(f"n_trj and horizon must be ≥ 1, got {self.n_trj}, {self.horizon}")
         check_model_work(self.simulator, self.prior, self.n_trj, self.horizon)
+        if self.engine == "fast":
+            why = fast_unsupported(
+                self.simulator,
+                self.policies,
+                geometric=self.geometric,
+                features=self.features is not None,
+            )
+            if why is not None:
+                raise ValueError(f"{why}; use engine 'reference'")
 
     @property
     def policies(self) -> PolicyMix:
@@ -360,18 +375,24 @@ def results_at(
     if job.early_rejection is not None:
         stop = _certainly_rejected(job, job.early_rejection.threshold(tickets))
     mix = job.policies
-    episodes = simulate(
-        sim,
-        rows,
-        mix,
-        streams,
-        horizon=job.horizon,
-        gamma=job.gamma,
-        geometric=job.geometric,
-        stop_groups=stop,
-        features=job.features.basis.features if job.features is not None else None,
-        ends=job.features is not None and job.features.ends,
-    )
+    if job.engine == "fast":
+        keys = ticket_keys(streams)
+        episodes = simulate_fast(
+            sim, rows, mix, keys, horizon=job.horizon, gamma=job.gamma, stop_groups=stop
+        )
+    else:
+        episodes = simulate(
+            sim,
+            rows,
+            mix,
+            streams,
+            horizon=job.horizon,
+            gamma=job.gamma,
+            geometric=job.geometric,
+            stop_groups=stop,
+            features=job.features.basis.features if job.features is not None else None,
+            ends=job.features is not None and job.features.ends,
+        )
     per_ticket = episodes.utility.reshape(tickets.size, job.n_trj)
     utility = per_ticket.mean(axis=1)
     if job.features is not None:

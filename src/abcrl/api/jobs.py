@@ -27,6 +27,7 @@ FIELDS: dict[str, tuple[str, str]] = {
     "seed": ("", "seed"),
     "n_dat": ("", "n_dat"),
     "data": ("", "data"),
+    "engine": ("", "engine"),
     "statistic": ("statistic", "name"),
     "delta": ("statistic", "delta"),
     "n_trj": ("statistic", "n_trj"),

@@ -16,6 +16,7 @@ from collections.abc import Callable
 from abcrl import envs
 from abcrl.checks import BadValue, check_int, check_real
 from abcrl.fqi import FqiSettings
+from abcrl.kernels.engine import ENGINES
 from abcrl.limits import MAX_JOB_TICKETS, MAX_PLAN_MODELS, check_local_workers, check_timeout
 from abcrl.lspi import LspiSettings
 from abcrl.planning import PLANNERS
@@ -249,6 +250,13 @@ def add_job(p: argparse.ArgumentParser) -> None:
         "--geometric",
         action="store_true",
         help="geometric episode model: stop w.p. 1−γ per step, undiscounted sum",
+    )
+    opt(
+        "--engine",
+        choices=ENGINES,
+        help="what simulates the tickets: the reference engine, or the fast one (compiled "
+        "kernels for mountain-car and pendulum, random logged policies; other random "
+        f"numbers, so another answer; docs/algorithm.md#engines; default {d.engine})",
     )
     opt("--eval-episodes", type=positive_int, help=f"evaluation (default {d.eval_episodes})")
     opt(

@@ -4,6 +4,7 @@
     seed = 0
     n_dat = 100                         # draw N_dat episodes at θ* …
     # data = "history.jsonl"            # … or read a logged history (relative to this file)
+    # engine = "fast"                   # what simulates the tickets (default "reference")
 
     [prior.m]                           # optional, per parameter; default: the simulator's
     dist = "uniform"                    # a scipy.stats name (abcrl.priors.ALLOWED_DISTRIBUTIONS)
@@ -39,6 +40,7 @@ from abcrl.checks import BadValue, check_choice, check_int, check_real
 from abcrl.envs import contract
 from abcrl.forest import MAX_TREES
 from abcrl.fqi import FqiSettings
+from abcrl.kernels.engine import ENGINES
 from abcrl.limits import MAX_PLAN_MODELS, MAX_PLAN_TRANSITIONS, MAX_SEED
 from abcrl.lspi import MAX_LSPI_ITERATIONS, MAX_RBF_PER_DIM, LspiSettings
 from abcrl.planning import PLANNERS
@@ -105,6 +107,7 @@ _CHECKS: dict[str, dict[str, Any]] = {
         "seed": _int(0, MAX_SEED),
         "n_dat": _int(),
         "data": _where(lambda v: isinstance(v, str) and v != "", "a path to a .npz or .jsonl file"),
+        "engine": lambda v: check_choice("value", v, ENGINES),
     },
     "statistic": {
         "name": lambda v: check_choice("value", v, STATISTICS),
@@ -241,6 +244,7 @@ def job_from_doc(
     fields: dict[str, Any] = {
         "n_dat": top.get("n_dat", defaults.n_dat),
         "seed": top.get("seed", 0),
+        "engine": top.get("engine", defaults.engine),
         "n_trj": st.get("n_trj", defaults.n_trj),
         "n_rol": ls.get("n_rol", defaults.n_rol),
         "delta": st.get("delta", defaults.delta),

@@ -38,6 +38,7 @@ def job_to_wire(job_id: str, job: TicketJob) -> dict:
         "gamma": float(job.gamma),
         "seed": job.seed,
         "geometric": bool(job.geometric),
+        "engine": job.engine,
     }
     config = envs.config_of(job.simulator)
     if config is not None:
@@ -111,6 +112,7 @@ def job_from_wire(spec: dict, allow: envs.Allow = envs.BUILT_INS) -> TicketJob:
             ),
             features=_features(spec.get("features")),
             proposal=_proposal(spec.get("proposal")),
+            engine=spec["engine"],
         )
     except NotAllowed:
         raise

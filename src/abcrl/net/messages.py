@@ -15,6 +15,7 @@ from abcrl.envs.arith import MAX_LENGTH as FORMULA_LENGTH
 from abcrl.forest import MAX_FOREST_NODES, MAX_TREES
 from abcrl.fqi import FqiSettings
 from abcrl.grid import MAX_GRID_DIM
+from abcrl.kernels.engine import ENGINES
 from abcrl.limits import (
     MAX_BLOCK,
     MAX_GRID_TABLE,
@@ -198,6 +199,7 @@ SCHEMAS: dict[str, Validator] = {
             "gamma": _gamma,
             "seed": _seed,
             "geometric": boolean(),
+            "engine": one_of(*ENGINES),
         },
         optional={
             "early_rejection": mapping(

@@ -1,0 +1,226 @@
+"""The fast engine: its compiled and numpy kernels give the same bits, its physics is the
+reference's, its tickets keep the reference's contract (blocks, early rejection), and a
+job it cannot run is refused in one line."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from abcrl import envs
+from abcrl.basis import RBFBasis
+from abcrl.kernels import engine
+from abcrl.kernels.counter import row_keys, salts, uniforms
+from abcrl.kernels.trig import cos, sin_cos
+from abcrl.policies import EpsilonGreedyPolicy, LinearGreedyPolicy, RandomPolicy
+from abcrl.policy_mix import PolicyMix
+from abcrl.rollout import episodes_in_model, horizon_for, utility_range
+from abcrl.seeding import Purpose, stream
+from abcrl.statistics import UtilityStatistic
+from abcrl.tickets import (
+    EarlyRejection,
+    LoggedPolicy,
+    TicketJob,
+    TicketResults,
+    compute_tickets,
+)
+
+ABCRL = [sys.executable, "-m", "abcrl"]
+H = horizon_for(0.99)
+needs_numba = pytest.mark.skipif(
+    subprocess.run([sys.executable, "-c", "import numba"], capture_output=True).returncode != 0,
+    reason="numba is not installed (pip install 'abcrl[fast]')",
+)
+
+
+def fast_job(name: str, *, seed: int = 3, early: EarlyRejection | None = None) -> TicketJob:
+    sim = envs.make(name)
+    return TicketJob(
+        simulator=sim,
+        prior=sim.default_prior(),
+        logged=(LoggedPolicy(RandomPolicy(3), 100, 7.5 if name == "pendulum" else -80.0, 50),),
+        statistic=UtilityStatistic("utility", 0.5, utility_range(sim.reward_range, 0.99, H)),
+        n_trj=50,
+        horizon=H,
+        gamma=0.99,
+        seed=seed,
+        early_rejection=early,
+        engine="fast",
+    )
+
+
+def wide_thetas(name: str, n: int) -> np.ndarray:
+    """θ from a prior twice as wide as the default one (ends included): the kernels must
+    agree on the models nobody would pick too."""
+    sim = envs.make(name)
+    star = np.abs(np.asarray(sim.theta_star))
+    rng = np.random.default_rng(5)
+    theta = np.asarray(sim.theta_star) + rng.uniform(-1, 1, (n, sim.n_params)) * star
+    if name == "mountain-car":  # keep the box non-empty and the noise ≥ 0
+        theta[:, 0] = np.maximum(theta[:, 0], theta[:, 1] + 0.05)
+        theta[:, 2] = np.maximum(theta[:, 2], theta[:, 3] + 0.005)
+        theta[:, 6] = np.abs(theta[:, 6])
+    else:  # m ≥ 0, M, l > 0, noise ≥ 0, dt ≥ 1e-4
+        theta[:, :3] = np.maximum(theta[:, :3], 0.05)
+        theta[:, 4] = np.abs(theta[:, 4])
+        theta[:, 5] = np.maximum(theta[:, 5], 1e-3)
+    return theta
+
+
+@needs_numba
+@pytest.mark.parametrize("name", ["mountain-car", "pendulum"])
+def test_the_compiled_kernels_give_the_numpy_kernels_bits(name, monkeypatch):
+    monkeypatch.delenv("ABCRL_NO_NUMBA", raising=False)
+    sim = envs.make(name)
+    tickets, g = 60, 40
+    theta = np.repeat(wide_thetas(name, tickets), g, axis=0)
+    mix = PolicyMix((RandomPolicy(3), RandomPolicy(3)), (25, 15))
+    keys = np.arange(tickets, dtype=np.uint64) * np.uint64(7919) + np.uint64(11)
+    runs = [
+        engine.simulate_fast(sim, theta, mix, keys, horizon=H, gamma=0.99, compiled=c)
+        for c in (True, False)
+    ]
+    for field in ("utility", "length", "terminated"):
+        a, b = (getattr(r, field) for r in runs)
+        assert np.array_equal(a, b), field
+    assert len(np.unique(runs[0].length)) > 20  # episodes of many lengths, both ends met
+    # and through tickets, early rejection included
+    job = fast_job(name, early=EarlyRejection(0.5, 20))
+    compiled = compute_tickets(job, 0, 40)
+    monkeypatch.setenv("ABCRL_NO_NUMBA", "1")
+    through_numpy = compute_tickets(job, 0, 40)
+    for field in ("theta", "utility", "distance", "complete"):
+        assert np.array_equal(getattr(compiled, field), getattr(through_numpy, field)), field
+    assert not compiled.complete.all()  # some tickets were stopped early
+
+
+def test_sin_and_cos_are_within_an_ulp_or_two_of_libm():
+    rng = np.random.default_rng(0)
+    x = np.concatenate([rng.uniform(-4, 4, 200_000), rng.uniform(-1e5, 1e5, 200_000)])
+    x = np.concatenate([x, np.arange(-8, 9) * (np.pi / 4), [0.0, -0.0, 1e-300]])
+    s, c = sin_cos(x)
+    assert np.max(np.abs(s - np.sin(x))) <= 4.5e-16
+    assert np.max(np.abs(c - np.cos(x))) <= 4.5e-16
+    assert np.max(np.abs(cos(x) - np.cos(x))) <= 6.7e-16
+    with np.errstate(invalid="ignore"):
+        assert np.isnan(sin_cos(np.array([np.nan, np.inf, -np.inf]))[1]).all()
+        assert np.isnan(cos(np.array([np.nan, np.inf]))).all()
+
+
+def test_the_uniforms_are_uniform_and_a_rows_own():
+    hi, lo = row_keys(np.arange(200, dtype=np.uint64), 500)
+    u, w = uniforms(hi, lo, salts(1, 1)[0])
+    for v in (u, w):
+        assert 0.0 < v.min() and v.max() < 1.0
+        assert abs(v.mean() - 0.5) < 0.005 and abs(v.var() - 1 / 12) < 0.002
+    assert abs(np.corrcoef(u, w)[0, 1]) < 0.02
+    nxt, _ = uniforms(hi, lo, salts(2, 1)[0])
+    assert abs(np.corrcoef(u, nxt)[0, 1]) < 0.02
+    # a row's numbers are a function of its key alone
+    alone = uniforms(hi[17:18], lo[17:18], salts(1, 1)[0])[0]
+    assert alone[0] == u[17]
+    assert len(np.unique(np.column_stack([hi, lo]), axis=0)) == hi.size
+
+
+@pytest.mark.parametrize("name", ["mountain-car", "pendulum"])
+def test_the_fast_physics_is_the_reference_physics(name):
+    """Other random numbers, the same model: at θ* the random policy's utility and
+    episode lengths agree with the reference engine's within their noise."""
+    sim = envs.make(name)
+    n = 4000
+    ref = episodes_in_model(
+        sim, sim.theta_star, n, RandomPolicy(3), stream(1, Purpose.EVAL, 0), horizon=H, gamma=0.99
+    )
+    fast = engine.simulate_fast(
+        sim,
+        np.broadcast_to(np.asarray(sim.theta_star), (n, sim.n_params)),
+        PolicyMix((RandomPolicy(3),), (n,)),
+        np.array([12345], dtype=np.uint64),
+        horizon=H,
+        gamma=0.99,
+    )
+    for a, b in ((ref.utility, fast.utility), (ref.length, fast.length)):
+        se = np.sqrt(a.var() / n + b.var() / n)
+        assert abs(a.mean() - b.mean()) < 4 * se, (a.mean(), b.mean(), se)
+    assert abs(ref.terminated.mean() - fast.terminated.mean()) < 0.04
+
+
+@pytest.mark.parametrize("name", ["mountain-car", "pendulum"])
+def test_fast_tickets_do_not_depend_on_the_split_into_blocks(name):
+    job = fast_job(name, early=EarlyRejection(2.0, 30))
+    whole = compute_tickets(job, 0, 60)
+    split = TicketResults.concat([compute_tickets(job, 0, 23), compute_tickets(job, 23, 60)])
+    for field in ("ticket", "theta", "utility", "distance", "complete"):
+        assert np.array_equal(getattr(whole, field), getattr(split, field)), field
+    reference = compute_tickets(replace(job, engine="reference"), 0, 60)
+    assert np.array_equal(whole.theta, reference.theta)  # θ_k is the prior's draw either way
+    assert not np.array_equal(whole.utility, reference.utility)  # episodes are not
+
+
+def test_what_the_fast_engine_cannot_run_is_refused_in_one_line():
+    job = fast_job("pendulum")
+    basis = RBFBasis(np.array([-1.6, -1.5]), np.array([1.6, 1.5]), 2)
+    greedy = EpsilonGreedyPolicy(LinearGreedyPolicy(basis, np.zeros((3, basis.n_features))), 0.1)
+    with pytest.raises(ValueError, match="uniformly random logged policies only"):
+        replace(job, logged=(LoggedPolicy(greedy, 100, 7.5, 50),))
+    with pytest.raises(ValueError, match="discounted episode model only"):
+        replace(job, geometric=True)
+    with pytest.raises(ValueError, match="engine"):
+        replace(job, engine="warp")
+
+    class MyCar(type(envs.make("mountain-car"))):
+        name = "my-car"
+
+    with pytest.raises(ValueError, match="built-in mountain-car, pendulum only, not my-car"):
+        replace(fast_job("mountain-car"), simulator=MyCar())
+
+
+@pytest.mark.parametrize(
+    "args, says",
+    [
+        (["--engine", "fast"], "the fast engine does not run the features statistic"),
+        (["--engine", "fast", "--statistic", "utility", "--geometric"], "--geometric"),
+        (["--engine", "warp"], "invalid choice: 'warp'"),
+    ],
+)
+def test_the_cli_refuses_a_job_the_fast_engine_cannot_run(args, says, tmp_path):
+    proc = subprocess.run(
+        [*ABCRL, "solve", "--env", "pendulum", "--ndat", "5", *args],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        timeout=60,
+    )
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr
+    assert says in proc.stderr
+
+
+def test_a_job_file_names_its_engine(tmp_path):
+    good = tmp_path / "fast.toml"
+    good.write_text(
+        'simulator = "mountain-car"\nn_dat = 10\nengine = "fast"\n'
+        '[statistic]\nname = "utility"\n[abc]\nn_sam = 20\nepsilon = 5.0\n'
+        "[lspi]\nn_rol = 50\n[evaluation]\nepisodes = 10\n"
+    )
+    ran = subprocess.run(
+        [*ABCRL, "solve", "--json", str(good)], capture_output=True, text=True, timeout=120
+    )
+    assert ran.returncode == 0, ran.stderr
+    flag = subprocess.run(
+        [*ABCRL, "solve", "--json", str(good), "--engine", "reference"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert flag.returncode == 0, flag.stderr
+    assert ran.stdout != flag.stdout  # the flag overrides the file: another engine's answer
+    bad = tmp_path / "bad.toml"
+    bad.write_text('simulator = "mountain-car"\nn_dat = 10\nengine = "warp"\n')
+    proc = subprocess.run([*ABCRL, "solve", str(bad)], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert "engine = 'warp'" in proc.stderr and "'reference' or 'fast'" in proc.stderr

@@ -15,11 +15,14 @@ from abcrl import envs
 from abcrl.basis import RBFBasis
 from abcrl.kernels import engine
 from abcrl.kernels.counter import row_keys, salts, uniforms
+from abcrl.kernels.features import accumulate_numpy, basis_grid, exp_neg
 from abcrl.kernels.trig import cos, sin_cos
 from abcrl.policies import EpsilonGreedyPolicy, LinearGreedyPolicy, RandomPolicy
 from abcrl.policy_mix import PolicyMix
+from abcrl.rejection import AbcSettings
 from abcrl.rollout import episodes_in_model, horizon_for, utility_range
 from abcrl.seeding import Purpose, stream
+from abcrl.sequential import SolveSettings, observe, ticket_job
 from abcrl.statistics import UtilityStatistic
 from abcrl.tickets import (
     EarlyRejection,
@@ -80,13 +83,19 @@ def test_the_compiled_kernels_give_the_numpy_kernels_bits(name, monkeypatch):
     theta = np.repeat(wide_thetas(name, tickets), g, axis=0)
     mix = PolicyMix((RandomPolicy(3), RandomPolicy(3)), (25, 15))
     keys = np.arange(tickets, dtype=np.uint64) * np.uint64(7919) + np.uint64(11)
+    low, high = sim.state_bounds(np.asarray(sim.theta_star))
+    basis = RBFBasis(low, high, 4)
     runs = [
-        engine.simulate_fast(sim, theta, mix, keys, horizon=H, gamma=0.99, compiled=c)
+        engine.simulate_fast(
+            sim, theta, mix, keys, horizon=H, gamma=0.99, features=f, ends=True, compiled=c
+        )
+        for f in (None, basis)
         for c in (True, False)
     ]
-    for field in ("utility", "length", "terminated"):
-        a, b = (getattr(r, field) for r in runs)
-        assert np.array_equal(a, b), field
+    for field in ("utility", "length", "terminated", "end_state"):
+        for a in runs[1:]:
+            assert np.array_equal(getattr(runs[0], field), getattr(a, field)), field
+    assert np.array_equal(runs[2].feature_sums, runs[3].feature_sums)
     assert len(np.unique(runs[0].length)) > 20  # episodes of many lengths, both ends met
     # and through tickets, early rejection included
     job = fast_job(name, early=EarlyRejection(0.5, 20))
@@ -109,6 +118,21 @@ def test_sin_and_cos_are_within_an_ulp_or_two_of_libm():
     with np.errstate(invalid="ignore"):
         assert np.isnan(sin_cos(np.array([np.nan, np.inf, -np.inf]))[1]).all()
         assert np.isnan(cos(np.array([np.nan, np.inf]))).all()
+
+
+def test_the_feature_sums_are_the_bases_features():
+    """One accumulation of ψ is RBFBasis.features to 1e-13, the exponential to 5e-14."""
+    rng = np.random.default_rng(2)
+    x = -rng.exponential(8.0, 100_000)
+    assert np.max(np.abs(exp_neg(x) / np.exp(x) - 1.0)[x > -50]) < 5e-14
+    assert np.all(exp_neg(np.array([-50.5, -1e300, -np.inf])) == 0.0)
+    basis = RBFBasis(np.array([-1.2, -0.07]), np.array([0.5, 0.07]), 4)
+    states = rng.uniform([-1.5, -0.1], [0.8, 0.1], (5000, 2))
+    sums = np.zeros((basis.n_features, 5000))
+    live = rng.random(5000) < 0.8
+    accumulate_numpy(sums, states[:, 0], states[:, 1], live, 0.3, *basis_grid(basis))
+    expected = 0.3 * basis.features(states) * live[:, None]
+    assert np.max(np.abs(sums.T - expected)) < 1e-13
 
 
 def test_the_uniforms_are_uniform_and_a_rows_own():
@@ -182,7 +206,6 @@ def test_what_the_fast_engine_cannot_run_is_refused_in_one_line():
 @pytest.mark.parametrize(
     "args, says",
     [
-        (["--engine", "fast"], "the fast engine does not run the features statistic"),
         (["--engine", "fast", "--statistic", "utility", "--geometric"], "--geometric"),
         (["--engine", "warp"], "invalid choice: 'warp'"),
     ],
@@ -224,3 +247,28 @@ def test_a_job_file_names_its_engine(tmp_path):
     proc = subprocess.run([*ABCRL, "solve", str(bad)], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert "engine = 'warp'" in proc.stderr and "'reference' or 'fast'" in proc.stderr
+
+
+@pytest.mark.parametrize("policies", [1, 2])
+def test_early_rejection_with_features_stops_only_tickets_proven_far(policies):
+    """Stopped tickets' distances are proven floors ≥ their round's ε and ≤ the distance
+    they would have had; the others are the tickets simulated to the end, number for number."""
+    sim = envs.make("mountain-car")
+    abc = AbcSettings(epsilon=3.0)  # about a tenth of the prior's draws are nearer
+    settings = SolveSettings(n_dat=30, seed=4, n_trj=30, engine="fast", abc=abc)
+    data = observe(sim, 30, 4, horizon=settings.horizon, gamma=settings.gamma)
+    if policies == 2:  # the same episodes, logged as two (random) policies
+        data = replace(data, policies=(RandomPolicy(3), RandomPolicy(3)),
+                       policy=np.arange(30) % 2)  # fmt: skip
+    job = ticket_job(sim, data, settings)
+    assert job.early_rejection is not None and job.features is not None
+    early = compute_tickets(job, 0, 300)
+    full = compute_tickets(replace(job, early_rejection=None), 0, 300)
+    done = early.complete
+    assert 0.2 < (~done).mean() < 1.0
+    assert np.array_equal(early.distance[done], full.distance[done])
+    eps = job.early_rejection.threshold(early.ticket)
+    assert np.all(early.distance[~done] >= eps[~done])
+    assert np.all(early.distance[~done] <= full.distance[~done] * (1 + 1e-12))
+    accepted = np.flatnonzero(full.distance < eps)
+    assert np.all(done[accepted])  # a ticket ABC accepts is never stopped

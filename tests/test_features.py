@@ -97,7 +97,7 @@ def encode_unchecked(body: dict) -> bytes:
 
 def test_the_features_statistic_refuses_what_it_cannot_do():
     job = _job()
-    with pytest.raises(ValueError, match="without early rejection"):
+    with pytest.raises(ValueError, match="early rejection with a feature summary needs the fast"):
         replace(job, early_rejection=EarlyRejection(0.01, 100))
     with pytest.raises(ValueError, match="need a feature summary; none other"):
         replace(job, features=None)

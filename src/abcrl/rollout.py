@@ -91,6 +91,9 @@ class Episodes:
     #: of its policy among them (abcrl.files.datafile; empty/None: not recorded).
     policies: tuple = ()
     policy: np.ndarray | None = None
+    #: (groups,), with the fast engine's early rejection by summaries: the least distance
+    #: each stopped group could have ended at (NaN for groups that ran to the end).
+    stopped_distance: np.ndarray | None = None
 
 
 #: Decides, from each group's bounds (lo, hi) on the mean utility of each policy's rows

@@ -20,7 +20,7 @@ from abcrl.checks import check_choice, check_int, check_real
 from abcrl.diagnostics import FIRST_DRAWS, diagnose, first_draws
 from abcrl.envs.base import Simulator
 from abcrl.fqi import FqiSettings, require_sklearn
-from abcrl.kernels.engine import ENGINES
+from abcrl.kernels.engine import ENGINES, simulate_fast, ticket_keys
 from abcrl.limits import (
     MAX_PLAN_MODELS,
     check_data_size,
@@ -154,11 +154,10 @@ class SolveSettings:
                 f"the {self.statistic} statistic goes with the discounted episode model: "
                 "drop --geometric"
             )
-        if self.engine == "fast" and (self.geometric or self.statistic in SUMMARY_STATISTICS):
-            what = "--geometric" if self.geometric else f"the {self.statistic} statistic"
+        if self.engine == "fast" and self.geometric:
             raise ValueError(
-                f"the fast engine does not run {what} yet: use --engine reference"
-                + ("" if self.geometric else " or --statistic utility")
+                "the fast engine runs the discounted episode model only: drop --geometric or "
+                "use --engine reference"
             )
         check_real("delta", self.delta, low=0, high=1, low_open=True, high_open=True)
         if self.abc.nearest and self.statistic == "hoeffding":
@@ -319,17 +318,18 @@ def feature_summary(
     mix = simulated_mix(logged)
     rngs = [stream(settings.seed, Purpose.PILOT, i) for i in range(PILOT_DRAWS)]
     theta = np.vstack([prior.sample(r, 1) for r in rngs])
+    rows = np.repeat(theta, settings.n_trj, axis=0)
     with simulator_errors(f"the features pilot ({PILOT_DRAWS} prior draws)", sim.name):
-        ep = simulate(
-            sim,
-            np.repeat(theta, settings.n_trj, axis=0),
-            mix,
-            rngs,
-            horizon=settings.horizon,
-            gamma=settings.gamma,
-            features=basis.features,
-            ends=ends,
-        )
+        if settings.engine == "fast":  # the pilot's episodes are the job's engine's, as a ticket's
+            ep = simulate_fast(
+                sim, rows, mix, ticket_keys(rngs), horizon=settings.horizon,
+                gamma=settings.gamma, features=basis, ends=ends,
+            )  # fmt: skip
+        else:
+            ep = simulate(
+                sim, rows, mix, rngs, horizon=settings.horizon, gamma=settings.gamma,
+                features=basis.features, ends=ends,
+            )  # fmt: skip
     pilot = mean_summaries(
         episode_summaries(
             ep.utility, ep.feature_sums, ep.terminated if ends else None, ep.end_state
@@ -394,8 +394,11 @@ def ticket_job(
         geometric=settings.geometric,
         early_rejection=(
             EarlyRejection(settings.abc.epsilon, settings.abc.n_sam)
-            # Its bounds are for utility; the nearest rule needs every distance.
-            if settings.abc.early_rejection and features is None and not settings.abc.nearest
+            # The reference engine's bounds are for utility, the fast engine's also for the
+            # features statistic's summaries; the nearest rule needs every distance.
+            if settings.abc.early_rejection
+            and not settings.abc.nearest
+            and (features is None or (settings.engine == "fast" and not features.ends))
             else None
         ),
         features=features,

@@ -189,10 +189,30 @@ class FeatureSummary:
             whole = np.einsum("npf,p->nf", delta.reshape(len(delta), p, -1), self.shares)
             z = np.hstack([math.sqrt(p / (p + 1)) * whole * self.log_weights,
                            math.sqrt(1 / (p + 1)) * z])  # fmt: skip
-        top = np.max(np.abs(z), axis=1, keepdims=True)  # scaled: no overflow in the squares
-        top[top == 0] = 1.0
-        z /= top
-        return top[:, 0] * np.sqrt(np.einsum("ij,ij->i", z, z))
+        return _norm(z)
+
+    def distance_floor(self, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+        """The least distance of any rows of means inside the boxes [low, high] (each
+        ``(n, data.size)``): a bound early rejection can use while episodes still run."""
+        below, above = np.asarray(low) - self.data, np.asarray(high) - self.data
+        nearest = np.maximum(below, 0.0) + np.maximum(-above, 0.0)  # |δ| ≥ this
+        z = nearest * self.weights
+        if self.shares is not None:
+            p = self.n_policies
+            lo = np.einsum("npf,p->nf", below.reshape(len(below), p, -1), self.shares)
+            hi = np.einsum("npf,p->nf", above.reshape(len(above), p, -1), self.shares)
+            whole = np.maximum(lo, 0.0) + np.maximum(-hi, 0.0)
+            z = np.hstack([math.sqrt(p / (p + 1)) * whole * self.log_weights,
+                           math.sqrt(1 / (p + 1)) * z])  # fmt: skip
+        return _norm(z)
+
+
+def _norm(z: np.ndarray) -> np.ndarray:
+    """Each row's Euclidean norm, scaled first: no overflow in the squares."""
+    top = np.max(np.abs(z), axis=1, keepdims=True)
+    top[top == 0] = 1.0
+    z = z / top
+    return top[:, 0] * np.sqrt(np.einsum("ij,ij->i", z, z))
 
 
 def episode_summaries(

@@ -29,7 +29,7 @@ import numpy as np
 from abcrl.checks import check_choice, check_int, check_real
 from abcrl.envs.base import Simulator
 from abcrl.envs.valid import InvalidTheta
-from abcrl.kernels.engine import ENGINES, simulate_fast, ticket_keys
+from abcrl.kernels.engine import ENGINES, StopSummaries, simulate_fast, ticket_keys
 from abcrl.kernels.engine import unsupported as fast_unsupported
 from abcrl.limits import (
     MAX_LOGGED_POLICIES,
@@ -175,10 +175,14 @@ class TicketJob:
             raise ValueError("the features and ends statistics need a feature summary; none other")
         if self.features is not None and self.features.ends != (self.statistic.name == "ends"):
             raise ValueError("the ends statistic's summary has the ends coordinates, and only it")
-        if self.features is not None and (self.geometric or self.early_rejection is not None):
+        if self.features is not None and self.geometric:
+            raise ValueError("the features statistic goes with the discounted episode model")
+        if self.features is not None and self.early_rejection is not None and (
+            self.engine != "fast" or self.features.ends
+        ):
             raise ValueError(
-                "the features statistic goes with the discounted episode model and without "
-                "early rejection (its bounds cover the utility alone)"
+                "early rejection with a feature summary needs the fast engine and the features "
+                "statistic (the reference engine's bounds cover the utility alone)"
             )
         if self.features is not None and self.features.basis.dim != self.simulator.state_dim:
             raise ValueError(
@@ -214,12 +218,7 @@ class TicketJob:
             raise ValueError(f"n_trj and horizon must be ≥ 1, got {self.n_trj}, {self.horizon}")
         check_model_work(self.simulator, self.prior, self.n_trj, self.horizon)
         if self.engine == "fast":
-            why = fast_unsupported(
-                self.simulator,
-                self.policies,
-                geometric=self.geometric,
-                features=self.features is not None,
-            )
+            why = fast_unsupported(self.simulator, self.policies, geometric=self.geometric)
             if why is not None:
                 raise ValueError(f"{why}; use engine 'reference'")
 
@@ -371,14 +370,27 @@ def results_at(
     sim = job.simulator
     sim.check_theta(theta)  # e.g. a prior whose draws overflow to inf
     rows = np.repeat(theta, job.n_trj, axis=0)
-    stop = None
+    stop = stop_summaries = None
     if job.early_rejection is not None:
-        stop = _certainly_rejected(job, job.early_rejection.threshold(tickets))
+        threshold = job.early_rejection.threshold(tickets)
+        if job.features is None:
+            stop = _certainly_rejected(job, threshold)
+        else:
+            stop_summaries = _certainly_far(job, threshold)
     mix = job.policies
     if job.engine == "fast":
         keys = ticket_keys(streams)
         episodes = simulate_fast(
-            sim, rows, mix, keys, horizon=job.horizon, gamma=job.gamma, stop_groups=stop
+            sim,
+            rows,
+            mix,
+            keys,
+            horizon=job.horizon,
+            gamma=job.gamma,
+            stop_groups=stop,
+            features=job.features.basis if job.features is not None else None,
+            ends=job.features is not None and job.features.ends,
+            stop_summaries=stop_summaries,
         )
     else:
         episodes = simulate(
@@ -404,7 +416,13 @@ def results_at(
             episodes.end_state if ends else None,
         )
         means = mean_summaries(per_episode, tickets.size, mix.counts)
-        return TicketResults(tickets, theta, utility, job.features.distance(means))
+        distance = job.features.distance(means)
+        if episodes.stopped_distance is None:
+            return TicketResults(tickets, theta, utility, distance)
+        complete = np.isnan(episodes.stopped_distance)
+        distance[~complete] = episodes.stopped_distance[~complete]  # proven, ≥ its ε
+        _nearest_utility(job, mix, utility, episodes.stopped, complete)
+        return TicketResults(tickets, theta, utility, distance, complete)
     starts = mix.starts()
     by_policy = np.column_stack(
         [per_ticket[:, a : a + c].mean(axis=1) for a, c in zip(starts, mix.counts, strict=True)]
@@ -412,12 +430,34 @@ def results_at(
     complete = np.ones(tickets.size, dtype=bool)
     if episodes.stopped is not None:
         complete = np.isnan(episodes.stopped[:, 0, 0])
-        lo, hi = episodes.stopped[~complete, 0], episodes.stopped[~complete, 1]
-        by_policy[~complete] = np.clip(job.data_means, lo, hi)  # nearest Û_dat,i in [lo, hi]
-        share = np.asarray(mix.counts, dtype=np.float64) / job.n_trj
-        utility[~complete] = (by_policy[~complete] * share).sum(axis=1)
+        by_policy[~complete] = _nearest_utility(job, mix, utility, episodes.stopped, complete)
     distance = job.statistic.distance(job.data_means, by_policy, job.bounds)
     return TicketResults(tickets, theta, utility, distance, complete)
+
+
+def _nearest_utility(
+    job: TicketJob, mix: PolicyMix, utility: np.ndarray, stopped: np.ndarray, complete: np.ndarray
+) -> np.ndarray:
+    """A stopped ticket's utility: per policy the point of its bounds [lo, hi] nearest
+    Û_dat,i (returned), their mix into ``utility`` (in place)."""
+    lo, hi = stopped[~complete, 0], stopped[~complete, 1]
+    by_policy = np.clip(job.data_means, lo, hi)
+    share = np.asarray(mix.counts, dtype=np.float64) / job.n_trj
+    utility[~complete] = (by_policy * share).sum(axis=1)
+    return by_policy
+
+
+def _certainly_far(job: TicketJob, threshold: np.ndarray) -> StopSummaries:
+    """Groups whose features distance is ≥ their threshold for any mean summaries inside
+    the bounds, and that least distance (FeatureSummary.distance_floor)."""
+    summary = job.features
+    margin = 1e-9 * max(1.0, float(np.abs(summary.data).max()), job.statistic.u_range)
+
+    def stop(low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        floor = summary.distance_floor(low.reshape(len(low), -1), high.reshape(len(high), -1))
+        return floor >= threshold + margin, floor
+
+    return stop
 
 
 def _certainly_rejected(job: TicketJob, threshold: np.ndarray) -> StopGroups:

@@ -3,7 +3,8 @@ numba, by numpy running the same formulas, with the same numbers either way.
 
 It covers what ABC's tickets spend their time on: a built-in domain
 (mountain car, the pendulum) under uniformly random logged policies, the discounted
-episode model, early rejection. Its random numbers are counter-based hashes
+episode model, every statistic (the features' ψ sums accumulated in the kernels),
+early rejection. Its random numbers are counter-based hashes
 (abcrl.kernels.counter) and its sin and cos polynomials (abcrl.kernels.trig), so its
 episodes are not the reference engine's (abcrl.rollout): the engine is part of the
 job, and ``engine = "fast"`` gives the same answer on every worker, compiled or not.
@@ -17,11 +18,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from abcrl.basis import RBFBasis
 from abcrl.envs.base import Simulator
 from abcrl.envs.mountain_car import MountainCar
 from abcrl.envs.pendulum import Pendulum
 from abcrl.kernels import mountain_car, pendulum
 from abcrl.kernels.counter import FIRST_STEP, row_keys, salts, uniforms
+from abcrl.kernels.features import basis_grid
 from abcrl.kernels.jit import compiled_available
 from abcrl.policies import RandomPolicy
 from abcrl.policy_mix import PolicyMix
@@ -31,6 +34,11 @@ from abcrl.rollout import CHUNK_STEPS, Episodes, StopGroups, stop_groups_now
 #: policy) and the fast one (this module).
 ENGINES = ("reference", "fast")
 _COMPACT_BELOW = 0.75
+
+#: Early rejection with features: from bounds (low, high) on each group's mean summaries
+#: (groups, policies, 1 + F: utility and ψ sums), which groups are certainly rejected
+#: and the least distance each can end at.
+StopSummaries = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
 
 
 @dataclass(frozen=True)
@@ -68,7 +76,7 @@ DOMAINS: dict[type, Domain] = {
 }
 
 
-def unsupported(sim: Simulator, mix: PolicyMix, *, geometric: bool, features: bool) -> str | None:
+def unsupported(sim: Simulator, mix: PolicyMix, *, geometric: bool) -> str | None:
     """Why the fast engine cannot run these tickets (None: it can)."""
     if type(sim) not in DOMAINS:
         names = ", ".join(sorted(s.name for s in DOMAINS))
@@ -77,8 +85,6 @@ def unsupported(sim: Simulator, mix: PolicyMix, *, geometric: bool, features: bo
         return "the fast engine simulates uniformly random logged policies only"
     if geometric:
         return "the fast engine runs the discounted episode model only (drop --geometric)"
-    if features:
-        return "the fast engine does not compute the features statistics yet"
     return None
 
 
@@ -96,12 +102,21 @@ def simulate_fast(
     horizon: int,
     gamma: float,
     stop_groups: StopGroups | None = None,
+    features: RBFBasis | None = None,
+    ends: bool = False,
+    stop_summaries: StopSummaries | None = None,
     compiled: bool | None = None,
 ) -> Episodes:
     """One episode per row of ``theta`` (n, P): group j (ticket j, ``mix.group_size``
     rows) from ``keys[j]``. The fields of abcrl.rollout.simulate's Episodes it fills
-    (utility, length, terminated, stopped) mean what they mean there. ``compiled``:
-    the numba kernels (None: when numba is there) or numpy's, with the same numbers."""
+    (utility, length, terminated, stopped, and with ``features`` (a 2-D basis)
+    feature_sums, with ``ends`` end_state) mean what they mean there.
+    ``stop_summaries`` is early rejection with features: every CHUNK_STEPS steps it
+    gets bounds on each group's mean summaries and stops the groups it proves rejected
+    (their proven distances go into ``Episodes.stopped_distance``). ``compiled``: the
+    numba kernels (None: when numba is there) or numpy's, with the same numbers."""
+    if stop_summaries is not None and (features is None or ends or stop_groups is not None):
+        raise ValueError("stop_summaries bounds the utility and ψ sums, with features alone")
     domain = DOMAINS[type(sim)]
     n, g = theta.shape[0], mix.group_size
     n_groups = keys.size
@@ -122,27 +137,46 @@ def simulate_fast(
         disc *= gamma
 
     utility, length, terminated = np.zeros(n), np.zeros(n, dtype=np.int64), np.zeros(n, bool)
+    n_feat = 0 if features is None else features.n_features
+    feature_sums, sums = np.zeros((n, n_feat)), np.zeros((n_feat, n))
+    end_state = np.zeros((n, state.shape[0])) if ends else None
+    no_grid = (np.zeros((2, 0)), np.zeros(2))
+    centres, inv_beta = basis_grid(features) if features is not None else no_grid
+    fw = (1.0 - gamma) * discs
     ret, steps, ended = np.zeros(n), np.zeros(n, dtype=np.int64), np.zeros(n, bool)
     live, rows = np.ones(n, dtype=bool), np.arange(n)
     if domain.sort_by is not None:  # a row's numbers do not depend on its place
         rows = np.argsort(cols[domain.sort_by], kind="stable")
         hi, lo = hi[rows], lo[rows]
         cols, state = np.ascontiguousarray(cols[:, rows]), np.ascontiguousarray(state[:, rows])
-    stopped = np.full((n_groups, 2, len(mix.counts)), np.nan) if stop_groups else None
+        sums = np.ascontiguousarray(sums[:, rows])
+    stopping = stop_groups is not None or stop_summaries is not None
+    stopped = np.full((n_groups, 2, len(mix.counts)), np.nan) if stopping else None
+    stopped_distance = np.full(n_groups, np.nan) if stop_summaries is not None else None
     r_min, r_max = min(0.0, sim.reward_range[0]), max(0.0, sim.reward_range[1])
 
     def flush(mask: np.ndarray) -> None:
         utility[rows[mask]], length[rows[mask]] = ret[mask], steps[mask]
         terminated[rows[mask]] = ended[mask]
+        feature_sums[rows[mask]] = sums[:, mask].T
+        if end_state is not None:  # a finished row keeps the state it ended in
+            end_state[rows[mask]] = state[:, mask].T
 
     for t0 in range(0, horizon, domain.steps_per_call):
         if stopped is not None and t0 and t0 % CHUNK_STEPS == 0:
             partial = utility.copy()
             partial[rows] = ret
             left = discs[t0] * (1.0 - gamma ** (horizon - t0)) / (1.0 - gamma)
-            now = stop_groups_now(
-                stop_groups, partial, rows[live], mix, (r_min * left, r_max * left), stopped
-            )
+            span = (r_min * left, r_max * left)
+            if stop_groups is not None:
+                now = stop_groups_now(stop_groups, partial, rows[live], mix, span, stopped)
+            else:
+                psi = feature_sums.copy()
+                psi[rows] = sums.T
+                now = _stop_by_summaries(
+                    stop_summaries, np.column_stack([partial, psi]), rows[live], mix,
+                    (span, (0.0, (1.0 - gamma) * left)), stopped, stopped_distance,
+                )  # fmt: skip
             live &= ~now[rows // g]
         if live.sum() < _COMPACT_BELOW * live.size:
             flush(~live)
@@ -150,12 +184,53 @@ def simulate_fast(
             rows, ret, steps, ended = rows[keep], ret[keep], steps[keep], ended[keep]
             hi, lo, live = hi[keep], lo[keep], live[keep]
             cols, state = np.ascontiguousarray(cols[:, keep]), np.ascontiguousarray(state[:, keep])
+            sums = np.ascontiguousarray(sums[:, keep])
         if not live.any():
             break
         t1 = min(horizon, t0 + domain.steps_per_call)
-        chunk(state, ret, steps, live, ended, hi, lo, step_salts[t0:t1], discs[t0:t1], cols, n_act)
+        feat = (sums, fw[t0:t1], centres, inv_beta)
+        salt, disc = step_salts[t0:t1], discs[t0:t1]
+        chunk(state, ret, steps, live, ended, hi, lo, salt, disc, cols, n_act, feat)
     flush(np.ones(rows.size, dtype=bool))
-    return Episodes(utility, length, terminated, stopped=stopped)
+    return Episodes(
+        utility,
+        length,
+        terminated,
+        stopped=stopped,
+        feature_sums=feature_sums if features is not None else None,
+        end_state=end_state,
+        stopped_distance=stopped_distance,
+    )
+
+
+def _stop_by_summaries(
+    stop: StopSummaries,
+    partial: np.ndarray,
+    alive: np.ndarray,
+    mix: PolicyMix,
+    spans: tuple[tuple[float, float], tuple[float, float]],
+    stopped: np.ndarray,
+    stopped_distance: np.ndarray,
+) -> np.ndarray:
+    """Which groups ``stop`` stops now, from every row's summary so far ``partial``
+    (n, 1 + F), the rows still running, and what one episode's rest can add to its
+    utility and to each ψ sum (``spans``; ψ is in [0, 1])."""
+    n_groups, g, n_seg = stopped.shape[0], mix.group_size, len(mix.counts)
+    per_group = partial.reshape(n_groups, g, -1)
+    segments = zip(mix.starts(), mix.counts, strict=True)
+    total = np.stack([per_group[:, a : a + c].sum(axis=1) for a, c in segments], axis=1)
+    running = np.bincount(
+        (alive // g) * n_seg + mix.segment_of_rows(alive), minlength=n_groups * n_seg
+    ).reshape(n_groups, n_seg, 1)
+    rows = np.asarray(mix.counts, dtype=np.float64)[None, :, None]
+    add_lo = np.r_[spans[0][0], np.full(total.shape[2] - 1, spans[1][0])]
+    add_hi = np.r_[spans[0][1], np.full(total.shape[2] - 1, spans[1][1])]
+    low, high = (total + running * add_lo) / rows, (total + running * add_hi) / rows
+    now, floor = stop(low, high)
+    now = np.asarray(now, dtype=bool) & (running.sum(axis=(1, 2)) > 0)
+    stopped[now, 0], stopped[now, 1] = low[now, :, 0], high[now, :, 0]
+    stopped_distance[now] = floor[now]
+    return now
 
 
 def warm() -> None:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from abcrl.kernels.counter import uniforms
+from abcrl.kernels.features import accumulate_block, accumulate_numpy
 from abcrl.kernels.jit import inline, kernel, select
 from abcrl.kernels.trig import cos
 
@@ -63,10 +64,15 @@ def advance(
     )
 
 
-def chunk_numpy(state, ret, steps, live, ended, hi, lo, salts, discs, theta, n_actions):
-    """Advance every row ``len(discs)`` steps (step t with ``salts[t]``), in place."""
+def chunk_numpy(state, ret, steps, live, ended, hi, lo, salts, discs, theta, n_actions, feat):
+    """Advance every row ``len(discs)`` steps (step t with ``salts[t]``), in place; with
+    features (``feat`` = (sums, weights, centres, 1/β), sums of shape (F > 0, n)) add
+    each live row's weighted ψ of the state a step starts from to its sums."""
     th = tuple(theta)
+    sums, fw, centres, inv_beta = feat
     for t in range(discs.size):
+        if sums.shape[0]:
+            accumulate_numpy(sums, state[0], state[1], live, fw[t], centres, inv_beta)
         out = advance(
             state[0], state[1], ret, steps, live, ended, hi, lo, salts[t], discs[t], n_actions,
             *th,
@@ -74,7 +80,7 @@ def chunk_numpy(state, ret, steps, live, ended, hi, lo, salts, discs, theta, n_a
         state[0], state[1], ret[:], steps[:], ended[:], live[:] = out
 
 
-def _chunk(state, ret, steps, live, ended, hi, lo, salts, discs, theta, n_actions):
+def _chunk(state, ret, steps, live, ended, hi, lo, salts, discs, theta, n_actions, feat):
     """chunk_numpy compiled: blocks of rows in lockstep, the same numbers.
 
     A block works on slices, in loops from 0, with each step's salt and discount read
@@ -83,6 +89,8 @@ def _chunk(state, ret, steps, live, ended, hi, lo, salts, discs, theta, n_action
     loads and stays scalar, at a third of the speed).
     """
     n = ret.size
+    sums, fw, centres, inv_beta = feat
+    f0, f1 = np.empty((centres.shape[1], BLOCK)), np.empty((centres.shape[1], BLOCK))
     for b in range(0, n, BLOCK):
         e = min(n, b + BLOCK)
         x, v, r, k = state[0, b:e], state[1, b:e], ret[b:e], steps[b:e]
@@ -90,6 +98,15 @@ def _chunk(state, ret, steps, live, ended, hi, lo, salts, discs, theta, n_action
         t0, t1, t2, t3 = theta[0, b:e], theta[1, b:e], theta[2, b:e], theta[3, b:e]
         t4, t5, t6 = theta[4, b:e], theta[5, b:e], theta[6, b:e]
         t = 0
+        while sums.shape[0] and t < discs.size:  # features: a step, then its ψ sums
+            accumulate_block(sums, x, v, lv, fw[t], centres, inv_beta, f0, f1, b, e - b)
+            s0, d0 = salts[t], discs[t]
+            for i in range(e - b):
+                x[i], v[i], r[i], k[i], en[i], lv[i] = advance(
+                    x[i], v[i], r[i], k[i], lv[i], en[i], h[i], lw[i], s0, d0, n_actions,
+                    t0[i], t1[i], t2[i], t3[i], t4[i], t5[i], t6[i],
+                )  # fmt: skip
+            t += 1
         while t + 2 <= discs.size:  # two steps of a row, with no stores between
             s0, s1, d0, d1 = salts[t], salts[t + 1], discs[t], discs[t + 1]
             for i in range(e - b):

@@ -12,6 +12,7 @@ import numpy as np
 
 from abcrl.envs.pendulum import _CONTROL_INTERVAL, _FORCE, _START_ANGLE, _START_VELOCITY
 from abcrl.kernels.counter import uniforms
+from abcrl.kernels.features import accumulate_block, accumulate_numpy
 from abcrl.kernels.jit import inline, kernel, select
 from abcrl.kernels.mountain_car import random_push
 from abcrl.kernels.trig import sin_cos
@@ -67,10 +68,14 @@ def settle(phi, ret, steps, live, ended, disc):
     )
 
 
-def chunk_numpy(state, ret, steps, live, ended, hi, lo, salts, discs, cols, n_actions):
-    """Advance every row ``len(discs)`` steps (step t with ``salts[t]``), in place."""
+def chunk_numpy(state, ret, steps, live, ended, hi, lo, salts, discs, cols, n_actions, feat):
+    """Advance every row ``len(discs)`` steps (step t with ``salts[t]``), in place, with
+    the features as abcrl.kernels.mountain_car.chunk_numpy adds them."""
     n_sub = cols[SUBSTEPS]
+    sums, fw, centres, inv_beta = feat
     for t in range(discs.size):
+        if sums.shape[0]:
+            accumulate_numpy(sums, state[0], state[1], live, fw[t], centres, inv_beta)
         u_act, u_noise = uniforms(hi, lo, salts[t])
         af = pushed(u_act, u_noise, n_actions, cols[NOISE], cols[ALPHA])
         phi, dphi = state[0].copy(), state[1].copy()
@@ -82,11 +87,13 @@ def chunk_numpy(state, ret, steps, live, ended, hi, lo, salts, discs, cols, n_ac
         ret[:], steps[:], ended[:], live[:] = settle(phi, ret, steps, live, ended, discs[t])
 
 
-def _chunk(state, ret, steps, live, ended, hi, lo, salts, discs, cols, n_actions):
+def _chunk(state, ret, steps, live, ended, hi, lo, salts, discs, cols, n_actions, feat):
     """chunk_numpy compiled: blocks of rows in lockstep, the same numbers (slices and loops
     from 0, the form LLVM vectorises; see abcrl.kernels.mountain_car)."""
     n = ret.size
     af = np.empty(BLOCK)
+    sums, fw, centres, inv_beta = feat
+    f0, f1 = np.empty((centres.shape[1], BLOCK)), np.empty((centres.shape[1], BLOCK))
     for b in range(0, n, BLOCK):
         e = min(n, b + BLOCK)
         phi, dphi, r, k = state[0, b:e], state[1, b:e], ret[b:e], steps[b:e]
@@ -99,6 +106,8 @@ def _chunk(state, ret, steps, live, ended, hi, lo, salts, discs, cols, n_actions
         for i in range(e - b):
             most = max(most, n_sub[i])
         for t in range(discs.size):
+            if sums.shape[0]:
+                accumulate_block(sums, phi, dphi, lv, fw[t], centres, inv_beta, f0, f1, b, e - b)
             salt, d = salts[t], discs[t]
             for i in range(e - b):
                 u_act, u_noise = uniforms(h[i], lw[i], salt)

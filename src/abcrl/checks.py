@@ -26,10 +26,14 @@ class BadValue(ValueError):
 
 def check_int(name: str, value: object, *, low: int | None = None, high: int | None = None) -> int:
     """An integer (not a bool) with ``low ≤ value ≤ high`` where given."""
-    allowed = _range("an integer", low, high, low_open=False, high_open=False)
-    if not isinstance(value, numbers.Integral) or isinstance(value, bool):
-        raise BadValue(name, value, allowed)
-    if (low is not None and value < low) or (high is not None and value > high):
+    # The message is made on failure only: this runs once per ticket.
+    if (
+        not isinstance(value, numbers.Integral)
+        or isinstance(value, bool)
+        or (low is not None and value < low)
+        or (high is not None and value > high)
+    ):
+        allowed = _range("an integer", low, high, low_open=False, high_open=False)
         raise BadValue(name, value, allowed)
     return int(value)
 

@@ -35,6 +35,9 @@ LONG_JOB = [
 ]
 
 #: A plan of a few seconds (mountain car, 2000 rollouts): long enough to be caught mid-plan.
+#: A job whose ABC is one round of 50 tickets (ε 3 accepts in it): its planning
+#: (2000 rollouts) is what the tests using it are about, and ABC's nine ε doublings
+#: at the default ε took minutes beside a busy machine.
 PLAN_JOB = [
     "--env",
     "mountain-car",
@@ -42,6 +45,8 @@ PLAN_JOB = [
     "5",
     "--nsam",
     "50",
+    "--epsilon",
+    "3",
     "--nrol",
     "2000",
     "--eval-episodes",

@@ -7,12 +7,15 @@ from __future__ import annotations
 import subprocess
 import sys
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from abcrl import envs
 from abcrl.basis import RBFBasis
+from abcrl.files.datafile import save_history
+from abcrl.history import join
 from abcrl.kernels import engine
 from abcrl.kernels.counter import row_keys, salts, uniforms
 from abcrl.kernels.features import accumulate_numpy, basis_grid, exp_neg
@@ -221,6 +224,35 @@ def test_the_cli_refuses_a_job_the_fast_engine_cannot_run(args, says, tmp_path):
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr
     assert says in proc.stderr
+
+
+def test_what_the_fast_engine_cannot_simulate_is_refused_before_any_work(tmp_path):
+    """A gymnasium simulator, a log of a greedy policy, an online loop (it logs its own
+    policies): exit 2 and one line from solve, run and online, not a traceback mid-job."""
+    sim = envs.make("mountain-car")
+    basis = RBFBasis(*sim.state_bounds(np.asarray(sim.theta_star)), 2)
+    greedy = LinearGreedyPolicy(basis, np.arange(3 * basis.n_features, dtype=float).reshape(3, -1))
+    log = join([
+        observe(sim, 5, 1, horizon=50, gamma=0.99),
+        observe(sim, 5, 2, horizon=50, gamma=0.99, policy=greedy),
+    ])  # fmt: skip
+    save_history(tmp_path / "greedy.npz", log)
+    cartpole = str(Path(__file__).parent / "data" / "cartpole.toml")
+    cases = [
+        (["solve", cartpole, "--engine", "fast"], "not gymnasium:CartPole-v1"),
+        (["run", "--no-journal", cartpole, "--engine", "fast"], "not gymnasium:CartPole-v1"),
+        (["solve", "--env", "mountain-car", "--data", "greedy.npz", "--engine", "fast"],
+         "uniformly random logged policies only: use --engine reference"),
+        (["online", "--env", "mountain-car", "--ndat", "5", "--rounds", "2", "--episodes", "2",
+          "--engine", "fast", "--no-journal"], "logs each round's deployed policy"),
+    ]  # fmt: skip
+    for args, says in cases:
+        proc = subprocess.run(
+            [*ABCRL, *args], capture_output=True, text=True, cwd=tmp_path, timeout=120
+        )
+        assert proc.returncode == 2, (args, proc.stderr[-1500:])
+        assert "Traceback" not in proc.stderr and says in proc.stderr, (args, proc.stderr)
+        assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
 
 
 def test_a_job_file_names_its_engine(tmp_path):

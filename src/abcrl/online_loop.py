@@ -124,6 +124,12 @@ class OnlineLoop:
         if data is not None and data.transitions is not None:
             if data.transitions.state.shape[1] != sim.state_dim:
                 raise ValueError(f"the log's states are not {sim.name}'s ({sim.state_dim}-D)")
+        if settings.engine == "fast" and online.rounds > 1:
+            raise ValueError(
+                "the online loop logs each round's deployed policy, and the fast engine "
+                "simulates uniformly random logged policies only: use --engine reference "
+                "(or --rounds 1)"
+            )
         start = 1 if data is None or data.policy is None else int(np.unique(data.policy).size)
         if start + online.rounds - 1 > settings.n_trj:  # each round logs a policy of its own
             raise ValueError(

@@ -21,6 +21,7 @@ from abcrl.diagnostics import FIRST_DRAWS, diagnose, first_draws
 from abcrl.envs.base import Simulator
 from abcrl.fqi import FqiSettings, require_sklearn
 from abcrl.kernels.engine import ENGINES, simulate_fast, ticket_keys
+from abcrl.kernels.engine import unsupported as fast_unsupported
 from abcrl.limits import (
     MAX_PLAN_MODELS,
     check_data_size,
@@ -31,6 +32,7 @@ from abcrl.lspi import LspiSettings
 from abcrl.plain import from_plain, to_plain
 from abcrl.planning import PLANNERS, Planned, baseline, evaluate, plan_model
 from abcrl.policies import LinearGreedyPolicy, Policy, RandomPolicy, policy_from_dict
+from abcrl.policy_mix import PolicyMix
 from abcrl.priors import Prior
 from abcrl.rejection import AbcResult, AbcSettings, abc_rl
 from abcrl.rollout import Episodes, episodes_in_model, horizon_for, simulate, utility_range
@@ -347,6 +349,20 @@ def feature_summary(
     whole = np.einsum("dpf,p->df", pilot.reshape(PILOT_DRAWS, len(logged), -1), share)
     log_weights = summary_weights(whole) * scale
     return FeatureSummary(basis, observed, weights, ends, share, log_weights)
+
+
+def check_engine(sim: Simulator, settings: SolveSettings, data: Episodes | None = None) -> None:
+    """Refuse, before any work, a fast-engine job it has no kernels for: its simulator,
+    or the logged policies of ``data`` (None: the random policy's episodes to be drawn)."""
+    if settings.engine != "fast":
+        return
+    if data is None:
+        mix = PolicyMix((RandomPolicy(sim.n_actions),), (settings.n_trj,))
+    else:
+        mix = simulated_mix(logged_policies(sim, data, settings.n_trj))
+    why = fast_unsupported(sim, mix, geometric=settings.geometric)
+    if why is not None:
+        raise ValueError(f"{why}: use --engine reference")
 
 
 def ticket_job(

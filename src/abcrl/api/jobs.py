@@ -20,7 +20,7 @@ from abcrl.files.datafile import load_history
 from abcrl.files.jobfile import JobFileError, check_model, job_from_doc
 from abcrl.priors import Prior
 from abcrl.rollout import Episodes
-from abcrl.sequential import SolveSettings
+from abcrl.sequential import SolveSettings, check_engine
 
 #: keyword → (table, field) of the job file.
 FIELDS: dict[str, tuple[str, str]] = {
@@ -89,6 +89,10 @@ def make_job(simulator: str | Path, fields: Mapping[str, Any]) -> Job:
     if job.data is not None:
         data = load_history(job.data, sim, gamma=settings.gamma, horizon=settings.horizon)
         settings = replace(settings, n_dat=int(data.utility.size))
+    try:
+        check_engine(sim, settings, data)
+    except ValueError as exc:
+        raise ValueError(f"{where}: {exc}") from None
     return Job(sim, settings, prior, data)
 
 

@@ -23,7 +23,7 @@ from abcrl.files.jobfile import check_model, load_job
 from abcrl.files.journal import Journal, JournaledJob, JournalError
 from abcrl.priors import prior_from_spec
 from abcrl.rollout import Episodes
-from abcrl.sequential import SolveSettings, logged_policies
+from abcrl.sequential import SolveSettings, check_engine, logged_policies
 
 
 class UsageError(ValueError):
@@ -158,6 +158,7 @@ def resolve_job(args: argparse.Namespace):
             logged_policies(sim, data, settings.n_trj)
         except ValueError as exc:
             raise ValueError(f"{data_file}: {exc}") from None
+    check_engine(sim, settings, data)  # e.g. --engine fast with a gymnasium simulator
     return sim, settings, prior, data, data_file
 
 

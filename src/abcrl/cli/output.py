@@ -25,6 +25,7 @@ def format_summary(result: dict, title: str = "abcrl solve") -> str:
             f"  observed mean utility    {result['data_utility']:.3f}",
             f"  statistic                {result['statistic']} "
             f"(bound term {result['statistic_bound']:.3f})",
+            f"  engine                   {result.get('settings', {}).get('engine', 'reference')}",
             f"  accepted ticket          {how_accepted(result)}",
             f"  accepted θ               {params}",
             f"  θ*                       {star}",

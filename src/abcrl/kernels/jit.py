@@ -28,8 +28,10 @@ _READY = False
 
 
 def compiled_available() -> bool:
-    """Whether the compiled kernels can run: numba is installed and ABCRL_NO_NUMBA unset."""
-    return not os.environ.get("ABCRL_NO_NUMBA") and importlib.util.find_spec("numba") is not None
+    """Whether the compiled kernels can run: numba is installed and ABCRL_NO_NUMBA is
+    unset (or "" or "0")."""
+    off = os.environ.get("ABCRL_NO_NUMBA", "") not in ("", "0")
+    return not off and importlib.util.find_spec("numba") is not None
 
 
 def inline(fn: Callable[..., Any]) -> Callable[..., Any]:

@@ -84,9 +84,10 @@ def _chunk(state, ret, steps, live, ended, hi, lo, salts, discs, theta, n_action
     """chunk_numpy compiled: blocks of rows in lockstep, the same numbers.
 
     A block works on slices, in loops from 0, with each step's salt and discount read
-    before the loop over rows, two steps of a row at a time: the form LLVM vectorises
-    and keeps in registers (otherwise it cannot prove the stores independent of the
-    loads and stays scalar, at a third of the speed).
+    before the loop over rows, two steps of a row at a time (one at a time with
+    features, whose sums come between): the form LLVM vectorises and keeps in
+    registers (otherwise it cannot prove the stores independent of the loads and stays
+    scalar, at a third of the speed).
     """
     n = ret.size
     sums, fw, centres, inv_beta = feat
@@ -98,8 +99,23 @@ def _chunk(state, ret, steps, live, ended, hi, lo, salts, discs, theta, n_action
         t0, t1, t2, t3 = theta[0, b:e], theta[1, b:e], theta[2, b:e], theta[3, b:e]
         t4, t5, t6 = theta[4, b:e], theta[5, b:e], theta[6, b:e]
         t = 0
-        while sums.shape[0] and t < discs.size:  # features: a step, then its ψ sums
-            accumulate_block(sums, x, v, lv, fw[t], centres, inv_beta, f0, f1, b, e - b)
+        while t < discs.size:
+            if not sums.shape[0] and t + 2 <= discs.size:  # two steps, no stores between
+                s0, s1, d0, d1 = salts[t], salts[t + 1], discs[t], discs[t + 1]
+                for i in range(e - b):
+                    a0, a1, a2, a3, a4, a5, a6 = t0[i], t1[i], t2[i], t3[i], t4[i], t5[i], t6[i]
+                    xi, vi, ri, ki, ei, li = advance(
+                        x[i], v[i], r[i], k[i], lv[i], en[i], h[i], lw[i], s0, d0, n_actions,
+                        a0, a1, a2, a3, a4, a5, a6,
+                    )  # fmt: skip
+                    x[i], v[i], r[i], k[i], en[i], lv[i] = advance(
+                        xi, vi, ri, ki, li, ei, h[i], lw[i], s1, d1, n_actions,
+                        a0, a1, a2, a3, a4, a5, a6,
+                    )  # fmt: skip
+                t += 2
+                continue
+            if sums.shape[0]:  # the ψ sums of the state the step starts from
+                accumulate_block(sums, x, v, lv, fw[t], centres, inv_beta, f0, f1, b, e - b)
             s0, d0 = salts[t], discs[t]
             for i in range(e - b):
                 x[i], v[i], r[i], k[i], en[i], lv[i] = advance(
@@ -107,26 +123,6 @@ def _chunk(state, ret, steps, live, ended, hi, lo, salts, discs, theta, n_action
                     t0[i], t1[i], t2[i], t3[i], t4[i], t5[i], t6[i],
                 )  # fmt: skip
             t += 1
-        while t + 2 <= discs.size:  # two steps of a row, with no stores between
-            s0, s1, d0, d1 = salts[t], salts[t + 1], discs[t], discs[t + 1]
-            for i in range(e - b):
-                a0, a1, a2, a3, a4, a5, a6 = t0[i], t1[i], t2[i], t3[i], t4[i], t5[i], t6[i]
-                xi, vi, ri, ki, ei, li = advance(
-                    x[i], v[i], r[i], k[i], lv[i], en[i], h[i], lw[i], s0, d0, n_actions,
-                    a0, a1, a2, a3, a4, a5, a6,
-                )  # fmt: skip
-                x[i], v[i], r[i], k[i], en[i], lv[i] = advance(
-                    xi, vi, ri, ki, li, ei, h[i], lw[i], s1, d1, n_actions,
-                    a0, a1, a2, a3, a4, a5, a6,
-                )  # fmt: skip
-            t += 2
-        if t < discs.size:
-            s0, d0 = salts[t], discs[t]
-            for i in range(e - b):
-                x[i], v[i], r[i], k[i], en[i], lv[i] = advance(
-                    x[i], v[i], r[i], k[i], lv[i], en[i], h[i], lw[i], s0, d0, n_actions,
-                    t0[i], t1[i], t2[i], t3[i], t4[i], t5[i], t6[i],
-                )  # fmt: skip
 
 
 chunk_compiled = kernel(_chunk)

@@ -111,7 +111,7 @@ class Sampler(Worker):
         self._stop = stop
         # The fast engine's kernels compile once per machine (~20 s, then cached): not
         # inside a job's first lease.
-        threading.Thread(target=warm_kernels, name="warm-kernels", daemon=True).start()
+        threading.Thread(target=self._warm, name="warm-kernels", daemon=True).start()
         self.log.info("sampler %s ready", self.name)
         try:
             with Heartbeat(s, "sampler", self.name):
@@ -127,6 +127,15 @@ class Sampler(Worker):
             done_events.undeclare()
             job_events.undeclare()
             token.undeclare()
+
+    def _warm(self) -> None:
+        try:
+            seconds = warm_kernels()
+        except Exception as exc:  # a broken numba install: fast jobs will say so themselves
+            self.log.warning("fast engine's kernels did not compile: %s", exc)
+            return
+        if seconds > 1.0:  # compiled, not loaded from the cache: worth a line
+            self.log.info("fast engine's kernels compiled in %.0f s (cached from now on)", seconds)
 
     def _drain(self, job_events, done_events) -> None:
         while (sample := job_events.try_recv()) is not None:

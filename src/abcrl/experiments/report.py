@@ -82,7 +82,8 @@ def summary(out: str | Path) -> str:
         f"{out}: {run['name']}"
         + (f" ({run['simulator']})" if run["simulator"] != run["name"] else "")
         + f", seed {result['seed']}, "
-        f"N_dat {result['n_dat']}, statistic {result['statistic']}",
+        f"N_dat {result['n_dat']}, statistic {result['statistic']}, "
+        f"engine {result.get('settings', {}).get('engine', 'reference')}",
         f"  accepted ticket {how_accepted(result)}",
         f"  posterior sample: {theta.shape[0]} accepted θ",
     ]

@@ -13,6 +13,7 @@ See docs/algorithm.md#engines.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -233,13 +234,16 @@ def _stop_by_summaries(
     return now
 
 
-def warm() -> None:
+def warm() -> float:
     """Compile (or load from numba's disk cache) every domain's kernel, on a row and a
-    step: a sampler does it in the background when it starts, not in a job's first lease."""
+    step: a sampler does it in the background when it starts, not in a job's first lease.
+    The seconds it took (0 without numba)."""
     if not compiled_available():
-        return
+        return 0.0
+    start = time.perf_counter()
     for sim_type in DOMAINS:
         sim = sim_type()
         theta = np.asarray(sim.theta_star, dtype=np.float64)[None, :]
         mix = PolicyMix((RandomPolicy(sim.n_actions),), (1,))
         simulate_fast(sim, theta, mix, np.zeros(1, np.uint64), horizon=1, gamma=0.5, compiled=True)
+    return time.perf_counter() - start

@@ -306,20 +306,28 @@ def stop_groups_now(
     """Which groups ``stop_groups`` stops now, from every row's utility so far
     (``partial``), the rows still running (``alive``) and the least and most the rest of
     one episode can add (``span``); the bounds of the groups stopped go into ``stopped``."""
-    n_groups, g, n_seg = stopped.shape[0], mix.group_size, len(mix.counts)
-    per_group = partial.reshape(n_groups, g)
-    total = np.column_stack(
-        [per_group[:, a : a + c].sum(axis=1) for a, c in zip(mix.starts(), mix.counts, strict=True)]
-    )
-    running = np.bincount(
-        (alive // g) * n_seg + mix.segment_of_rows(alive), minlength=n_groups * n_seg
-    ).reshape(n_groups, n_seg)
+    total, running = segment_totals(partial, alive, mix, stopped.shape[0])
     seg_rows = np.asarray(mix.counts, dtype=np.float64)
     lo = (total + running * span[0]) / seg_rows
     hi = (total + running * span[1]) / seg_rows
     now = np.asarray(stop_groups(lo, hi), dtype=bool) & (running.sum(axis=1) > 0)
     stopped[now, 0], stopped[now, 1] = lo[now], hi[now]
     return now
+
+
+def segment_totals(
+    partial: np.ndarray, alive: np.ndarray, mix: PolicyMix, n_groups: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per group and policy of the mix: the sum of its rows' ``partial`` values (n, …),
+    shape (groups, policies, …), and how many of its rows are among ``alive``."""
+    g, n_seg = mix.group_size, len(mix.counts)
+    per_group = partial.reshape(n_groups, g, *partial.shape[1:])
+    segments = zip(mix.starts(), mix.counts, strict=True)
+    total = np.stack([per_group[:, a : a + c].sum(axis=1) for a, c in segments], axis=1)
+    running = np.bincount(
+        (alive // g) * n_seg + mix.segment_of_rows(alive), minlength=n_groups * n_seg
+    ).reshape(n_groups, n_seg)
+    return total, running
 
 
 class _UniformChunks:

@@ -20,7 +20,7 @@ from abcrl.checks import check_choice, check_int, check_real
 from abcrl.diagnostics import FIRST_DRAWS, diagnose, first_draws
 from abcrl.envs.base import Simulator
 from abcrl.fqi import FqiSettings, require_sklearn
-from abcrl.kernels.engine import ENGINES, simulate_fast, ticket_keys
+from abcrl.kernels.engine import ENGINES, simulate_on
 from abcrl.kernels.engine import unsupported as fast_unsupported
 from abcrl.limits import (
     MAX_PLAN_MODELS,
@@ -35,7 +35,7 @@ from abcrl.policies import LinearGreedyPolicy, Policy, RandomPolicy, policy_from
 from abcrl.policy_mix import PolicyMix
 from abcrl.priors import Prior
 from abcrl.rejection import AbcResult, AbcSettings, abc_rl
-from abcrl.rollout import Episodes, episodes_in_model, horizon_for, simulate, utility_range
+from abcrl.rollout import Episodes, episodes_in_model, horizon_for, utility_range
 from abcrl.seeding import Purpose, check_seed, stream
 from abcrl.smc import SmcSettings, abc_smc
 from abcrl.statistics import (
@@ -322,16 +322,10 @@ def feature_summary(
     theta = np.vstack([prior.sample(r, 1) for r in rngs])
     rows = np.repeat(theta, settings.n_trj, axis=0)
     with simulator_errors(f"the features pilot ({PILOT_DRAWS} prior draws)", sim.name):
-        if settings.engine == "fast":  # the pilot's episodes are the job's engine's, as a ticket's
-            ep = simulate_fast(
-                sim, rows, mix, ticket_keys(rngs), horizon=settings.horizon,
-                gamma=settings.gamma, features=basis, ends=ends,
-            )  # fmt: skip
-        else:
-            ep = simulate(
-                sim, rows, mix, rngs, horizon=settings.horizon, gamma=settings.gamma,
-                features=basis.features, ends=ends,
-            )  # fmt: skip
+        ep = simulate_on(  # on the job's engine, as its tickets
+            settings.engine, sim, rows, mix, rngs, horizon=settings.horizon,
+            gamma=settings.gamma, features=basis, ends=ends,
+        )  # fmt: skip
     pilot = mean_summaries(
         episode_summaries(
             ep.utility, ep.feature_sums, ep.terminated if ends else None, ep.end_state

@@ -29,7 +29,7 @@ import numpy as np
 from abcrl.checks import check_choice, check_int, check_real
 from abcrl.envs.base import Simulator
 from abcrl.envs.valid import InvalidTheta
-from abcrl.kernels.engine import ENGINES, StopSummaries, simulate_fast, ticket_keys
+from abcrl.kernels.engine import ENGINES, StopSummaries, simulate_on
 from abcrl.kernels.engine import unsupported as fast_unsupported
 from abcrl.limits import (
     MAX_LOGGED_POLICIES,
@@ -42,7 +42,7 @@ from abcrl.policies import Policy
 from abcrl.policy_mix import PolicyMix
 from abcrl.priors import Prior
 from abcrl.proposal import Proposal
-from abcrl.rollout import StopGroups, simulate
+from abcrl.rollout import StopGroups
 from abcrl.seeding import Purpose, check_seed, stream
 from abcrl.statistics import (
     SUMMARY_STATISTICS,
@@ -378,33 +378,20 @@ def results_at(
         else:
             stop_summaries = _certainly_far(job, threshold)
     mix = job.policies
-    if job.engine == "fast":
-        keys = ticket_keys(streams)
-        episodes = simulate_fast(
-            sim,
-            rows,
-            mix,
-            keys,
-            horizon=job.horizon,
-            gamma=job.gamma,
-            stop_groups=stop,
-            features=job.features.basis if job.features is not None else None,
-            ends=job.features is not None and job.features.ends,
-            stop_summaries=stop_summaries,
-        )
-    else:
-        episodes = simulate(
-            sim,
-            rows,
-            mix,
-            streams,
-            horizon=job.horizon,
-            gamma=job.gamma,
-            geometric=job.geometric,
-            stop_groups=stop,
-            features=job.features.basis.features if job.features is not None else None,
-            ends=job.features is not None and job.features.ends,
-        )
+    episodes = simulate_on(
+        job.engine,
+        sim,
+        rows,
+        mix,
+        streams,
+        horizon=job.horizon,
+        gamma=job.gamma,
+        geometric=job.geometric,
+        stop_groups=stop,
+        stop_summaries=stop_summaries,
+        features=job.features.basis if job.features is not None else None,
+        ends=job.features is not None and job.features.ends,
+    )
     per_ticket = episodes.utility.reshape(tickets.size, job.n_trj)
     utility = per_ticket.mean(axis=1)
     if job.features is not None:

@@ -14,7 +14,7 @@ See docs/algorithm.md#engines.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,7 +29,14 @@ from abcrl.kernels.features import basis_grid
 from abcrl.kernels.jit import compiled_available
 from abcrl.policies import RandomPolicy
 from abcrl.policy_mix import PolicyMix
-from abcrl.rollout import CHUNK_STEPS, Episodes, StopGroups, stop_groups_now
+from abcrl.rollout import (
+    CHUNK_STEPS,
+    Episodes,
+    StopGroups,
+    segment_totals,
+    simulate,
+    stop_groups_now,
+)
 
 #: The engines a job may name: the reference (numpy's generators, any simulator and
 #: policy) and the fast one (this module).
@@ -89,9 +96,41 @@ def unsupported(sim: Simulator, mix: PolicyMix, *, geometric: bool) -> str | Non
     return None
 
 
-def ticket_keys(streams: list[np.random.Generator]) -> np.ndarray:
+def ticket_keys(streams: Sequence[np.random.Generator]) -> np.ndarray:
     """Each ticket's 64-bit key, the next draw of its stream after its θ."""
     return np.array([rng.integers(2**64, dtype=np.uint64) for rng in streams], dtype=np.uint64)
+
+
+def simulate_on(
+    engine: str,
+    sim: Simulator,
+    theta: np.ndarray,
+    mix: PolicyMix,
+    streams: Sequence[np.random.Generator],
+    *,
+    horizon: int,
+    gamma: float,
+    geometric: bool = False,
+    stop_groups: StopGroups | None = None,
+    stop_summaries: StopSummaries | None = None,
+    features: RBFBasis | None = None,
+    ends: bool = False,
+) -> Episodes:
+    """The episodes of rows ``theta`` on ``engine``, group j from ``streams[j]`` (drawn
+    from by the reference engine, keyed from by the fast one): tickets and the features
+    pilot alike."""
+    if engine == "fast":
+        return simulate_fast(
+            sim, theta, mix, ticket_keys(streams), horizon=horizon, gamma=gamma,
+            stop_groups=stop_groups, features=features, ends=ends, stop_summaries=stop_summaries,
+        )  # fmt: skip
+    if stop_summaries is not None:
+        raise ValueError("the reference engine's early rejection bounds the utility alone")
+    return simulate(
+        sim, theta, mix, streams, horizon=horizon, gamma=gamma, geometric=geometric,
+        stop_groups=stop_groups, features=None if features is None else features.features,
+        ends=ends,
+    )  # fmt: skip
 
 
 def simulate_fast(
@@ -216,13 +255,8 @@ def _stop_by_summaries(
     """Which groups ``stop`` stops now, from every row's summary so far ``partial``
     (n, 1 + F), the rows still running, and what one episode's rest can add to its
     utility and to each ψ sum (``spans``; ψ is in [0, 1])."""
-    n_groups, g, n_seg = stopped.shape[0], mix.group_size, len(mix.counts)
-    per_group = partial.reshape(n_groups, g, -1)
-    segments = zip(mix.starts(), mix.counts, strict=True)
-    total = np.stack([per_group[:, a : a + c].sum(axis=1) for a, c in segments], axis=1)
-    running = np.bincount(
-        (alive // g) * n_seg + mix.segment_of_rows(alive), minlength=n_groups * n_seg
-    ).reshape(n_groups, n_seg, 1)
+    total, running = segment_totals(partial, alive, mix, stopped.shape[0])
+    running = running[:, :, None]
     rows = np.asarray(mix.counts, dtype=np.float64)[None, :, None]
     add_lo = np.r_[spans[0][0], np.full(total.shape[2] - 1, spans[1][0])]
     add_hi = np.r_[spans[0][1], np.full(total.shape[2] - 1, spans[1][1])]

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from abcrl.kernels.counter import uniforms
+from abcrl.kernels.episode import account, random_push
 from abcrl.kernels.features import accumulate_block, accumulate_numpy
 from abcrl.kernels.jit import inline, kernel, select
 from abcrl.kernels.trig import cos
@@ -19,12 +20,6 @@ def reset(u_x, u_v, theta):
     """The start state, uniform over the model's box, from two uniforms."""
     x_max, x_min, v_max, v_min = theta[0], theta[1], theta[2], theta[3]
     return x_min + (x_max - x_min) * u_x, v_min + (v_max - v_min) * u_v
-
-
-@inline
-def random_push(u, n_actions):
-    """The random policy's action a = min(⌊u·n⌋, n − 1), as the push a − 1."""
-    return np.minimum(np.floor(u * n_actions), n_actions - 1.0) - 1.0
 
 
 @inline
@@ -54,14 +49,8 @@ def advance(
         x, v, random_push(u_act, n_actions), u_noise, x_max, x_min, v_max, v_min, accel,
         gravity, noise,
     )  # fmt: skip
-    return (
-        select(live, xn, x),
-        select(live, vn, v),
-        ret + select(live, disc * r, 0.0),
-        steps + live,
-        ended | (goal & live),
-        select(goal, False, live),
-    )
+    ret, steps, ended, still = account(ret, steps, live, ended, disc, r, goal)
+    return select(live, xn, x), select(live, vn, v), ret, steps, ended, still
 
 
 def chunk_numpy(state, ret, steps, live, ended, hi, lo, salts, discs, theta, n_actions, feat):

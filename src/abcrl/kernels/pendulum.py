@@ -12,9 +12,9 @@ import numpy as np
 
 from abcrl.envs.pendulum import _CONTROL_INTERVAL, _FORCE, _START_ANGLE, _START_VELOCITY
 from abcrl.kernels.counter import uniforms
+from abcrl.kernels.episode import account, random_push
 from abcrl.kernels.features import accumulate_block, accumulate_numpy
 from abcrl.kernels.jit import inline, kernel, select
-from abcrl.kernels.mountain_car import random_push
 from abcrl.kernels.trig import sin_cos
 
 BLOCK = 256
@@ -60,12 +60,7 @@ def substep(phi, dphi, alpha_force, g, dt, aml, ftl):
 def settle(phi, ret, steps, live, ended, disc):
     """After a step's substeps: its reward, and whether the row has fallen."""
     fallen = np.abs(phi) > _HALF_PI
-    return (
-        ret + select(live, disc * (1.0 - fallen), 0.0),
-        steps + live,
-        ended | (fallen & live),
-        select(fallen, False, live),
-    )
+    return account(ret, steps, live, ended, disc, 1.0 - fallen, fallen)
 
 
 def chunk_numpy(state, ret, steps, live, ended, hi, lo, salts, discs, cols, n_actions, feat):

@@ -21,7 +21,8 @@ from abcrl.fqi import FqiResult, FqiSettings, fqi
 from abcrl.limits import MAX_PLAN_STEPS, check_simulated_work
 from abcrl.lspi import LspiResult, LspiSettings, lspi
 from abcrl.policies import Policy, RandomPolicy
-from abcrl.rollout import Episodes, episodes_in_model, episodes_in_models
+from abcrl.policy_mix import PolicyPerGroup
+from abcrl.rollout import Episodes, episodes_in_model, episodes_in_models, simulate
 from abcrl.seeding import Purpose, stream
 from abcrl.value_iteration import GridSettings, value_iteration
 
@@ -146,18 +147,20 @@ def _best_of_last(
     never swapped for it.
     """
     candidates = (res.policy, *res.earlier)
-    values = [
-        episodes_in_models(
-            sim,
-            models,
-            settings.select_episodes,
-            pol,
-            stream(seed, Purpose.PLAN, 1),
-            horizon=horizon,
-            gamma=settings.gamma,
-        ).utility.mean()
-        for pol in candidates
-    ]
+    n = settings.select_episodes
+    # One batch, candidate i in group i on its own copy of the stream: each candidate's
+    # episodes are those episodes_in_models would give it alone, number for number,
+    # while a step's per-call cost is paid once for all candidates, not once each.
+    rows = np.tile(models[np.arange(n) % models.shape[0]], (len(candidates), 1))
+    ep = simulate(
+        sim,
+        rows,
+        PolicyPerGroup(candidates, (n,) * len(candidates)),
+        [stream(seed, Purpose.PLAN, 1) for _ in candidates],
+        horizon=horizon,
+        gamma=settings.gamma,
+    )
+    values = [float(u.mean()) for u in ep.utility.reshape(len(candidates), n)]
     best = max(range(len(candidates)), key=lambda i: (values[i], -i))
     if best == 0:
         return res

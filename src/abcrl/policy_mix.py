@@ -93,6 +93,29 @@ class PolicyMix:
         return action
 
 
+@dataclass(frozen=True)
+class PolicyPerGroup(PolicyMix):
+    """Group i of the batch follows ``policies[i]`` alone: several policies judged side by
+    side, each group on its own copy of one stream (common random numbers), for the
+    price of one batch (abcrl.planning judges LSPI's iterates so).
+
+    ``counts`` holds each group's size, the same for every group; a batch has one
+    group per policy.
+    """
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if len(set(self.counts)) != 1:
+            raise ValueError(f"every group has the same size, got {self.counts}")
+
+    @property
+    def group_size(self) -> int:
+        return self.counts[0]
+
+    def segment_of_rows(self, rows: np.ndarray) -> np.ndarray:
+        return rows // self.group_size
+
+
 @dataclass
 class _Plan:
     """Which policies act together (stacked linear-greedy ones) and which one by one."""

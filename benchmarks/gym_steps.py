@@ -1,13 +1,19 @@
-"""Env-steps/s of a gymnasium environment through the adapter, beside the built-in domains.
+"""Env-steps/s of a gymnasium environment through the adapter: vectorised vs row by row.
 
-The adapter steps one shared instance row by row (a Python loop); the built-in
-domains step a whole batch with numpy. Same engine, same random policy, one core.
+Both sides run the same episodes (equal work): the same rows (100 θ × 20
+episodes, as a batch of ABC tickets), the same random policy, and start states
+drawn by the engine uniformly in ±0.05 (CartPole's own reset distribution), so
+the two modes' episodes are step for step the same (checked). Each side is
+warmed by one run first and timed as the best of ``--repeats``. One core. The
+built-in domains are printed beside them for scale (their own episodes: not
+equal work).
 
     python benchmarks/gym_steps.py
 """
 
 from __future__ import annotations
 
+import argparse
 import time
 
 import numpy as np
@@ -18,27 +24,55 @@ from abcrl.policies import RandomPolicy
 from abcrl.rollout import simulate
 from abcrl.seeding import Purpose, stream
 
+#: The state box is CartPole's own reset range, so the engine's uniform starts are
+#: distributed as gymnasium's resets are, and both modes run the same episodes.
+CARTPOLE = {"params": ["length"], "low": [-0.05] * 4, "high": [0.05] * 4}
 
-def rate(sim, rows: int, horizon: int = 459) -> float:
-    theta = np.tile(sim.theta_star_array(), (rows, 1))
-    t0 = time.perf_counter()
-    ep = simulate(sim, theta, RandomPolicy(sim.n_actions), [stream(0, Purpose.TICKET, 0)],
-                  horizon=horizon, gamma=0.99)  # fmt: skip
-    return float(ep.length.sum()) / (time.perf_counter() - t0)
+
+def run(sim, theta: np.ndarray, groups: int, repeats: int) -> tuple[float, np.ndarray]:
+    """Best env-steps/s over ``repeats`` runs after one warm-up run, and the lengths."""
+
+    def once():
+        streams = [stream(0, Purpose.TICKET, k) for k in range(groups)]
+        return simulate(sim, theta, RandomPolicy(sim.n_actions), streams, horizon=500,
+                        gamma=0.99, start="uniform")  # fmt: skip
+
+    once()
+    best, lengths = 0.0, None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        ep = once()
+        best = max(best, float(ep.length.sum()) / (time.perf_counter() - t0))
+        lengths = ep.length
+    return best, lengths
 
 
 def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--tickets", type=int, default=100)
+    ap.add_argument("--episodes", type=int, default=20, help="rows per ticket")
+    ap.add_argument("--repeats", type=int, default=5)
+    args = ap.parse_args()
     pin_to_one_core()
-    header("env-steps/s: gymnasium adapter vs built-in domains, random policy, one core")
-    cart = envs.make("gymnasium:CartPole-v1", config={"params": ["length"], "low": [-2.4, -3,
-                     -0.21, -3.5], "high": [2.4, 3, 0.21, 3.5]})  # fmt: skip
-    rows = {"gymnasium:CartPole-v1": (cart, 2000), "pendulum": (envs.make("pendulum"), 20000),
-            "mountain-car": (envs.make("mountain-car"), 2000)}  # fmt: skip
-    base = None
-    for name, (sim, n) in rows.items():
-        r = rate(sim, n)
-        base = base or r
-        print(f"{name:24s} {r:12.3g} steps/s   {r / base:7.1f}× the adapter")
+    header("env-steps/s: gymnasium CartPole-v1 through the adapter, random policy, one core")
+    rng = np.random.default_rng(1)
+    theta = np.repeat(rng.uniform(0.25, 0.75, (args.tickets, 1)), args.episodes, axis=0)
+    rows = envs.make("gymnasium:CartPole-v1", config={**CARTPOLE, "vector": False})
+    vector = envs.make("gymnasium:CartPole-v1", config=CARTPOLE)
+    print(f"rows: {args.tickets} θ × {args.episodes} episodes; {vector.stepping}")
+    slow, a = run(rows, theta, args.tickets, max(1, args.repeats // 2))
+    fast, b = run(vector, theta, args.tickets, args.repeats)
+    assert np.array_equal(a, b), "the two modes' episodes differ"
+    print(f"{'row by row (vector = false)':32s} {slow:10.3g} steps/s")
+    print(
+        f"{'vectorised (the default)':32s} {fast:10.3g} steps/s   {fast / slow:5.1f}× (equal work)"
+    )
+    print("built-in domains, their own episodes (for scale, not equal work):")
+    for name in ("pendulum", "mountain-car"):
+        sim = envs.make(name)
+        th = np.repeat(sim.theta_star_array()[None], theta.shape[0], axis=0)
+        r, _ = run(sim, th, args.tickets, args.repeats)
+        print(f"  {name:30s} {r:10.3g} steps/s")
 
 
 if __name__ == "__main__":

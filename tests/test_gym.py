@@ -137,12 +137,21 @@ def gym_trajectory(env_id: str, constants: dict, derive, seed: int, actions) -> 
     return np.array(states)
 
 
-def adapter_trajectory(env_id: str, constants: dict, seed: int, actions) -> np.ndarray:
+def adapter_trajectory(
+    env_id: str, constants: dict, seed: int, actions, vector: bool | None = False
+) -> np.ndarray:
+    """States of the adapter's; with ``vector`` (CartPole's vector environment), from the
+    start gymnasium's reset gives for ``seed`` (a vector reset draws the rows' uniforms)."""
     from abcrl.envs.gym_adapter import GymSimulator
 
-    sim = GymSimulator(env_id, list(constants))
+    sim = GymSimulator(env_id, list(constants), vector=vector)
+    assert sim.stepping.startswith("vectorised" if vector else "row by row"), sim.stepping
     theta = np.array([list(constants.values())])
-    state = sim.reset(theta, np.array([[seed / 2**31]]))
+    if vector:
+        row = GymSimulator(env_id, list(constants), vector=False)
+        state = row.reset(theta, np.array([[seed / 2**31]]))
+    else:
+        state = sim.reset(theta, np.array([[seed / 2**31]]))
     states = [state[0].copy()]
     for a in actions:
         state, _, _ = sim.step(theta, state, np.array([a]), np.zeros((1, 0)))
@@ -170,10 +179,11 @@ def test_the_adapter_steps_as_gymnasium_itself_does_at_non_default_constants(
     """Derived constants follow θ: CartPole's total_mass and polemass_length are derived
     from θ as its constructor derives them (with setattr alone they stayed at the defaults)."""
     actions = np.random.default_rng(0).integers(2, size=12)
-    ours = adapter_trajectory(env_id, constants, 7, actions)
     theirs = gym_trajectory(env_id, constants, derive, 7, actions)
-    assert ours.shape == theirs.shape
-    np.testing.assert_array_equal(ours, theirs)
+    for vector in (False, True) if env_id == "CartPole-v1" else (False,):
+        ours = adapter_trajectory(env_id, constants, 7, actions, vector)
+        assert ours.shape == theirs.shape
+        np.testing.assert_array_equal(ours, theirs)
 
 
 def test_the_state_is_unwrapped_state_not_the_observation():
@@ -321,3 +331,77 @@ def test_a_nan_reward_from_a_gymnasium_environment_is_refused_not_zeroed():
     gymnasium.register("AbcrlNanReward-v0", entry_point=NanReward)
     with pytest.raises(ContractError, match=r"\.step returned non-finite rewards \[nan\]"):
         check(GymSimulator("AbcrlNanReward-v0", ["length"]))
+
+
+CARTPOLE = {"low": [-2.4, -3.0, -0.21, -3.5], "high": [2.4, 3.0, 0.21, 3.5]}
+
+
+def test_cartpole_steps_through_its_vector_environment_row_for_row():
+    """Vectorised (gymnasium's CartPoleVectorEnv, θ one value per row): each row's start
+    is its own uniforms' (−0.05 + 0.1 u), and each row steps in its own θ exactly as it
+    does alone and as the one-copy environment steps it."""
+    from abcrl.envs.gym_adapter import GymSimulator
+
+    sim = GymSimulator("CartPole-v1", ["length", "masspole"], **CARTPOLE)
+    rows = GymSimulator("CartPole-v1", ["length", "masspole"], vector=False, **CARTPOLE)
+    assert sim.stepping.endswith("cartpole:CartPoleVectorEnv"), sim.stepping
+    assert (sim.reset_uniforms, rows.reset_uniforms) == (4, 1)
+    assert sim.config()["vector"] is True and rows.config()["vector"] is False
+    rng = np.random.default_rng(3)
+    theta = np.column_stack([rng.uniform(0.25, 1.5, 9), rng.uniform(0.05, 0.5, 9)])
+    u = rng.random((9, 4))
+    start = sim.reset(theta, u)
+    np.testing.assert_array_equal(start, -0.05 + 0.1 * u)
+    np.testing.assert_array_equal(sim.reset(theta[4:5], u[4:5]), start[4:5])
+    state = start
+    for _ in range(30):
+        action = rng.integers(2, size=9)
+        nxt, reward, term = sim.step(theta, state, action, np.zeros((9, 0)))
+        want = rows.step(theta, state, action, np.zeros((9, 0)))
+        alone = sim.step(theta[2:3], state[2:3], action[2:3], np.zeros((1, 0)))
+        for got, expected in zip((nxt, reward, term), want, strict=True):
+            np.testing.assert_array_equal(got, expected)
+        np.testing.assert_array_equal(alone[0], nxt[2:3])
+        state = nxt
+
+
+def test_an_environment_that_cannot_step_rows_vectorised_is_stepped_row_by_row():
+    """The vector path is used only where it was seen to give the environment's own steps:
+    a vector class whose steps differ from its one-copy class's, or a θ its constructor
+    cannot take as arrays, falls back to row by row (saying why); ``vector = true`` then
+    refuses."""
+    import gymnasium
+    from gymnasium.envs.classic_control.cartpole import CartPoleEnv, CartPoleVectorEnv
+
+    from abcrl.envs.gym_adapter import GymSimulator
+
+    class Stiff(CartPoleVectorEnv):  # a vector version whose cart moves otherwise
+        def step(self, action):
+            out = super().step(action)
+            self.state[1] *= 1.001
+            return out
+
+    gymnasium.register("abcrl-test/StiffCartPole-v0", entry_point=CartPoleEnv,
+                       vector_entry_point=Stiff)  # fmt: skip
+    sim = GymSimulator("abcrl-test/StiffCartPole-v0", ["length"], **CARTPOLE)
+    assert sim.stepping.startswith("row by row: its step at θ = ["), sim.stepping
+    assert "the environment itself gives" in sim.stepping
+    with pytest.raises(ValueError, match="vector = true, but its vector environment cannot"):
+        GymSimulator("abcrl-test/StiffCartPole-v0", ["length"], vector=True, **CARTPOLE)
+    cut = GymSimulator("CartPole-v1", ["x_threshold"], **CARTPOLE)
+    assert cut.stepping.startswith("row by row: its constructor fails on per-row θ")
+    assert GymSimulator("Acrobot-v1", ["LINK_MASS_2"]).stepping == (
+        "row by row: it has no vector entry point"
+    )
+
+
+def test_a_job_file_may_turn_the_vector_environment_off(tmp_path):
+    job = JOB.read_text().replace('params = ["length"]', 'params = ["length"]\nvector = 1')
+    (tmp_path / "job.toml").write_text(job)
+    proc = abcrl("envs", "--check", "gymnasium:CartPole-v1", str(tmp_path / "job.toml"))
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1, proc.stderr
+    assert "vector" in proc.stderr and "true or false" in proc.stderr
+    (tmp_path / "job.toml").write_text(job.replace("vector = 1", "vector = false"))
+    proc = abcrl("envs", "--check", "gymnasium:CartPole-v1", str(tmp_path / "job.toml"))
+    assert proc.returncode == 0, proc.stderr
+    assert "row by row" in proc.stdout

@@ -21,12 +21,11 @@ import numpy as np
 
 from abcrl.envs.base import Simulator
 from abcrl.policies import Policy
-from abcrl.policy_mix import PolicyMix
+from abcrl.policy_mix import PolicyMix, PolicyPerGroup
 
 #: Steps of uniforms drawn per stream at a time. Part of the reproducibility
 #: contract: changing it changes every simulated number.
 CHUNK_STEPS = 16
-_COMPACT_BELOW = 0.75
 
 
 def horizon_for(gamma: float, tolerance: float = 0.01) -> int:
@@ -153,6 +152,8 @@ def simulate(
     mix = policy if isinstance(policy, PolicyMix) else PolicyMix((policy,), (g,))
     if mix.group_size != g:
         raise ValueError(f"the policy mix splits {mix.group_size} rows per group, not {g}")
+    if isinstance(mix, PolicyPerGroup) and (n_groups != len(mix.policies) or stop_groups):
+        raise ValueError("a PolicyPerGroup needs one stream per policy and no stop_groups")
     pa, ps = mix.n_uniforms, sim.step_uniforms
     n_u = pa + ps + int(geometric)
 
@@ -211,6 +212,7 @@ def simulate(
         return stop_groups_now(stop_groups, partial, rows[live], mix, span, stopped)[rows // g]
 
     draws = _UniformChunks(streams, g, n_u)
+    compact_below = sim.compact_below
     n_live = n
     t = 0
     # Finished rows keep stepping until compaction and may overflow: harmless, masked.
@@ -259,7 +261,7 @@ def simulate(
                 t += 1
                 n_live = int(np.count_nonzero(live))
                 state = nxt
-                if n_live < _COMPACT_BELOW * live.size:
+                if n_live < compact_below * live.size:
                     flush(~live)
                     rows, th, acc, steps = rows[live], th[live], acc[live], steps[live]
                     facc = facc[live]

@@ -48,6 +48,8 @@ def run(args: argparse.Namespace) -> int:
             for name, follow in getattr(sim, "derived", dict)().items():  # gymnasium's
                 if follow:
                     print(f"  {name}: the constructor derives {', '.join(follow)} from it")
+            if hasattr(sim, "stepping"):  # gymnasium's: vectorised or row by row, and why
+                print(f"  stepping: {sim.stepping}")
         except (ValueError, ImportError) as exc:
             print(f"abcrl envs: {exc}", file=sys.stderr)
             return 2

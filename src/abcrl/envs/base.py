@@ -45,6 +45,10 @@ class Simulator(ABC):
     #: θ's valid set, as conditions "PARAM OP PARAM" or "PARAM OP NUMBER" (OP one of
     #: < <= > >=), e.g. ("x_min < x_max", "dt >= 1e-4"); every θ must also be finite.
     valid: ClassVar[tuple[str, ...]] = ()
+    #: The engine drops finished rows from the batch once fewer than this fraction of
+    #: its rows are live. A simulator whose per-batch setup is costly (the gymnasium
+    #: adapter's vector environment, built for each batch) asks for it less often.
+    compact_below: ClassVar[float] = 0.75
 
     @property
     def n_params(self) -> int:

@@ -33,21 +33,24 @@ vectorised domains.
 
 from __future__ import annotations
 
-import math
 from collections import OrderedDict
 from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
 
-from abcrl.envs import arith
+from abcrl.envs import arith, gym_vector
 from abcrl.envs.base import Simulator
+from abcrl.envs.gym_build import build, pinned_class
 
 PREFIX = "gymnasium:"
 #: Instances kept per simulator (one per recent θ).
 CACHE = 256
 #: Random-policy episodes and their longest length, for bounds the job does not give.
 PROBE_EPISODES, PROBE_STEPS = 64, 500
+#: Live fraction below which a vectorised batch is compacted (and a new vector instance
+#: built, about 0.8 ms for CartPole): measured best for CartPole's random-policy episodes.
+VECTOR_COMPACT_BELOW = 0.3
 
 
 class GymSimulator(Simulator):
@@ -65,6 +68,7 @@ class GymSimulator(Simulator):
         reward_range: Sequence[float] | None = None,
         state_names: Sequence[str] | None = None,
         derive: Mapping[str, str] | None = None,
+        vector: bool | None = None,
     ) -> None:
         try:
             import gymnasium
@@ -104,7 +108,7 @@ class GymSimulator(Simulator):
             float(getattr(self._env, p)) for p in params
         ) if theta_star is None else tuple(float(x) for x in theta_star)  # fmt: skip
         self._derive = dict(derive or {})
-        self._formulas = {}
+        self._formulas: dict[str, tuple[str, arith.Formula]] = {}
         for target, text in self._derive.items():
             if target in self.param_names or not isinstance(
                 getattr(self._env, target, None), (int, float)
@@ -114,10 +118,10 @@ class GymSimulator(Simulator):
                     f"environment that is not in θ ({', '.join(self.param_names)})"
                 )
             owner = f"{env_id}: derive {target}"
-            self._formulas[target] = arith.parse(text, self.param_names, owner)
+            self._formulas[target] = (text, arith.parse(text, self.param_names, owner))
         self.n_actions = int(self._env.action_space.n)
         self.reward_range = tuple(reward_range) if reward_range is not None else (-1.0, 1.0)
-        self._pinned_class = _pinned_class(type(self._env))
+        self._pinned_class = pinned_class(type(self._env))
         self._instances: OrderedDict[tuple[float, ...], Any] = OrderedDict()
         dim = self._state_dim()
         self._low, self._high = self._bounds(dim, space, low, high)
@@ -127,6 +131,22 @@ class GymSimulator(Simulator):
                 "state (unwrapped.state)"
             )
         self.state_names = tuple(state_names or (f"s{i}" for i in range(dim)))
+        self._vector: gym_vector.VectorStepper | None = None
+        self.stepping = "row by row: vector = false in the job"
+        if vector is not False:
+            try:
+                self._vector = self._open_vector(made.spec, dim)
+                self.stepping = f"vectorised: {self._vector.name}"
+            except gym_vector.NotVectorisable as exc:
+                if vector:
+                    raise ValueError(
+                        f"{env_id}: vector = true, but its vector environment cannot step "
+                        f"abcrl's rows: {exc}"
+                    ) from None
+                self.stepping = f"row by row: {exc}"
+        self.reset_uniforms = self._vector.reset_uniforms if self._vector else 1
+        if self._vector is not None:  # each batch builds an instance: compact less often
+            self.compact_below = VECTOR_COMPACT_BELOW
 
     def config(self) -> dict[str, Any]:
         """What another process needs to build the same simulator (plain data).
@@ -141,6 +161,7 @@ class GymSimulator(Simulator):
             "reward_range": list(self.reward_range),
             "state_names": list(self.state_names),
             **({"derive": dict(self._derive)} if self._derive else {}),
+            "vector": self._vector is not None,
         }
 
     def derived(self) -> dict[str, list[str]]:
@@ -175,23 +196,38 @@ class GymSimulator(Simulator):
 
     def _build(self, row: np.ndarray) -> Any:
         pins = dict(zip(self.param_names, (float(v) for v in row), strict=True))
-        env = self._pinned_class.__new__(self._pinned_class)
-        object.__setattr__(env, "_abcrl_pins", pins)
-        self._pinned_class.__init__(env, **self._kwargs)
-        for name, value in pins.items():  # constants the constructor never assigns
-            setattr(env, name, value)  # (class attributes, e.g. Acrobot's LINK_MASS_1)
-        for target, formula in self._formulas.items():  # the job file's derivations
-            try:
-                value = float(formula(pins))
-            except (ArithmeticError, ValueError, TypeError):
-                value = math.nan
-            if not math.isfinite(value):
-                raise ValueError(
-                    f"{self.env_id}: derive {target} = {self._derive[target]!r} is not a finite "
-                    f"number at θ = {pins}"
+        return build(self._pinned_class, pins, self._kwargs, self._formulas, self.env_id)
+
+    def _open_vector(self, spec: Any, dim: int) -> gym_vector.VectorStepper:
+        """The environment's vector stepper, once its steps are seen to be the one-copy
+        environment's; NotVectorisable says why not."""
+        stepper = gym_vector.open_stepper(
+            spec, self.param_names, self._kwargs, self._formulas, self.env_id
+        )
+        star = self.theta_star_array()
+        stepper.probe(star, dim)
+        rng = np.random.default_rng(0)
+        theta = star * rng.uniform(0.75, 1.25, (gym_vector.PROBE_ROWS, star.size))
+        state = stepper.reset(theta, rng.random((theta.shape[0], stepper.reset_uniforms)))
+        for _ in range(PROBE_STEPS // 10):
+            action = rng.integers(self.n_actions, size=theta.shape[0])
+            got = stepper.step(theta, state, action)
+            want = self._step_rows(theta, state, action)
+            same = (
+                np.isclose(got[0], want[0], rtol=1e-9, atol=1e-12, equal_nan=True).all(axis=1)
+                & np.isclose(got[1], want[1], rtol=1e-6, atol=1e-12)
+                & (got[2] == want[2])
+            )
+            if not same.all():
+                i = int(np.flatnonzero(~same)[0])
+                raise gym_vector.NotVectorisable(
+                    f"its step at θ = {theta[i].tolist()} from {state[i].tolist()} gives "
+                    f"{got[0][i].tolist()}, reward {got[1][i]}, terminal {bool(got[2][i])}; "
+                    f"the environment itself gives {want[0][i].tolist()}, reward "
+                    f"{want[1][i]}, terminal {bool(want[2][i])}"
                 )
-            setattr(env, target, value)
-        return env
+            state = want[0]
+        return stepper
 
     def _state_dim(self) -> int:
         env = self._instance(np.asarray(self.theta_star, dtype=np.float64))
@@ -246,6 +282,8 @@ class GymSimulator(Simulator):
         return lo - pad, hi + pad
 
     def reset(self, theta, u):
+        if self._vector is not None:
+            return self._vector.reset(theta, u)
         out = np.empty((theta.shape[0], self._low.size), order="F")
         for i in range(theta.shape[0]):
             env = self._instance(theta[i])
@@ -254,6 +292,16 @@ class GymSimulator(Simulator):
         return out
 
     def step(self, theta, state, action, u):
+        if self._vector is None:
+            return self._step_rows(theta, state, action)
+        nxt, reward, terminal = self._vector.step(theta, state, action)
+        done = ~np.all(np.isfinite(state), axis=1)  # finished rows the engine still steps
+        if done.any():
+            nxt[done], reward[done], terminal[done] = state[done], 0.0, True
+        return nxt, reward, terminal
+
+    def _step_rows(self, theta, state, action):
+        """One environment instance per row (its θ's), stepped row by row."""
         n = theta.shape[0]
         nxt = np.empty((n, self._low.size), order="F")
         reward, terminal = np.empty(n), np.zeros(n, dtype=bool)
@@ -270,16 +318,6 @@ class GymSimulator(Simulator):
             reward[i] = r  # a NaN stays NaN: the contract and the tickets' check refuse it
             terminal[i] = term
         return nxt, reward, terminal
-
-
-def _pinned_class(cls: type) -> type:
-    """``cls`` whose instances keep ``_abcrl_pins``' values whatever is assigned to them."""
-
-    def __setattr__(self, name: str, value: Any) -> None:
-        pins = self.__dict__.get("_abcrl_pins", {})
-        cls.__setattr__(self, name, pins.get(name, value))
-
-    return type(cls.__name__, (cls,), {"__setattr__": __setattr__, "__module__": cls.__module__})
 
 
 def _numbers(env: Any) -> dict[str, Any]:

@@ -169,6 +169,7 @@ _CHECKS: dict[str, dict[str, Any]] = {
             lambda v: isinstance(v, dict) and all(isinstance(x, str) for x in v.values()),
             'a table of attribute = "formula over θ names", e.g. total_mass = "1.0 + masspole"',
         ),
+        "vector": _BOOL,
     },
 }
 _TABLES = ("prior", *(t for t in _CHECKS if t))

@@ -90,6 +90,7 @@ _sim_config = mapping(
     optional={
         "state_names": listof(text(128, r"[A-Za-z_][A-Za-z0-9_]{0,127}"), 256),
         "derive": str_map(text(FORMULA_LENGTH), 64),
+        "vector": boolean(),
     },
 )
 _name = text(128, NAME)

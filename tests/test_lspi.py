@@ -4,9 +4,10 @@ import pytest
 from abcrl import envs
 from abcrl.basis import RBFBasis
 from abcrl.lspi import LspiSettings, lspi
-from abcrl.planning import evaluate, plan
-from abcrl.policies import LinearGreedyPolicy, RandomPolicy, policy_from_dict
-from abcrl.rollout import Transitions
+from abcrl.planning import evaluate, evaluate_all, plan, side_by_side
+from abcrl.policies import EpsilonGreedyPolicy, LinearGreedyPolicy, RandomPolicy, policy_from_dict
+from abcrl.rollout import Transitions, episodes_in_model, episodes_in_models
+from abcrl.seeding import Purpose, stream
 
 
 def chain_transitions(repeats=3):
@@ -260,3 +261,26 @@ def episodes_in_model_small(sim):
         sim, sim.theta_star_array(), 5, RandomPolicy(sim.n_actions), stream(1, Purpose.PLAN),
         horizon=50, gamma=0.99, start="uniform", record=True,
     ).transitions  # fmt: skip
+
+
+def test_policies_judged_side_by_side_get_the_numbers_they_get_alone():
+    """Planning judges LSPI's iterates, and solve evaluates its policies, in one batch per
+    uniforms count (PolicyPerGroup): each policy's value is the one its own batch gives,
+    to the last bit, whatever else shares the batch."""
+    sim = envs.make("mountain-car")
+    basis = RBFBasis(np.array([-1.2, -0.07]), np.array([0.6, 0.07]), 4)
+    rng = np.random.default_rng(2)
+    linear = [LinearGreedyPolicy(basis, rng.normal(size=(3, 17))) for _ in range(3)]
+    policies = [*linear, RandomPolicy(3), EpsilonGreedyPolicy(linear[0], 0.2)]
+    ev = {"horizon": 150, "gamma": 0.99}
+    alone = [float(episodes_in_model(sim, sim.theta_star_array(), 30, p, stream(4, Purpose.EVAL),
+                                     **ev).utility.mean()) for p in policies]  # fmt: skip
+    assert len(set(alone)) == len(alone)  # the policies differ, so a mix-up would show
+    assert evaluate_all(sim, policies, episodes=30, seed=4, **ev) == alone
+    models = np.tile(sim.theta_star_array(), (3, 1))
+    models[:, 5] = [0.0020, 0.0025, 0.0030]  # gravity
+    alone = [float(episodes_in_models(sim, models, 40, p, stream(9, Purpose.PLAN, 1),
+                                      **ev).utility.mean()) for p in linear]  # fmt: skip
+    assert side_by_side(sim, models, linear, 40, lambda: stream(9, Purpose.PLAN, 1), **ev) == alone
+    with pytest.raises(ValueError, match="same number of uniforms"):
+        side_by_side(sim, models, policies[2:4], 40, lambda: stream(9, Purpose.PLAN), **ev)

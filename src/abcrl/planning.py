@@ -10,7 +10,7 @@ environment. Each draws from its own stream of the job's seed.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Protocol
 
 import numpy as np
@@ -22,7 +22,7 @@ from abcrl.limits import MAX_PLAN_STEPS, check_simulated_work
 from abcrl.lspi import LspiResult, LspiSettings, lspi
 from abcrl.policies import Policy, RandomPolicy
 from abcrl.policy_mix import PolicyPerGroup
-from abcrl.rollout import Episodes, episodes_in_model, episodes_in_models, simulate
+from abcrl.rollout import Episodes, episodes_in_models, simulate
 from abcrl.seeding import Purpose, stream
 from abcrl.value_iteration import GridSettings, value_iteration
 
@@ -147,20 +147,10 @@ def _best_of_last(
     never swapped for it.
     """
     candidates = (res.policy, *res.earlier)
-    n = settings.select_episodes
-    # One batch, candidate i in group i on its own copy of the stream: each candidate's
-    # episodes are those episodes_in_models would give it alone, number for number,
-    # while a step's per-call cost is paid once for all candidates, not once each.
-    rows = np.tile(models[np.arange(n) % models.shape[0]], (len(candidates), 1))
-    ep = simulate(
-        sim,
-        rows,
-        PolicyPerGroup(candidates, (n,) * len(candidates)),
-        [stream(seed, Purpose.PLAN, 1) for _ in candidates],
-        horizon=horizon,
-        gamma=settings.gamma,
-    )
-    values = [float(u.mean()) for u in ep.utility.reshape(len(candidates), n)]
+    values = side_by_side(
+        sim, models, candidates, settings.select_episodes, lambda: stream(seed, Purpose.PLAN, 1),
+        horizon=horizon, gamma=settings.gamma,
+    )  # fmt: skip
     best = max(range(len(candidates)), key=lambda i: (values[i], -i))
     if best == 0:
         return res
@@ -180,13 +170,56 @@ def evaluate(
     sim: Simulator, policy: Policy, *, episodes: int, horizon: int, gamma: float, seed: int
 ) -> float:
     """Mean discounted utility of ``policy`` in the real environment."""
-    ep = episodes_in_model(
-        sim,
-        sim.theta_star_array(),
-        episodes,
-        policy,
-        stream(seed, Purpose.EVAL),
-        horizon=horizon,
-        gamma=gamma,
-    )
-    return float(ep.utility.mean())
+    (value,) = evaluate_all(sim, (policy,), episodes=episodes, horizon=horizon, gamma=gamma,
+                            seed=seed)  # fmt: skip
+    return value
+
+
+def evaluate_all(
+    sim: Simulator,
+    policies: Sequence[Policy],
+    *,
+    episodes: int,
+    horizon: int,
+    gamma: float,
+    seed: int,
+) -> list[float]:
+    """:func:`evaluate` of each policy (the same numbers), in a batch per uniforms count."""
+    star, values = sim.theta_star_array()[None], [0.0] * len(policies)
+    for k in sorted({p.n_uniforms for p in policies}):
+        alike = [i for i, p in enumerate(policies) if p.n_uniforms == k]
+        got = side_by_side(
+            sim, star, [policies[i] for i in alike], episodes,
+            lambda: stream(seed, Purpose.EVAL), horizon=horizon, gamma=gamma,
+        )  # fmt: skip
+        for i, v in zip(alike, got, strict=True):
+            values[i] = v
+    return values
+
+
+def side_by_side(
+    sim: Simulator,
+    models: np.ndarray,
+    policies: Sequence[Policy],
+    n: int,
+    new_stream: Callable[[], np.random.Generator],
+    *,
+    horizon: int,
+    gamma: float,
+) -> list[float]:
+    """Each policy's mean utility over ``n`` episodes from its own copy of one stream,
+    episode i in model i mod K of ``models`` ``(K, P)`` (common random numbers).
+
+    One batch, policy i in group i (all with the same ``n_uniforms``, so each row reads
+    its simulator's uniforms from where it would alone): each policy's episodes are those
+    :func:`abcrl.rollout.episodes_in_models` gives it alone, number for number, while a
+    step's per-call cost (a linear policy's features, the simulator's call) is paid once
+    for all policies, not once each.
+    """
+    if len({p.n_uniforms for p in policies}) > 1:
+        raise ValueError("policies judged side by side read the same number of uniforms")
+    rows = np.tile(models[np.arange(n) % models.shape[0]], (len(policies), 1))
+    streams = [new_stream() for _ in policies]
+    mix = PolicyPerGroup(tuple(policies), (n,) * len(policies))
+    ep = simulate(sim, rows, mix, streams, horizon=horizon, gamma=gamma)
+    return [float(u.mean()) for u in ep.utility.reshape(len(policies), n)]

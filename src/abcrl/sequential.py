@@ -30,7 +30,7 @@ from abcrl.limits import (
 )
 from abcrl.lspi import LspiSettings
 from abcrl.plain import from_plain, to_plain
-from abcrl.planning import PLANNERS, Planned, baseline, evaluate, plan_model
+from abcrl.planning import PLANNERS, Planned, baseline, evaluate_all, plan_model
 from abcrl.policies import LinearGreedyPolicy, Policy, RandomPolicy, policy_from_dict
 from abcrl.policy_mix import PolicyMix
 from abcrl.priors import Prior
@@ -525,11 +525,9 @@ def solve(
         "gamma": settings.gamma,
         "seed": settings.seed,
     }
-    values = {
-        "abc_lspi": evaluate(sim, planned.policy, **ev),
-        "lspi": evaluate(sim, base.policy, **ev),
-        "random": evaluate(sim, RandomPolicy(sim.n_actions), **ev),
-    }
+    policies = {"abc_lspi": planned.policy, "lspi": base.policy,
+                "random": RandomPolicy(sim.n_actions)}  # fmt: skip
+    values = dict(zip(policies, evaluate_all(sim, tuple(policies.values()), **ev), strict=True))
     t4 = time.perf_counter()
     return {
         "env": sim.name,

@@ -8,6 +8,10 @@ warmed by one run first and timed as the best of ``--repeats``. One core. The
 built-in domains are printed beside them for scale (their own episodes: not
 equal work).
 
+Then the CartPole job of docs/gymnasium.md (``tests/data/cartpole.toml``):
+``abcrl.solve`` in this process, vectorised and row by row, each after the same
+small warm-up solve; seconds per solve and the ratio.
+
     python benchmarks/gym_steps.py
 """
 
@@ -15,6 +19,8 @@ from __future__ import annotations
 
 import argparse
 import time
+import tomllib
+from pathlib import Path
 
 import numpy as np
 from _common import header, pin_to_one_core
@@ -26,6 +32,7 @@ from abcrl.seeding import Purpose, stream
 
 #: The state box is CartPole's own reset range, so the engine's uniform starts are
 #: distributed as gymnasium's resets are, and both modes run the same episodes.
+JOB = Path(__file__).resolve().parents[1] / "tests" / "data" / "cartpole.toml"
 CARTPOLE = {"params": ["length"], "low": [-0.05] * 4, "high": [0.05] * 4}
 
 
@@ -47,11 +54,30 @@ def run(sim, theta: np.ndarray, groups: int, repeats: int) -> tuple[float, np.nd
     return best, lengths
 
 
+def solve_times() -> None:
+    """Seconds of ``abcrl.solve(tests/data/cartpole.toml)`` in both modes (same job)."""
+    import abcrl
+
+    table = tomllib.loads(JOB.read_text())["gymnasium"]
+    seconds, values = {}, {}
+    for mode, vector in (("row by row", False), ("vectorised", True)):
+        gym = {**table, "vector": vector}
+        abcrl.solve(JOB, gymnasium=gym, n_sam=20, eval_episodes=5)  # the same warm-up
+        t0 = time.perf_counter()
+        result = abcrl.solve(JOB, gymnasium=gym)
+        seconds[mode] = time.perf_counter() - t0
+        values[mode] = result.values["abc_lspi"]
+    for mode, t in seconds.items():
+        print(f"solve {JOB.name}, {mode:12s} {t:6.1f} s   ABC-LSPI {values[mode]:.1f}")
+    print(f"solve: {seconds['row by row'] / seconds['vectorised']:.1f}× faster vectorised")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tickets", type=int, default=100)
     ap.add_argument("--episodes", type=int, default=20, help="rows per ticket")
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--no-solve", action="store_true", help="skip the solve timings")
     args = ap.parse_args()
     pin_to_one_core()
     header("env-steps/s: gymnasium CartPole-v1 through the adapter, random policy, one core")
@@ -67,6 +93,8 @@ def main() -> None:
     print(
         f"{'vectorised (the default)':32s} {fast:10.3g} steps/s   {fast / slow:5.1f}× (equal work)"
     )
+    if not args.no_solve:
+        solve_times()
     print("built-in domains, their own episodes (for scale, not equal work):")
     for name in ("pendulum", "mountain-car"):
         sim = envs.make(name)

@@ -2,12 +2,14 @@
 
 ``gymnasium:CartPole-v1`` with θ = some of the environment's constants (its
 instance or class attributes, as in gymnasium's classic-control
-environments). abcrl's interface is stateless and batched, so each row is
-stepped by an environment instance made for its θ: its ``unwrapped.state`` is
-set to the row's state, it steps, and the new ``unwrapped.state`` is read back.
-Termination maps onto a terminal step; truncation is left to abcrl's own
-horizon. Randomness: a row's uniform seeds the instance's generator at reset;
-the classic-control dynamics are deterministic after that.
+environments). abcrl's interface is stateless and batched. Where the
+environment has a vector entry point that steps as it does (CartPole's
+``CartPoleVectorEnv``), a batch is stepped by one vector instance with θ one
+value per row (abcrl.envs.gym_vector). Otherwise each row is stepped by an
+environment instance made for its θ: its ``unwrapped.state`` is set to the
+row's state, it steps, and the new ``unwrapped.state`` is read back; a row's
+uniform seeds the instance's generator at reset. Termination maps onto a
+terminal step; truncation is left to abcrl's own horizon.
 
 **Derived constants follow θ.** An environment's constructor often derives
 constants from others (CartPole: ``total_mass = masspole + masscart``,
@@ -26,9 +28,8 @@ observation space cannot give them (a different size, or infinite bounds),
 they are measured: the range the state takes over random-policy episodes at
 the environment's own constants, widened by a tenth on each side.
 
-This is a Python loop over rows: CartPole runs at about 7·10⁴ env-steps/s on
-one core (``python benchmarks/gym_steps.py``), against 10⁶–10⁷ for the built-in
-vectorised domains.
+Row by row is a Python loop: CartPole runs at a few 10⁴ env-steps/s on one core
+that way, and 25–55× that vectorised (``python benchmarks/gym_steps.py``).
 """
 
 from __future__ import annotations

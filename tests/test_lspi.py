@@ -1,3 +1,5 @@
+import itertools
+
 import numpy as np
 import pytest
 
@@ -66,6 +68,26 @@ def test_rbf_features_match_their_definition():
             expected = np.exp(-0.5 * np.sum(((s - c) / beta) ** 2, axis=1))
             np.testing.assert_allclose(f[:, j], expected, rtol=1e-12)
             j += 1
+
+
+@pytest.mark.parametrize(("dim", "k"), [(1, 6), (2, 4), (3, 3), (4, 4)])
+def test_rbf_features_are_the_products_in_dimension_order_to_the_bit(dim, k):
+    """Every feature is ((f₀ f₁) f₂)… of its per-dimension factors, in that order, for a
+    row alone and in a batch: the order LSPI's documented answers were computed in."""
+    from abcrl.basis import rbf_features
+
+    rng = np.random.default_rng(dim)
+    s = rng.uniform(-1.2, 1.2, (300, dim))
+    centres, inv_beta = rng.uniform(-1, 1, (dim, k)), rng.uniform(0.5, 3, dim)
+    f = rbf_features(s, centres, inv_beta, k)
+    assert f.flags.f_contiguous and np.all(f[:, 0] == 1.0)
+    factor = np.exp(-0.5 * ((s.T[:, None, :] - centres[:, :, None]) * inv_beta[:, None, None]) ** 2)
+    for j, idx in enumerate(itertools.product(range(k), repeat=dim), start=1):
+        expected = factor[0, idx[0]].copy()
+        for d in range(1, dim):
+            expected *= factor[d, idx[d]]
+        np.testing.assert_array_equal(f[:, j], expected)
+    np.testing.assert_array_equal(rbf_features(s[7:8], centres, inv_beta, k), f[7:8])
 
 
 def test_policy_round_trips_as_plain_data():

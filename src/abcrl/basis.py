@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import itertools
 from dataclasses import dataclass
 from typing import Any
 
@@ -82,28 +81,29 @@ def rbf_features(states: np.ndarray, centres, inv_beta, k: int) -> np.ndarray:
     of one value per row (each row its own grid: abcrl.policy_mix). The operations
     and their order are the same either way, so a row gets its own grid's features
     bit for bit.
+
+    The per-dimension factors are multiplied in dimension order, ((f₀ f₁) f₂) f₃, as
+    one broadcast product per dimension rather than one product per feature.
     """
     s = np.asarray(states, dtype=np.float64)
     n, dim = s.shape
-    factors = []
+    factors = np.empty((dim, k, n))
     for d in range(dim):
         col = np.ascontiguousarray(s[:, d])
-        per_centre = []
         for i in range(k):
-            z = col - centres[d][i]
+            z = factors[d, i]
+            np.subtract(col, centres[d][i], out=z)
             z *= inv_beta[d]
             z *= z
             z *= -0.5
-            per_centre.append(np.exp(z, out=z))
-        factors.append(per_centre)
-    out = np.empty((n, 1 + k**dim), order="F")
-    out[:, 0] = 1.0
-    for j, idx in enumerate(itertools.product(range(k), repeat=dim), start=1):
-        column = out[:, j]
-        if dim == 1:
-            column[:] = factors[0][idx[0]]
-            continue
-        np.multiply(factors[0][idx[0]], factors[1][idx[1]], out=column)
-        for d in range(2, dim):
-            column *= factors[d][idx[d]]
-    return out
+            np.exp(z, out=z)
+    out_t = np.empty((1 + k**dim, n))  # its transpose is the (n, F) Fortran-ordered result
+    out_t[0] = 1.0
+    product = factors[0]
+    for d in range(1, dim):
+        into = out_t[1:].reshape(k**d, k, n) if d == dim - 1 else None
+        product = np.multiply(product[:, None, :], factors[d][None, :, :], out=into)
+        product = product.reshape(k ** (d + 1), n)
+    if dim == 1:
+        out_t[1:] = product
+    return out_t.T

@@ -405,3 +405,26 @@ def test_a_job_file_may_turn_the_vector_environment_off(tmp_path):
     proc = abcrl("envs", "--check", "gymnasium:CartPole-v1", str(tmp_path / "job.toml"))
     assert proc.returncode == 0, proc.stderr
     assert "row by row" in proc.stdout
+
+
+def test_the_vector_path_holds_against_reused_buffers_blow_ups_and_non_booleans():
+    """Found by attacking it: a cached vector instance read a caller's θ buffer refilled
+    since; a θ* whose states overflow was judged 'steps differ'; vector = 0 meant auto."""
+    from abcrl.envs.gym_adapter import GymSimulator
+
+    sim = GymSimulator("CartPole-v1", ["length"], **CARTPOLE)
+    rows = GymSimulator("CartPole-v1", ["length"], vector=False, **CARTPOLE)
+    state, action = np.tile([0.0, 0.1, 0.05, -0.1], (3, 1)), np.array([0, 1, 0])
+    theta = np.asfortranarray([[0.3], [0.4], [0.5]])
+    sim.step(theta, state, action, None)
+    theta[:] = 0.7  # the same buffer, new values
+    np.testing.assert_array_equal(sim.step(theta, state, action, None)[0],
+                                  rows.step(theta, state, action, None)[0])  # fmt: skip
+    again = np.asfortranarray([[0.3], [0.4], [0.5]])  # the first key: its cached instance
+    np.testing.assert_array_equal(sim.step(again, state, action, None)[0],
+                                  rows.step(again, state, action, None)[0])  # fmt: skip
+    blows_up = GymSimulator("CartPole-v1", ["masscart"], theta_star=[-0.1], **CARTPOLE)
+    assert blows_up.stepping.startswith("vectorised"), blows_up.stepping
+    for bad in (0, "no"):
+        with pytest.raises(ValueError, match=r"vector = .*: must be true or false"):
+            GymSimulator("CartPole-v1", ["length"], vector=bad, **CARTPOLE)

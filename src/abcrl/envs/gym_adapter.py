@@ -132,6 +132,8 @@ class GymSimulator(Simulator):
                 "state (unwrapped.state)"
             )
         self.state_names = tuple(state_names or (f"s{i}" for i in range(dim)))
+        if vector is not None and not isinstance(vector, bool):
+            raise ValueError(f"{env_id}: vector = {vector!r}: must be true or false")
         self._vector: gym_vector.VectorStepper | None = None
         self.stepping = "row by row: vector = false in the job"
         if vector is not False:
@@ -212,8 +214,9 @@ class GymSimulator(Simulator):
         state = stepper.reset(theta, rng.random((theta.shape[0], stepper.reset_uniforms)))
         for _ in range(PROBE_STEPS // 10):
             action = rng.integers(self.n_actions, size=theta.shape[0])
-            got = stepper.step(theta, state, action)
-            want = self._step_rows(theta, state, action)
+            with np.errstate(all="ignore"):  # a θ* whose states blow up: compared as is
+                got = self._step_vector(stepper, theta, state, action)
+                want = self._step_rows(theta, state, action)
             same = (
                 np.isclose(got[0], want[0], rtol=1e-9, atol=1e-12, equal_nan=True).all(axis=1)
                 & np.isclose(got[1], want[1], rtol=1e-6, atol=1e-12)
@@ -295,7 +298,13 @@ class GymSimulator(Simulator):
     def step(self, theta, state, action, u):
         if self._vector is None:
             return self._step_rows(theta, state, action)
-        nxt, reward, terminal = self._vector.step(theta, state, action)
+        return self._step_vector(self._vector, theta, state, action)
+
+    @staticmethod
+    def _step_vector(stepper: gym_vector.VectorStepper, theta, state, action):
+        """The batch through the vector environment, non-finite rows kept as
+        :meth:`_step_rows` keeps them."""
+        nxt, reward, terminal = stepper.step(theta, state, action)
         done = ~np.all(np.isfinite(state), axis=1)  # finished rows the engine still steps
         if done.any():
             nxt[done], reward[done], terminal[done] = state[done], 0.0, True

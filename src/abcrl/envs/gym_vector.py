@@ -142,7 +142,8 @@ class VectorStepper:
         if env is not None:
             self._instances.move_to_end(key)
             return env
-        pins = {p: np.ascontiguousarray(theta[:, j]) for j, p in enumerate(self._params)}
+        # Copies: a view of the caller's θ would change under a cached instance.
+        pins = {p: np.array(theta[:, j]) for j, p in enumerate(self._params)}
         try:
             env = build(self._pinned, pins, {**self._kwargs, "num_envs": theta.shape[0]},
                         self._formulas, self._owner)  # fmt: skip

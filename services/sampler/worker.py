@@ -101,6 +101,7 @@ class Sampler(Worker):
         self._yield_seconds = 0.0  # time spent serving other jobs between passes, in all
         #: The job whose lease on its way was waited for (another's was ready), and since when.
         self._waiting_for: tuple[str, float] | None = None
+        self._warming = False  # the fast engine's kernels: loaded on its first job
 
     def run(self, stop: threading.Event) -> None:
         s = self.session
@@ -109,9 +110,6 @@ class Sampler(Worker):
         done_events = s.declare_subscriber(keys.DONE_ALL)
         self._events = (job_events, done_events)
         self._stop = stop
-        # The fast engine's kernels compile once per machine (~20 s, then cached): not
-        # inside a job's first lease.
-        threading.Thread(target=self._warm, name="warm-kernels", daemon=True).start()
         self.log.info("sampler %s ready", self.name)
         try:
             with Heartbeat(s, "sampler", self.name):
@@ -129,6 +127,8 @@ class Sampler(Worker):
             token.undeclare()
 
     def _warm(self) -> None:
+        """Load the fast engine's kernels (numba: ~120 MB a process, so only once a fast
+        job comes), compiling them once per machine (~20 s, then cached)."""
         try:
             seconds = warm_kernels()
         except Exception as exc:  # a broken numba install: fast jobs will say so themselves
@@ -294,6 +294,9 @@ class Sampler(Worker):
         except (Exception, SystemExit, GeneratorExit) as exc:  # a user's simulator: this job only
             self._refuse(job_id, state, f"cannot build the job: {type(exc).__name__}: {exc}")
             return False
+        if state.job.engine == "fast" and not self._warming:  # in the background: the
+            self._warming = True  # leases wait for the compile only if they come first
+            threading.Thread(target=self._warm, name="warm-kernels", daemon=True).start()
         state.publisher = publisher(self.session, keys.results(job_id, self.name))
         state.spec_at = time.monotonic()
         self.log.info("job %s: %s, seed %d", job_id, state.job.simulator.name, state.job.seed)

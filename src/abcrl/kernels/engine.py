@@ -270,7 +270,7 @@ def _stop_by_summaries(
 
 def warm() -> float:
     """Compile (or load from numba's disk cache) every domain's kernel, on a row and a
-    step: a sampler does it in the background when it starts, not in a job's first lease.
+    step: a sampler does it in the background when its first fast job comes.
     The seconds it took (0 without numba)."""
     if not compiled_available():
         return 0.0

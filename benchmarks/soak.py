@@ -11,7 +11,12 @@ first of everything); the target, < 10 % growth, is judged from job 50 to
 the end, and the slope over those checkpoints (MiB per 100 jobs) says
 whether anything still grows.
 
-    python benchmarks/soak.py [--jobs 300]
+Then one Fig. 3 job on the same cluster (mountain car, N_dat 1000, the
+paper's settings: ``SolveSettings`` defaults, ``features``), and every
+process's peak RSS over the whole run (VmHWM: the kernel's high-water mark, so
+no peak between two reads is missed); the target is ≤ 200 MiB a process.
+
+    python benchmarks/soak.py [--jobs 300] [--fig3-ndat 1000]
 """
 
 from __future__ import annotations
@@ -32,10 +37,11 @@ from abcrl.services.coordinator.api import solve_on_cluster
 from abcrl.services.coordinator.cluster import free_port, spawn, stop_all, wait_for_port
 
 
-def rss_mib(pid: int) -> float:
+def rss_mib(pid: int, field: str = "VmRSS") -> float:
+    """A process's resident set (``VmHWM``: its peak so far), MiB."""
     with open(f"/proc/{pid}/status") as f:
         for line in f:
-            if line.startswith("VmRSS:"):
+            if line.startswith(field + ":"):
                 return int(line.split()[1]) / 1024
     return float("nan")
 
@@ -55,6 +61,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--jobs", type=int, default=300)
     p.add_argument("--check", type=int, default=5, help="jobs compared with solve")
+    p.add_argument("--fig3-ndat", type=int, default=1000, help="0: no Fig. 3 job")
     args = p.parse_args()
     header(f"soak: {args.jobs} consecutive jobs on one cluster")
     log = logging.getLogger("soak")
@@ -91,8 +98,15 @@ def main() -> None:
                 if j == 0 or (j + 1) % 50 == 0:
                     marks[j + 1] = {n: rss_mib(pid) for n, pid in pids.items()}
                     print(f"  {j + 1} jobs, {time.perf_counter() - t0:.0f} s", flush=True)
-        wall = time.perf_counter() - t0
-        end = {n: rss_mib(pid) for n, pid in pids.items()}
+            wall = time.perf_counter() - t0
+            end = {n: rss_mib(pid) for n, pid in pids.items()}
+            fig3 = None
+            if args.fig3_ndat:
+                t1 = time.perf_counter()
+                s = SolveSettings(n_dat=args.fig3_ndat, seed=1)
+                res = solve_on_cluster(session, envs.make("mountain-car"), s, log, timeout=1800)
+                fig3 = (time.perf_counter() - t1, res["values"]["abc_lspi"])
+        peak = {n: rss_mib(pid, "VmHWM") for n, pid in pids.items()}
         dead = [n for n, pr in procs.items() if pr.poll() is not None]
     finally:
         stop_all(list(procs.values()))
@@ -115,6 +129,13 @@ def main() -> None:
         )
     print(f"largest growth from job {base}: {worst:.1f} % (target < 10 %)")
     print(f"failures: {len(failures)}; answers differing from solve: {mismatches}/{args.check}")
+    if fig3 is not None:
+        print(f"Fig. 3 job (mountain car, N_dat {args.fig3_ndat}, features): {fig3[0]:.0f} s, "
+              f"ABC-LSPI {fig3[1]:.2f}")  # fmt: skip
+    print("peak RSS (VmHWM) over the whole run, MiB: " + ", ".join(
+        f"{n} {v:.0f}" for n, v in peak.items()))  # fmt: skip
+    workers = {n: v for n, v in peak.items() if n != "coordinator"}
+    print(f"largest worker peak: {max(workers.values()):.0f} MiB (target ≤ 200)")
     print(f"processes that died: {dead or 'none'}")
     for f in failures[:10]:
         print("  " + f)

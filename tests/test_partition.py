@@ -42,16 +42,17 @@ def _why_not() -> str | None:
 
 
 class Hosts:
-    """Namespaces ``router``, ``s1``, ``s2``, ``coord``; each non-router one on its own link."""
+    """Namespaces ``router``, ``s1`` … ``sN``, ``coord``; each non-router one on its own link."""
 
-    def __init__(self) -> None:
+    def __init__(self, samplers: int = 2) -> None:
         tag = uuid.uuid4().hex[:5]
-        self.ns = {h: f"abcrl-{tag}-{h}" for h in ("router", "s1", "s2", "coord")}
+        self.linked = (*(f"s{i}" for i in range(1, samplers + 1)), "coord")
+        self.ns = {h: f"abcrl-{tag}-{h}" for h in ("router", *self.linked)}
         self.link = {}  # host → the router-side veth name
         for name in self.ns.values():
             _ip("netns", "add", name)
             _ip("-n", name, "link", "set", "lo", "up")
-        for i, host in enumerate(("s1", "s2", "coord"), start=1):
+        for i, host in enumerate(self.linked, start=1):
             outer, inner = f"r{tag}{i}", f"h{tag}{i}"
             _ip("link", "add", outer, "type", "veth", "peer", "name", inner)
             _ip("link", "set", outer, "netns", self.ns["router"])
@@ -63,7 +64,7 @@ class Hosts:
             self.link[host] = outer
 
     def router_endpoint(self, host: str) -> str:
-        i = ("s1", "s2", "coord").index(host) + 1
+        i = self.linked.index(host) + 1
         return f"tcp/10.77.{i}.1:{PORT}"
 
     def cmd(self, host: str, args: list[str]) -> list[str]:
@@ -78,14 +79,42 @@ class Hosts:
 
 
 @pytest.fixture
-def hosts():
+def hosts(request):
     reason = _why_not()
     if reason is not None:
         print(f"partition test skipped: {reason}")
         pytest.skip(reason)
-    h = Hosts()
+    h = Hosts(getattr(request, "param", 2))
     yield h
     h.remove()
+
+
+@pytest.mark.parametrize("hosts", [4], indirect=True)
+def test_four_samplers_on_four_hosts_give_solves_answer(hosts, tmp_path):
+    """Each sampler in a network namespace of its own, reaching the router over its own
+    link, as on separate hosts: the answer is solve's, every ticket counted once."""
+    procs: list[Proc] = []
+
+    def start(host: str, args: list[str], label: str) -> Proc:
+        procs.append(Proc(hosts.cmd(host, args), tmp_path, label))
+        return procs[-1]
+
+    try:
+        router = start("router", ["router", "--listen", f"tcp/0.0.0.0:{PORT}"], "router")
+        router.wait_for_line("router listening", timeout=30)
+        for i in range(1, 5):
+            args = ["sampler", "--connect", hosts.router_endpoint(f"s{i}"), "--name", f"s-{i}"]
+            start(f"s{i}", args, f"s{i}")
+        start("coord", ["planner", "--connect", hosts.router_endpoint("coord"), "--name", "p"], "p")
+        run = start("coord", ["run", "--connect", hosts.router_endpoint("coord"), "--json",
+                              *LONG_JOB], "run")  # fmt: skip
+        result = run.json(timeout=180)
+        same_answer(result, solve(LONG_JOB))
+        assert sum(w["tickets"] for w in result["workers"].values()) == result["tickets_simulated"]
+        assert {f"s-{i}" for i in range(1, 5)} <= set(result["workers"])
+    finally:
+        for proc in reversed(procs):
+            proc.stop()
 
 
 def test_a_cut_sampler_link_is_survived_and_its_work_redone_once(hosts, tmp_path):

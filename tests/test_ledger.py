@@ -57,14 +57,29 @@ def test_ledger_reissues_a_dead_workers_leases_and_ignores_duplicates():
         led.record(again.id, "alive", 0, 2, *[r[:2] for r in rows], 2)  # not the leased range
 
 
+def lease_all(led: TicketLedger, workers: list[str], now: float) -> list:
+    """Every lease the workers may take now (each holds up to two, as samplers do)."""
+    out = []
+    for w in workers:
+        while (lease := led.issue(w, now)) is not None:
+            out.append(lease)
+    return out
+
+
 def test_ledger_expires_leases_and_bounds_its_lookahead():
+    """Leases reach past the scan by the window (a round) or, if more, by room for every
+    worker's two leases in flight; never past the last round's tickets."""
     led = TicketLedger(
         n_sam=10, epsilon=1.0, max_rounds=3, n_params=1, first_block=4, lease_seconds=5
     )
-    issued = [led.issue(f"w{i}", 0) for i in range(4)]
-    assert issued[-1] is None  # window = one round past the scan (0): tickets 0…9 only
-    assert [(x.k0, x.k1) for x in issued[:3]] == [(0, 4), (4, 8), (8, 10)]
-    assert len(led.expire(10.0)) == 3
+    assert led.reach() == 10
+    issued = lease_all(led, ["w0"], 0)  # room 8 < the window: tickets 0…9 at most
+    assert [(x.k0, x.k1) for x in issued] == [(0, 4), (4, 8)] and led.reach() == 10
+    issued += lease_all(led, ["w1"], 0)  # two workers: room 16
+    assert led.reach() == 16 and [(x.k0, x.k1) for x in issued[2:]] == [(8, 12), (12, 16)]
+    issued += lease_all(led, ["w2", "w3", "w4"], 0)
+    assert issued[-1].k1 == 30 and lease_all(led, ["w5"], 0) == []  # the last round's end
+    assert len(led.expire(10.0)) == len(issued)
     assert (led.issue("v", 10).k0) == 0
 
 
@@ -124,9 +139,8 @@ def test_ledger_reproduces_abc_rl_whatever_the_order_of_results():
     for _ in range(5):
         led = TicketLedger(n_sam=60, epsilon=0.005, max_rounds=30, n_params=6, first_block=7)
         leases = []
-        names = (f"w{i}" for i in itertools.count())  # each holds one lease, as samplers do
-        while (lease := led.issue(next(names), 0)) is not None:
-            leases.append(lease)
+        workers = [f"w{i}" for i in range(4)]  # each holds up to two leases, as samplers do
+        leases += lease_all(led, workers, 0)
         while led.decision is None:
             rng.shuffle(leases)
             lease = leases.pop()
@@ -141,8 +155,7 @@ def test_ledger_reproduces_abc_rl_whatever_the_order_of_results():
                 everything.distance[sl],
                 1.0,
             )
-            while (more := led.issue(next(names), 1.0)) is not None:
-                leases.append(more)
+            leases += lease_all(led, workers, 1.0)
         assert led.decision.ticket == ref.ticket
         assert np.array_equal(led.decision.theta, ref.theta)
         assert led.decision.epsilon == ref.epsilon
@@ -180,10 +193,9 @@ def test_the_ledger_keeps_the_same_posterior_sample_as_abc_rl(k):
     led = TicketLedger(n_sam=60, epsilon=0.2, max_rounds=30, n_params=6, first_block=7, accept=k)
     rng = np.random.default_rng(1)
     leases = []
-    names = (f"w{i}" for i in itertools.count())  # each holds one lease, as samplers do
+    workers = [f"w{i}" for i in range(4)]  # each holds up to two leases, as samplers do
     while led.decision is None:
-        while (more := led.issue(next(names), 1.0)) is not None:
-            leases.append(more)
+        leases += lease_all(led, workers, 1.0)
         rng.shuffle(leases)
         lease = leases.pop()
         sl = slice(lease.k0, lease.k1)

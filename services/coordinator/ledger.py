@@ -81,7 +81,8 @@ class TicketLedger:
     epsilon: float
     max_rounds: int
     n_params: int
-    #: How far beyond the decision scan leases may reach (bounded look-ahead).
+    #: How far beyond the decision scan leases may reach (bounded look-ahead), at
+    #: least: never less than every worker's leases in flight (:meth:`reach`).
     window: int = 0
     lease_seconds: float = 60.0
     #: A worker's first lease, before its rate is known, times out sooner.
@@ -164,6 +165,14 @@ class TicketLedger:
             return self.first_block
         return int(np.clip(stats.next_size, 1, self.max_block))
 
+    def reach(self) -> int:
+        """How far past the scan leases go: the window, or room for every worker's
+        leases in flight if that is more. With the window alone, samplers that each hold
+        two leases of ~0.3 s ran into it and waited ("wait", then ask again): two
+        samplers were busy 84 % of the time, 97 % with this (benchmarks/cluster.py)."""
+        in_flight = sum(self.max_leases_per_worker * self.block_size(w) for w in self.workers)
+        return max(self.window, in_flight)
+
     def issue(self, worker: str, now: float, sent: int = 0) -> Lease | None:
         """The next lease for ``worker``, or None when nothing may be handed out now.
 
@@ -184,7 +193,7 @@ class TicketLedger:
                     heapq.heappush(self._free, (k0 + size, k1))
                     k1 = k0 + size
                 return self._new_lease(k0, k1, worker, now)
-        ceiling = min(self.limit, self.scan + self.window)
+        ceiling = min(self.limit, self.scan + self.reach())
         if self.frontier >= ceiling:
             return None
         k0 = self.frontier

@@ -4,6 +4,9 @@
    (N_trj 100, H 459, mountain car), for a job forced through many ε levels.
    This script is the coordinator (``ClusterJob``), so its own CPU time during
    ABC is the coordinator's; the router's and samplers' come from /proc.
+   Beside it, the machine's own ceiling: the same engine work (mountain car,
+   100 tickets × 100 episodes, reference engine) in one process, then in two
+   processes at once, no cluster at all. Two samplers cannot scale past it.
 2. ``abcrl run`` (default local cluster, start-up included) against
    ``abcrl solve`` for the same job, N_dat = 100, both domains.
 """
@@ -12,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import multiprocessing
 import os
 import statistics
 import subprocess
@@ -76,6 +80,34 @@ def scaling(n_samplers: int, abc: AbcSettings, log: logging.Logger) -> dict:
         "sampler_cpu": sampler_cpu,
         "ticket": res.ticket,
     }
+
+
+def engine_rate(_: int = 0) -> float:
+    """Mountain-car env-steps/s of the reference engine, 100 tickets × 100 episodes."""
+    import numpy as np
+
+    from abcrl.policies import RandomPolicy
+    from abcrl.rollout import simulate
+    from abcrl.seeding import Purpose, stream
+
+    sim = envs.make("mountain-car")
+    theta = np.repeat(sim.theta_star_array()[None], 100 * 100, axis=0)
+    streams = [stream(0, Purpose.TICKET, k) for k in range(100)]
+    simulate(sim, theta, RandomPolicy(3), streams, horizon=459, gamma=0.99)  # warm-up
+    t0, steps = time.perf_counter(), 0
+    for _ in range(3):
+        streams = [stream(0, Purpose.TICKET, k) for k in range(100)]
+        steps += int(simulate(sim, theta, RandomPolicy(3), streams, horizon=459,
+                              gamma=0.99).length.sum())  # fmt: skip
+    return steps / (time.perf_counter() - t0)
+
+
+def machine_ceiling() -> float:
+    """The aggregate rate of two engine processes at once over that of one."""
+    with multiprocessing.get_context("spawn").Pool(2) as pool:
+        one = max(pool.apply(engine_rate) for _ in range(2))  # the second warm
+        two = sum(pool.map(engine_rate, [0, 1]))
+    return two / one
 
 
 def _alive_samplers(session) -> int:
@@ -143,7 +175,11 @@ def main() -> None:
     assert rows[0]["ticket"] == rows[1]["ticket"]
     print(
         f"speed-up 1 → 2 samplers: {rows[1]['rate'] / rows[0]['rate']:.2f}× "
-        f"(target ≥ 1.8×); accepted ticket {rows[0]['ticket']} both times"
+        f"(target ≥ 1.9×); accepted ticket {rows[0]['ticket']} both times"
+    )
+    print(
+        f"the machine's ceiling, the same engine work in 2 processes at once against 1, "
+        f"no cluster: {machine_ceiling():.2f}×"
     )
     print(f"\n2. wall time, N_dat = 100, Fig. 3 settings, median of {args.seeds} seeds")
     print(f"{'env':13s} {'solve s':>8s} {'run s':>8s} {'run/solve':>9s}")

@@ -21,6 +21,7 @@ import statistics
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 
 from _common import header
 
@@ -40,17 +41,28 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / TICK
 
 
-def scaling(n_samplers: int, abc: AbcSettings, log: logging.Logger) -> dict:
+def real_sampler(endpoint: str, name: str) -> subprocess.Popen:
+    return spawn(["sampler", "--connect", endpoint, "--name", name])
+
+
+def scaling(
+    n_samplers: int,
+    abc: AbcSettings,
+    log: logging.Logger,
+    *,
+    start_sampler: Callable[[str, str], subprocess.Popen] = real_sampler,
+    max_block: int | None = None,
+) -> dict:
+    """One job on a fresh router and ``n_samplers`` samplers; its rate and every process's
+    CPU. ``start_sampler(endpoint, name)`` starts one (coordinator_capacity.py: synthetic
+    ones); ``max_block`` caps the lease size."""
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     router = spawn(["router", "--listen", endpoint])
     procs = [router]
     try:
         wait_for_port("127.0.0.1", port, 15, router)
-        samplers = [
-            spawn(["sampler", "--connect", endpoint, "--name", f"bench-{i}"])
-            for i in range(n_samplers)
-        ]
+        samplers = [start_sampler(endpoint, f"bench-{i}") for i in range(n_samplers)]
         procs += samplers
         sim = envs.make("mountain-car")
         settings = SolveSettings(n_dat=10, seed=1, statistic="utility", abc=abc)
@@ -58,6 +70,9 @@ def scaling(n_samplers: int, abc: AbcSettings, log: logging.Logger) -> dict:
         job = ticket_job(sim, data, settings)
         with open_session(client_config([endpoint], lease_ms=None), endpoint) as session:
             cj = ClusterJob(session, job, abc, log)
+            if max_block is not None:
+                cj.ledger.max_block = max_block
+                cj.ledger.first_block = min(cj.ledger.first_block, max_block)
             while _alive_samplers(session) < n_samplers:  # start the clock once all are up
                 time.sleep(0.05)
             cpu0 = {p.pid: cpu_seconds(p.pid) for p in procs}

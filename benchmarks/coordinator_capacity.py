@@ -21,68 +21,29 @@ import argparse
 import logging
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 from _common import header
-from cluster import _alive_samplers, cpu_seconds
+from cluster import scaling
 
-from abcrl import envs
-from abcrl.net.session import client_config, open_session
 from abcrl.rejection import AbcSettings
-from abcrl.sequential import SolveSettings, observe, ticket_job
-from abcrl.services.coordinator.cluster import free_port, spawn, stop_all, wait_for_port
-from abcrl.services.coordinator.job import ClusterJob
 
 SYNTHETIC = Path(__file__).with_name("synthetic_sampler.py")
 
 
+def synthetic_sampler(endpoint: str, name: str) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, str(SYNTHETIC), "--connect", endpoint, "--name", name],
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+
+
 def capacity(n_samplers: int, block: int, n_sam: int, log: logging.Logger) -> dict:
-    port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
-    router = spawn(["router", "--listen", endpoint])
-    procs = [router]
-    try:
-        wait_for_port("127.0.0.1", port, 15, router)
-        samplers = [
-            subprocess.Popen(
-                [sys.executable, str(SYNTHETIC), "--connect", endpoint, "--name", f"syn-{i}"],
-                stdin=subprocess.DEVNULL,
-                stdout=subprocess.DEVNULL,
-                stderr=subprocess.DEVNULL,
-            )
-            for i in range(n_samplers)
-        ]
-        procs += samplers
-        sim = envs.make("mountain-car")
-        abc = AbcSettings(n_sam=n_sam, epsilon=1e-6)
-        settings = SolveSettings(n_dat=10, seed=1, statistic="utility", abc=abc)
-        job = ticket_job(sim, observe(sim, 10, 1, horizon=459, gamma=0.99), settings)
-        with open_session(client_config([endpoint], lease_ms=None), endpoint) as session:
-            cj = ClusterJob(session, job, abc, log)
-            cj.ledger.max_block = block
-            cj.ledger.first_block = min(cj.ledger.first_block, block)
-            while _alive_samplers(session) < n_samplers:  # start the clock once all are up
-                time.sleep(0.05)
-            cpu0 = {p.pid: cpu_seconds(p.pid) for p in procs}
-            me0, t0 = time.process_time(), time.perf_counter()
-            res = cj.sample()
-            wall = time.perf_counter() - t0
-            me = time.process_time() - me0
-            cpu = {p.pid: cpu_seconds(p.pid) - cpu0[p.pid] for p in procs}
-            cj.close()
-    finally:
-        stop_all(procs)
-    return {
-        "samplers": n_samplers,
-        "block": block,
-        "tickets": res.tickets_simulated,
-        "wall": wall,
-        "rate": res.tickets_simulated / wall,
-        "coordinator": me,
-        "router": cpu[router.pid],
-        "sampler_cpu": sum(cpu[p.pid] for p in samplers),
-    }
+    abc = AbcSettings(n_sam=n_sam, epsilon=1e-6)
+    r = scaling(n_samplers, abc, log, start_sampler=synthetic_sampler, max_block=block)
+    return {**r, "block": block, "coordinator": r["coordinator_cpu"], "router": r["router_cpu"]}
 
 
 def main() -> None:

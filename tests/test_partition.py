@@ -78,6 +78,16 @@ class Hosts:
             subprocess.run(["ip", "netns", "del", name], capture_output=True, timeout=10)
 
 
+def starter(hosts: Hosts, tmp_path, procs: list[Proc]):
+    """``start(host, args, label)``: an abcrl process in ``host``'s namespace, kept in ``procs``."""
+
+    def start(host: str, args: list[str], label: str) -> Proc:
+        procs.append(Proc(hosts.cmd(host, args), tmp_path, label))
+        return procs[-1]
+
+    return start
+
+
 @pytest.fixture
 def hosts(request):
     reason = _why_not()
@@ -94,10 +104,7 @@ def test_four_samplers_on_four_hosts_give_solves_answer(hosts, tmp_path):
     """Each sampler in a network namespace of its own, reaching the router over its own
     link, as on separate hosts: the answer is solve's, every ticket counted once."""
     procs: list[Proc] = []
-
-    def start(host: str, args: list[str], label: str) -> Proc:
-        procs.append(Proc(hosts.cmd(host, args), tmp_path, label))
-        return procs[-1]
+    start = starter(hosts, tmp_path, procs)
 
     try:
         router = start("router", ["router", "--listen", f"tcp/0.0.0.0:{PORT}"], "router")
@@ -119,10 +126,7 @@ def test_four_samplers_on_four_hosts_give_solves_answer(hosts, tmp_path):
 
 def test_a_cut_sampler_link_is_survived_and_its_work_redone_once(hosts, tmp_path):
     procs: list[Proc] = []
-
-    def start(host: str, args: list[str], label: str) -> Proc:
-        procs.append(Proc(hosts.cmd(host, args), tmp_path, label))
-        return procs[-1]
+    start = starter(hosts, tmp_path, procs)
 
     try:
         router = start("router", ["router", "--listen", f"tcp/0.0.0.0:{PORT}"], "router")

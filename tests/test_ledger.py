@@ -67,20 +67,26 @@ def lease_all(led: TicketLedger, workers: list[str], now: float) -> list:
 
 
 def test_ledger_expires_leases_and_bounds_its_lookahead():
-    """Leases reach past the scan by the window (a round) or, if more, by room for every
-    worker's two leases in flight; never past the last round's tickets."""
+    """Leases reach past the scan by the window (a round) or, if more, by room for the
+    two leases in flight of every worker now working (holding a lease, having answered
+    one); a name that never answers, or has gone, adds nothing; never past the last
+    round's tickets."""
     led = TicketLedger(
         n_sam=10, epsilon=1.0, max_rounds=3, n_params=1, first_block=4, lease_seconds=5
     )
-    assert led.reach() == 10
-    issued = lease_all(led, ["w0"], 0)  # room 8 < the window: tickets 0…9 at most
-    assert [(x.k0, x.k1) for x in issued] == [(0, 4), (4, 8)] and led.reach() == 10
-    issued += lease_all(led, ["w1"], 0)  # two workers: room 16
-    assert led.reach() == 16 and [(x.k0, x.k1) for x in issued[2:]] == [(8, 12), (12, 16)]
-    issued += lease_all(led, ["w2", "w3", "w4"], 0)
-    assert issued[-1].k1 == 30 and lease_all(led, ["w5"], 0) == []  # the last round's end
-    assert len(led.expire(10.0)) == len(issued)
-    assert (led.issue("v", 10).k0) == 0
+    issued = lease_all(led, ["w0", "fake"], 0)  # none has answered: the window alone
+    assert [(x.k0, x.k1) for x in issued] == [(0, 4), (4, 8), (8, 10)] and led.reach() == 10
+    assert lease_all(led, [f"f{i}" for i in range(50)], 0) == []  # names add no room
+    rows = (np.zeros((4, 1)), np.zeros(4), np.full(4, 9.0))
+    led.record(issued[0].id, "w0", 0, 4, *rows, 0.01)  # w0 works, fast: big next blocks
+    assert led.block_size("w0") > 10 and led.reach() == 2 * led.block_size("w0")
+    more = lease_all(led, ["w0"], 0.01)
+    assert [(x.k0, x.k1) for x in more] == [(10, 30)]  # past the window, to the last round
+    assert len(led.expire(10.0)) == 3
+    assert led.reach() == 10  # w0 holds nothing now: gone or between leases
+    assert (led.issue("v", 10).k0) == 4
+    led.release_worker("w0")
+    assert led.reach() == 10 and led._room_total == 0
 
 
 def test_ledger_holds_each_worker_to_two_leases():

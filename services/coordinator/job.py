@@ -270,7 +270,10 @@ class ClusterJob:
             self._lease(obj, now)
             obj.drop()
         elif kind == "result":
-            self._result(obj, now)
+            # After the decision a result counts nowhere: the job's ticket count is taken
+            # then, and planning's pumps would else add late ones to the workers' counts.
+            if self.ledger.decision is None:
+                self._result(obj, now)
         elif kind == "refused":
             self._refusal(obj)
         else:

@@ -107,6 +107,10 @@ class TicketLedger:
     #: worker → leases it holds now (read from zenoh's threads: a result from a holder
     #: is never crowded out of the inbox).
     holding: dict[str, int] = field(default_factory=dict)
+    #: Per worker that holds a lease and has answered one: room for its leases in flight
+    #: (max_leases_per_worker × its block size); and their sum, kept as they change.
+    _room: dict[str, int] = field(default_factory=dict)
+    _room_total: int = 0
     results_in: int = 0
     #: Tickets loaded from a journal, and how many of them were leased out again (0).
     preloaded: int = 0
@@ -166,12 +170,21 @@ class TicketLedger:
         return int(np.clip(stats.next_size, 1, self.max_block))
 
     def reach(self) -> int:
-        """How far past the scan leases go: the window, or room for every worker's
-        leases in flight if that is more. With the window alone, samplers that each hold
-        two leases of ~0.3 s ran into it and waited ("wait", then ask again): two
-        samplers were busy 84 % of the time, 97 % with this (benchmarks/cluster.py)."""
-        in_flight = sum(self.max_leases_per_worker * self.block_size(w) for w in self.workers)
-        return max(self.window, in_flight)
+        """How far past the scan leases go: the window, or room for the leases in flight
+        of every worker now working (holding a lease, having answered one) if that is
+        more. With the window alone, samplers that each hold two leases of ~0.3 s ran
+        into it and waited ("wait", then ask again): two samplers were busy 84 % of the
+        time, 97 % with this (benchmarks/cluster.py). A name that never answers, or has
+        gone, adds nothing; the sum is kept as it changes, so a lease costs O(1)."""
+        return max(self.window, self._room_total)
+
+    def _recount(self, worker: str) -> None:
+        stats = self.workers.get(worker)
+        working = self.holding.get(worker, 0) > 0 and stats is not None and stats.blocks > 0
+        room = self.max_leases_per_worker * self.block_size(worker) if working else 0
+        self._room_total += room - self._room.pop(worker, 0)
+        if room:
+            self._room[worker] = room
 
     def issue(self, worker: str, now: float, sent: int = 0) -> Lease | None:
         """The next lease for ``worker``, or None when nothing may be handed out now.
@@ -232,6 +245,7 @@ class TicketLedger:
         self.leases[lease.id] = lease
         self.issued_ranges[lease.id] = (k0, k1, worker)
         self.holding[worker] = self.holding.get(worker, 0) + 1
+        self._recount(worker)
         return lease
 
     def _close(self, lease_id: int) -> Lease | None:
@@ -243,6 +257,7 @@ class TicketLedger:
                 self.holding[lease.worker] = left
             else:
                 self.holding.pop(lease.worker, None)
+            self._recount(lease.worker)
         return lease
 
     def release(self, lease: Lease) -> None:
@@ -311,6 +326,7 @@ class TicketLedger:
             stats.rate = rate if stats.rate == 0 else 0.5 * stats.rate + 0.5 * rate
             stats.next_size = next_batch(k1 - k0, elapsed, stats.pace, self.target_block_seconds)
             stats.pace = elapsed / (k1 - k0)
+        self._recount(worker)
         self.results_in += int(fresh.sum())
         self._advance()
         return int(fresh.sum()), int((~fresh).sum())

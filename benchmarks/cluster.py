@@ -179,13 +179,14 @@ def main() -> None:
     print("\n1. tickets/s at Fig. 3 settings (mountain car, N_trj 100, H 459), running cluster")
     print(
         f"{'samplers':>8s} {'tickets':>8s} {'wall s':>7s} {'tickets/s':>10s} "
-        f"{'coord CPU %':>11s} {'router CPU %':>12s}  (of the samplers' CPU)"
+        f"{'coord CPU %':>11s} {'router CPU %':>12s} {'samplers busy %':>15s}"
     )
-    for r in rows:
+    for r in rows:  # CPU % of the samplers' CPU; busy: their CPU over samplers × wall
         print(
             f"{r['samplers']:8d} {r['tickets']:8d} {r['wall']:7.2f} {r['rate']:10.0f} "
             f"{100 * r['coordinator_cpu'] / r['sampler_cpu']:11.2f} "
-            f"{100 * r['router_cpu'] / r['sampler_cpu']:12.2f}"
+            f"{100 * r['router_cpu'] / r['sampler_cpu']:12.2f} "
+            f"{100 * r['sampler_cpu'] / (r['samplers'] * r['wall']):15.1f}"
         )
     assert rows[0]["ticket"] == rows[1]["ticket"]
     print(

@@ -88,9 +88,6 @@ def test_rbf_features_are_the_products_in_dimension_order_to_the_bit(dim, k):
             expected *= factor[d, idx[d]]
         np.testing.assert_array_equal(f[:, j], expected)
     np.testing.assert_array_equal(rbf_features(s[7:8], centres, inv_beta, k), f[7:8])
-    rows = rbf_features(s, centres, inv_beta, k, rows_first=True)  # LSPI's, C-ordered
-    assert rows.flags.c_contiguous
-    np.testing.assert_array_equal(rows, f)
 
 
 def test_policy_round_trips_as_plain_data():

@@ -52,15 +52,14 @@ class RBFBasis:
         width = (self.high - self.low) / self.k
         return self.low[:, None] + (np.arange(self.k) + 0.5) * width[:, None]
 
-    def features(self, states: np.ndarray, rows_first: bool = False) -> np.ndarray:
+    def features(self, states: np.ndarray) -> np.ndarray:
         """Features ``(n, 1 + K^D)`` of states ``(n, D)``; the last dimension varies fastest.
 
         Built column by column on contiguous 1-D arrays (the result is
-        Fortran-ordered, or C-ordered with ``rows_first``: the same numbers):
-        numpy is slow on arrays whose inner dimension is K = 4.
+        Fortran-ordered): numpy is slow on arrays whose inner dimension is K = 4.
         """
         beta = 0.5 * (self.high - self.low) / self.k
-        return rbf_features(states, self.centres(), 1.0 / beta, self.k, rows_first)
+        return rbf_features(states, self.centres(), 1.0 / beta, self.k)
 
     def to_dict(self) -> dict[str, Any]:
         return {"kind": "rbf", "low": self.low.tolist(), "high": self.high.tolist(), "k": self.k}
@@ -76,13 +75,7 @@ class RBFBasis:
         )
 
 
-#: Rows made at once for a C-ordered result (:func:`rbf_features` ``rows_first``).
-ROWS_BLOCK = 4096
-
-
-def rbf_features(
-    states: np.ndarray, centres, inv_beta, k: int, rows_first: bool = False
-) -> np.ndarray:
+def rbf_features(states: np.ndarray, centres, inv_beta, k: int) -> np.ndarray:
     """ψ(s), shape ``(n, 1 + K^D)``, for grids given as ``centres[d][i]`` and
     ``inv_beta[d]`` (1/β_d): numbers (one grid, :meth:`RBFBasis.features`) or arrays
     of one value per row (each row its own grid: abcrl.policy_mix). The operations
@@ -90,19 +83,10 @@ def rbf_features(
     bit for bit.
 
     The per-dimension factors are multiplied in dimension order, ((f₀ f₁) f₂) f₃, as
-    one broadcast product per dimension rather than one product per feature. The
-    result is Fortran-ordered (a feature's column contiguous), or with ``rows_first``
-    (one grid only) C-ordered, made so block by block: LSPI gathers rows, and a whole
-    copy would double its memory.
+    one broadcast product per dimension rather than one product per feature.
     """
     s = np.asarray(states, dtype=np.float64)
     n, dim = s.shape
-    if rows_first:
-        out = np.empty((n, 1 + k**dim))
-        for r0 in range(0, n, ROWS_BLOCK):
-            out[r0 : r0 + ROWS_BLOCK] = rbf_features(s[r0 : r0 + ROWS_BLOCK], centres,
-                                                     inv_beta, k)  # fmt: skip
-        return out
     factors = np.empty((dim, k, n))
     for d in range(dim):
         col = np.ascontiguousarray(s[:, d])
@@ -123,4 +107,3 @@ def rbf_features(
     if dim == 1:
         out_t[1:] = product
     return out_t.T
-

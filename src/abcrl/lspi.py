@@ -117,27 +117,30 @@ def _lspi(
 
     a_fixed = settings.ridge * np.eye(n_actions * f)
     b = np.zeros(n_actions * f)
-    # Per action: its rows, and cross[a][:, block a'] = Σ f(s_i) f(s'_i)ᵀ over those rows
-    # whose successor the current policy answers with a' (a terminal transition's
-    # successor counts as zero: it does not bootstrap). w = 0 answers 0 everywhere (the
-    # lowest action on ties); after that only rows whose answer changed are moved
-    # between blocks, so late iterations cost little. The features are not kept: an
-    # action's are made for its products, then again in chunks when asked (the same
-    # numbers: a row's features are its own), so memory holds one action's at a time.
-    rows_of: list[np.ndarray] = []
-    cross = [np.zeros((f, n_actions * f)) for _ in range(n_actions)]
-    answers = []
+    # Per action: features of its rows and of their successors, the successors of
+    # terminal transitions zeroed so that they do not bootstrap. Built per block,
+    # never as one big array: fresh memory is slow to touch on this kind of host.
+    blocks: list[tuple[np.ndarray, np.ndarray]] = []
     for a in range(n_actions):
         rows = np.flatnonzero(action == a)
-        fa = basis.features(transitions.state[rows], rows_first=True)
-        fn = _successors(basis, transitions, rows, cont)
+        # Row-major: _move gathers rows, which np.take does 3× faster in C order.
+        fa = np.ascontiguousarray(basis.features(transitions.state[rows]))
+        fn = np.ascontiguousarray(basis.features(transitions.next_state[rows]))
+        fn[~cont[rows]] = 0.0
         blk = slice(a * f, (a + 1) * f)
         a_fixed[blk, blk] += fa.T @ fa
         b[blk] = fa.T @ transitions.reward[rows]
+        blocks.append((fa, fn))
+
+    # cross[a][:, block a'] = Σ f(s_i) f(s'_i)ᵀ over the rows of action a whose
+    # successor the current policy answers with a'. w = 0 answers 0 everywhere
+    # (lowest action on ties); after that only rows whose answer changed are
+    # moved between blocks, so late iterations cost little.
+    cross = [np.zeros((f, n_actions * f)) for _ in range(n_actions)]
+    answers = []
+    for a, (fa, fn) in enumerate(blocks):
         cross[a][:, :f] = fa.T @ fn
-        del fa, fn
-        rows_of.append(rows)
-        answers.append(np.zeros(rows.size, dtype=np.int64))
+        answers.append(np.zeros(fa.shape[0], dtype=np.int64))
 
     weights = np.zeros((n_actions, f))
     kept: deque[np.ndarray] = deque(maxlen=settings.select_iterates - 1)  # newest first
@@ -157,53 +160,20 @@ def _lspi(
         if step < settings.tolerance:
             converged = True
             break
-        for a, rows in enumerate(rows_of):
-            greedy = _greedy(basis, transitions, rows, cont, weights)
+        for a, (fa, fn) in enumerate(blocks):
+            greedy = np.argmax(fn @ weights.T, axis=1)
             changed = np.flatnonzero(greedy != answers[a])
             if changed.size:
-                _move(cross[a], basis, transitions, rows, cont, changed, answers[a][changed],
-                      greedy[changed], f)  # fmt: skip
+                _move(cross[a], fa, fn, changed, answers[a][changed], greedy[changed], f)
                 answers[a] = greedy
     earlier = tuple(LinearGreedyPolicy(basis, w) for w in kept)
     return LspiResult(LinearGreedyPolicy(basis, weights), iterations, converged, earlier)
 
 
-#: Rows whose successors' features are made at once when the greedy answers are asked.
-CHUNK = 1 << 16
-
-
-def _successors(
-    basis: RBFBasis, transitions: Transitions, rows: np.ndarray, cont: np.ndarray
-) -> np.ndarray:
-    """f(s') of ``rows``, C-ordered; zero where the transition is terminal."""
-    fn = basis.features(transitions.next_state[rows], rows_first=True)
-    fn[~cont[rows]] = 0.0
-    return fn
-
-
-def _greedy(
-    basis: RBFBasis,
-    transitions: Transitions,
-    rows: np.ndarray,
-    cont: np.ndarray,
-    weights: np.ndarray,
-) -> np.ndarray:
-    """The policy's answer to each row's successor (argmax over f(s')·w_a), in chunks."""
-    out = np.empty(rows.size, dtype=np.int64)
-    for c0 in range(0, rows.size, CHUNK):
-        part = rows[c0 : c0 + CHUNK]
-        out[c0 : c0 + part.size] = np.argmax(
-            _successors(basis, transitions, part, cont) @ weights.T, axis=1
-        )
-    return out
-
-
 def _move(
     cross: np.ndarray,
-    basis: RBFBasis,
-    transitions: Transitions,
-    rows: np.ndarray,
-    cont: np.ndarray,
+    fa: np.ndarray,
+    fn: np.ndarray,
     changed: np.ndarray,
     old: np.ndarray,
     new: np.ndarray,
@@ -211,14 +181,13 @@ def _move(
 ) -> None:
     """Move the changed rows' f(s) f(s')ᵀ terms from their old answer's block to their new one.
 
-    One product per (old, new) pair: each changed row's features are made and multiplied once.
+    One product per (old, new) pair: each row is gathered and multiplied once.
     """
     n_actions = cross.shape[1] // f
     pair = old * n_actions + new
     for p in np.unique(pair):
-        which = rows[changed[pair == p]]
-        fa = basis.features(transitions.state[which], rows_first=True)
-        delta = fa.T @ _successors(basis, transitions, which, cont)
+        rows = changed[pair == p]
+        delta = np.take(fa, rows, axis=0).T @ np.take(fn, rows, axis=0)
         a_old, a_new = divmod(int(p), n_actions)
         cross[:, a_old * f : (a_old + 1) * f] -= delta
         cross[:, a_new * f : (a_new + 1) * f] += delta

@@ -247,3 +247,20 @@ def test_the_nearest_ledger_decides_as_abc_rl_does_whatever_the_order_of_results
                        every.utility[sl], every.distance[sl], 1)  # fmt: skip
         assert led.decision.samples == ref.posterior.ticket.tolist()
         assert (led.decision.ticket, led.decision.epsilon) == (ref.ticket, ref.epsilon)
+
+
+def test_a_worker_between_leases_is_not_held_back_by_another_workers_slow_lease():
+    """A worker that answered all its leases and asks for the next counts its own room in
+    the reach: else the lowest lease, held by a slower worker, makes it wait ("wait",
+    ask again) with nothing in hand, busy 96 % instead of all the time."""
+    led = TicketLedger(n_sam=10, epsilon=1.0, max_rounds=10**4, n_params=1, first_block=4)
+    rows = lambda n: (np.zeros((n, 1)), np.zeros(n), np.full(n, 9.0))  # noqa: E731
+    for w in ("w0", "w1"):  # both answer a first lease fast: big next blocks
+        lease = led.issue(w, 0)
+        led.record(lease.id, w, lease.k0, lease.k1, *rows(lease.k1 - lease.k0), 0.01)
+    slow = led.issue("w1", 0.01)  # the lowest lease now, out for long
+    assert slow.k0 == led.scan and led.block_size("w0") > 10
+    for _ in range(3):  # w0 answers lease after lease while w1's is out
+        lease = led.issue("w0", 0.01)
+        assert lease is not None, (led.scan, led.frontier, led.reach())
+        led.record(lease.id, "w0", lease.k0, lease.k1, *rows(lease.k1 - lease.k0), 0.02)

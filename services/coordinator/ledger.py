@@ -169,14 +169,20 @@ class TicketLedger:
             return self.first_block
         return int(np.clip(stats.next_size, 1, self.max_block))
 
-    def reach(self) -> int:
+    def reach(self, asker: str | None = None) -> int:
         """How far past the scan leases go: the window, or room for the leases in flight
-        of every worker now working (holding a lease, having answered one) if that is
+        of every worker now working (holding a lease, having answered one) and of the
+        ``asker`` (having answered one: between two leases it holds none) if that is
         more. With the window alone, samplers that each hold two leases of ~0.3 s ran
         into it and waited ("wait", then ask again): two samplers were busy 84 % of the
         time, 97 % with this (benchmarks/cluster.py). A name that never answers, or has
         gone, adds nothing; the sum is kept as it changes, so a lease costs O(1)."""
-        return max(self.window, self._room_total)
+        room = self._room_total
+        if asker is not None and asker not in self._room:
+            stats = self.workers.get(asker)
+            if stats is not None and stats.blocks > 0:
+                room += self.max_leases_per_worker * self.block_size(asker)
+        return max(self.window, room)
 
     def _recount(self, worker: str) -> None:
         stats = self.workers.get(worker)
@@ -206,7 +212,7 @@ class TicketLedger:
                     heapq.heappush(self._free, (k0 + size, k1))
                     k1 = k0 + size
                 return self._new_lease(k0, k1, worker, now)
-        ceiling = min(self.limit, self.scan + self.reach())
+        ceiling = min(self.limit, self.scan + self.reach(worker))
         if self.frontier >= ceiling:
             return None
         k0 = self.frontier

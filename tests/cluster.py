@@ -104,12 +104,13 @@ class Proc:
                 log.write(line)
                 log.flush()
 
-    def wait_for_line(self, text: str, timeout: float = 30.0) -> str:
+    def wait_for_line(self, text: str, timeout: float = 30.0, nth: int = 1) -> str:
+        """The ``nth`` line holding ``text``, once printed."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            for line in list(self.lines):
-                if text in line:
-                    return line
+            found = [line for line in list(self.lines) if text in line]
+            if len(found) >= nth:
+                return found[nth - 1]
             if self.p.poll() is not None and not self._reader.is_alive():
                 break
             time.sleep(0.01)

@@ -107,6 +107,23 @@ def wait_until_sent(sampler, ranges: list[range], timeout: float = 120.0) -> Non
     raise TimeoutError(f"{sampler.label} never sent all of {ranges}")
 
 
+def stop_holding_a_lease(sampler, run, tries: int = 5) -> tuple[str, float, list[range]]:
+    """SIGSTOP ``sampler`` until the coordinator's heartbeat finds it holding a lease: the
+    coordinator's line, when it was stopped, the ranges pooled. A sampler holds none for
+    a round trip between two leases; stopped then, it is let go and stopped again."""
+    for attempt in range(1, tries + 1):
+        stopped_at = time.time()
+        sampler.signal(signal.SIGSTOP)
+        line = run.wait_for_line(f"sampler {sampler.label} silent", timeout=10, nth=attempt)
+        pooled = [range(int(k0), int(k1)) for k0, k1 in re.findall(r"\[(\d+), (\d+)\)", line)]
+        if pooled:
+            return line, stopped_at, pooled
+        sampler.signal(signal.SIGCONT)
+        run.wait_for_line(f"sampler {sampler.label} is beating", timeout=10, nth=attempt)
+        time.sleep(0.5)
+    raise AssertionError(f"{sampler.label} held no lease when stopped, {tries} times: {line}")
+
+
 def test_a_stopped_sampler_is_noticed_by_heartbeat_and_its_late_results_ignored(cluster):
     job = [
         *LONG_JOB[: LONG_JOB.index("--nsam")],
@@ -119,13 +136,9 @@ def test_a_stopped_sampler_is_noticed_by_heartbeat_and_its_late_results_ignored(
     cluster.planner("p")
     run = cluster.run(job)
     a.wait_for_line("job job-", timeout=60)
-    time.sleep(1.0)  # both samplers busy: each always holds a lease here
-    stopped_at = time.time()
-    a.signal(signal.SIGSTOP)
+    time.sleep(1.0)  # both samplers busy
     try:
-        line = run.wait_for_line("sampler s-a silent", timeout=10)
-        pooled = [range(int(k0), int(k1)) for k0, k1 in re.findall(r"\[(\d+), (\d+)\)", line)]
-        assert pooled, line
+        line, stopped_at, pooled = stop_holding_a_lease(a, run)
         wait_until_sent(b, pooled)  # s-b redoes the stopped blocks first, however slow it is
     finally:
         a.signal(signal.SIGCONT)

@@ -28,6 +28,7 @@ from abcrl.seeding import Purpose, stream
 from abcrl.sequential import SolveSettings, observe, ticket_job
 from abcrl.statistics import UtilityStatistic
 from abcrl.tickets import (
+    BULK_HEADS_FROM,
     EarlyRejection,
     LoggedPolicy,
     TicketJob,
@@ -179,8 +180,10 @@ def test_the_fast_physics_is_the_reference_physics(name):
 @pytest.mark.parametrize("name", ["mountain-car", "pendulum"])
 def test_fast_tickets_do_not_depend_on_the_split_into_blocks(name):
     job = fast_job(name, early=EarlyRejection(2.0, 30))
-    whole = compute_tickets(job, 0, 60)
-    split = TicketResults.concat([compute_tickets(job, 0, 23), compute_tickets(job, 23, 60)])
+    whole = compute_tickets(job, 0, 60)  # θ and keys drawn in bulk (kernels.stream_heads)
+    parts = [(0, 5), (5, 23), (23, 60)]  # the first from each ticket's own generator
+    assert parts[0][1] < BULK_HEADS_FROM <= parts[1][1] - parts[1][0]
+    split = TicketResults.concat([compute_tickets(job, a, b) for a, b in parts])
     for field in ("ticket", "theta", "utility", "distance", "complete"):
         assert np.array_equal(getattr(whole, field), getattr(split, field)), field
     reference = compute_tickets(replace(job, engine="reference"), 0, 60)

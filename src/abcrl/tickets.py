@@ -31,6 +31,7 @@ from abcrl.envs.base import Simulator
 from abcrl.envs.valid import InvalidTheta
 from abcrl.kernels.engine import ENGINES, StopSummaries, simulate_on
 from abcrl.kernels.engine import unsupported as fast_unsupported
+from abcrl.kernels.stream_heads import box_heads
 from abcrl.limits import (
     MAX_LOGGED_POLICIES,
     MAX_LOGGED_VALUES,
@@ -40,7 +41,7 @@ from abcrl.limits import (
 from abcrl.plain import count_values
 from abcrl.policies import Policy
 from abcrl.policy_mix import PolicyMix
-from abcrl.priors import Prior
+from abcrl.priors import BoxUniform, Prior
 from abcrl.proposal import Proposal
 from abcrl.rollout import StopGroups
 from abcrl.seeding import Purpose, check_seed, stream
@@ -346,12 +347,23 @@ def check_finite(res: TicketResults, k0: int, k1: int, owner: str) -> None:
         )
 
 
+#: From this many tickets on, a fast-engine block with a box prior draws its tickets'
+#: θ and keys in bulk (abcrl.kernels.stream_heads: the same numbers, ~0.5 ms a block
+#: instead of ~45 µs a ticket); smaller blocks build each ticket's generator.
+BULK_HEADS_FROM = 16
+
+
 def compute_tickets(job: TicketJob, k0: int, k1: int) -> TicketResults:
     """Results of tickets ``k0 … k1 − 1``, simulated together."""
     if not 0 <= k0 < k1:
         raise ValueError(f"need 0 ≤ k0 < k1, got [{k0}, {k1})")
     tickets = np.arange(k0, k1, dtype=np.int64)
     proposal = job.proposal
+    if proposal is None and job.engine == "fast" and type(job.prior) is BoxUniform:
+        if tickets.size >= BULK_HEADS_FROM:  # the streams' first numbers without the streams
+            low, high = job.prior.low, job.prior.high
+            theta, keys = box_heads(job.seed, Purpose.TICKET, tickets, low, high)
+            return results_at(job, tickets, theta, keys=keys)
     if proposal is None:
         streams = [stream(job.seed, Purpose.TICKET, int(k)) for k in tickets]
         theta = np.vstack([job.prior.sample(rng, 1) for rng in streams])
@@ -362,11 +374,17 @@ def compute_tickets(job: TicketJob, k0: int, k1: int) -> TicketResults:
 
 
 def results_at(
-    job: TicketJob, tickets: np.ndarray, theta: np.ndarray, streams: list[np.random.Generator]
+    job: TicketJob,
+    tickets: np.ndarray,
+    theta: np.ndarray,
+    streams: list[np.random.Generator] | None = None,
+    *,
+    keys: np.ndarray | None = None,
 ) -> TicketResults:
     """The results of models ``theta`` ``(n, P)``, each simulating its episodes from the
-    generator beside it after its θ was drawn: :func:`compute_tickets`' work once θ is
-    known (an outside sampler's model function can call it too)."""
+    generator beside it after its θ was drawn (or, on the fast engine, from its ticket
+    key, that generator's next draw): :func:`compute_tickets`' work once θ is known (an
+    outside sampler's model function can call it too)."""
     sim = job.simulator
     sim.check_theta(theta)  # e.g. a prior whose draws overflow to inf
     rows = np.repeat(theta, job.n_trj, axis=0)
@@ -384,6 +402,7 @@ def results_at(
         rows,
         mix,
         streams,
+        keys=keys,
         horizon=job.horizon,
         gamma=job.gamma,
         geometric=job.geometric,

@@ -26,7 +26,7 @@ from abcrl.envs.pendulum import Pendulum
 from abcrl.kernels import mountain_car, pendulum
 from abcrl.kernels.counter import FIRST_STEP, row_keys, salts, uniforms
 from abcrl.kernels.features import basis_grid
-from abcrl.kernels.jit import compiled_available
+from abcrl.kernels.jit import compiled_available, kernel
 from abcrl.policies import RandomPolicy
 from abcrl.policy_mix import PolicyMix
 from abcrl.rollout import (
@@ -41,7 +41,7 @@ from abcrl.rollout import (
 #: The engines a job may name: the reference (numpy's generators, any simulator and
 #: policy) and the fast one (this module).
 ENGINES = ("reference", "fast")
-_COMPACT_BELOW = 0.75
+_COMPACT_BELOW = 0.9
 
 #: Early rejection with features: from bounds (low, high) on each group's mean summaries
 #: (groups, policies, 1 + F: utility and ψ sums), which groups are certainly rejected
@@ -106,8 +106,9 @@ def simulate_on(
     sim: Simulator,
     theta: np.ndarray,
     mix: PolicyMix,
-    streams: Sequence[np.random.Generator],
+    streams: Sequence[np.random.Generator] | None,
     *,
+    keys: np.ndarray | None = None,
     horizon: int,
     gamma: float,
     geometric: bool = False,
@@ -117,15 +118,18 @@ def simulate_on(
     ends: bool = False,
 ) -> Episodes:
     """The episodes of rows ``theta`` on ``engine``, group j from ``streams[j]`` (drawn
-    from by the reference engine, keyed from by the fast one): tickets and the features
-    pilot alike."""
+    from by the reference engine, keyed from by the fast one, which takes the keys
+    themselves when they are known, as ``keys``): tickets and the features pilot alike."""
     if engine == "fast":
+        keys = ticket_keys(streams) if keys is None else keys
         return simulate_fast(
-            sim, theta, mix, ticket_keys(streams), horizon=horizon, gamma=gamma,
+            sim, theta, mix, keys, horizon=horizon, gamma=gamma,
             stop_groups=stop_groups, features=features, ends=ends, stop_summaries=stop_summaries,
         )  # fmt: skip
     if stop_summaries is not None:
         raise ValueError("the reference engine's early rejection bounds the utility alone")
+    if streams is None:
+        raise ValueError("the reference engine draws its episodes from the tickets' streams")
     return simulate(
         sim, theta, mix, streams, horizon=horizon, gamma=gamma, geometric=geometric,
         stop_groups=stop_groups, features=None if features is None else features.features,
@@ -196,11 +200,12 @@ def simulate_fast(
     r_min, r_max = min(0.0, sim.reward_range[0]), max(0.0, sim.reward_range[1])
 
     def flush(mask: np.ndarray) -> None:
-        utility[rows[mask]], length[rows[mask]] = ret[mask], steps[mask]
-        terminated[rows[mask]] = ended[mask]
-        feature_sums[rows[mask]] = sums[:, mask].T
+        done = rows[mask]
+        utility[done], length[done], terminated[done] = ret[mask], steps[mask], ended[mask]
+        if n_feat:
+            feature_sums[done] = sums[:, mask].T
         if end_state is not None:  # a finished row keeps the state it ended in
-            end_state[rows[mask]] = state[:, mask].T
+            end_state[done] = state[:, mask].T
 
     for t0 in range(0, horizon, domain.steps_per_call):
         if stopped is not None and t0 and t0 % CHUNK_STEPS == 0:
@@ -219,12 +224,21 @@ def simulate_fast(
                 )  # fmt: skip
             live &= ~now[rows // g]
         if live.sum() < _COMPACT_BELOW * live.size:
-            flush(~live)
-            keep = np.flatnonzero(live)
-            rows, ret, steps, ended = rows[keep], ret[keep], steps[keep], ended[keep]
-            hi, lo, live = hi[keep], lo[keep], live[keep]
-            cols, state = np.ascontiguousarray(cols[:, keep]), np.ascontiguousarray(state[:, keep])
-            sums = np.ascontiguousarray(sums[:, keep])
+            if compiled:  # one pass over the rows instead of a numpy copy per array
+                ends_out = end_state if end_state is not None else np.zeros((0, 0))
+                moved = _compacted(live, rows, ret, steps, ended, hi, lo, cols, state, sums)
+                _compact_rows(
+                    live, rows, ret, steps, ended, hi, lo, cols, state, sums, *moved,
+                    utility, length, terminated, feature_sums, ends_out,
+                )  # fmt: skip
+                rows, ret, steps, ended, hi, lo, cols, state, sums = moved
+                live = np.ones(rows.size, dtype=bool)
+            else:
+                flush(~live)
+                keep = np.flatnonzero(live)
+                rows, ret, steps, ended = rows[keep], ret[keep], steps[keep], ended[keep]
+                hi, lo, live = hi[keep], lo[keep], live[keep]
+                cols, state, sums = cols[:, keep], state[:, keep], sums[:, keep]  # C order
         if not live.any():
             break
         t1 = min(horizon, t0 + domain.steps_per_call)
@@ -241,6 +255,44 @@ def simulate_fast(
         end_state=end_state,
         stopped_distance=stopped_distance,
     )
+
+
+def _compacted(live: np.ndarray, *arrays: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Empty arrays shaped as ``arrays`` (rows on the last axis) for the live rows."""
+    n = int(live.sum())
+    return tuple(np.empty((*a.shape[:-1], n), dtype=a.dtype) for a in arrays)
+
+
+def _compact_rows_loop(
+    live, rows, ret, steps, ended, hi, lo, cols, state, sums,
+    n_rows, n_ret, n_steps, n_ended, n_hi, n_lo, n_cols, n_state, n_sums,
+    utility, length, terminated, feature_sums, end_state,
+):  # fmt: skip
+    """Live rows to the n_ arrays, in order; finished ones into the episodes' results
+    (end_state too unless it is empty): what the numpy branch does, moved, not computed."""
+    j = 0
+    for i in range(live.size):
+        if live[i]:
+            n_rows[j], n_ret[j], n_steps[j], n_ended[j] = rows[i], ret[i], steps[i], ended[i]
+            n_hi[j], n_lo[j] = hi[i], lo[i]
+            for c in range(cols.shape[0]):
+                n_cols[c, j] = cols[c, i]
+            for c in range(state.shape[0]):
+                n_state[c, j] = state[c, i]
+            for c in range(sums.shape[0]):
+                n_sums[c, j] = sums[c, i]
+            j += 1
+        else:
+            r = rows[i]
+            utility[r], length[r], terminated[r] = ret[i], steps[i], ended[i]
+            for c in range(sums.shape[0]):
+                feature_sums[r, c] = sums[c, i]
+            if end_state.shape[0]:
+                for c in range(state.shape[0]):
+                    end_state[r, c] = state[c, i]
+
+
+_compact_rows = kernel(_compact_rows_loop)
 
 
 def _stop_by_summaries(

@@ -3,7 +3,9 @@
 The ticket engines (``compute_tickets``: a block of tickets × N_trj episodes in
 lockstep): the reference engine, the fast engine through numpy, and the fast engine
 compiled by numba, on the same tickets in each repeat (same θ, same N_trj = 100,
-H = 459, one core, every engine warmed first); and the same dynamics stepped one
+H = 459, one core, every engine warmed first), the last also with a numpy generator
+built per ticket for its θ and key ("numba, streams": equal work, the same numbers
+as the bulk draw of abcrl.kernels.stream_heads); and the same dynamics stepped one
 episode at a time the way a gymnasium classic-control ``Env.step`` does (Python
 floats, ``random.Random``). The engines draw other random numbers, so their episodes
 (and step counts) differ: each rate is its own steps over its own seconds.
@@ -25,7 +27,7 @@ pin_to_one_core()
 
 import numpy as np  # noqa: E402
 
-from abcrl import envs  # noqa: E402
+from abcrl import envs, tickets  # noqa: E402
 from abcrl.kernels import jit  # noqa: E402
 from abcrl.kernels.engine import simulate_fast, ticket_keys  # noqa: E402
 from abcrl.policies import RandomPolicy  # noqa: E402
@@ -102,24 +104,26 @@ def ticket_job(name: str, engine: str = "reference") -> TicketJob:
     )
 
 
-#: The engines compared: (label, the job's engine, whether numba's kernels run).
+#: The engines compared: (label, the job's engine, whether numba's kernels run, whether
+#: the tickets' θ and keys are drawn in bulk, abcrl.kernels.stream_heads).
 ENGINES = (
-    ("reference", "reference", False),
-    ("fast (numpy)", "fast", False),
-    ("fast (numba)", "fast", True),
+    ("reference", "reference", False, True),
+    ("fast (numpy)", "fast", False, True),
+    ("numba, streams", "fast", True, False),
+    ("fast (numba)", "fast", True, True),
 )
 
 
 def engine_rates(name: str, tickets: int, repeats: int) -> dict[str, list[float]]:
     """Steps/s of each engine on blocks r·tickets … (r + 1)·tickets, r < repeats."""
-    rates: dict[str, list[float]] = {label: [] for label, _, _ in ENGINES}
-    for _, engine, compiled in ENGINES:  # warm-up: numba compiles, caches fill
-        with kernels(compiled):
-            compute_tickets(ticket_job(name, engine), 10**6, 10**6 + 2)
+    rates: dict[str, list[float]] = {label: [] for label, *_ in ENGINES}
+    for _, engine, compiled, bulk in ENGINES:  # warm-up: numba compiles, caches fill
+        with kernels(compiled, bulk):
+            compute_tickets(ticket_job(name, engine), 10**6, 10**6 + 20)
     for r in range(repeats):
-        for label, engine, compiled in ENGINES:
+        for label, engine, compiled, bulk in ENGINES:
             job = ticket_job(name, engine)
-            with kernels(compiled):
+            with kernels(compiled, bulk):
                 t0 = time.perf_counter()
                 res = compute_tickets(job, r * tickets, (r + 1) * tickets)
                 dt = time.perf_counter() - t0
@@ -133,20 +137,25 @@ def engine_rate(name: str, tickets: int, repeats: int) -> tuple[float, int]:
 
 
 class kernels:
-    """Run the fast engine's compiled kernels (or its numpy ones) inside the block."""
+    """Run the fast engine's compiled kernels (or its numpy ones) inside the block, its
+    tickets' θ and keys drawn in bulk (or from a generator per ticket)."""
 
-    def __init__(self, compiled: bool) -> None:
-        self.compiled = compiled
+    def __init__(self, compiled: bool, bulk: bool = True) -> None:
+        self.compiled, self.bulk = compiled, bulk
 
     def __enter__(self) -> None:
         self.old = os.environ.pop("ABCRL_NO_NUMBA", None)
+        self.old_bulk = tickets.BULK_HEADS_FROM
         if not self.compiled:
             os.environ["ABCRL_NO_NUMBA"] = "1"
+        if not self.bulk:
+            tickets.BULK_HEADS_FROM = 2**62
 
     def __exit__(self, *exc) -> None:
         os.environ.pop("ABCRL_NO_NUMBA", None)
         if self.old is not None:
             os.environ["ABCRL_NO_NUMBA"] = self.old
+        tickets.BULK_HEADS_FROM = self.old_bulk
 
 
 def count_steps(sim, job, res) -> int:
@@ -194,9 +203,9 @@ def main() -> None:
     header("env-steps per second on one core, logged random policy, RNG included")
     if not jit.compiled_available():
         sys.exit("this benchmark needs numba for the compiled kernels: pip install -e '.[fast]'")
-    labels = [label for label, _, _ in ENGINES]
+    labels = [label for label, *_ in ENGINES]
     print(f"{'domain':14s}" + "".join(f"{label:>15s}" for label in labels), end="")
-    print(f"{'scalar loop':>13s} {'numba/ref':>10s} {'numba/numpy':>12s}")
+    print(f"{'scalar loop':>13s} {'numba/ref':>10s} {'numba/numpy':>12s} {'bulk/streams':>13s}")
     for name in ("mountain-car", "pendulum"):
         rates = engine_rates(name, args.tickets, args.repeats)
         med = {label: statistics.median(rates[label]) for label in labels}
@@ -208,8 +217,11 @@ def main() -> None:
         vs_np = statistics.median(
             a / b for a, b in zip(rates["fast (numba)"], rates["fast (numpy)"], strict=True)
         )
+        vs_streams = statistics.median(
+            a / b for a, b in zip(rates["fast (numba)"], rates["numba, streams"], strict=True)
+        )
         print(f"{name:14s}" + "".join(f"{med[label]:15.3g}" for label in labels), end="")
-        print(f"{slow:13.3g} {vs_ref:9.2f}× {vs_np:11.2f}×")
+        print(f"{slow:13.3g} {vs_ref:9.2f}× {vs_np:11.2f}× {vs_streams:12.2f}×")
     print(
         f"(blocks of {args.tickets} tickets × 100 episodes, median of {args.repeats}; targets "
         "for the fast engine compiled: mountain car ≥ 1e8, pendulum ≥ 1e7)"

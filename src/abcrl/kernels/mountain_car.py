@@ -73,8 +73,8 @@ def _chunk(state, ret, steps, live, ended, hi, lo, salts, discs, theta, n_action
     """chunk_numpy compiled: blocks of rows in lockstep, the same numbers.
 
     A block works on slices, in loops from 0, with each step's salt and discount read
-    before the loop over rows, two steps of a row at a time (one at a time with
-    features, whose sums come between): the form LLVM vectorises and keeps in
+    before the loop over rows, four (or two) steps of a row at a time (one at a time
+    with features, whose sums come between): the form LLVM vectorises and keeps in
     registers (otherwise it cannot prove the stores independent of the loads and stays
     scalar, at a third of the speed).
     """
@@ -89,6 +89,30 @@ def _chunk(state, ret, steps, live, ended, hi, lo, salts, discs, theta, n_action
         t4, t5, t6 = theta[4, b:e], theta[5, b:e], theta[6, b:e]
         t = 0
         while t < discs.size:
+            if not sums.shape[0] and t + 4 <= discs.size:  # four steps, no stores between
+                s0, s1, s2, s3 = salts[t], salts[t + 1], salts[t + 2], salts[t + 3]
+                d0, d1, d2, d3 = discs[t], discs[t + 1], discs[t + 2], discs[t + 3]
+                for i in range(e - b):
+                    a0, a1, a2, a3, a4, a5, a6 = t0[i], t1[i], t2[i], t3[i], t4[i], t5[i], t6[i]
+                    hh, ll = h[i], lw[i]
+                    xi, vi, ri, ki, ei, li = advance(
+                        x[i], v[i], r[i], k[i], lv[i], en[i], hh, ll, s0, d0, n_actions,
+                        a0, a1, a2, a3, a4, a5, a6,
+                    )  # fmt: skip
+                    xi, vi, ri, ki, ei, li = advance(
+                        xi, vi, ri, ki, li, ei, hh, ll, s1, d1, n_actions,
+                        a0, a1, a2, a3, a4, a5, a6,
+                    )  # fmt: skip
+                    xi, vi, ri, ki, ei, li = advance(
+                        xi, vi, ri, ki, li, ei, hh, ll, s2, d2, n_actions,
+                        a0, a1, a2, a3, a4, a5, a6,
+                    )  # fmt: skip
+                    x[i], v[i], r[i], k[i], en[i], lv[i] = advance(
+                        xi, vi, ri, ki, li, ei, hh, ll, s3, d3, n_actions,
+                        a0, a1, a2, a3, a4, a5, a6,
+                    )  # fmt: skip
+                t += 4
+                continue
             if not sums.shape[0] and t + 2 <= discs.size:  # two steps, no stores between
                 s0, s1, d0, d1 = salts[t], salts[t + 1], discs[t], discs[t + 1]
                 for i in range(e - b):

@@ -398,7 +398,7 @@ def test_abcrl_jobs_lists_the_journals_jobs_and_how_to_resume_the_interrupted(tm
 
     path = tmp_path / "journal.sqlite"
     with Journal(path) as journal:
-        journal.start("job-done", b"spec", {"env": "pendulum"}, 6)
+        journal.start("job-done", b"spec", {"env": "pendulum", "settings": {"engine": "fast"}}, 6)
         journal.finish("job-done", {"accepted": {"ticket": 3}, "epsilon": 0.02,
                                     "values": {"abc_lspi": 99.5}})  # fmt: skip
         journal.start("loop-abc-r2", b"spec", {"env": "mountain-car"}, 7)
@@ -418,11 +418,13 @@ def test_abcrl_jobs_lists_the_journals_jobs_and_how_to_resume_the_interrupted(tm
     assert "job-done" in lines[2] and lines[2].endswith(
         "finished: ticket 3 at ε=0.02, its policy's value 99.500"
     )
+    assert lines[2].split()[2] == "fast" and lines[1].split()[2] == "?"  # no settings kept
     listed = json_.loads(subprocess.run([*jobs, "--json"], capture_output=True, text=True,
                                         timeout=60, check=True).stdout)  # fmt: skip
     listed = [j for j in listed if j["id"] != "job-edited"]
-    assert [(j["id"], j["state"], j["env"]) for j in listed] == [
-        ("loop-abc-r2", "interrupted", "mountain-car"), ("job-done", "finished", "pendulum")
+    assert [(j["id"], j["state"], j["env"], j["engine"]) for j in listed] == [
+        ("loop-abc-r2", "interrupted", "mountain-car", None),
+        ("job-done", "finished", "pendulum", "fast"),
     ]
     assert listed[0]["resume"] == f"abcrl online --resume loop-abc --journal {path}"
     missing = subprocess.run([*jobs[:-1], str(tmp_path / "none.sqlite")], capture_output=True,

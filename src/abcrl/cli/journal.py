@@ -17,9 +17,9 @@ from abcrl.services.coordinator.api import smc_run_of
 def add(sub) -> None:
     p = sub.add_parser(
         "jobs",
-        help="list the journal's jobs (id, simulator, state, started, result)",
+        help="list the journal's jobs (id, simulator, engine, state, started, result)",
         description="The jobs of the journal that run and online keep, newest first: their id "
-        "(for --resume), simulator, state (finished, running under a live coordinator, or "
+        "(for --resume), simulator, engine, state (finished, running under a live coordinator, or "
         "interrupted with its journaled tickets), when they started and, when finished, the "
         "accepted ticket, ε and the planned policy's value.",
     )
@@ -55,7 +55,8 @@ def jobs(args: argparse.Namespace) -> int:
         return 0
     print(f"{path}: {len(rows)} job(s), newest first")
     for r in rows:
-        print(f"  {r['id']:<28} {r['env']!s:<18} {r['started']}  {_state(r)}")
+        engine = r["engine"] if isinstance(r["engine"], str) else "?"
+        print(f"  {r['id']:<28} {r['env']!s:<18} {engine:<9} {r['started']}  {_state(r)}")
     return 0
 
 
@@ -65,6 +66,7 @@ def _row(journal: Journal, job: dict, args: argparse.Namespace) -> dict:
     row = {
         "id": job["id"],
         "env": job["env"],
+        "engine": job["engine"],
         "state": state,
         "started": _when(job["created"]),
         "tickets": job["tickets"],

@@ -362,8 +362,8 @@ class Journal:
             self.unlock(job_id)
 
     def jobs(self) -> list[dict]:
-        """Every job, newest first: id, created, finished, tickets journaled, env, and the
-        live coordinator holding it (``running``: "pid@host", or None)."""
+        """Every job, newest first: id, created, finished, tickets journaled, env, engine,
+        and the live coordinator holding it (``running``: "pid@host", or None)."""
         try:
             cur = self._db.execute(
                 "SELECT j.id, j.created, j.finished, j.run, "
@@ -372,8 +372,8 @@ class Journal:
                 "FROM jobs j LEFT JOIN locks l ON l.job = j.id ORDER BY j.created DESC"
             )
             return [
-                {"id": i, "created": c, "finished": f, "env": _env_of(r), "tickets": n,
-                 "running": _holder(pid, host, started)}
+                {"id": i, "created": c, "finished": f, "env": _env_of(r),
+                 "engine": _engine_of(r), "tickets": n, "running": _holder(pid, host, started)}
                 for i, c, f, r, n, pid, host, started in cur.fetchall()
             ]  # fmt: skip
         except sqlite3.DatabaseError as exc:
@@ -441,6 +441,15 @@ def _holder(pid, host, started) -> str | None:
 def _env_of(run: str) -> object:
     try:
         return json.loads(run).get("env")
+    except (TypeError, ValueError, AttributeError):
+        return None
+
+
+def _engine_of(run: str) -> object:
+    """The job's engine (a job journaled before engines were a setting ran the reference)."""
+    try:
+        settings = json.loads(run).get("settings")
+        return settings.get("engine", "reference") if isinstance(settings, dict) else None
     except (TypeError, ValueError, AttributeError):
         return None
 

@@ -65,6 +65,20 @@ def test_flags_override_the_file(tmp_path):
     assert out["seed"] == 5 and out["accepted"] == ref["accepted"]
 
 
+def test_a_file_may_leave_the_simulator_and_the_data_to_the_flags(tmp_path):
+    settings = "\n".join(line for line in JOB.splitlines() if not line.startswith(("sim", "n_dat")))
+    (tmp_path / "settings.toml").write_text(settings)
+    proc = abcrl("solve", str(tmp_path / "settings.toml"), "--env", "pendulum", "--ndat", "20",
+                 "--json")  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    from_flags = json.loads(abcrl("solve", *FLAGS, "--json").stdout)
+    assert json.loads(proc.stdout)["accepted"] == from_flags["accepted"]
+    alone = abcrl("solve", str(tmp_path / "settings.toml"), "--ndat", "20")  # no simulator
+    assert alone.returncode == 2 and alone.stderr.strip().endswith(
+        'simulator is missing (e.g. simulator = "pendulum")'
+    )
+
+
 def test_a_job_files_prior_and_data_reach_the_cluster(tmp_path):
     names = ["m", "M", "l", "g", "noise", "dt"]
     star = [2.0, 8.0, 0.5, 9.8, 0.01, 0.01]

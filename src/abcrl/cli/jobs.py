@@ -122,7 +122,12 @@ def resolve_job(args: argparse.Namespace):
     Raises ValueError (a job-file field, a limit, a name, a data file) with one line.
     """
     if args.job:
-        job = load_job(args.job, overrides(args))  # the flags judged with the file, not after
+        job = load_job(  # the flags judged with the file, not after
+            args.job,
+            overrides(args),
+            simulator=args.env if given(args, "env") else None,
+            data_given=given(args, "ndat") or given(args, "data"),
+        )
         settings, prior, config = job.settings, job.prior, job.simulator_config
         env = args.env if given(args, "env") else job.simulator
         data_file = args.data if given(args, "data") else None if given(args, "ndat") else job.data

@@ -175,10 +175,18 @@ _CHECKS: dict[str, dict[str, Any]] = {
 _TABLES = ("prior", *(t for t in _CHECKS if t))
 
 
-def load_job(path: str | Path, overrides: Mapping[str, Any] | None = None) -> JobFile:
+def load_job(
+    path: str | Path,
+    overrides: Mapping[str, Any] | None = None,
+    *,
+    simulator: str | None = None,
+    data_given: bool = False,
+) -> JobFile:
     """The job file at ``path``; ``overrides`` (settings paths such as ``"abc.n_sam"`` →
     values: the command line's flags) replace its fields before the settings are judged,
-    so a combination the flags make valid is not refused for the file's half of it."""
+    so a combination the flags make valid is not refused for the file's half of it.
+    Likewise ``simulator`` (--env) replaces the file's, which may then leave it out, and
+    ``data_given`` (--ndat or --data) lets the file leave out both n_dat and data."""
     path = Path(path)
     try:
         doc = tomllib.loads(path.read_text())
@@ -188,14 +196,23 @@ def load_job(path: str | Path, overrides: Mapping[str, Any] | None = None) -> Jo
         raise JobFileError(f"{path}: cannot read it ({exc})") from None
     except tomllib.TOMLDecodeError as exc:
         raise JobFileError(f"{path}: not TOML ({exc})") from None
-    return job_from_doc(doc, str(path), path.parent, overrides)
+    return job_from_doc(
+        doc, str(path), path.parent, overrides, simulator=simulator, data_given=data_given
+    )
 
 
 def job_from_doc(
-    doc: dict[str, Any], where: str, base: Path, overrides: Mapping[str, Any] | None = None
+    doc: dict[str, Any],
+    where: str,
+    base: Path,
+    overrides: Mapping[str, Any] | None = None,
+    *,
+    simulator: str | None = None,
+    data_given: bool = False,
 ) -> JobFile:
     """A job file's tables (parsed TOML, or the same from Python) checked; errors name
-    ``where``, and ``data`` is taken relative to the folder ``base``."""
+    ``where``, and ``data`` is taken relative to the folder ``base``. ``simulator`` and
+    ``data_given``: what the command line gives instead (:func:`load_job`)."""
 
     def fail(field: str, value: Any, allowed: str) -> JobFileError:
         hint = ""
@@ -229,14 +246,16 @@ def job_from_doc(
             except BadValue as exc:
                 raise fail(full, value, exc.allowed) from None
 
-    if "simulator" not in top:
+    if simulator is None and "simulator" not in top:
         raise JobFileError(f'{where}: simulator is missing (e.g. simulator = "pendulum")')
-    if ("n_dat" in top) == ("data" in top):
+    if not data_given and ("n_dat" in top) == ("data" in top):
         raise JobFileError(f"{where}: give exactly one of n_dat (draw the data) and data (a file)")
-    try:
-        envs.resolve(top["simulator"])
-    except ValueError as exc:
-        raise JobFileError(f"{where}: simulator = {top['simulator']!r}: {exc}") from None
+    if simulator is None:  # the command line's is judged where it is made
+        try:
+            envs.resolve(top["simulator"])
+        except ValueError as exc:
+            raise JobFileError(f"{where}: simulator = {top['simulator']!r}: {exc}") from None
+    simulator = simulator if simulator is not None else top["simulator"]
 
     st, ab, ls, ev, pl, sm, fq = (
         values[t] for t in ("statistic", "abc", "lspi", "evaluation", "planner", "smc", "fqi")
@@ -276,17 +295,17 @@ def job_from_doc(
     data = (Path(base) / top["data"]).resolve() if "data" in top else None
     prior = _prior(where, tables.get("prior"))
     gym = values["gymnasium"] or None
-    if gym and not top["simulator"].startswith(envs.GYM_PREFIX):
+    if gym and not simulator.startswith(envs.GYM_PREFIX):
         raise JobFileError(
             f"{where}: a [gymnasium] table configures a gymnasium:ID simulator, not "
-            f"{top['simulator']!r}: remove it"
+            f"{simulator!r}: remove it"
         )
-    if top["simulator"].startswith(envs.GYM_PREFIX) and not gym:
+    if simulator.startswith(envs.GYM_PREFIX) and not gym:
         raise JobFileError(
-            f"{where}: simulator = {top['simulator']!r} needs a [gymnasium] table with "
+            f"{where}: simulator = {simulator!r} needs a [gymnasium] table with "
             'params = ["attribute", …] (the θ it samples)'
         )
-    return JobFile(top["simulator"], settings, prior, data, gym)
+    return JobFile(simulator, settings, prior, data, gym)
 
 
 def _prior(where: str, table: dict | None) -> Prior | None:

@@ -451,3 +451,28 @@ def test_abcrl_jobs_refuses_a_file_that_is_not_a_journal_and_leaves_it_as_it_was
             "jobs and tickets tables)"
         assert path.read_bytes() == before
         assert sorted(p.name for p in tmp_path.iterdir()) == ["empty.sqlite", "other.sqlite"]
+
+
+def test_online_resume_of_a_rounds_id_points_at_its_loop(tmp_path):
+    import subprocess
+    import sys
+
+    from abcrl.files.journal import Journal
+
+    path = tmp_path / "journal.sqlite"
+    with Journal(path) as journal:
+        journal.start("loop-abc-r1", b"spec", {"env": "pendulum"}, 6)
+        journal.unlock("loop-abc-r1")
+    for given, says in [
+        ("loop-abc-r1", f"that is a round of the loop loop-abc; resume the loop: abcrl online "
+                        f"--resume loop-abc --journal {path}"),
+        ("loop-abc-r1-g2", "that is a round of the loop loop-abc"),  # an SMC generation of it
+        ("loop-zzz", f"no loop of that id in {path}"),
+    ]:  # fmt: skip
+        proc = subprocess.run(
+            [sys.executable, "-m", "abcrl", "online", "--resume", given, "--journal", str(path)],
+            capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+        lines = proc.stderr.strip().splitlines()
+        assert proc.returncode == 2 and len(lines) == 1, proc.stderr
+        assert lines[0].startswith(f"abcrl online: --resume {given}: {says}"), lines

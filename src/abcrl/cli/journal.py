@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
 import sys
 import time
 from pathlib import Path
 
-from abcrl.cli.options import file_path, resume_command
+from abcrl.cli.options import file_path, loop_of, resume_command
 from abcrl.files.journal import Journal, JournalError, default_path
 from abcrl.services.coordinator.api import smc_run_of
 
@@ -74,8 +73,8 @@ def _row(journal: Journal, job: dict, args: argparse.Namespace) -> dict:
     }
     if state == "interrupted":
         run_id = smc_run_of(job["id"])  # ABC-SMC's generation g ≥ 1: its run
-        loop = re.fullmatch(r"(.+)-r\d+", run_id) if run_id.startswith("loop-") else None
-        row["resume"] = resume_command(*(("online", loop[1]) if loop else ("run", run_id)), args)
+        loop = loop_of(run_id)
+        row["resume"] = resume_command(*(("online", loop) if loop else ("run", run_id)), args)
     if isinstance(result, dict) and isinstance(result.get("accepted"), dict):
         row["result"] = {
             "ticket": result["accepted"].get("ticket"),

@@ -36,7 +36,7 @@ from abcrl.online_loop import DEPLOY, OnlineLoop, OnlineSettings
 from abcrl.priors import prior_from_spec
 from abcrl.rejection import NoModelAccepted
 from abcrl.sequential import SolveSettings
-from abcrl.services.coordinator.api import solve_on_cluster
+from abcrl.services.coordinator.api import smc_run_of, solve_on_cluster
 from abcrl.services.coordinator.errors import JobRefused, JobTimeout
 from abcrl.tickets import SimulatorError
 
@@ -128,9 +128,16 @@ def _new_loop(args: argparse.Namespace) -> tuple[OnlineLoop, dict]:
 
 
 def _resumed_loop(args: argparse.Namespace, journal: Journal) -> tuple[OnlineLoop, dict]:
-    if f"{args.resume}-r1" not in {j["id"] for j in journal.jobs()}:
+    known = {j["id"] for j in journal.jobs()}
+    if options.round_id(args.resume, 1) not in known:
+        loop = options.loop_of(smc_run_of(args.resume))
+        if loop is not None and options.round_id(loop, 1) in known:
+            raise UsageError(
+                f"--resume {args.resume}: that is a round of the loop {loop}; resume the loop: "
+                f"{options.resume_command('online', loop, args)}"
+            )
         raise UsageError(f"--resume {args.resume}: no loop of that id in {journal.path}")
-    first = journal.load(f"{args.resume}-r1")
+    first = journal.load(options.round_id(args.resume, 1))
     record = first.run.get("online_loop")
     try:
         sim = envs.make(record["env"], config=record.get("simulator_config"))
@@ -192,7 +199,7 @@ def _online(args: argparse.Namespace, log, journal: Journal | None) -> int:
     extra = {"workers": {}, "refused": {}}
 
     def solver(sim, st, prior, data, r):
-        job_id = f"{loop_id}-r{r}"
+        job_id = options.round_id(loop_id, r)
         resume = None
         if job_id in known:
             jj = journal.load(job_id)

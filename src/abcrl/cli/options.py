@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 from collections.abc import Callable
 
 from abcrl import envs
@@ -80,6 +81,17 @@ def resume_command(command: str, job_id: str, args: argparse.Namespace) -> str:
     without it the default journal is searched."""
     journal = getattr(args, "journal", None)
     return f"abcrl {command} --resume {job_id}" + (f" --journal {journal}" if journal else "")
+
+
+def round_id(loop: str, r: int) -> str:
+    """The journal id of round ``r`` of the online loop ``loop`` (its generation 0)."""
+    return f"{loop}-r{r}"
+
+
+def loop_of(job_id: str) -> str | None:
+    """The loop whose round :func:`round_id` named ``job_id`` (None: not a loop's round)."""
+    m = re.fullmatch(r"(loop-.+)-r\d+", job_id)
+    return m[1] if m else None
 
 
 def folder(text: str) -> str:

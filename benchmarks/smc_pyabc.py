@@ -19,7 +19,7 @@ Printed per seed: each side's weighted posterior error mean |θ − θ*| per
 parameter (θ* scores, neither sampler sees it), the ratio abcrl/pyABC, each
 side's simulations and wall time, and simulations per second as a ratio.
 
-    python benchmarks/smc_pyabc.py --seeds 0 1
+    python benchmarks/smc_pyabc.py --seeds 0 1 [--engine fast]
 """
 
 from __future__ import annotations
@@ -85,6 +85,8 @@ def main() -> int:
     p.add_argument("--quantile", type=float, default=0.3)
     p.add_argument("--generations", type=int, default=8)
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    p.add_argument("--engine", choices=("reference", "fast"), default="reference",
+                   help="the engine both sides simulate with (pyABC's model function too)")
     args = p.parse_args()
     header("abcrl ABC-SMC against pyABC ABC-SMC, equal simulations, one core each")
     pin_to_one_core()
@@ -92,7 +94,8 @@ def main() -> int:
     sim = envs.make("mountain-car")
     star, names = sim.theta_star_array(), sim.param_names
     for seed in args.seeds:
-        st = SolveSettings(n_dat=args.ndat, seed=seed, statistic=args.statistic)
+        st = SolveSettings(n_dat=args.ndat, seed=seed, statistic=args.statistic,
+                           engine=args.engine)  # fmt: skip
         data = observe(sim, st.n_dat, seed, horizon=st.horizon, gamma=st.gamma)
         job = ticket_job(sim, data, st)
         settings = SmcSettings(population=args.population, quantile=args.quantile,

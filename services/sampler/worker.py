@@ -126,11 +126,12 @@ class Sampler(Worker):
             job_events.undeclare()
             token.undeclare()
 
-    def _warm(self) -> None:
+    def _warm(self, first: type) -> None:
         """Load the fast engine's kernels (numba: ~120 MB a process, so only once a fast
-        job comes), compiling them once per machine (~20 s, then cached)."""
+        job comes), compiling them once per machine (~15 s a domain, then cached), the
+        job's domain (``first``) first: its leases wait for that one only."""
         try:
-            seconds = warm_kernels()
+            seconds = warm_kernels(first)
         except Exception as exc:  # a broken numba install: fast jobs will say so themselves
             self.log.warning("fast engine's kernels did not compile: %s", exc)
             return
@@ -296,7 +297,10 @@ class Sampler(Worker):
             return False
         if state.job.engine == "fast" and not self._warming:  # in the background: the
             self._warming = True  # leases wait for the compile only if they come first
-            threading.Thread(target=self._warm, name="warm-kernels", daemon=True).start()
+            threading.Thread(
+                target=self._warm, args=(type(state.job.simulator),), name="warm-kernels",
+                daemon=True,
+            ).start()
         state.publisher = publisher(self.session, keys.results(job_id, self.name))
         state.spec_at = time.monotonic()
         self.log.info("job %s: %s, seed %d", job_id, state.job.simulator.name, state.job.seed)

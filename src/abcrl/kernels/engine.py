@@ -320,16 +320,24 @@ def _stop_by_summaries(
     return now
 
 
-def warm() -> float:
+def warm(first: type | None = None) -> float:
     """Compile (or load from numba's disk cache) every domain's kernel, on a row and a
-    step: a sampler does it in the background when its first fast job comes.
+    step, ``first``'s domain first (the one a job waits for), then the compaction pass:
+    a sampler does it in the background when its first fast job comes.
     The seconds it took (0 without numba)."""
     if not compiled_available():
         return 0.0
     start = time.perf_counter()
-    for sim_type in DOMAINS:
+    for sim_type in sorted(DOMAINS, key=lambda t: t is not first):
         sim = sim_type()
         theta = np.asarray(sim.theta_star, dtype=np.float64)[None, :]
         mix = PolicyMix((RandomPolicy(sim.n_actions),), (1,))
         simulate_fast(sim, theta, mix, np.zeros(1, np.uint64), horizon=1, gamma=0.5, compiled=True)
+    live, f64, i64 = np.array([True, False]), np.zeros(2), np.zeros(2, np.int64)
+    rows = (live, i64, f64, i64, ~live, np.zeros(2, np.uint32), np.zeros(2, np.uint32))
+    grids = (np.zeros((2, 2)), np.zeros((2, 2)), np.zeros((0, 2)))
+    _compact_rows(
+        *rows, *grids, *_compacted(live, *rows[1:], *grids), f64.copy(), i64.copy(),
+        np.zeros(2, bool), np.zeros((2, 0)), np.zeros((0, 0)),
+    )  # fmt: skip
     return time.perf_counter() - start

@@ -264,3 +264,17 @@ def test_a_worker_between_leases_is_not_held_back_by_another_workers_slow_lease(
         lease = led.issue("w0", 0.01)
         assert lease is not None, (led.scan, led.frontier, led.reach())
         led.record(lease.id, "w0", lease.k0, lease.k1, *rows(lease.k1 - lease.k0), 0.02)
+
+
+def test_one_fast_worker_between_leases_stays_within_the_window():
+    """A lone sampler asks with nothing in hand: its leases still end at the window past
+    the scan while the window has room (its own room counts only when nothing else
+    would let it work), so a short job's decision does not wait for big surplus blocks."""
+    led = TicketLedger(n_sam=10, epsilon=1.0, max_rounds=10**4, n_params=1, first_block=4)
+    for _ in range(5):
+        lease = led.issue("w", 0)
+        assert lease.k1 - led.scan <= led.window, (lease, led.scan)
+        n = lease.k1 - lease.k0
+        led.record(lease.id, "w", lease.k0, lease.k1, np.zeros((n, 1)), np.zeros(n),
+                   np.full(n, 9.0), 0.001)  # fmt: skip
+    assert led.block_size("w") > led.window  # it would take more, were it let

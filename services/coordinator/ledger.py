@@ -171,12 +171,13 @@ class TicketLedger:
 
     def reach(self, asker: str | None = None) -> int:
         """How far past the scan leases go: the window, or room for the leases in flight
-        of every worker now working (holding a lease, having answered one) and of the
-        ``asker`` (having answered one: between two leases it holds none) if that is
+        of every worker now working (holding a lease, having answered one) if that is
         more. With the window alone, samplers that each hold two leases of ~0.3 s ran
         into it and waited ("wait", then ask again): two samplers were busy 84 % of the
         time, 97 % with this (benchmarks/cluster.py). A name that never answers, or has
-        gone, adds nothing; the sum is kept as it changes, so a lease costs O(1)."""
+        gone, adds nothing; the sum is kept as it changes, so a lease costs O(1).
+        With ``asker`` (having answered one, holding none), its room too: :meth:`issue`
+        asks so only when the lease would otherwise be refused."""
         room = self._room_total
         if asker is not None and asker not in self._room:
             stats = self.workers.get(asker)
@@ -212,7 +213,14 @@ class TicketLedger:
                     heapq.heappush(self._free, (k0 + size, k1))
                     k1 = k0 + size
                 return self._new_lease(k0, k1, worker, now)
-        ceiling = min(self.limit, self.scan + self.reach(worker))
+        ceiling = min(self.limit, self.scan + self.reach())
+        if self.frontier >= ceiling:
+            # A worker between two leases holds none, so its room is not in the reach:
+            # behind another's slow lowest lease it would wait with nothing in hand. Its
+            # own room is counted then only: always counting it let one sampler's big
+            # blocks of cheap tickets run far past the window (3x the tickets a short
+            # job needs, and its decision waits for them).
+            ceiling = min(self.limit, self.scan + self.reach(worker))
         if self.frontier >= ceiling:
             return None
         k0 = self.frontier

@@ -75,8 +75,11 @@ def test_a_file_may_leave_the_simulator_and_the_data_to_the_flags(tmp_path):
     assert json.loads(proc.stdout)["accepted"] == from_flags["accepted"]
     alone = abcrl("solve", str(tmp_path / "settings.toml"), "--ndat", "20")  # no simulator
     assert alone.returncode == 2 and alone.stderr.strip().endswith(
-        'simulator is missing (e.g. simulator = "pendulum")'
+        'simulator is missing (e.g. simulator = "pendulum") (or --env)'
     )
+    (tmp_path / "both.toml").write_text('data = "h.jsonl"\n' + JOB)  # n_dat and data
+    both = abcrl("solve", str(tmp_path / "both.toml"), "--ndat", "20")
+    assert both.returncode == 2 and "give exactly one of n_dat" in both.stderr, both.stderr
 
 
 def test_a_job_files_prior_and_data_reach_the_cluster(tmp_path):

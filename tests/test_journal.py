@@ -463,10 +463,15 @@ def test_online_resume_of_a_rounds_id_points_at_its_loop(tmp_path):
     with Journal(path) as journal:
         journal.start("loop-abc-r1", b"spec", {"env": "pendulum"}, 6)
         journal.unlock("loop-abc-r1")
+        journal.start("job-123", b"spec", {"env": "pendulum"}, 6)
+        journal.unlock("job-123")
     for given, says in [
         ("loop-abc-r1", f"that is a round of the loop loop-abc; resume the loop: abcrl online "
                         f"--resume loop-abc --journal {path}"),
-        ("loop-abc-r1-g2", "that is a round of the loop loop-abc"),  # an SMC generation of it
+        ("loop-abc-r1-g2", "that is not a round of the loop loop-abc"),  # none journaled
+        ("loop-abc-r3", "that is not a round of the loop loop-abc; resume the loop"),
+        ("job-123", f"that is a job, not a loop; resume it with abcrl run --resume job-123 "
+                    f"--journal {path}"),
         ("loop-zzz", f"no loop of that id in {path}"),
     ]:  # fmt: skip
         proc = subprocess.run(

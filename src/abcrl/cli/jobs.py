@@ -127,6 +127,7 @@ def resolve_job(args: argparse.Namespace):
             overrides(args),
             simulator=args.env if given(args, "env") else None,
             data_given=given(args, "ndat") or given(args, "data"),
+            flag_hints=True,
         )
         settings, prior, config = job.settings, job.prior, job.simulator_config
         env = args.env if given(args, "env") else job.simulator

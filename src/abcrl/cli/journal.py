@@ -54,8 +54,8 @@ def jobs(args: argparse.Namespace) -> int:
         return 0
     print(f"{path}: {len(rows)} job(s), newest first")
     for r in rows:
-        engine = r["engine"] if isinstance(r["engine"], str) else "?"
-        print(f"  {r['id']:<28} {r['env']!s:<18} {engine:<9} {r['started']}  {_state(r)}")
+        print(f"  {r['id']:<28} {r['env']!s:<18} {r['engine'] or '?':<9} {r['started']}  "
+              f"{_state(r)}")  # fmt: skip
     return 0
 
 
@@ -65,7 +65,7 @@ def _row(journal: Journal, job: dict, args: argparse.Namespace) -> dict:
     row = {
         "id": job["id"],
         "env": job["env"],
-        "engine": job["engine"],
+        "engine": job["engine"] if isinstance(job["engine"], str) else None,
         "state": state,
         "started": _when(job["created"]),
         "tickets": job["tickets"],

@@ -132,9 +132,15 @@ def _resumed_loop(args: argparse.Namespace, journal: Journal) -> tuple[OnlineLoo
     if options.round_id(args.resume, 1) not in known:
         loop = options.loop_of(smc_run_of(args.resume))
         if loop is not None and options.round_id(loop, 1) in known:
+            what = "a round of" if args.resume in known else "not a round of"
             raise UsageError(
-                f"--resume {args.resume}: that is a round of the loop {loop}; resume the loop: "
+                f"--resume {args.resume}: that is {what} the loop {loop}; resume the loop: "
                 f"{options.resume_command('online', loop, args)}"
+            )
+        if args.resume in known:  # a job of abcrl run
+            raise UsageError(
+                f"--resume {args.resume}: that is a job, not a loop; resume it with "
+                f"{options.resume_command('run', smc_run_of(args.resume), args)}"
             )
         raise UsageError(f"--resume {args.resume}: no loop of that id in {journal.path}")
     first = journal.load(options.round_id(args.resume, 1))

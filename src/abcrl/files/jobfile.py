@@ -181,12 +181,14 @@ def load_job(
     *,
     simulator: str | None = None,
     data_given: bool = False,
+    flag_hints: bool = False,
 ) -> JobFile:
     """The job file at ``path``; ``overrides`` (settings paths such as ``"abc.n_sam"`` →
     values: the command line's flags) replace its fields before the settings are judged,
     so a combination the flags make valid is not refused for the file's half of it.
     Likewise ``simulator`` (--env) replaces the file's, which may then leave it out, and
-    ``data_given`` (--ndat or --data) lets the file leave out both n_dat and data."""
+    ``data_given`` (--ndat or --data) lets the file leave out both n_dat and data (a file
+    that gives both is still refused); ``flag_hints``: errors name those flags too."""
     path = Path(path)
     try:
         doc = tomllib.loads(path.read_text())
@@ -197,8 +199,9 @@ def load_job(
     except tomllib.TOMLDecodeError as exc:
         raise JobFileError(f"{path}: not TOML ({exc})") from None
     return job_from_doc(
-        doc, str(path), path.parent, overrides, simulator=simulator, data_given=data_given
-    )
+        doc, str(path), path.parent, overrides, simulator=simulator, data_given=data_given,
+        flag_hints=flag_hints,
+    )  # fmt: skip
 
 
 def job_from_doc(
@@ -209,10 +212,12 @@ def job_from_doc(
     *,
     simulator: str | None = None,
     data_given: bool = False,
+    flag_hints: bool = False,
 ) -> JobFile:
     """A job file's tables (parsed TOML, or the same from Python) checked; errors name
     ``where``, and ``data`` is taken relative to the folder ``base``. ``simulator`` and
-    ``data_given``: what the command line gives instead (:func:`load_job`)."""
+    ``data_given``: what the command line gives instead (:func:`load_job`);
+    ``flag_hints``: a missing field's error names those flags too."""
 
     def fail(field: str, value: Any, allowed: str) -> JobFileError:
         hint = ""
@@ -247,9 +252,11 @@ def job_from_doc(
                 raise fail(full, value, exc.allowed) from None
 
     if simulator is None and "simulator" not in top:
-        raise JobFileError(f'{where}: simulator is missing (e.g. simulator = "pendulum")')
-    if not data_given and ("n_dat" in top) == ("data" in top):
-        raise JobFileError(f"{where}: give exactly one of n_dat (draw the data) and data (a file)")
+        raise JobFileError(f'{where}: simulator is missing (e.g. simulator = "pendulum")'
+                           + (" (or --env)" if flag_hints else ""))  # fmt: skip
+    if ("n_dat" in top and "data" in top) or not (data_given or "n_dat" in top or "data" in top):
+        raise JobFileError(f"{where}: give exactly one of n_dat (draw the data) and data (a file)"
+                           + (" (or --ndat/--data)" if flag_hints else ""))  # fmt: skip
     if simulator is None:  # the command line's is judged where it is made
         try:
             envs.resolve(top["simulator"])

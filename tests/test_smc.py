@@ -186,3 +186,19 @@ def test_a_weighted_sample_counts_as_its_effective_size_in_the_diagnostics():
     assert _parameters(acc, prior, ("p",), heavy)["p"]["verdict"] == "too few accepted"
     even = np.full(50, 1 / 50)
     assert _parameters(acc, prior, ("p",), even)["p"]["verdict"] == "not identified"
+
+
+def test_an_online_rounds_record_carries_its_smc_generations_and_work():
+    import warnings
+
+    import abcrl
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # diagnostics on a tiny job
+        loop = abcrl.online("pendulum", rounds=1, episodes=5, n_dat=10, seed=3, sampler="smc",
+                            smc_population=20, smc_generations=2, n_rol=100,
+                            eval_episodes=20)  # fmt: skip
+        record = loop.step()
+    generations = record["smc"]["generations"]
+    assert len(generations) == 2 and all(g["accepted"] == 20 for g in generations)
+    assert record["tickets_simulated"] >= 2 * 20

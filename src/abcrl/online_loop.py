@@ -258,6 +258,9 @@ class OnlineLoop:
             "seconds": seconds,
             "timing": {k: v for k, v in result["seconds"].items() if k != "total"},
         }
+        record["tickets_simulated"] = result["tickets_simulated"]  # the round's ABC work
+        if "smc" in result:  # ABC-SMC: each generation's ε, simulations and acceptance
+            record["smc"] = result["smc"]
         if "diagnostics" in result:  # the round's inference checks (abcrl.diagnostics)
             record["diagnostics"] = result["diagnostics"]
         if self.online.optimum is not None:

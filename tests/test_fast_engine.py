@@ -307,3 +307,12 @@ def test_early_rejection_with_features_stops_only_tickets_proven_far(policies):
     assert np.all(early.distance[~done] <= full.distance[~done] * (1 + 1e-12))
     accepted = np.flatnonzero(full.distance < eps)
     assert np.all(done[accepted])  # a ticket ABC accepts is never stopped
+
+
+def test_a_fast_job_that_never_had_a_result_says_its_samplers_may_be_compiling():
+    from abcrl.services.coordinator.job import _compile_hint
+
+    job = fast_job("pendulum")
+    assert "compiles its kernels" in _compile_hint(job, 0)
+    assert _compile_hint(job, 3) == ""  # results came: a compile is not why it stopped
+    assert _compile_hint(replace(job, engine="reference"), 0) == ""

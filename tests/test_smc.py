@@ -202,3 +202,32 @@ def test_an_online_rounds_record_carries_its_smc_generations_and_work():
     generations = record["smc"]["generations"]
     assert len(generations) == 2 and all(g["accepted"] == 20 for g in generations)
     assert record["tickets_simulated"] >= 2 * 20
+
+
+def test_generations_stop_their_tickets_early_with_the_same_answer():
+    """ε_g is known before generation g draws, and a generation keeps only its accepted
+    tickets' distances (never stopped): stopping the others early changes nothing."""
+    from abcrl import envs
+    from abcrl.sequential import observe, ticket_job
+
+    sim = envs.make("mountain-car")
+    st = SolveSettings(n_dat=10, seed=1, statistic="utility", n_trj=20)
+    job = ticket_job(sim, observe(sim, 10, 1, horizon=st.horizon, gamma=st.gamma), st)
+    assert job.early_rejection is not None  # the default, as the job gives it
+    settings = SmcSettings(population=20, generations=3)
+    on, off = abc_smc(job, settings), abc_smc(replace(job, early_rejection=None), settings)
+    assert np.array_equal(on.accepted.posterior.theta, off.accepted.posterior.theta)
+    assert np.array_equal(on.weights, off.weights) and on.generations == off.generations
+    assert on.accepted.tickets_simulated == off.accepted.tickets_simulated
+    last = on.accepted.tickets
+    assert not last.complete.all() and off.accepted.tickets.complete.all()
+    stopped = ~last.complete  # proven rejected: at or above the generation's ε
+    assert np.all(last.distance[stopped] >= on.accepted.epsilon)
+
+
+def test_no_early_rejection_is_an_smc_setting_now():
+    from abcrl.rejection import AbcSettings
+
+    SolveSettings(sampler="smc", abc=AbcSettings(early_rejection=False))  # not refused
+    with pytest.raises(ValueError, match="rejection sampler's"):
+        SolveSettings(sampler="smc", abc=AbcSettings(n_sam=500))

@@ -120,7 +120,10 @@ class SolveSettings:
                 "they would do nothing"
             )
         if self.sampler == "smc":
-            rejection_only = replace(self.abc, block=AbcSettings().block)  # block: speed only
+            # block: speed only; early rejection: generations g ≥ 1 stop tickets at ε_g
+            rejection_only = replace(
+                self.abc, block=AbcSettings().block, early_rejection=AbcSettings().early_rejection
+            )
             if rejection_only != AbcSettings():
                 raise ValueError(
                     f"abc settings ({_changed(rejection_only)}) are the rejection sampler's: "

@@ -39,6 +39,7 @@ from abcrl.priors import Prior
 from abcrl.proposal import MAX_KERNEL_VALUES, MAX_POPULATION, Proposal, log_sum_exp
 from abcrl.rejection import AbcResult, AbcSettings, NoModelAccepted, abc_rl
 from abcrl.seeding import Purpose, stream
+from abcrl.tickets import EarlyRejection
 
 #: Numbers of the (N, N, P) arrays a generation's kernels and weights take (~0.5 GB).
 MAX_PAIR_VALUES = 1 << 26
@@ -140,9 +141,13 @@ def abc_smc(
     block: int = 125,
     on_generation: Callable[[dict, object, np.ndarray], None] | None = None,
 ) -> SmcResult:
-    """ABC-SMC on the TicketJob ``job`` (its early rejection unused: ε is not a doubling
-    ladder here). Each generation is a rejection job of its own, tickets 0 … within it.
-    ``on_generation(record, population, weights)`` hears each generation kept."""
+    """ABC-SMC on the TicketJob ``job``. Each generation is a rejection job of its own,
+    tickets 0 … within it. Where ``job`` may stop tickets early (early rejection on, and
+    bounds for its statistic on its engine), generations g ≥ 1 stop theirs at ε_g: a
+    generation keeps only its accepted tickets' distances, and those are never stopped,
+    so the answer is the same. ``on_generation(record, population, weights)`` hears each
+    generation kept."""
+    stop_early = job.early_rejection is not None
     job = replace(job, early_rejection=None, proposal=None)
     n = settings.population
     first = sampler(job, AbcSettings(
@@ -173,9 +178,10 @@ def abc_smc(
         proposal = Proposal.of(
             g, theta, w, distance=dist if local else None, epsilon=eps_g if local else None,
         )  # fmt: skip
+        early = EarlyRejection(eps_g, draws) if stop_early else None
         try:
-            acc = sampler(replace(job, proposal=proposal), AbcSettings(
-                n_sam=draws, epsilon=eps_g, max_rounds=1, accept=n, early_rejection=False,
+            acc = sampler(replace(job, proposal=proposal, early_rejection=early), AbcSettings(
+                n_sam=draws, epsilon=eps_g, max_rounds=1, accept=n, early_rejection=stop_early,
                 block=block,
             ))  # fmt: skip
         except NoModelAccepted:

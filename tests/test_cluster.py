@@ -196,6 +196,9 @@ def test_a_crashed_coordinator_resumes_without_simulating_journaled_tickets(clus
     assert result["job"] == job_id
     assert result["journal"]["resumed_tickets"] == journaled
     assert result["journal"]["resimulated_tickets"] == 0  # no journaled ticket leased again
+    said = f"abcrl run: job {job_id} resumed: {journaled} journaled tickets loaded"
+    assert any(said in x for x in second.lines), second.lines  # its own line, not a WARNING
+    assert not any("WARNING" in x and "resumed" in x for x in second.lines)
     fresh = sum(w["tickets"] for w in result["workers"].values())
     assert fresh + journaled == result["tickets_simulated"]
 

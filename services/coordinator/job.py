@@ -133,7 +133,7 @@ class ClusterJob:
                     "from its settings (another abcrl version?); it cannot be resumed"
                 )
             self.ledger.preload(resume.results)
-            log.warning(
+            log.info(  # an event, not a warning: abcrl run says it in its own words
                 "job %s resumed: %d journaled tickets loaded", self.job_id, self.ledger.preloaded
             )
         elif journal is not None:

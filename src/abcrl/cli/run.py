@@ -157,6 +157,9 @@ def _run(args: argparse.Namespace, log, journal: Journal | None) -> int:
 
     def announce(job_id: str) -> None:  # not a warning: where to resume from, if need be
         started.append(job_id)
+        if job.resume is not None and job_id == job.resume.id:
+            print(f"abcrl run: job {job_id} resumed: {len(job.resume.results)} journaled "
+                  "tickets loaded", file=sys.stderr, flush=True)  # fmt: skip
         if journal is not None:
             print(
                 f"abcrl run: job {job_id} journaled in {journal.path} "

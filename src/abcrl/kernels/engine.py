@@ -321,23 +321,20 @@ def _stop_by_summaries(
 
 
 def warm(first: type | None = None) -> float:
-    """Compile (or load from numba's disk cache) every domain's kernel, on a row and a
-    step, ``first``'s domain first (the one a job waits for), then the compaction pass:
-    a sampler does it in the background when its first fast job comes.
+    """Compile (or load from numba's disk cache) every domain's kernel and the
+    compaction pass, ``first``'s domain first (the one a job waits for): a sampler does
+    it in the background when its first fast job comes.
     The seconds it took (0 without numba)."""
     if not compiled_available():
         return 0.0
     start = time.perf_counter()
     for sim_type in sorted(DOMAINS, key=lambda t: t is not first):
+        # One row and one step; the pendulum gets 8 rows and 64 steps, so that some of
+        # its episodes end (all do within ~10 steps) and the compaction pass runs too.
+        rows, horizon = (8, 64) if sim_type is Pendulum else (1, 1)
         sim = sim_type()
-        theta = np.asarray(sim.theta_star, dtype=np.float64)[None, :]
-        mix = PolicyMix((RandomPolicy(sim.n_actions),), (1,))
-        simulate_fast(sim, theta, mix, np.zeros(1, np.uint64), horizon=1, gamma=0.5, compiled=True)
-    live, f64, i64 = np.array([True, False]), np.zeros(2), np.zeros(2, np.int64)
-    rows = (live, i64, f64, i64, ~live, np.zeros(2, np.uint32), np.zeros(2, np.uint32))
-    grids = (np.zeros((2, 2)), np.zeros((2, 2)), np.zeros((0, 2)))
-    _compact_rows(
-        *rows, *grids, *_compacted(live, *rows[1:], *grids), f64.copy(), i64.copy(),
-        np.zeros(2, bool), np.zeros((2, 0)), np.zeros((0, 0)),
-    )  # fmt: skip
+        theta = np.repeat(np.asarray(sim.theta_star, dtype=np.float64)[None, :], rows, axis=0)
+        mix = PolicyMix((RandomPolicy(sim.n_actions),), (rows,))
+        keys = np.zeros(1, np.uint64)
+        simulate_fast(sim, theta, mix, keys, horizon=horizon, gamma=0.5, compiled=True)
     return time.perf_counter() - start

@@ -372,8 +372,8 @@ class Journal:
                 "FROM jobs j LEFT JOIN locks l ON l.job = j.id ORDER BY j.created DESC"
             )
             return [
-                {"id": i, "created": c, "finished": f, "env": _env_of(r),
-                 "engine": _engine_of(r), "tickets": n, "running": _holder(pid, host, started)}
+                {"id": i, "created": c, "finished": f, **_env_and_engine(r), "tickets": n,
+                 "running": _holder(pid, host, started)}
                 for i, c, f, r, n, pid, host, started in cur.fetchall()
             ]  # fmt: skip
         except sqlite3.DatabaseError as exc:
@@ -438,20 +438,16 @@ def _holder(pid, host, started) -> str | None:
     return f"{pid}@{host}" if pid is not None and _lock_alive(pid, host, started) else None
 
 
-def _env_of(run: str) -> object:
+def _env_and_engine(run: str) -> dict[str, object]:
+    """``env`` and ``engine`` of a job's run record, read once (None where unreadable; a
+    job journaled before engines were a setting ran the reference)."""
     try:
-        return json.loads(run).get("env")
+        record = json.loads(run)
+        env, settings = record.get("env"), record.get("settings")
     except (TypeError, ValueError, AttributeError):
-        return None
-
-
-def _engine_of(run: str) -> object:
-    """The job's engine (a job journaled before engines were a setting ran the reference)."""
-    try:
-        settings = json.loads(run).get("settings")
-        return settings.get("engine", "reference") if isinstance(settings, dict) else None
-    except (TypeError, ValueError, AttributeError):
-        return None
+        return {"env": None, "engine": None}
+    engine = settings.get("engine", "reference") if isinstance(settings, dict) else None
+    return {"env": env, "engine": engine}
 
 
 def _checked_tickets(rows: list, job_id: str, p: int, bad: str) -> TicketResults:

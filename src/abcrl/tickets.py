@@ -359,11 +359,11 @@ def compute_tickets(job: TicketJob, k0: int, k1: int) -> TicketResults:
         raise ValueError(f"need 0 ≤ k0 < k1, got [{k0}, {k1})")
     tickets = np.arange(k0, k1, dtype=np.int64)
     proposal = job.proposal
-    if proposal is None and job.engine == "fast" and type(job.prior) is BoxUniform:
-        if tickets.size >= BULK_HEADS_FROM:  # the streams' first numbers without the streams
-            low, high = job.prior.low, job.prior.high
-            theta, keys = box_heads(job.seed, Purpose.TICKET, tickets, low, high)
-            return results_at(job, tickets, theta, keys=keys)
+    bulk = job.engine == "fast" and type(job.prior) is BoxUniform
+    if proposal is None and bulk and tickets.size >= BULK_HEADS_FROM:
+        # the streams' first numbers without the streams
+        theta, keys = box_heads(job.seed, Purpose.TICKET, tickets, job.prior.low, job.prior.high)
+        return results_at(job, tickets, theta, keys=keys)
     if proposal is None:
         streams = [stream(job.seed, Purpose.TICKET, int(k)) for k in tickets]
         theta = np.vstack([job.prior.sample(rng, 1) for rng in streams])

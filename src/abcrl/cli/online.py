@@ -130,7 +130,8 @@ def _new_loop(args: argparse.Namespace) -> tuple[OnlineLoop, dict]:
 def _resumed_loop(args: argparse.Namespace, journal: Journal) -> tuple[OnlineLoop, dict]:
     known = {j["id"] for j in journal.jobs()}
     if options.round_id(args.resume, 1) not in known:
-        loop = options.loop_of(smc_run_of(args.resume))
+        run_id = smc_run_of(args.resume)  # ABC-SMC's generation g ≥ 1: its job
+        loop = options.loop_of(run_id)
         if loop is not None and options.round_id(loop, 1) in known:
             what = "a round of" if args.resume in known else "not a round of"
             raise UsageError(
@@ -140,7 +141,7 @@ def _resumed_loop(args: argparse.Namespace, journal: Journal) -> tuple[OnlineLoo
         if args.resume in known:  # a job of abcrl run
             raise UsageError(
                 f"--resume {args.resume}: that is a job, not a loop; resume it with "
-                f"{options.resume_command('run', smc_run_of(args.resume), args)}"
+                f"{options.resume_command('run', run_id, args)}"
             )
         raise UsageError(f"--resume {args.resume}: no loop of that id in {journal.path}")
     first = journal.load(options.round_id(args.resume, 1))

@@ -180,15 +180,17 @@ class TicketLedger:
         asks so only when the lease would otherwise be refused."""
         room = self._room_total
         if asker is not None and asker not in self._room:
-            stats = self.workers.get(asker)
-            if stats is not None and stats.blocks > 0:
-                room += self.max_leases_per_worker * self.block_size(asker)
+            room += self._room_of(asker)
         return max(self.window, room)
 
-    def _recount(self, worker: str) -> None:
+    def _room_of(self, worker: str) -> int:
+        """Room for ``worker``'s leases in flight, once it has answered one (else 0)."""
         stats = self.workers.get(worker)
-        working = self.holding.get(worker, 0) > 0 and stats is not None and stats.blocks > 0
-        room = self.max_leases_per_worker * self.block_size(worker) if working else 0
+        answered = stats is not None and stats.blocks > 0
+        return self.max_leases_per_worker * self.block_size(worker) if answered else 0
+
+    def _recount(self, worker: str) -> None:
+        room = self._room_of(worker) if self.holding.get(worker, 0) > 0 else 0
         self._room_total += room - self._room.pop(worker, 0)
         if room:
             self._room[worker] = room

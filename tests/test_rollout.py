@@ -124,6 +124,28 @@ def test_transitions_add_up_to_the_utilities():
     assert np.array_equal(tr.next_state[rows[:-1]], tr.state[rows[1:]])
 
 
+def test_recorded_transitions_are_held_about_once_at_the_peak():
+    """Joining the recorded steps frees each field's pieces as it goes, so a plan's
+    rollouts peak near one copy of their transitions, not two."""
+    import tracemalloc
+
+    sim = envs.make("mountain-car")
+    tracemalloc.start()
+    try:
+        ep = episodes_in_model(
+            sim, sim.theta_star_array(), 500, RandomPolicy(3), stream(4, Purpose.PLAN),
+            horizon=459, gamma=0.99, start="uniform", record=True,
+        )  # fmt: skip
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    tr = ep.transitions
+    held = sum(getattr(tr, f).nbytes for f in ("state", "action", "reward", "next_state",
+                                                 "terminal", "episode"))  # fmt: skip
+    assert len(tr) > 100_000
+    assert peak < 1.7 * held, peak / held  # 1.43× here; both copies at once: 2.13×
+
+
 def test_uniform_starts_cover_the_state_box():
     sim = envs.make("mountain-car")
     theta = sim.default_prior().sample(np.random.default_rng(2), 1)[0]

@@ -281,7 +281,7 @@ def simulate(
     transitions = None
     if record:
         if recorded:
-            transitions = Transitions(*(np.concatenate(col) for col in zip(*recorded, strict=True)))
+            transitions = _joined(recorded)
         else:
             d = sim.state_dim
             transitions = Transitions(
@@ -295,6 +295,19 @@ def simulate(
     return Episodes(
         utility, length, terminated, transitions, stopped, feature_sums, end_state=end_state
     )
+
+
+def _joined(recorded: list[tuple[np.ndarray, ...]]) -> Transitions:
+    """The recorded steps as one Transitions, emptying ``recorded``: a field's pieces are
+    freed once it is joined, so the steps are held about once, not twice, at the peak
+    (a mountain-car plan records 40 MB of them)."""
+    columns = [list(col) for col in zip(*recorded, strict=True)]
+    recorded.clear()
+    joined = []
+    for col in columns:
+        joined.append(np.concatenate(col))
+        col.clear()
+    return Transitions(*joined)
 
 
 def stop_groups_now(

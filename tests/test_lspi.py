@@ -306,3 +306,59 @@ def test_policies_judged_side_by_side_get_the_numbers_they_get_alone():
     assert side_by_side(sim, models, linear, 40, lambda: stream(9, Purpose.PLAN, 1), **ev) == alone
     with pytest.raises(ValueError, match="same number of uniforms"):
         side_by_side(sim, models, policies[2:4], 40, lambda: stream(9, Purpose.PLAN), **ev)
+
+
+def _succ_of(basis, next_state):
+    from abcrl.lspi import Successors
+
+    sa = Successors(np.arange(next_state.shape[0]), basis.n_features)
+    sa.keep(basis.features(next_state))
+    return sa
+
+
+def test_greedy_answers_are_the_float64_answers_even_at_near_ties():
+    """LSPI screens greedy answers with a float32 copy of the successors' features; rows
+    its rounding could flip are answered from float64 features, so every answer is the
+    float64 one: here actions 0 and 1 differ by far less than float32 can see, and
+    action 2 ties action 0 exactly (the lowest action wins)."""
+    from abcrl.lspi import _exact_greedy
+
+    basis = RBFBasis(np.array([-1.2, -0.07]), np.array([0.6, 0.07]))
+    s = np.random.default_rng(5).uniform([-1.2, -0.07], [0.6, 0.07], (5000, 2))
+    w = np.random.default_rng(6).normal(size=(3, 17)) * 50
+    w[1] = w[0]
+    w[1, 3] += 1e-9  # ψ_3 ≥ 0: action 1 is above action 0 by less than 1e-9
+    w[2] = w[0]
+    exact = _exact_greedy(basis.features(s), w)
+    screened = _succ_of(basis, s).greedy(basis, s, w)
+    assert np.array_equal(screened, exact)
+    # Action 1 where 1e-9·ψ_3 moves q in float64, else a tie that action 0 wins.
+    assert set(exact.tolist()) == {0, 1}
+    far = np.random.default_rng(7).normal(size=(3, 17)) * 50  # no near-ties
+    assert np.array_equal(
+        _succ_of(basis, s).greedy(basis, s, far), np.argmax(basis.features(s) @ far.T, axis=1)
+    )
+
+
+def test_lspi_keeps_no_float64_features_of_all_its_transitions():
+    """A mountain-car plan's 730,000 transitions had 190 MB of features kept whole; LSPI
+    now keeps a float32 copy of the successors' (a quarter of that) and makes the rest in
+    pieces. Peak Python-traced memory, which does not depend on the machine's load."""
+    import tracemalloc
+
+    n = 200_000
+    rng = np.random.default_rng(0)
+    s = rng.uniform([-1.2, -0.07], [0.6, 0.07], (n, 2))
+    s2 = np.clip(s + rng.normal(0, 0.01, (n, 2)), [-1.2, -0.07], [0.6, 0.07])
+    tr = Transitions(s, rng.integers(0, 3, n), -np.ones(n), s2, rng.random(n) < 0.01,
+                     np.zeros(n, np.int64))  # fmt: skip
+    basis = RBFBasis(np.array([-1.2, -0.07]), np.array([0.6, 0.07]))
+    all_features = 2 * n * basis.n_features * 8  # 54 MB
+    tracemalloc.start()
+    try:
+        res = lspi(tr, basis, 3, LspiSettings(max_iterations=4))
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert res.iterations >= 2
+    assert peak < 0.8 * all_features, peak / 2**20  # kept whole: 1.2×

@@ -12,6 +12,12 @@ transitions that took action a and F'_a those of their successors,
 
 so an iteration costs n·17² flops instead of n·17·51 for dense φ products.
 w solves A w = b (never an explicit inverse).
+
+Memory: features are made in pieces of CHUNK_ROWS rows, when needed, and only a
+float32 copy of the successors' features is kept, to screen the greedy answers
+(:class:`Successors`); the answers are those of the float64 features. A
+mountain-car plan's LSPI peaked at 233 MB above its transitions with every
+feature kept, and at 82 MB so (``python benchmarks/soak.py``: a planner's peak RSS).
 """
 
 from __future__ import annotations
@@ -114,33 +120,31 @@ def _lspi(
             f"got {action.min()} … {action.max()}"
         )
     cont = ~np.asarray(transitions.terminal, dtype=bool)
+    state, next_state = transitions.state, transitions.next_state
 
     a_fixed = settings.ridge * np.eye(n_actions * f)
     b = np.zeros(n_actions * f)
-    # Per action: features of its rows and of their successors, the successors of
-    # terminal transitions zeroed so that they do not bootstrap. Built per block,
-    # never as one big array: fresh memory is slow to touch on this kind of host.
-    blocks: list[tuple[np.ndarray, np.ndarray]] = []
-    for a in range(n_actions):
-        rows = np.flatnonzero(action == a)
-        # Row-major: _move gathers rows, which np.take does 3× faster in C order.
-        fa = np.ascontiguousarray(basis.features(transitions.state[rows]))
-        fn = np.ascontiguousarray(basis.features(transitions.next_state[rows]))
-        fn[~cont[rows]] = 0.0
-        blk = slice(a * f, (a + 1) * f)
-        a_fixed[blk, blk] += fa.T @ fa
-        b[blk] = fa.T @ transitions.reward[rows]
-        blocks.append((fa, fn))
-
     # cross[a][:, block a'] = Σ f(s_i) f(s'_i)ᵀ over the rows of action a whose
     # successor the current policy answers with a'. w = 0 answers 0 everywhere
     # (lowest action on ties); after that only rows whose answer changed are
-    # moved between blocks, so late iterations cost little.
+    # moved between blocks, so late iterations cost little. Terminal successors
+    # do not bootstrap: they add nothing to cross and are never answered.
     cross = [np.zeros((f, n_actions * f)) for _ in range(n_actions)]
-    answers = []
-    for a, (fa, fn) in enumerate(blocks):
-        cross[a][:, :f] = fa.T @ fn
-        answers.append(np.zeros(fa.shape[0], dtype=np.int64))
+    succ: list[Successors] = []
+    for a in range(n_actions):
+        rows = np.flatnonzero(action == a)
+        blk = slice(a * f, (a + 1) * f)
+        sa = Successors(rows[cont[rows]], f)
+        for part in _chunks(rows):
+            fa = basis.features(state[part])
+            fn = basis.features(next_state[part])
+            going = cont[part]
+            fn[~going] = 0.0
+            a_fixed[blk, blk] += fa.T @ fa
+            b[blk] += fa.T @ transitions.reward[part]
+            cross[a][:, :f] += fa.T @ fn
+            sa.keep(fn[going])
+        succ.append(sa)
 
     weights = np.zeros((n_actions, f))
     kept: deque[np.ndarray] = deque(maxlen=settings.select_iterates - 1)  # newest first
@@ -160,34 +164,127 @@ def _lspi(
         if step < settings.tolerance:
             converged = True
             break
-        for a, (fa, fn) in enumerate(blocks):
-            greedy = np.argmax(fn @ weights.T, axis=1)
-            changed = np.flatnonzero(greedy != answers[a])
+        for a, sa in enumerate(succ):
+            greedy = sa.greedy(basis, next_state, weights)
+            changed = np.flatnonzero(greedy != sa.answers)
             if changed.size:
-                _move(cross[a], fa, fn, changed, answers[a][changed], greedy[changed], f)
-                answers[a] = greedy
+                _move(cross[a], basis, state, next_state, sa.rows[changed],
+                      sa.answers[changed], greedy[changed], f)  # fmt: skip
+                sa.answers = greedy
     earlier = tuple(LinearGreedyPolicy(basis, w) for w in kept)
     return LspiResult(LinearGreedyPolicy(basis, weights), iterations, converged, earlier)
 
 
+#: Rows whose float64 features exist at once: LSPI keeps no float64 feature array of all
+#: transitions (a mountain-car plan of 2000 rollouts has 730,000 of them: 190 MB of
+#: features and successors' features, against 47 MB for the float32 copy it keeps).
+#: 2¹⁴ was the fastest of 2¹² … 2¹⁶ there.
+CHUNK_ROWS = 1 << 14
+#: |fl32(x) − x| ≤ 2⁻²⁴|x| + 2⁻¹⁵⁰ for x in float32's range.
+_F32_REL, _F32_ABS = 2.0**-24, 2.0**-150
+
+
+def _chunks(rows: np.ndarray) -> list[np.ndarray]:
+    """``rows`` in consecutive pieces of at most CHUNK_ROWS (fixed by the row count
+    alone, so the sums' order is too)."""
+    return [rows[i : i + CHUNK_ROWS] for i in range(0, rows.size, CHUNK_ROWS)]
+
+
+class Successors:
+    """The non-terminal successors of one action's rows: their transition indices, the
+    policy's current answer at each, and a float32 copy of their features.
+
+    The copy only screens the greedy answer: where the best action's Q beats the
+    others' by more than the copy's rounding could move them, it is the answer of the
+    float64 features; the other rows (near-ties) are answered from float64 features
+    computed afresh, one row at a time in a fixed order, so no answer depends on
+    the float32 copy or on the batch.
+    """
+
+    def __init__(self, rows: np.ndarray, n_features: int) -> None:
+        self.rows = rows
+        self.answers = np.zeros(rows.size, dtype=np.intp)
+        # Fortran order: a piece's transpose is the (f, n) operand of one product.
+        self.features32 = np.empty((rows.size, n_features), dtype=np.float32, order="F")
+        self._filled = 0
+
+    def keep(self, features: np.ndarray) -> None:
+        """Append the next rows' features (in ``rows`` order) to the float32 copy."""
+        self.features32[self._filled : self._filled + features.shape[0]] = features
+        self._filled += features.shape[0]
+
+    def greedy(self, basis: RBFBasis, next_state: np.ndarray, weights: np.ndarray) -> np.ndarray:
+        """argmax_a f(s')ᵀ w_a of the float64 features, lowest action on ties."""
+        n_actions, f = weights.shape
+        answers = np.empty(self.rows.size, dtype=np.intp)
+        biggest = np.abs(weights).max(axis=0)  # S(s') = Σ_j f_j(s') max_a |w_aj| (f ≥ 0)
+        w_and_s = np.vstack([weights, biggest])
+        # |q̃ − q| ≤ (2⁻²⁴ + f·2⁻⁵²)·S + 2⁻¹⁵⁰ Σ_j max_a|w_aj| for each action's q̃ from
+        # the copy; twice that (one action up, one down), with room, separates them.
+        rel = 2.0 * (_F32_REL + (f + 2) * 2.0**-52) * (1 + 1e-6)
+        absolute = 2.0 * _F32_ABS * float(biggest.sum()) * (1 + 1e-6)
+        unsure = []
+        for start in range(0, self.rows.size, CHUNK_ROWS):
+            piece = self.features32[start : start + CHUNK_ROWS]
+            q = w_and_s @ piece.T.astype(np.float64)  # (actions + 1, n): rows contiguous
+            best, top, second = _top_two(q[:n_actions])
+            answers[start : start + best.size] = best
+            # NaN and ∞ fail the test and are answered from float64 features.
+            sure = top - second > rel * q[n_actions] + absolute
+            unsure.append(start + np.flatnonzero(~sure))
+        for part in _chunks(np.concatenate(unsure) if unsure else np.empty(0, np.intp)):
+            answers[part] = _exact_greedy(basis.features(next_state[self.rows[part]]), weights)
+        return answers
+
+
+def _top_two(q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per column of ``q`` (actions, n): a best row, its value and the runner-up's, in
+    ufuncs over whole rows (numpy reduces short rows slowly). The best row is only
+    right where it is unique, which is all the caller trusts it for."""
+    top, second, low = q[0].copy(), np.full(q.shape[1], -np.inf), np.empty(q.shape[1])
+    for a in range(1, q.shape[0]):
+        np.maximum(second, np.minimum(top, q[a], out=low), out=second)
+        np.maximum(top, q[a], out=top)
+    best = np.zeros(q.shape[1], dtype=np.intp)
+    for a in range(1, q.shape[0]):
+        best += (q[a] == top) * a
+    return best, top, second
+
+
+def _exact_greedy(features: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """argmax_a Σ_j f_j w_aj, summed in j order for each row alone (no BLAS: its
+    rounding may depend on how many rows it is given)."""
+    q = features[:, :1] * weights[:, 0]
+    for j in range(1, weights.shape[1]):
+        q += features[:, j : j + 1] * weights[:, j]
+    return np.argmax(q, axis=1)
+
+
 def _move(
     cross: np.ndarray,
-    fa: np.ndarray,
-    fn: np.ndarray,
-    changed: np.ndarray,
+    basis: RBFBasis,
+    state: np.ndarray,
+    next_state: np.ndarray,
+    rows: np.ndarray,
     old: np.ndarray,
     new: np.ndarray,
     f: int,
 ) -> None:
     """Move the changed rows' f(s) f(s')ᵀ terms from their old answer's block to their new one.
 
-    One product per (old, new) pair: each row is gathered and multiplied once.
+    The rows are sorted by (old, new) pair, so that each pair's rows are consecutive in
+    features made for them in pieces: one product per pair and piece.
     """
     n_actions = cross.shape[1] // f
     pair = old * n_actions + new
-    for p in np.unique(pair):
-        rows = changed[pair == p]
-        delta = np.take(fa, rows, axis=0).T @ np.take(fn, rows, axis=0)
-        a_old, a_new = divmod(int(p), n_actions)
-        cross[:, a_old * f : (a_old + 1) * f] -= delta
-        cross[:, a_new * f : (a_new + 1) * f] += delta
+    order = np.argsort(pair, kind="stable")
+    rows, pair = rows[order], pair[order]
+    for start in range(0, rows.size, CHUNK_ROWS):
+        part, pp = rows[start : start + CHUNK_ROWS], pair[start : start + CHUNK_ROWS]
+        fa, fn = basis.features(state[part]), basis.features(next_state[part])
+        edges = np.flatnonzero(np.diff(pp)) + 1
+        for lo, hi in zip(np.r_[0, edges], np.r_[edges, pp.size], strict=True):
+            delta = fa[lo:hi].T @ fn[lo:hi]
+            a_old, a_new = divmod(int(pp[lo]), n_actions)
+            cross[:, a_old * f : (a_old + 1) * f] -= delta
+            cross[:, a_new * f : (a_new + 1) * f] += delta

@@ -47,6 +47,23 @@ def test_the_rollout_accumulates_what_the_recorded_states_give(env):
     np.testing.assert_allclose(summed.feature_sums[:, 0], 1 - 0.99 ** summed.length.astype(float))
 
 
+def test_a_logs_feature_sums_are_the_same_made_in_pieces(monkeypatch):
+    """The observed episodes' sums are made a piece of rows at a time (a whole log's
+    features at once held 50 MB for Fig. 3): the same bits for any piece size."""
+    import abcrl.statistics
+
+    sim = envs.make("mountain-car")
+    basis = RBFBasis(*sim.state_bounds(sim.theta_star_array()), 4)
+    theta = np.tile(sim.theta_star_array(), (40, 1))
+    rngs = [np.random.default_rng(k) for k in range(4)]
+    tr = simulate(sim, theta, RandomPolicy(3), rngs, record=True, horizon=459,
+                  gamma=0.99).transitions  # fmt: skip
+    whole = feature_expectations(tr, 40, basis, 0.99)
+    monkeypatch.setattr(abcrl.statistics, "FEATURE_ROWS", 1000)
+    assert len(tr) > 5000
+    assert np.array_equal(feature_expectations(tr, 40, basis, 0.99), whole)
+
+
 def test_the_distance_is_the_weighted_norm_and_unmoved_coordinates_drop_out():
     basis = RBFBasis([0.0], [1.0], 1)  # [1, ψ]: with the utility, 3 coordinates
     pilot = np.array([[1.0, 0.5, 0.2], [3.0, 0.5, 0.4]])  # the constant feature never moves

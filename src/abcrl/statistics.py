@@ -86,15 +86,27 @@ class UtilityStatistic:
 
 
 def feature_expectations(transitions, n_episodes: int, basis: RBFBasis, gamma: float) -> np.ndarray:
-    """Per episode, (1 − γ) Σ_t γ^t ψ(s_t), from transitions recorded in step order."""
+    """Per episode, (1 − γ) Σ_t γ^t ψ(s_t), from transitions recorded in step order.
+
+    Summed in step order, in pieces of FEATURE_ROWS rows: the same sums as in one piece
+    (np.add.at adds row by row), without the features of a whole log at once (50 MB
+    for the 360,000 states of Fig. 3's N_dat 1000).
+    """
     order = np.argsort(transitions.episode, kind="stable")
     ep = transitions.episode[order]
     starts = np.r_[0, np.flatnonzero(np.diff(ep)) + 1] if ep.size else np.zeros(0, np.int64)
     t = np.arange(ep.size) - np.repeat(starts, np.diff(np.r_[starts, ep.size]))
-    weighted = basis.features(transitions.state[order]) * ((1 - gamma) * gamma**t)[:, None]
     out = np.zeros((n_episodes, basis.n_features))
-    np.add.at(out, ep, weighted)
+    for lo in range(0, ep.size, FEATURE_ROWS):
+        part = slice(lo, lo + FEATURE_ROWS)
+        weighted = basis.features(transitions.state[order[part]])
+        weighted *= ((1 - gamma) * gamma ** t[part])[:, None]
+        np.add.at(out, ep[part], weighted)
     return out
+
+
+#: Rows whose features :func:`feature_expectations` makes at once.
+FEATURE_ROWS = 1 << 15
 
 
 def end_states(transitions, n_episodes: int, state_dim: int) -> np.ndarray:

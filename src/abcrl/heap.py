@@ -2,7 +2,8 @@
 
 glibc gives every block over 32 MiB its own mapping and unmaps it when freed, and it
 hands the top of the heap back to the system. A plan's features (about 400 MB for a
-mountain-car plan of 2000 rollouts) were therefore faulted in afresh by every plan.
+mountain-car plan of 2000 rollouts, when LSPI still kept them all; abcrl.lspi now holds
+about 80 MB) were therefore faulted in afresh by every plan.
 On a 2-core virtual machine, where a page fault costs far more than on bare metal,
 a warm planner took 3.4 s a plan after a few seconds idle, and 0.5 s with the memory
 kept (``python benchmarks/heap.py``). abcrl's processes are long-lived and allocate

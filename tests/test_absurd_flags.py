@@ -138,6 +138,9 @@ def test_the_other_commands_refuse_the_same_quantities(args, named, tmp_path):
     [
         ("[evaluation]\nepisodes = 100000000\n", "eval_episodes × eval_horizon"),
         ("[abc]\nepsilon = 1.0\nmax_rounds = 1100\nn_sam = 1\n", "2^(max_rounds"),
+        # 3 × 4097 weights; 918,000 transitions × 1025 features (a 3.8 GB float32 copy)
+        ("[lspi]\nrbf_per_dim = 64\n", "LSPI's weights, actions × (1 + K^D) = 3 × 4097"),
+        ("[lspi]\nrbf_per_dim = 32\n", "LSPI's cells, N_rol × H × (1 + K^D) = 918,000 × 1025"),
     ],
 )
 def test_a_job_file_with_absurd_values_is_refused(table, named, tmp_path):

@@ -362,3 +362,14 @@ def test_lspi_keeps_no_float64_features_of_all_its_transitions():
         tracemalloc.stop()
     assert res.iterations >= 2
     assert peak < 0.8 * all_features, peak / 2**20  # kept whole: 1.2×
+
+
+def test_lspi_refuses_a_basis_too_large_for_its_limits():
+    """A 64-per-dimension grid on a 2-D state has 4097 features per action: A would be
+    12,291² (1.2 GB) and each iteration a solve of that size."""
+    basis = RBFBasis(np.array([-0.5, -0.5]), np.array([4.5, 4.5]), k=64)
+    c = chain_transitions()
+    two_d = np.hstack([c.state, c.state]), np.hstack([c.next_state, c.next_state])
+    tr = Transitions(two_d[0], c.action, c.reward, two_d[1], c.terminal, c.episode)
+    with pytest.raises(ValueError, match=r"LSPI's weights, actions × \(1 \+ K\^D\) = 3 × 4097"):
+        lspi(tr, basis, 3)

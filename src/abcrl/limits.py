@@ -32,6 +32,13 @@ MAX_GRID_TABLE = 1 << 20
 #: Values in a job's logged policies' plain forms (a grid policy's Q table, LSPI's
 #: weights): the job spec carries them, ~9 bytes each, under MAX_MESSAGE_BYTES.
 MAX_LOGGED_VALUES = 1_000_000
+#: LSPI's weights, actions × (1 + K^D) [3 × 17]: A is their square (8 bytes each, 134
+#: MB at the limit) and each iteration solves it (~2·10¹⁰ flops at the limit).
+MAX_LSPI_WEIGHTS = 4096
+#: LSPI's transitions × features, N_rol × H × (1 + K^D) [2000 × 459 × 17]: it keeps a
+#: float32 copy of the successors' features (4 bytes a cell, 2 GiB at the limit) and
+#: makes the features again in every iteration's changed rows.
+MAX_LSPI_CELLS = 1 << 29
 #: Models one plan may pool (--plan-models K): each is simulated in the plan.
 MAX_PLAN_MODELS = 64
 #: Transitions of the observed data, N_dat × H [100 × 459]: recorded and fitted by
@@ -84,6 +91,19 @@ def check_job_size(*, n_trj: int, horizon: int, n_sam: int, max_rounds: int, n_r
     ):
         if value > limit:
             raise ValueError(f"{what} = {value:,} exceeds the limit of {limit:,}")
+
+
+def check_lspi_size(what: str, transitions: int, n_features: int, n_actions: int) -> None:
+    """ValueError naming the product too large for LSPI: ``transitions`` (at most) of
+    ``what`` with ``n_features`` = 1 + K^D features per action."""
+    for name, value, limit, fix in (
+        (f"LSPI's weights, actions × (1 + K^D) = {n_actions} × {n_features}",
+         n_actions * n_features, MAX_LSPI_WEIGHTS, "a smaller lspi.rbf_per_dim (K)"),
+        (f"LSPI's cells, {what} × (1 + K^D) = {transitions:,} × {n_features}",
+         transitions * n_features, MAX_LSPI_CELLS, f"a smaller lspi.rbf_per_dim (K) or {what}"),
+    ):  # fmt: skip
+        if value > limit:
+            raise ValueError(f"{name} = {value:,} exceeds the limit of {limit:,}: use {fix}")
 
 
 #: Simulated steps a plan's rollouts may take, N_rol × H × substeps [2000 × 459 × 20].

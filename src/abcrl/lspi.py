@@ -31,6 +31,7 @@ import numpy as np
 from abcrl.basis import RBFBasis
 from abcrl.blas import one_thread
 from abcrl.checks import check_int, check_real
+from abcrl.limits import check_lspi_size
 from abcrl.policies import LinearGreedyPolicy
 from abcrl.rollout import Transitions
 
@@ -112,6 +113,7 @@ def _lspi(
     should_stop: Callable[[], bool] | None,
 ) -> LspiResult:
     f = basis.n_features
+    check_lspi_size("transitions", len(transitions), f, n_actions)
     gamma = settings.gamma
     action = np.asarray(transitions.action)
     if action.size and (action.min() < 0 or action.max() >= n_actions):

@@ -18,7 +18,7 @@ import numpy as np
 from abcrl.basis import RBFBasis
 from abcrl.envs.base import Simulator
 from abcrl.fqi import FqiResult, FqiSettings, fqi
-from abcrl.limits import MAX_PLAN_STEPS, check_simulated_work
+from abcrl.limits import MAX_PLAN_STEPS, check_lspi_size, check_simulated_work
 from abcrl.lspi import LspiResult, LspiSettings, lspi
 from abcrl.policies import Policy, RandomPolicy
 from abcrl.policy_mix import PolicyPerGroup
@@ -87,6 +87,8 @@ def plan(
     ``should_stop`` is asked between LSPI iterations; when it says so the plan ends with
     PlanCancelled (a planner whose requester has given up stops computing).
     """
+    check_lspi_size("N_rol × H", n_rol * horizon, 1 + settings.rbf_per_dim**sim.state_dim,
+                    sim.n_actions)  # fmt: skip
     models, rollouts = _rollouts(sim, theta, n_rol=n_rol, horizon=horizon, seed=seed,
                                  gamma=settings.gamma)  # fmt: skip
     low, high = sim.state_bounds(models)

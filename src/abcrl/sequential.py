@@ -27,6 +27,7 @@ from abcrl.limits import (
     check_data_size,
     check_job_size,
     check_judge_size,
+    check_lspi_size,
 )
 from abcrl.lspi import LspiSettings
 from abcrl.plain import from_plain, to_plain
@@ -191,6 +192,9 @@ class SolveSettings:
         which check their own dependencies)."""
         if self.sampler == "smc":
             self.smc.check_size(sim.n_params)
+        n_features = 1 + self.lspi.rbf_per_dim**sim.state_dim
+        if self.planner == "lspi":
+            check_lspi_size("N_rol × H", self.n_rol * self.horizon, n_features, sim.n_actions)
         if self.planner == "value-iteration":
             low, high = (prior or sim.default_prior()).support()
             cost = sim.step_cost(np.asarray(low), np.asarray(high))

@@ -73,8 +73,9 @@ def _chunk(state, ret, steps, live, ended, hi, lo, salts, discs, theta, n_action
     """chunk_numpy compiled: blocks of rows in lockstep, the same numbers.
 
     A block works on slices, in loops from 0, with each step's salt and discount read
-    before the loop over rows, four (or two) steps of a row at a time (one at a time
-    with features, whose sums come between): the form LLVM vectorises and keeps in
+    before the loop over rows, four steps of a row at a time (one at a time with
+    features, whose sums come between, and for a chunk's last steps short of four: the
+    horizon's 459 = 28 · 16 + 11 leaves 11): the form LLVM vectorises and keeps in
     registers (otherwise it cannot prove the stores independent of the loads and stays
     scalar, at a third of the speed).
     """
@@ -112,20 +113,6 @@ def _chunk(state, ret, steps, live, ended, hi, lo, salts, discs, theta, n_action
                         a0, a1, a2, a3, a4, a5, a6,
                     )  # fmt: skip
                 t += 4
-                continue
-            if not sums.shape[0] and t + 2 <= discs.size:  # two steps, no stores between
-                s0, s1, d0, d1 = salts[t], salts[t + 1], discs[t], discs[t + 1]
-                for i in range(e - b):
-                    a0, a1, a2, a3, a4, a5, a6 = t0[i], t1[i], t2[i], t3[i], t4[i], t5[i], t6[i]
-                    xi, vi, ri, ki, ei, li = advance(
-                        x[i], v[i], r[i], k[i], lv[i], en[i], h[i], lw[i], s0, d0, n_actions,
-                        a0, a1, a2, a3, a4, a5, a6,
-                    )  # fmt: skip
-                    x[i], v[i], r[i], k[i], en[i], lv[i] = advance(
-                        xi, vi, ri, ki, li, ei, h[i], lw[i], s1, d1, n_actions,
-                        a0, a1, a2, a3, a4, a5, a6,
-                    )  # fmt: skip
-                t += 2
                 continue
             if sums.shape[0]:  # the ψ sums of the state the step starts from
                 accumulate_block(sums, x, v, lv, fw[t], centres, inv_beta, f0, f1, b, e - b)

@@ -310,9 +310,9 @@ def test_early_rejection_with_features_stops_only_tickets_proven_far(policies):
 
 
 def test_a_fast_job_that_never_had_a_result_says_its_samplers_may_be_compiling():
-    from abcrl.services.coordinator.job import _compile_hint
+    from abcrl.services.coordinator.job import compile_hint
 
     job = fast_job("pendulum")
-    assert "compiles its kernels" in _compile_hint(job, 0)
-    assert _compile_hint(job, 3) == ""  # results came: a compile is not why it stopped
-    assert _compile_hint(replace(job, engine="reference"), 0) == ""
+    assert "compiles its kernels" in compile_hint(job, 0)
+    assert compile_hint(job, 3) == ""  # results came: a compile is not why it stopped
+    assert compile_hint(replace(job, engine="reference"), 0) == ""

@@ -42,7 +42,7 @@ __all__ = ["ClusterJob", "JobCancelled", "JobRefused", "JobTimeout", "Progress"]
 BATCH = 512
 
 
-def _compile_hint(job: TicketJob, results_in: int) -> str:
+def compile_hint(job: TicketJob, results_in: int) -> str:
     """What may explain a fast-engine job that never had a result: a sampler's first
     compile."""
     if job.engine != "fast" or results_in:
@@ -192,7 +192,7 @@ class ClusterJob:
                         raise JobTimeout(
                             f"no ticket result for {self.timeout:g} s although {len(able)} "
                             f"sampler(s) are alive (job {job})"
-                            + _compile_hint(self.job, self.ledger.results_in)
+                            + compile_hint(self.job, self.ledger.results_in)
                         )
                 else:
                     wait.none(now, lambda: f"no sampler alive for {self.timeout:g} s (job {job})")

@@ -316,3 +316,23 @@ def test_a_fast_job_that_never_had_a_result_says_its_samplers_may_be_compiling()
     assert "compiles its kernels" in compile_hint(job, 0)
     assert compile_hint(job, 3) == ""  # results came: a compile is not why it stopped
     assert compile_hint(replace(job, engine="reference"), 0) == ""
+
+
+def test_the_kernel_cache_is_named_by_every_kernel_source(tmp_path, monkeypatch):
+    """numba's cache checks only the compiled function's own file: after an edit to a
+    formula inlined from another file it loaded the old machine code (the kernels then
+    disagreed with numpy). The cache folder is named by a digest of all of them."""
+    import shutil
+
+    from abcrl.kernels import jit
+
+    kernels = Path(jit.__file__).parent
+    copy = tmp_path / "kernels"
+    shutil.copytree(kernels, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    assert jit.sources_digest(copy) == jit.sources_digest()
+    features = copy / "features.py"
+    features.write_text(features.read_text().replace("-0.5)", "-0.25)"))
+    assert jit.sources_digest(copy) != jit.sources_digest()
+    assert jit.cache_dir("/given") == f"/given/kernels-{jit.sources_digest()}"
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    assert jit.cache_dir("") == str(tmp_path / "abcrl" / f"kernels-{jit.sources_digest()}")

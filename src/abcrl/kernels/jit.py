@@ -10,14 +10,21 @@ bits: tests/test_fast_engine.py checks it row for row.
 numba is imported, and the kernels compiled (about 20 s, then cached on disk), on
 the first compiled call only: a process that never runs the fast engine does not
 pay for it.
+
+The disk cache is a folder named by a digest of every source file of this package
+(:func:`cache_dir`): numba checks only the file of the function it compiled, so a
+change to a formula inlined from another file (an upgrade, an edit) would otherwise
+load the old machine code, and the kernels would no longer give numpy's numbers.
 """
 
 from __future__ import annotations
 
+import hashlib
 import importlib.util
 import os
 import threading
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -58,10 +65,33 @@ class Kernel:
             with _LOCK:
                 if self._compiled is None:
                     numba = _numba()
-                    self._compiled = numba.njit(error_model="numpy", cache=True, nogil=True)(
-                        self.fn
-                    )
+                    given = numba.config.CACHE_DIR  # numba places the cache when it wraps
+                    numba.config.CACHE_DIR = cache_dir(given)
+                    try:
+                        self._compiled = numba.njit(error_model="numpy", cache=True, nogil=True)(
+                            self.fn
+                        )
+                    finally:
+                        numba.config.CACHE_DIR = given
         return self._compiled(*args)
+
+
+def sources_digest(folder: Path = Path(__file__).parent) -> str:
+    """A digest of the kernels' sources (every .py file of ``folder``)."""
+    h = hashlib.sha256()
+    for path in sorted(folder.glob("*.py")):
+        h.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
+    return h.hexdigest()[:16]
+
+
+def cache_dir(given: str = "") -> str:
+    """Where the compiled kernels are cached: ``kernels-DIGEST`` under NUMBA_CACHE_DIR
+    (``given``) or else the user's cache folder ($XDG_CACHE_HOME or ~/.cache)/abcrl."""
+    base = given or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"),
+        "abcrl",
+    )
+    return os.path.join(base, f"kernels-{sources_digest()}")
 
 
 def kernel(fn: Callable[..., Any]) -> Kernel:

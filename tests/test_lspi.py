@@ -373,3 +373,28 @@ def test_lspi_refuses_a_basis_too_large_for_its_limits():
     tr = Transitions(two_d[0], c.action, c.reward, two_d[1], c.terminal, c.episode)
     with pytest.raises(ValueError, match=r"LSPI's weights, actions × \(1 \+ K\^D\) = 3 × 4097"):
         lspi(tr, basis, 3)
+
+
+def test_subnormal_weights_get_the_float64_answer():
+    """Weights near 2⁻¹⁰⁷⁴ make float64's own products underflow: a one-ulp gap from the
+    float32 copy is no proof (found by a helper's attack)."""
+    from abcrl.lspi import _exact_greedy
+
+    basis = RBFBasis(np.array([-1.0]), np.array([1.0]), k=4)
+    s = np.array([[-0.45564750061774034]])  # ψ_1 = 0.5000000147 (float32: 0.5)
+    w = np.zeros((2, 5))
+    w[0, 1] = w[1, 0] = 2.0**-1074
+    assert (
+        _succ_of(basis, s).greedy(basis, s, w).tolist()
+        == _exact_greedy(basis.features(s), w).tolist()
+    )
+
+
+def test_the_lspi_baseline_on_the_data_is_checked_before_any_work():
+    """LSPI on the observed episodes has the same limits as the planner's (found by a
+    helper: it failed with a traceback after the whole ABC run)."""
+    from abcrl.sequential import SolveSettings
+
+    settings = SolveSettings(n_dat=6000, n_rol=100, lspi=LspiSettings(rbf_per_dim=16))
+    with pytest.raises(ValueError, match=r"LSPI's cells, N_dat × H × \(1 \+ K\^D\) = 2,754,000"):
+        settings.check_planning(envs.make("mountain-car"))

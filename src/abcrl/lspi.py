@@ -221,10 +221,11 @@ class Successors:
         answers = np.empty(self.rows.size, dtype=np.intp)
         biggest = np.abs(weights).max(axis=0)  # S(s') = Σ_j f_j(s') max_a |w_aj| (f ≥ 0)
         w_and_s = np.vstack([weights, biggest])
-        # |q̃ − q| ≤ (2⁻²⁴ + f·2⁻⁵²)·S + 2⁻¹⁵⁰ Σ_j max_a|w_aj| for each action's q̃ from
-        # the copy; twice that (one action up, one down), with room, separates them.
+        # |q̃ − q| ≤ (2⁻²⁴ + f·2⁻⁵²)·S + 2⁻¹⁵⁰ Σ_j max_a|w_aj| + f·2⁻¹⁰⁷⁴ (float64's
+        # products underflowing) for each action's q̃ from the copy; twice that (one
+        # action up, one down), with room, separates them.
         rel = 2.0 * (_F32_REL + (f + 2) * 2.0**-52) * (1 + 1e-6)
-        absolute = 2.0 * _F32_ABS * float(biggest.sum()) * (1 + 1e-6)
+        absolute = 2.0 * (_F32_ABS * float(biggest.sum()) * (1 + 1e-6) + (f + 2) * 2.0**-1074)
         unsure = []
         for start in range(0, self.rows.size, CHUNK_ROWS):
             piece = self.features32[start : start + CHUNK_ROWS]

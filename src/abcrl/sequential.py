@@ -193,6 +193,8 @@ class SolveSettings:
         if self.sampler == "smc":
             self.smc.check_size(sim.n_params)
         n_features = 1 + self.lspi.rbf_per_dim**sim.state_dim
+        # the LSPI baseline on the observed data, whatever the planner
+        check_lspi_size("N_dat × H", self.n_dat * self.horizon, n_features, sim.n_actions)
         if self.planner == "lspi":
             check_lspi_size("N_rol × H", self.n_rol * self.horizon, n_features, sim.n_actions)
         if self.planner == "value-iteration":

@@ -86,12 +86,14 @@ def sources_digest(folder: Path = Path(__file__).parent) -> str:
 
 def cache_dir(given: str = "") -> str:
     """Where the compiled kernels are cached: ``kernels-DIGEST`` under NUMBA_CACHE_DIR
-    (``given``) or else the user's cache folder ($XDG_CACHE_HOME or ~/.cache)/abcrl."""
-    base = given or os.path.join(
-        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"),
-        "abcrl",
+    (``given``) or else the user's cache folder ($XDG_CACHE_HOME or ~/.cache)/abcrl.
+    Without either (no home), "": numba's own choice."""
+    home = os.path.expanduser("~")
+    user = os.environ.get("XDG_CACHE_HOME") or (
+        os.path.join(home, ".cache") if os.path.isabs(home) else ""
     )
-    return os.path.join(base, f"kernels-{sources_digest()}")
+    base = given or (os.path.join(user, "abcrl") if user else "")
+    return os.path.join(base, f"kernels-{sources_digest()}") if base else ""
 
 
 def kernel(fn: Callable[..., Any]) -> Kernel:

@@ -112,7 +112,7 @@ def main() -> None:
         stop_all(list(procs.values()))
 
     print(f"{args.jobs} jobs in {wall:.0f} s ({wall / args.jobs:.2f} s a job)")
-    base = 50 if 50 in marks else min(marks)
+    base = 50 if 50 in marks and args.jobs >= 100 else min(marks)
     late = sorted(k for k in marks if k >= base)
     print(
         f"{'process':12s} {'cold':>7s} {'job 1':>7s} {f'job {base}':>8s} {'end':>7s} "
@@ -127,7 +127,11 @@ def main() -> None:
             f"{n:12s} {cold[n]:7.1f} {marks[1][n]:7.1f} {marks[base][n]:8.1f} {end[n]:7.1f} "
             f"{growth:7.1f} % {slope:13.2f}"
         )
-    print(f"largest growth from job {base}: {worst:.1f} % (target < 10 %)")
+    if base == 50:
+        print(f"largest growth from job {base}: {worst:.1f} % (target < 10 %)")
+    else:  # memory grows over the first tens of jobs: judged from job 50 on
+        print(f"largest growth from job {base}: {worst:.1f} % (not judged: the target, "
+              "< 10 % from job 50 to the end, needs --jobs ≥ 100)")  # fmt: skip
     print(f"failures: {len(failures)}; answers differing from solve: {mismatches}/{args.check}")
     if fig3 is not None:
         print(f"Fig. 3 job (mountain car, N_dat {args.fig3_ndat}, features): {fig3[0]:.0f} s, "

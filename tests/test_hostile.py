@@ -17,6 +17,7 @@ from test_net import json_like, result_msg
 
 from abcrl import envs
 from abcrl.basis import RBFBasis
+from abcrl.code_id import code_id
 from abcrl.net.codec import ProtocolError, encode_array
 from abcrl.net.jobspec import job_to_wire
 from abcrl.net.messages import SCHEMAS, decode
@@ -47,6 +48,7 @@ def valid_messages() -> dict[str, dict]:
             "horizon": 20,
             "seed": 1,
             "lspi": {**lspi, "rbf_per_dim": 4, "select_episodes": 0},
+            "code": code_id(),
         },
         "plan_reply": {
             "job": "job-1",

@@ -16,6 +16,7 @@ import zenoh
 from cluster import ABCRL, LONG_JOB, PLAN_JOB, SMALL, Cluster, Proc, same_answer, solve
 
 from abcrl import envs
+from abcrl.code_id import code_id
 from abcrl.net import keys
 from abcrl.net.jobspec import job_to_wire
 from abcrl.net.messages import decode, encode
@@ -114,6 +115,7 @@ def _plan_request(theta: list[float], job: str = "job-attack") -> bytes:
             "rbf_per_dim": 4,
             "select_episodes": 0,
         },
+        "code": code_id(),
     }
     return encode("plan_request", body)
 

@@ -18,6 +18,7 @@ import numpy as np
 import zenoh
 
 from abcrl import envs
+from abcrl.code_id import code_id
 from abcrl.files.datafile import check_policy
 from abcrl.fqi import FqiSettings
 from abcrl.lspi import LspiSettings
@@ -76,6 +77,7 @@ def plan_request(
         "grid": to_plain(grid),
         "fqi": to_plain(fqi),
         "deadline": min(float(plan_timeout), 86_400.0),
+        "code": code_id(),  # a planner running other code refuses the plan
     }
     if models.shape[0] > 1:
         body["models"] = models

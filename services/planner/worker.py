@@ -22,6 +22,7 @@ import time
 import zenoh
 
 from abcrl import envs
+from abcrl.code_id import mismatch
 from abcrl.fqi import FqiSettings
 from abcrl.lspi import LspiSettings, PlanCancelled
 from abcrl.net import keys
@@ -105,6 +106,7 @@ class Planner(Worker):
             _, req = decode(payload_bytes(query), "plan_request")
             if keys.name_of(query.key_expr) != req["job"]:
                 raise ProtocolError("job", "job id in key and payload differ")
+
             sim = envs.make(req["simulator"], self.allow, req.get("simulator_config"))
             if req["theta"].shape != (sim.n_params,):
                 raise ProtocolError(
@@ -127,6 +129,11 @@ class Planner(Worker):
             query.reply_err(f"refused: {exc}".encode())
             return
         job = req["job"]
+        other = mismatch(req["code"], "planner")
+        if other is not None:  # its plan would not be the one solve makes
+            self.log.error("refusing job %s: %s", job, other)
+            query.reply_err(f"{PLAN_NOT_ALLOWED} {other}".encode())
+            return
         deadline = received + req.get("deadline", DEFAULT_DEADLINE)
         if self._abandoned(job, received, deadline):
             self.drop("abandoned", f"plan for job {job} no longer awaited; not started")

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 import zenoh
 
 from abcrl.allow import BUILT_INS, Allow, NotAllowed
+from abcrl.code_id import mismatch
 from abcrl.kernels.engine import warm as warm_kernels
 from abcrl.net import keys
 from abcrl.net.codec import ProtocolError
@@ -294,6 +295,10 @@ class Sampler(Worker):
             return False
         except (Exception, SystemExit, GeneratorExit) as exc:  # a user's simulator: this job only
             self._refuse(job_id, state, f"cannot build the job: {type(exc).__name__}: {exc}")
+            return False
+        other = mismatch(spec["code"], "sampler")
+        if other is not None:  # its tickets would not be the coordinator's
+            self._refuse(job_id, state, other)
             return False
         if state.job.engine == "fast" and not self._warming:  # in the background: the
             self._warming = True  # leases wait for the compile only if they come first

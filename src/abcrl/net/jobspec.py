@@ -8,6 +8,7 @@ from __future__ import annotations
 from abcrl import envs
 from abcrl.allow import NotAllowed
 from abcrl.basis import RBFBasis
+from abcrl.code_id import code_id
 from abcrl.net.codec import ProtocolError, encode_array
 from abcrl.policies import policy_from_dict
 from abcrl.priors import prior_from_spec
@@ -39,6 +40,7 @@ def job_to_wire(job_id: str, job: TicketJob) -> dict:
         "seed": job.seed,
         "geometric": bool(job.geometric),
         "engine": job.engine,
+        "code": code_id(),  # a sampler running other code refuses the job
     }
     config = envs.config_of(job.simulator)
     if config is not None:

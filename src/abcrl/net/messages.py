@@ -98,6 +98,8 @@ _sim = text(128, SIMULATOR)
 _count = integer(1, 10**9)
 _ticket = integer(0, 2**62)
 _seed = integer(0, MAX_SEED)
+#: abcrl.code_id: which code computes the numbers
+_code = text(64, r"[0-9a-f]{1,64}")
 _gamma = number(0.0, 1.0, open_lo=True, open_hi=True)
 _numbers = listof(number(), MAX_PARAMS)
 
@@ -201,6 +203,7 @@ SCHEMAS: dict[str, Validator] = {
             "seed": _seed,
             "geometric": boolean(),
             "engine": one_of(*ENGINES),
+            "code": _code,
         },
         optional={
             "early_rejection": mapping(
@@ -287,6 +290,7 @@ SCHEMAS: dict[str, Validator] = {
             "seed": _seed,
             # LspiSettings' fields, whatever they are; the planner's LspiSettings checks them
             "lspi": settings(LspiSettings),
+            "code": _code,
         },
     ),
     "plan_reply": mapping(

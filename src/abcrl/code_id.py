@@ -1,0 +1,58 @@
+"""Which code computes the numbers: a digest of abcrl's sources and numpy's version.
+
+A ticket's result and a plan are pure functions of the job and of the code that
+computes them. Two workers running different code (a host upgraded before the
+others, an edited checkout, another numpy, whose ufuncs may round differently)
+give other numbers for the same ticket, and a cluster that took results from both
+would mix two versions' answers without a sign. So job specs and plan requests
+carry the coordinator's code id: a sampler or planner with another one refuses the
+job and says both, and a journal written by other code is not resumed (its job
+spec differs from the one rebuilt).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+from functools import cache
+from pathlib import Path
+
+import numpy as np
+
+#: Hex digits of the digest that travel.
+LENGTH = 16
+
+
+@cache
+def code_id() -> str:
+    """This process's code id (computed once: the sources as they were first read)."""
+    h = hashlib.sha256(f"numpy {np.__version__}\0".encode())
+    for root in _source_roots():
+        for path in sorted(root.rglob("*.py")):
+            if "__pycache__" in path.parts:
+                continue
+            h.update(path.relative_to(root).as_posix().encode() + b"\0")
+            h.update(path.read_bytes() + b"\0")
+    return h.hexdigest()[:LENGTH]
+
+
+def _source_roots() -> list[Path]:
+    """abcrl's package folders: its own and the services' (installed as abcrl.services,
+    found without importing them)."""
+    roots = [Path(__file__).resolve().parent]
+    spec = importlib.util.find_spec("abcrl.services")
+    if spec is not None and spec.submodule_search_locations:
+        roots += [Path(p).resolve() for p in spec.submodule_search_locations]
+    return roots
+
+
+def mismatch(theirs: str, role: str) -> str | None:
+    """Why this ``role`` refuses work specified by code ``theirs`` (None: the same)."""
+    ours = code_id()
+    if theirs == ours:
+        return None
+    return (
+        f"the coordinator runs abcrl code {theirs}, this {role} {ours} (another abcrl or "
+        "numpy version, or edited sources): its numbers would differ; run the same abcrl "
+        "on every host"
+    )

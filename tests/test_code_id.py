@@ -1,0 +1,83 @@
+"""Workers running other abcrl code refuse a job rather than mix their numbers into it."""
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from cluster import ABCRL, Cluster, same_answer
+
+import abcrl
+import abcrl.services
+from abcrl.code_id import code_id, mismatch
+
+JOB = ["--env", "pendulum", "--ndat", "10", "--statistic", "utility", "--nsam", "100"]
+JOB += ["--nrol", "200", "--eval-episodes", "30", "--seed", "3"]
+
+
+@pytest.fixture(scope="module")
+def other_code(tmp_path_factory) -> Path:
+    """A copy of abcrl (services included) with one docstring edited: other code."""
+    root = tmp_path_factory.mktemp("other-abcrl")
+    pkg = root / "abcrl"
+    skip = shutil.ignore_patterns("__pycache__")
+    shutil.copytree(Path(abcrl.__file__).parent, pkg, ignore=skip)
+    shutil.copytree(Path(abcrl.services.__file__).parent, pkg / "services", ignore=skip)
+    lspi = pkg / "lspi.py"
+    lspi.write_text(lspi.read_text().replace("as abcrl plans.", "as abcrl plans (edited)."))
+    return root
+
+
+def code_of(pythonpath: Path) -> str:
+    out = subprocess.run(
+        [sys.executable, "-c", "from abcrl.code_id import code_id; print(code_id())"],
+        capture_output=True, text=True, check=True, env={"PYTHONPATH": str(pythonpath)},
+    )  # fmt: skip
+    return out.stdout.strip()
+
+
+def test_the_code_id_names_the_sources_and_an_edit_changes_it(other_code):
+    assert code_of(other_code) != code_id()
+    assert mismatch(code_id(), "sampler") is None
+    why = mismatch("0123456789abcdef", "planner")
+    assert f"abcrl code 0123456789abcdef, this planner {code_id()}" in why
+
+
+def test_a_sampler_running_other_code_refuses_and_the_job_runs_on_the_others(
+    other_code, tmp_path, monkeypatch
+):
+    solved = subprocess.run([*ABCRL, "solve", *JOB, "--json"], capture_output=True, text=True)
+    assert solved.returncode == 0, solved.stderr
+    c = Cluster(tmp_path)
+    try:
+        monkeypatch.setenv("PYTHONPATH", str(other_code))  # this worker only
+        other = c.sampler("s-other")
+        monkeypatch.delenv("PYTHONPATH")
+        c.sampler("s-same")
+        c.planner("p-1")
+        out = c.run([*JOB, "--no-journal", "--timeout", "30"]).json(timeout=180)
+    finally:
+        c.stop()
+    same_answer(json.loads(solved.stdout), out)
+    assert list(out["refused"]) == ["s-other"]
+    assert f"this sampler {code_of(other_code)}" in out["refused"]["s-other"]
+    assert out["workers"]["s-same"]["tickets"] == out["tickets_simulated"]
+    assert any("refusing job" in line for line in other.lines)
+
+
+def test_a_planner_running_other_code_refuses_to_plan(other_code, tmp_path, monkeypatch):
+    c = Cluster(tmp_path)
+    try:
+        c.sampler("s-1")
+        monkeypatch.setenv("PYTHONPATH", str(other_code))
+        c.planner("p-other")
+        monkeypatch.delenv("PYTHONPATH")
+        run = c.run([*JOB, "--no-journal", "--timeout", "30", "--plan-timeout", "30"])
+        assert run.finish(timeout=180) == 1
+    finally:
+        c.stop()
+    last = run.lines[-1]
+    assert "every planner refused job" in last, "".join(run.lines[-5:])
+    assert f"this planner {code_of(other_code)}" in last

@@ -17,15 +17,20 @@ JOB = ["--env", "pendulum", "--ndat", "10", "--statistic", "utility", "--nsam", 
 JOB += ["--nrol", "200", "--eval-episodes", "30", "--seed", "3"]
 
 
-@pytest.fixture(scope="module")
-def other_code(tmp_path_factory) -> Path:
-    """A copy of abcrl (services included) with one docstring edited: other code."""
-    root = tmp_path_factory.mktemp("other-abcrl")
+def installed_copy(root: Path) -> Path:
+    """abcrl laid out as a wheel installs it (abcrl/services inside abcrl), in ``root``."""
     pkg = root / "abcrl"
     skip = shutil.ignore_patterns("__pycache__")
     shutil.copytree(Path(abcrl.__file__).parent, pkg, ignore=skip)
     shutil.copytree(Path(abcrl.services.__file__).parent, pkg / "services", ignore=skip)
-    lspi = pkg / "lspi.py"
+    return pkg
+
+
+@pytest.fixture(scope="module")
+def other_code(tmp_path_factory) -> Path:
+    """A copy of abcrl (services included) with one docstring edited: other code."""
+    root = tmp_path_factory.mktemp("other-abcrl")
+    lspi = installed_copy(root) / "lspi.py"
     lspi.write_text(lspi.read_text().replace("as abcrl plans.", "as abcrl plans (edited)."))
     return root
 
@@ -38,7 +43,12 @@ def code_of(pythonpath: Path) -> str:
     return out.stdout.strip()
 
 
-def test_the_code_id_names_the_sources_and_an_edit_changes_it(other_code):
+def test_the_code_id_names_the_sources_and_an_edit_changes_it(other_code, tmp_path):
+    """The same sources give the same id however they are laid out (this checkout has
+    services/ beside src/abcrl, a wheel has abcrl/services: found by a helper, whose
+    unedited copy was refused); one edited docstring gives another."""
+    installed_copy(tmp_path)
+    assert code_of(tmp_path) == code_id()
     assert code_of(other_code) != code_id()
     assert mismatch(code_id(), "sampler") is None
     why = mismatch("0123456789abcdef", "planner")
@@ -81,3 +91,24 @@ def test_a_planner_running_other_code_refuses_to_plan(other_code, tmp_path, monk
     last = run.lines[-1]
     assert "every planner refused job" in last, "".join(run.lines[-5:])
     assert f"this planner {code_of(other_code)}" in last
+
+
+def test_a_worker_keeps_the_code_id_of_the_sources_it_started_with(tmp_path, monkeypatch):
+    """A worker started before its host's files changed runs the old code: it must not
+    take the new id from the files at its first job (found by a helper: a sampler
+    started before an edit took the job and mixed old numbers into it)."""
+    lspi = installed_copy(tmp_path / "stale") / "lspi.py"
+    original = lspi.read_text()
+    lspi.write_text(original.replace("as abcrl plans.", "as abcrl plans (edited)."))
+    c = Cluster(tmp_path)
+    try:
+        monkeypatch.setenv("PYTHONPATH", str(tmp_path / "stale"))
+        c.sampler("s-stale")  # imports the edited code
+        monkeypatch.delenv("PYTHONPATH")
+        lspi.write_text(original)  # the files now match this checkout; its memory does not
+        c.sampler("s-same")
+        c.planner("p-1")
+        out = c.run([*JOB, "--no-journal", "--timeout", "30"]).json(timeout=180)
+    finally:
+        c.stop()
+    assert list(out["refused"]) == ["s-stale"]

@@ -118,3 +118,22 @@ if __name__ == "__main__":
     problems = violations(Path(sys.argv[1]) if len(sys.argv) > 1 else ROOT)
     print("\n".join(problems) or "no violations")
     sys.exit(1 if problems else 0)
+
+
+def test_the_wheel_lists_every_package_folder():
+    """pyproject's explicit package list missed abcrl.api and abcrl.kernels, so a
+    `pip install .` (deploy/README.md) lacked the engine's kernels and the Python API
+    (found by a helper); only the editable install had them."""
+    import tomllib
+
+    listed = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"][
+        "packages"
+    ])  # fmt: skip
+    folders = {
+        ".".join(("abcrl", *p.parent.relative_to(ROOT / "src" / "abcrl").parts))
+        for p in (ROOT / "src" / "abcrl").rglob("__init__.py")
+    } | {
+        ".".join(("abcrl", "services", *p.parent.relative_to(ROOT / "services").parts))
+        for p in (ROOT / "services").rglob("__init__.py")
+    }
+    assert listed == {f.removesuffix(".") for f in folders}

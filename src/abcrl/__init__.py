@@ -7,10 +7,12 @@ one process: the sequential reference the distributed service reproduces.
 """
 
 from abcrl.blas import pin_process
+from abcrl.code_id import code_id as _read_code_id
 from abcrl.rejection import AbcResult, AbcSettings, NoModelAccepted, abc_rl, abc_rl_sample
 from abcrl.tickets import TicketJob, TicketResults, compute_tickets
 
 pin_process()  # at import, before any service starts a thread: see abcrl.blas
+_read_code_id()  # the sources this process runs, read now: see abcrl.code_id
 
 #: The Python API (abcrl.api, docs/python.md), imported on first use: the core does not
 #: import the layers above it, and `import abcrl` stays light.

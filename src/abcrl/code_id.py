@@ -25,25 +25,28 @@ LENGTH = 16
 
 @cache
 def code_id() -> str:
-    """This process's code id (computed once: the sources as they were first read)."""
+    """This process's code id, computed once (at ``import abcrl``: the sources as the
+    process found them then; a worker started before an upgrade keeps its old id)."""
     h = hashlib.sha256(f"numpy {np.__version__}\0".encode())
-    for root in _source_roots():
-        for path in sorted(root.rglob("*.py")):
-            if "__pycache__" in path.parts:
-                continue
-            h.update(path.relative_to(root).as_posix().encode() + b"\0")
-            h.update(path.read_bytes() + b"\0")
+    for name, path in sorted(_sources().items()):
+        h.update(name.encode() + b"\0" + path.read_bytes() + b"\0")
     return h.hexdigest()[:LENGTH]
 
 
-def _source_roots() -> list[Path]:
-    """abcrl's package folders: its own and the services' (installed as abcrl.services,
-    found without importing them)."""
-    roots = [Path(__file__).resolve().parent]
+def _sources() -> dict[str, Path]:
+    """abcrl's source files by module path (``abcrl/…``, ``abcrl/services/…``), the same
+    for an editable checkout (services/ beside src/abcrl) and an installed wheel
+    (abcrl/services inside abcrl); found without importing the services."""
+    roots = [("abcrl", Path(__file__).resolve().parent)]
     spec = importlib.util.find_spec("abcrl.services")
     if spec is not None and spec.submodule_search_locations:
-        roots += [Path(p).resolve() for p in spec.submodule_search_locations]
-    return roots
+        roots += [("abcrl/services", Path(p).resolve()) for p in spec.submodule_search_locations]
+    found: dict[str, Path] = {}
+    for prefix, root in roots:
+        for path in root.rglob("*.py"):
+            if "__pycache__" not in path.parts:
+                found[f"{prefix}/{path.relative_to(root).as_posix()}"] = path
+    return found
 
 
 def mismatch(theirs: str, role: str) -> str | None:

@@ -112,3 +112,29 @@ def test_a_worker_keeps_the_code_id_of_the_sources_it_started_with(tmp_path, mon
     finally:
         c.stop()
     assert list(out["refused"]) == ["s-stale"]
+
+
+def test_a_journal_or_an_experiment_of_other_code_is_not_taken_as_this_codes(tmp_path):
+    """Found by a helper: `abcrl online --resume` took a finished round journaled by
+    other code as its own, and `experiment offline` added new rows to another code's
+    runs.csv. Both are refused now, naming the two ids."""
+    from abcrl import envs
+    from abcrl.experiments.offline import OtherSetup, check_same_setup
+    from abcrl.files.journal import JournaledJob, JournalError
+    from abcrl.net.jobspec import job_to_wire
+    from abcrl.net.messages import encode
+    from abcrl.sequential import SolveSettings, ticket_job
+    from abcrl.services.coordinator.api import check_same_code
+
+    job = ticket_job(envs.make("pendulum"), 50.0, SolveSettings(n_dat=5, statistic="utility"))
+    ours = job_to_wire("job-1", job)
+    check_same_code(JournaledJob("job-1", encode("job_spec", ours), {}, True, {}, None))
+    theirs = encode("job_spec", {**ours, "code": "0123456789abcdef"})
+    with pytest.raises(JournalError, match=f"code 0123456789abcdef, this is {code_id()}"):
+        check_same_code(JournaledJob("job-1", theirs, {}, True, {}, None))
+
+    check_same_setup(tmp_path, env="pendulum", seed=1, options={"runs": 2})
+    setup = tmp_path / "experiment.json"
+    setup.write_text(setup.read_text().replace(code_id(), "0123456789abcdef"))
+    with pytest.raises(OtherSetup, match="holds runs of abcrl code 0123456789abcdef"):
+        check_same_setup(tmp_path, env="pendulum", seed=1, options={"runs": 2})

@@ -14,12 +14,14 @@ import re
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 
-from abcrl.files.journal import Journal, JournaledJob
+from abcrl.code_id import code_id
+from abcrl.files.journal import Journal, JournaledJob, JournalError
 from abcrl.files.resume import check_resumable
 from abcrl.limits import check_timeout
 from abcrl.net import keys
+from abcrl.net.codec import ProtocolError
 from abcrl.net.jobspec import job_to_wire
-from abcrl.net.messages import encode
+from abcrl.net.messages import decode, encode
 from abcrl.net.session import client_config, open_session
 from abcrl.rejection import AbcSettings
 from abcrl.sequential import plan_arguments, solve
@@ -81,6 +83,7 @@ def solve_on_cluster(
         g = len(jobs) if smc else 0
         this_id, this_resume, record = generation(g)
         if this_resume is not None:  # before any lease: is the journal what this job computes?
+            check_same_code(this_resume, unreadable_ok=True)
             spec = encode("job_spec", job_to_wire(this_resume.id, job))
             check_resumable(this_resume, job, spec, abc.n_sam * abc.max_rounds, abc.accept)
             if job_alive(session, this_resume.id):  # a coordinator with another copy of it
@@ -127,6 +130,27 @@ def solve_on_cluster(
         "resimulated_tickets": sum(j.ledger.released_preloaded for j in jobs),
     }
     return result
+
+
+def check_same_code(jj: JournaledJob, *, unreadable_ok: bool = False) -> None:
+    """Refuse (JournalError, one line) a journaled job written by other abcrl code: its
+    tickets and result are that code's numbers (abcrl.code_id). A spec that does not
+    decode (damage, or a journal from before code ids) is refused too, unless
+    ``unreadable_ok`` (the caller compares the whole spec next and says so)."""
+    try:
+        theirs = decode(jj.spec, "job_spec")[1]["code"]
+    except ProtocolError:
+        if unreadable_ok:
+            return
+        raise JournalError(
+            f"job {jj.id}: its journaled job spec cannot be read (damaged, or written before "
+            "code ids); it cannot be resumed"
+        ) from None
+    if theirs != code_id():
+        raise JournalError(
+            f"job {jj.id}: journaled by abcrl code {theirs}, this is {code_id()}: its numbers "
+            "would mix with this code's; it cannot be resumed"
+        )
 
 
 def smc_generation_id(run_id: str, g: int) -> str:

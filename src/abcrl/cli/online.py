@@ -36,7 +36,7 @@ from abcrl.online_loop import DEPLOY, OnlineLoop, OnlineSettings
 from abcrl.priors import prior_from_spec
 from abcrl.rejection import NoModelAccepted
 from abcrl.sequential import SolveSettings
-from abcrl.services.coordinator.api import smc_run_of, solve_on_cluster
+from abcrl.services.coordinator.api import check_same_code, smc_run_of, solve_on_cluster
 from abcrl.services.coordinator.errors import JobRefused, JobTimeout
 from abcrl.tickets import SimulatorError
 
@@ -211,6 +211,7 @@ def _online(args: argparse.Namespace, log, journal: Journal | None) -> int:
         if job_id in known:
             jj = journal.load(job_id)
             if jj.finished:
+                check_same_code(jj)  # its result is that code's numbers
                 return jj.result
             journal.lock(job_id)
             resume = jj

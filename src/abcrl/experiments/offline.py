@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from abcrl import envs
+from abcrl.code_id import code_id
 from abcrl.experiments.paper import paper_value
 from abcrl.files import atomic
 from abcrl.fqi import FqiSettings
@@ -259,16 +260,23 @@ def check_same_setup(out: Path, *, env: str, seed: int, options: dict) -> None:
     """Record the experiment's setup in ``out/experiment.json``; refuse a different one.
 
     runs.csv is keyed by (env, statistic, N_dat, run) only, so a rerun with
-    other options would otherwise take the old rows as its own. More runs,
-    N_dat values or statistics of the same setup extend the folder.
+    other options, or other code (abcrl.code_id), would otherwise take the old rows
+    as its own. More runs, N_dat values or statistics of the same setup extend the
+    folder.
     """
     path = out / "experiment.json"
-    setup = json.loads(json.dumps({"env": env, "seed": seed, "options": options}))
+    setup = json.loads(json.dumps({"env": env, "seed": seed, "options": options,
+                                   "code": code_id()}))  # fmt: skip
     if path.exists():
         try:
             old = json.loads(path.read_text())
         except ValueError:
             raise OtherSetup(f"{path}: not JSON; remove it, or use another --out") from None
+        if old.get("code") != setup["code"]:  # its rows are another code's numbers
+            raise OtherSetup(
+                f"{out} holds runs of abcrl code {old.get('code', '(before code ids)')}, this "
+                f"is {setup['code']}: their numbers would mix with this code's; give another --out"
+            )
         if old.get("seed") != setup["seed"] or old.get("options") != setup["options"]:
             raise OtherSetup(
                 f"{out} holds runs with seed {old.get('seed')} and options {old.get('options')}, "

@@ -1,4 +1,5 @@
-"""Which code computes the numbers: a digest of abcrl's sources and numpy's version.
+"""Which code computes the numbers: a digest of abcrl's sources and of the versions of
+Python and the numeric libraries it uses.
 
 A ticket's result and a plan are pure functions of the job and of the code that
 computes them. Two workers running different code (a host upgraded before the
@@ -14,10 +15,10 @@ from __future__ import annotations
 
 import hashlib
 import importlib.util
+import sys
 from functools import cache
+from importlib import metadata
 from pathlib import Path
-
-import numpy as np
 
 #: Hex digits of the digest that travel.
 LENGTH = 16
@@ -27,10 +28,28 @@ LENGTH = 16
 def code_id() -> str:
     """This process's code id, computed once (at ``import abcrl``: the sources as the
     process found them then; a worker started before an upgrade keeps its old id)."""
-    h = hashlib.sha256(f"numpy {np.__version__}\0".encode())
+    h = hashlib.sha256(_numerics().encode())
     for name, path in sorted(_sources().items()):
         h.update(name.encode() + b"\0" + path.read_bytes() + b"\0")
     return h.hexdigest()[:LENGTH]
+
+
+#: The libraries whose versions can change abcrl's numbers on any worker: numpy's
+#: ufuncs, scipy's prior distributions. Not numba: its kernels give numpy's bits
+#: (tests/test_fast_engine.py), so a worker without it takes part. Not scikit-learn,
+#: which only FQI planners use: give their hosts the same version.
+NUMERIC_LIBRARIES = ("numpy", "scipy")
+
+
+def _numerics() -> str:
+    """Python's minor version and the numeric libraries' versions ("-": not installed)."""
+    versions = [f"python {sys.version_info.major}.{sys.version_info.minor}"]
+    for lib in NUMERIC_LIBRARIES:
+        try:
+            versions.append(f"{lib} {metadata.version(lib)}")
+        except metadata.PackageNotFoundError:
+            versions.append(f"{lib} -")
+    return "\0".join(versions) + "\0"
 
 
 def _sources() -> dict[str, Path]:

@@ -53,6 +53,8 @@ def test_the_code_id_names_the_sources_and_an_edit_changes_it(other_code, tmp_pa
     assert mismatch(code_id(), "sampler") is None
     why = mismatch("0123456789abcdef", "planner")
     assert f"abcrl code 0123456789abcdef, this planner {code_id()}" in why
+    version = subprocess.run([*ABCRL, "--version"], capture_output=True, text=True, check=True)
+    assert version.stdout.strip().endswith(f", code {code_id()}")  # what a user compares
 
 
 def test_a_sampler_running_other_code_refuses_and_the_job_runs_on_the_others(
@@ -75,6 +77,7 @@ def test_a_sampler_running_other_code_refuses_and_the_job_runs_on_the_others(
     assert f"this sampler {code_of(other_code)}" in out["refused"]["s-other"]
     assert out["workers"]["s-same"]["tickets"] == out["tickets_simulated"]
     assert any("refusing job" in line for line in other.lines)
+    assert any(f"ready (abcrl code {code_of(other_code)})" in line for line in other.lines)
 
 
 def test_a_planner_running_other_code_refuses_to_plan(other_code, tmp_path, monkeypatch):

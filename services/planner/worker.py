@@ -22,7 +22,7 @@ import time
 import zenoh
 
 from abcrl import envs
-from abcrl.code_id import mismatch
+from abcrl.code_id import code_id, mismatch
 from abcrl.fqi import FqiSettings
 from abcrl.lspi import LspiSettings, PlanCancelled
 from abcrl.net import keys
@@ -61,7 +61,7 @@ class Planner(Worker):
         )
         cancels = self.session.declare_subscriber(keys.cancel_all(self.name), self._on_cancel)
         token = self.session.liveliness().declare_token(keys.alive("planner", self.name))
-        self.log.info("planner %s ready", self.name)
+        self.log.info("planner %s ready (abcrl code %s)", self.name, code_id())
         try:
             with Heartbeat(self.session, "planner", self.name):
                 while not stop.is_set():

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import zenoh
 
 from abcrl.allow import BUILT_INS, Allow, NotAllowed
-from abcrl.code_id import mismatch
+from abcrl.code_id import code_id, mismatch
 from abcrl.kernels.engine import warm as warm_kernels
 from abcrl.net import keys
 from abcrl.net.codec import ProtocolError
@@ -111,7 +111,7 @@ class Sampler(Worker):
         done_events = s.declare_subscriber(keys.DONE_ALL)
         self._events = (job_events, done_events)
         self._stop = stop
-        self.log.info("sampler %s ready", self.name)
+        self.log.info("sampler %s ready (abcrl code %s)", self.name, code_id())
         try:
             with Heartbeat(s, "sampler", self.name):
                 while not stop.is_set():

@@ -31,6 +31,7 @@ from collections.abc import Sequence
 from abcrl import __version__
 from abcrl.cli import data, envs, experiment, journal, online, report, run, solve, workers
 from abcrl.cli.options import Parser
+from abcrl.code_id import code_id
 from abcrl.heap import keep_freed_memory
 
 COMMANDS = (solve, run, online, experiment, data, report, journal, workers, envs)
@@ -40,7 +41,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser = Parser(
         prog="abcrl", description="Likelihood-free Bayesian reinforcement learning (ABC-RL)."
     )
-    parser.add_argument("--version", action="version", version=f"abcrl {__version__}")
+    parser.add_argument(  # the code id: what workers compare (abcrl.code_id)
+        "--version", action="version", version=f"abcrl {__version__}, code {code_id()}"
+    )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for command in COMMANDS:
         command.add(sub)

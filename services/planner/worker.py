@@ -106,7 +106,6 @@ class Planner(Worker):
             _, req = decode(payload_bytes(query), "plan_request")
             if keys.name_of(query.key_expr) != req["job"]:
                 raise ProtocolError("job", "job id in key and payload differ")
-
             sim = envs.make(req["simulator"], self.allow, req.get("simulator_config"))
             if req["theta"].shape != (sim.n_params,):
                 raise ProtocolError(

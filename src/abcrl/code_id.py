@@ -16,6 +16,7 @@ from __future__ import annotations
 import hashlib
 import importlib.util
 import sys
+from collections.abc import Mapping
 from functools import cache
 from importlib import metadata
 from pathlib import Path
@@ -28,8 +29,14 @@ LENGTH = 16
 def code_id() -> str:
     """This process's code id, computed once (at ``import abcrl``: the sources as the
     process found them then; a worker started before an upgrade keeps its old id)."""
-    h = hashlib.sha256(_numerics().encode())
-    for name, path in sorted(_sources().items()):
+    return digest(_sources(), head=_numerics())
+
+
+def digest(files: Mapping[str, Path], head: str = "") -> str:
+    """LENGTH hex digits of sha256 over ``head`` and each file's name and bytes, in name
+    order (also the name of the fast engine's kernel cache, abcrl.kernels.jit)."""
+    h = hashlib.sha256(head.encode())
+    for name, path in sorted(files.items()):
         h.update(name.encode() + b"\0" + path.read_bytes() + b"\0")
     return h.hexdigest()[:LENGTH]
 

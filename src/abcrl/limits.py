@@ -93,9 +93,10 @@ def check_job_size(*, n_trj: int, horizon: int, n_sam: int, max_rounds: int, n_r
             raise ValueError(f"{what} = {value:,} exceeds the limit of {limit:,}")
 
 
-def check_lspi_size(what: str, transitions: int, n_features: int, n_actions: int) -> None:
+def check_lspi_size(what: str, transitions: int, k: int, dim: int, n_actions: int) -> None:
     """ValueError naming the product too large for LSPI: ``transitions`` (at most) of
-    ``what`` with ``n_features`` = 1 + K^D features per action."""
+    ``what`` with 1 + K^D features per action (``k`` per dimension, ``dim`` of them)."""
+    n_features = 1 + k**dim
     for name, value, limit, fix in (
         (f"LSPI's weights, actions × (1 + K^D) = {n_actions} × {n_features}",
          n_actions * n_features, MAX_LSPI_WEIGHTS, "a smaller lspi.rbf_per_dim (K)"),

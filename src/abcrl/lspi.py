@@ -113,7 +113,7 @@ def _lspi(
     should_stop: Callable[[], bool] | None,
 ) -> LspiResult:
     f = basis.n_features
-    check_lspi_size("transitions", len(transitions), f, n_actions)
+    check_lspi_size("transitions", len(transitions), basis.k, basis.dim, n_actions)
     gamma = settings.gamma
     action = np.asarray(transitions.action)
     if action.size and (action.min() < 0 or action.max() >= n_actions):

@@ -87,7 +87,7 @@ def plan(
     ``should_stop`` is asked between LSPI iterations; when it says so the plan ends with
     PlanCancelled (a planner whose requester has given up stops computing).
     """
-    check_lspi_size("N_rol × H", n_rol * horizon, 1 + settings.rbf_per_dim**sim.state_dim,
+    check_lspi_size("N_rol × H", n_rol * horizon, settings.rbf_per_dim, sim.state_dim,
                     sim.n_actions)  # fmt: skip
     models, rollouts = _rollouts(sim, theta, n_rol=n_rol, horizon=horizon, seed=seed,
                                  gamma=settings.gamma)  # fmt: skip

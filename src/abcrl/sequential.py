@@ -192,11 +192,11 @@ class SolveSettings:
         which check their own dependencies)."""
         if self.sampler == "smc":
             self.smc.check_size(sim.n_params)
-        n_features = 1 + self.lspi.rbf_per_dim**sim.state_dim
+        k_and_dim = (self.lspi.rbf_per_dim, sim.state_dim)
         # the LSPI baseline on the observed data, whatever the planner
-        check_lspi_size("N_dat × H", self.n_dat * self.horizon, n_features, sim.n_actions)
+        check_lspi_size("N_dat × H", self.n_dat * self.horizon, *k_and_dim, sim.n_actions)
         if self.planner == "lspi":
-            check_lspi_size("N_rol × H", self.n_rol * self.horizon, n_features, sim.n_actions)
+            check_lspi_size("N_rol × H", self.n_rol * self.horizon, *k_and_dim, sim.n_actions)
         if self.planner == "value-iteration":
             low, high = (prior or sim.default_prior()).support()
             cost = sim.step_cost(np.asarray(low), np.asarray(high))

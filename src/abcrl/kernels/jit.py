@@ -19,7 +19,6 @@ load the old machine code, and the kernels would no longer give numpy's numbers.
 
 from __future__ import annotations
 
-import hashlib
 import importlib.util
 import os
 import threading
@@ -28,6 +27,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from abcrl.code_id import digest
 
 _INLINE: list[Callable[..., Any]] = []
 _LOCK = threading.Lock()
@@ -78,10 +79,7 @@ class Kernel:
 
 def sources_digest(folder: Path = Path(__file__).parent) -> str:
     """A digest of the kernels' sources (every .py file of ``folder``)."""
-    h = hashlib.sha256()
-    for path in sorted(folder.glob("*.py")):
-        h.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
-    return h.hexdigest()[:16]
+    return digest({path.name: path for path in folder.glob("*.py")})
 
 
 def cache_dir(given: str = "") -> str:

@@ -309,6 +309,28 @@ def test_early_rejection_with_features_stops_only_tickets_proven_far(policies):
     assert np.all(done[accepted])  # a ticket ABC accepts is never stopped
 
 
+@needs_numba
+@pytest.mark.parametrize("policies", [1, 2])
+def test_early_rejection_with_features_gives_numpys_bits_compiled(policies, monkeypatch):
+    """The compiled pass that sums each ticket's summaries at every check
+    (abcrl.kernels.group_totals) proves the same floors as numpy's, to the bit."""
+    monkeypatch.delenv("ABCRL_NO_NUMBA", raising=False)
+    sim = envs.make("mountain-car")
+    settings = SolveSettings(n_dat=30, seed=5, n_trj=30, engine="fast",
+                             abc=AbcSettings(epsilon=3.0))  # fmt: skip
+    data = observe(sim, 30, 5, horizon=settings.horizon, gamma=settings.gamma)
+    if policies == 2:  # uneven shares: 11 and 19 of a ticket's 30 rows
+        data = replace(data, policies=(RandomPolicy(3), RandomPolicy(3)),
+                       policy=(np.arange(30) % 3 == 0).astype(np.int64))  # fmt: skip
+    job = ticket_job(sim, data, settings)
+    compiled = compute_tickets(job, 0, 200)
+    monkeypatch.setenv("ABCRL_NO_NUMBA", "1")
+    through_numpy = compute_tickets(job, 0, 200)
+    assert 0.2 < (~compiled.complete).mean() < 1.0  # many tickets stopped, at many checks
+    for field in ("theta", "utility", "distance", "complete"):
+        assert np.array_equal(getattr(compiled, field), getattr(through_numpy, field)), field
+
+
 def test_a_fast_job_that_never_had_a_result_says_its_samplers_may_be_compiling():
     from abcrl.services.coordinator.job import compile_hint
 

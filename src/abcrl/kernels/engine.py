@@ -26,6 +26,7 @@ from abcrl.envs.pendulum import Pendulum
 from abcrl.kernels import mountain_car, pendulum
 from abcrl.kernels.counter import FIRST_STEP, row_keys, salts, uniforms
 from abcrl.kernels.features import basis_grid
+from abcrl.kernels.group_totals import GroupTotals
 from abcrl.kernels.jit import compiled_available, kernel
 from abcrl.policies import RandomPolicy
 from abcrl.policy_mix import PolicyMix
@@ -198,6 +199,9 @@ def simulate_fast(
     stopped = np.full((n_groups, 2, len(mix.counts)), np.nan) if stopping else None
     stopped_distance = np.full(n_groups, np.nan) if stop_summaries is not None else None
     r_min, r_max = min(0.0, sim.reward_range[0]), max(0.0, sim.reward_range[1])
+    group_totals = None
+    if stop_summaries is not None and compiled:
+        group_totals = GroupTotals(n, n_groups, tuple(mix.counts), n_feat)
 
     def flush(mask: np.ndarray) -> None:
         done = rows[mask]
@@ -209,18 +213,23 @@ def simulate_fast(
 
     for t0 in range(0, horizon, domain.steps_per_call):
         if stopped is not None and t0 and t0 % CHUNK_STEPS == 0:
-            partial = utility.copy()
-            partial[rows] = ret
             left = discs[t0] * (1.0 - gamma ** (horizon - t0)) / (1.0 - gamma)
             span = (r_min * left, r_max * left)
             if stop_groups is not None:
+                partial = utility.copy()
+                partial[rows] = ret
                 now = stop_groups_now(stop_groups, partial, rows[live], mix, span, stopped)
             else:
-                psi = feature_sums.copy()
-                psi[rows] = sums.T
+                if group_totals is not None:
+                    totals = group_totals(utility, feature_sums, rows, ret, sums, live)
+                else:
+                    partial, psi = utility.copy(), feature_sums.copy()
+                    partial[rows], psi[rows] = ret, sums.T
+                    summaries = np.column_stack([partial, psi])
+                    totals = segment_totals(summaries, rows[live], mix, n_groups)
                 now = _stop_by_summaries(
-                    stop_summaries, np.column_stack([partial, psi]), rows[live], mix,
-                    (span, (0.0, (1.0 - gamma) * left)), stopped, stopped_distance,
+                    stop_summaries, totals, mix, (span, (0.0, (1.0 - gamma) * left)), stopped,
+                    stopped_distance,
                 )  # fmt: skip
             live &= ~now[rows // g]
         if live.sum() < _COMPACT_BELOW * live.size:
@@ -297,17 +306,17 @@ _compact_rows = kernel(_compact_rows_loop)
 
 def _stop_by_summaries(
     stop: StopSummaries,
-    partial: np.ndarray,
-    alive: np.ndarray,
+    totals: tuple[np.ndarray, np.ndarray],
     mix: PolicyMix,
     spans: tuple[tuple[float, float], tuple[float, float]],
     stopped: np.ndarray,
     stopped_distance: np.ndarray,
 ) -> np.ndarray:
-    """Which groups ``stop`` stops now, from every row's summary so far ``partial``
-    (n, 1 + F), the rows still running, and what one episode's rest can add to its
-    utility and to each ψ sum (``spans``; ψ is in [0, 1])."""
-    total, running = segment_totals(partial, alive, mix, stopped.shape[0])
+    """Which groups ``stop`` stops now, from each group's summed summaries so far and
+    its running rows per policy (``totals``: (groups, policies, 1 + F) and (groups,
+    policies)), and what one episode's rest can add to its utility and to each ψ sum
+    (``spans``; ψ is in [0, 1])."""
+    total, running = totals
     running = running[:, :, None]
     rows = np.asarray(mix.counts, dtype=np.float64)[None, :, None]
     add_lo = np.r_[spans[0][0], np.full(total.shape[2] - 1, spans[1][0])]
@@ -337,4 +346,7 @@ def warm(first: type | None = None) -> float:
         mix = PolicyMix((RandomPolicy(sim.n_actions),), (rows,))
         keys = np.zeros(1, np.uint64)
         simulate_fast(sim, theta, mix, keys, horizon=horizon, gamma=0.5, compiled=True)
+    totals = GroupTotals(1, 1, (1,), 1)  # early rejection's pass with features
+    one = np.zeros(1)
+    totals(one, np.zeros((1, 1)), np.zeros(1, np.int64), one, np.zeros((1, 1)), np.ones(1, bool))
     return time.perf_counter() - start

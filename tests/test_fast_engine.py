@@ -139,6 +139,29 @@ def test_the_feature_sums_are_the_bases_features():
     assert np.max(np.abs(sums.T - expected)) < 1e-13
 
 
+@needs_numba
+@pytest.mark.parametrize("name, stride", [("mountain-car", 3), ("mountain-car", 4),
+                                          ("pendulum", 2)])  # fmt: skip
+def test_a_feature_stride_takes_psi_every_mth_step_compiled_or_not(name, stride, monkeypatch):
+    """Steps between strides are stepped four at a time when they can be (mountain car):
+    the same bits as numpy, the same episodes as stride 1, ψ_0's sum the strides begun."""
+    monkeypatch.delenv("ABCRL_NO_NUMBA", raising=False)
+    sim = envs.make(name)
+    theta = np.repeat(wide_thetas(name, 30), 20, axis=0)
+    mix = PolicyMix((RandomPolicy(3),), (20,))
+    keys = np.arange(30, dtype=np.uint64) * np.uint64(104729) + np.uint64(5)
+    basis = RBFBasis(*sim.state_bounds(np.asarray(sim.theta_star)), 4)
+    kw = {"horizon": H, "gamma": 0.99, "features": basis}
+    runs = [engine.simulate_fast(sim, theta, mix, keys, **kw, feature_stride=m, compiled=c)
+            for m, c in [(stride, True), (stride, False), (1, True)]]  # fmt: skip
+    assert np.array_equal(runs[0].feature_sums, runs[1].feature_sums)
+    for field in ("utility", "length", "terminated"):
+        assert np.array_equal(getattr(runs[0], field), getattr(runs[2], field)), field
+    begun = stride * np.ceil(runs[0].length / stride)
+    np.testing.assert_allclose(runs[0].feature_sums[:, 0], 1 - 0.99**begun, rtol=1e-12)
+    assert not np.allclose(runs[0].feature_sums, runs[2].feature_sums)
+
+
 def test_the_uniforms_are_uniform_and_a_rows_own():
     hi, lo = row_keys(np.arange(200, dtype=np.uint64), 500)
     u, w = uniforms(hi, lo, salts(1, 1)[0])
@@ -284,13 +307,14 @@ def test_a_job_file_names_its_engine(tmp_path):
     assert "engine = 'warp'" in proc.stderr and "'reference' or 'fast'" in proc.stderr
 
 
-@pytest.mark.parametrize("policies", [1, 2])
-def test_early_rejection_with_features_stops_only_tickets_proven_far(policies):
+@pytest.mark.parametrize("policies, stride", [(1, 1), (2, 1), (1, 5)])
+def test_early_rejection_with_features_stops_only_tickets_proven_far(policies, stride):
     """Stopped tickets' distances are proven floors ≥ their round's ε and ≤ the distance
     they would have had; the others are the tickets simulated to the end, number for number."""
     sim = envs.make("mountain-car")
     abc = AbcSettings(epsilon=3.0)  # about a tenth of the prior's draws are nearer
-    settings = SolveSettings(n_dat=30, seed=4, n_trj=30, engine="fast", abc=abc)
+    settings = SolveSettings(n_dat=30, seed=4, n_trj=30, engine="fast", abc=abc,
+                             feature_stride=stride)  # fmt: skip
     data = observe(sim, 30, 4, horizon=settings.horizon, gamma=settings.gamma)
     if policies == 2:  # the same episodes, logged as two (random) policies
         data = replace(data, policies=(RandomPolicy(3), RandomPolicy(3)),

@@ -29,8 +29,9 @@ JOB = ["--env", "pendulum", "--ndat", "30", "--statistic", "features", "--epsilo
 JOB += ["--nsam", "200", "--nrol", "200", "--eval-episodes", "20", "--seed", "4"]
 
 
-@pytest.mark.parametrize("env", ["pendulum", "mountain-car"])
-def test_the_rollout_accumulates_what_the_recorded_states_give(env):
+@pytest.mark.parametrize("env, stride", [("pendulum", 1), ("mountain-car", 1),
+                                         ("pendulum", 2), ("mountain-car", 3)])  # fmt: skip
+def test_the_rollout_accumulates_what_the_recorded_states_give(env, stride):
     sim = envs.make(env)
     star = sim.theta_star_array()
     basis = RBFBasis(*sim.state_bounds(star), 4)
@@ -39,12 +40,15 @@ def test_the_rollout_accumulates_what_the_recorded_states_give(env):
     rngs = [np.random.default_rng(k) for k in range(4)]
     recorded = simulate(sim, theta, RandomPolicy(3), rngs, record=True, **kw)
     rngs = [np.random.default_rng(k) for k in range(4)]
-    summed = simulate(sim, theta, RandomPolicy(3), rngs, features=basis.features, **kw)
-    expected = feature_expectations(recorded.transitions, 120, basis, 0.99)
+    summed = simulate(sim, theta, RandomPolicy(3), rngs, features=basis.features,
+                      feature_stride=stride, **kw)  # fmt: skip
+    expected = feature_expectations(recorded.transitions, 120, basis, 0.99, stride)
     np.testing.assert_allclose(summed.feature_sums, expected, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(summed.utility, recorded.utility)
-    # ψ_0 = 1: its sum is 1 − γ^length, the discount mass of the steps taken
-    np.testing.assert_allclose(summed.feature_sums[:, 0], 1 - 0.99 ** summed.length.astype(float))
+    # ψ_0 = 1: its sum is 1 − γ^(m⌈length/m⌉), the discount mass of the strides begun
+    begun = stride * np.ceil(summed.length / stride)
+    np.testing.assert_allclose(summed.feature_sums[:, 0], 1 - 0.99**begun)
+    assert stride == 1 or not np.allclose(begun, summed.length)  # strides cut episodes
 
 
 def test_a_logs_feature_sums_are_the_same_made_in_pieces(monkeypatch):
@@ -94,10 +98,11 @@ def test_tickets_give_the_same_distances_whatever_the_block_split():
 
 
 def test_the_job_travels_the_wire_and_comes_back_the_same():
-    job = _job()
+    job = _job(feature_stride=3)
     _, spec = decode(encode("job_spec", job_to_wire("job-1", job)), "job_spec")
     again = job_from_wire(spec)
     np.testing.assert_array_equal(again.features.weights, job.features.weights)
+    assert again.features.stride == 3
     np.testing.assert_array_equal(compute_tickets(again, 0, 8).distance,
                                   compute_tickets(job, 0, 8).distance)  # fmt: skip
     bad = job_to_wire("job-1", job)
@@ -123,19 +128,30 @@ def test_the_features_statistic_refuses_what_it_cannot_do():
     proc = subprocess.run([*ABCRL, "solve", *JOB, "--geometric"], capture_output=True,
                           text=True, timeout=60)  # fmt: skip
     assert proc.returncode == 2 and "drop --geometric" in proc.stderr
+    for flags, says in [
+        (["--feature-stride", "0"], "--feature-stride: must be an integer ≥ 1, got '0'"),
+        (["--feature-stride", "1001"], "feature_stride must be an integer in 1 … 1000, got 1001"),
+        (["--statistic", "utility", "--feature-stride", "2"], "it would do nothing"),
+    ]:
+        proc = subprocess.run([*ABCRL, "solve", *JOB, *flags], capture_output=True, text=True,
+                              timeout=60)  # fmt: skip
+        assert proc.returncode == 2 and says in proc.stderr, proc.stderr
+        assert len(proc.stderr.strip().splitlines()) == 1
 
 
 def test_a_features_job_on_two_samplers_answers_as_solve(tmp_path):
-    solved = subprocess.run([*ABCRL, "solve", *JOB, "--json", "--out", str(tmp_path / "s")],
+    job = [*JOB, "--feature-stride", "3"]  # the stride travels with the job
+    solved = subprocess.run([*ABCRL, "solve", *job, "--json", "--out", str(tmp_path / "s")],
                             capture_output=True, text=True, timeout=300, check=True)  # fmt: skip
     a = json.loads(solved.stdout)
     assert a["statistic"] == "features" and len(a["statistic_features"]["weights"]) == 18
+    assert a["statistic_features"]["stride"] == 3
     c = Cluster(tmp_path)
     try:
         c.sampler("s-1")
         c.sampler("s-2")
         c.planner("p-1")
-        b = c.run([*JOB, "--no-journal"]).json(timeout=300)
+        b = c.run([*job, "--no-journal"]).json(timeout=300)
     finally:
         c.stop()
     same_answer(a, b)

@@ -115,6 +115,7 @@ def simulate(
     stop_groups: StopGroups | None = None,
     features: Callable[[np.ndarray], np.ndarray] | None = None,
     ends: bool = False,
+    feature_stride: int = 1,
 ) -> Episodes:
     """Run one episode per row of ``theta`` (shape ``(n, P)``).
 
@@ -136,8 +137,9 @@ def simulate(
 
     ``features`` (a basis's ψ) adds each row's discounted feature expectation
     (1 − γ) Σ_t γ^t ψ(s_t) over the states it visits, for statistics that
-    see more of an episode than its utility (docs/algorithm.md#features); ``ends``
-    the state each episode ended in.
+    see more of an episode than its utility (docs/algorithm.md#features), or with
+    ``feature_stride`` m, (1 − γ^m) Σ γ^t ψ(s_t) over t = 0, m, 2m, …; ``ends`` the
+    state each episode ended in.
     """
     theta = np.asfortranarray(theta, dtype=np.float64)
     n = theta.shape[0]
@@ -230,8 +232,8 @@ def simulate(
             for tc in range(min(CHUNK_STEPS, horizon - t)):
                 u = uniforms[tc].T
                 action = mix.act(state, u[:, :pa], rows)
-                if features is not None:  # ψ of the state the step starts from (live rows)
-                    w = (1.0 - gamma) * disc
+                if features is not None and t % feature_stride == 0:  # ψ of the state the
+                    w = (1.0 - gamma**feature_stride) * disc  # step starts from (live rows)
                     if n_live == live.size:
                         facc += w * features(state)
                     else:

@@ -40,6 +40,7 @@ from abcrl.rollout import Episodes, episodes_in_model, horizon_for, utility_rang
 from abcrl.seeding import Purpose, check_seed, stream
 from abcrl.smc import SmcSettings, abc_smc
 from abcrl.statistics import (
+    MAX_FEATURE_STRIDE,
     STATISTICS,
     SUMMARY_STATISTICS,
     FeatureSummary,
@@ -83,6 +84,9 @@ class SolveSettings:
     eval_episodes: int = 1000
     eval_horizon: int = 1000
     geometric: bool = False
+    #: ``features`` and ``ends`` take ψ at every m-th step (1: every step): m times
+    #: less of their cost, a little less information (docs/algorithm.md#features).
+    feature_stride: int = 1
     lspi: LspiSettings = field(default_factory=LspiSettings)
     #: How the accepted model is planned in (abcrl.planning.PLANNERS).
     planner: str = "lspi"
@@ -166,6 +170,12 @@ class SolveSettings:
                 "use --engine reference"
             )
         check_real("delta", self.delta, low=0, high=1, low_open=True, high_open=True)
+        check_int("feature_stride", self.feature_stride, low=1, high=MAX_FEATURE_STRIDE)
+        if self.feature_stride != 1 and self.statistic not in SUMMARY_STATISTICS:
+            raise ValueError(
+                f"feature_stride = {self.feature_stride} is the features and ends statistics' "
+                f"setting: with --statistic {self.statistic} it would do nothing"
+            )
         if self.abc.nearest and self.statistic == "hoeffding":
             raise ValueError(
                 "the nearest rule with the hoeffding statistic ranks draws as utility does (its "
@@ -320,7 +330,7 @@ def feature_summary(
     n = data.utility.size
     per_episode = episode_summaries(
         data.utility,
-        feature_expectations(data.transitions, n, basis, settings.gamma),
+        feature_expectations(data.transitions, n, basis, settings.gamma, settings.feature_stride),
         data.terminated if ends else None,
         end_states(data.transitions, n, sim.state_dim) if ends else None,
     )
@@ -333,7 +343,7 @@ def feature_summary(
     with simulator_errors(f"the features pilot ({PILOT_DRAWS} prior draws)", sim.name):
         ep = simulate_on(  # on the job's engine, as its tickets
             settings.engine, sim, rows, mix, rngs, horizon=settings.horizon,
-            gamma=settings.gamma, features=basis, ends=ends,
+            gamma=settings.gamma, features=basis, ends=ends, feature_stride=settings.feature_stride,
         )  # fmt: skip
     pilot = mean_summaries(
         episode_summaries(
@@ -346,12 +356,14 @@ def feature_summary(
     scale = ends_scale(basis.n_features, basis.dim) if ends else np.ones(per_policy)
     weights = summary_weights(pilot) * np.tile(scale, len(logged))
     if len(logged) == 1:
-        return FeatureSummary(basis, observed, weights, ends=ends)
+        return FeatureSummary(basis, observed, weights, ends=ends, stride=settings.feature_stride)
     share = np.array([lp.n_dat for lp in logged], dtype=np.float64) / n
     weights *= np.repeat(np.sqrt(share), per_policy)  # each block's squares average
     whole = np.einsum("dpf,p->df", pilot.reshape(PILOT_DRAWS, len(logged), -1), share)
     log_weights = summary_weights(whole) * scale
-    return FeatureSummary(basis, observed, weights, ends, share, log_weights)
+    return FeatureSummary(
+        basis, observed, weights, ends, share, log_weights, stride=settings.feature_stride
+    )
 
 
 def check_engine(sim: Simulator, settings: SolveSettings, data: Episodes | None = None) -> None:
@@ -593,6 +605,7 @@ def _features_record(job: TicketJob) -> dict[str, Any]:
         "data": f.data.tolist(),
         "weights": f.weights.tolist(),
         "ends": f.ends,
+        "stride": f.stride,
         "pilot_draws": PILOT_DRAWS,
     }
     if f.shares is not None:

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from abcrl.basis import RBFBasis
+from abcrl.checks import check_int
 from abcrl.limits import MAX_FEATURES, MAX_SUMMARY
 
 #: Bound on summary means and weights: far beyond any real one, and it keeps
@@ -85,8 +86,11 @@ class UtilityStatistic:
         return {"name": self.name, "delta": self.delta, "u_range": self.u_range}
 
 
-def feature_expectations(transitions, n_episodes: int, basis: RBFBasis, gamma: float) -> np.ndarray:
-    """Per episode, (1 − γ) Σ_t γ^t ψ(s_t), from transitions recorded in step order.
+def feature_expectations(
+    transitions, n_episodes: int, basis: RBFBasis, gamma: float, stride: int = 1
+) -> np.ndarray:
+    """Per episode, (1 − γ) Σ_t γ^t ψ(s_t), from transitions recorded in step order; with
+    ``stride`` m, (1 − γ^m) Σ_{t = 0, m, 2m, …} γ^t ψ(s_t) (the same for m = 1).
 
     Summed in step order, in pieces of FEATURE_ROWS rows: the same sums as in one piece
     (np.add.at adds row by row), without the features of a whole log at once (50 MB
@@ -100,13 +104,15 @@ def feature_expectations(transitions, n_episodes: int, basis: RBFBasis, gamma: f
     for lo in range(0, ep.size, FEATURE_ROWS):
         part = slice(lo, lo + FEATURE_ROWS)
         weighted = basis.features(transitions.state[order[part]])
-        weighted *= ((1 - gamma) * gamma ** t[part])[:, None]
+        weighted *= ((1 - gamma**stride) * gamma ** t[part] * (t[part] % stride == 0))[:, None]
         np.add.at(out, ep[part], weighted)
     return out
 
 
 #: Rows whose features :func:`feature_expectations` makes at once.
 FEATURE_ROWS = 1 << 15
+#: The most steps between two ψ of the features statistic (its ``feature_stride``).
+MAX_FEATURE_STRIDE = 1000
 
 
 def end_states(transitions, n_episodes: int, state_dim: int) -> np.ndarray:
@@ -142,8 +148,10 @@ class FeatureSummary:
     ends: bool = False
     shares: np.ndarray | None = None  # (policies,), summing to 1; None for one policy
     log_weights: np.ndarray | None = None  # (per_policy,), ≥ 0
+    stride: int = 1  # ψ of every stride-th step (feature_expectations)
 
     def __post_init__(self) -> None:
+        check_int("feature stride", self.stride, low=1, high=MAX_FEATURE_STRIDE)
         data = np.asarray(self.data, dtype=np.float64).reshape(-1)
         weights = np.asarray(self.weights, dtype=np.float64).reshape(-1)
         per_policy = self.per_policy

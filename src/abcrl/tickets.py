@@ -410,6 +410,7 @@ def results_at(
         stop_summaries=stop_summaries,
         features=job.features.basis if job.features is not None else None,
         ends=job.features is not None and job.features.ends,
+        feature_stride=job.features.stride if job.features is not None else 1,
     )
     per_ticket = episodes.utility.reshape(tickets.size, job.n_trj)
     utility = per_ticket.mean(axis=1)

@@ -32,6 +32,7 @@ FIELDS: dict[str, tuple[str, str]] = {
     "delta": ("statistic", "delta"),
     "n_trj": ("statistic", "n_trj"),
     "geometric": ("statistic", "geometric"),
+    "feature_stride": ("statistic", "feature_stride"),
     "n_sam": ("abc", "n_sam"),
     "epsilon": ("abc", "epsilon"),
     "max_rounds": ("abc", "max_rounds"),

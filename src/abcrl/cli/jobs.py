@@ -54,6 +54,7 @@ OVERRIDES: dict[str, tuple[str, Callable[[Any], Any]]] = {
     "delta": ("delta", _as_given),
     "statistic": ("statistic", _as_given),
     "geometric": ("geometric", _as_given),
+    "feature_stride": ("feature_stride", _as_given),
     "engine": ("engine", _as_given),
     "eval_episodes": ("eval_episodes", _as_given),
     "lspi_select": ("lspi.select_episodes", _as_given),

@@ -259,6 +259,14 @@ def add_job(p: argparse.ArgumentParser) -> None:
         help=f"distance (docs/algorithm.md#statistics; default {d.statistic})",
     )
     opt(
+        "--feature-stride",
+        type=positive_int,
+        metavar="M",
+        help="features and ends: ψ at every M-th step, about M times less of their cost "
+        "for a little less information (docs/algorithm.md#features; default "
+        f"{d.feature_stride})",
+    )
+    opt(
         "--geometric",
         action="store_true",
         help="geometric episode model: stop w.p. 1−γ per step, undiscounted sum",

@@ -10,7 +10,7 @@
     dist = "uniform"                    # a scipy.stats name (abcrl.priors.ALLOWED_DISTRIBUTIONS)
     args = { loc = 1.0, scale = 2.0 }
 
-    [statistic]                         # name, delta, n_trj, geometric
+    [statistic]                         # name, delta, n_trj, geometric, feature_stride
     [abc]                               # n_sam, epsilon, max_rounds, early_rejection,
                                         # accept, nearest, sampler ("rejection" or "smc")
     [smc]                               # population, quantile, generations, epsilon, budget,
@@ -48,7 +48,7 @@ from abcrl.priors import ALLOWED_DISTRIBUTIONS, IndependentPrior, ParamDistribut
 from abcrl.rejection import AbcSettings
 from abcrl.sequential import SAMPLERS, SolveSettings
 from abcrl.smc import KERNELS, SmcSettings
-from abcrl.statistics import STATISTICS
+from abcrl.statistics import MAX_FEATURE_STRIDE, STATISTICS
 from abcrl.tickets import check_model_work
 from abcrl.value_iteration import GridSettings
 
@@ -114,6 +114,7 @@ _CHECKS: dict[str, dict[str, Any]] = {
         "delta": _real(low=0, high=1, low_open=True, high_open=True),
         "n_trj": _int(),
         "geometric": _BOOL,
+        "feature_stride": _int(1, MAX_FEATURE_STRIDE),
     },
     "abc": {
         "n_sam": _int(),
@@ -279,6 +280,7 @@ def job_from_doc(
         "eval_episodes": ev.get("episodes", defaults.eval_episodes),
         "eval_horizon": ev.get("horizon", defaults.eval_horizon),
         "geometric": st.get("geometric", False),
+        "feature_stride": st.get("feature_stride", defaults.feature_stride),
         "abc": {k: v for k, v in ab.items() if k != "sampler"},
         "sampler": ab.get("sampler", defaults.sampler),
         "smc": dict(sm),

@@ -356,7 +356,7 @@ def _journal(path: Path, finished: FinishedRun, encode_spec: SpecEncoder) -> Non
         sf = result["statistic_features"]
         features = FeatureSummary(
             RBFBasis.from_dict(sf["basis"]), sf["data"], sf["weights"], sf.get("ends", False),
-            sf.get("shares"), sf.get("log_weights"),
+            sf.get("shares"), sf.get("log_weights"), sf.get("stride", 1),
         )  # fmt: skip
     job = ticket_job(sim, logged_from_record(result["logged"]), settings, prior, features=features)
     spec = encode_spec(job_id, job)

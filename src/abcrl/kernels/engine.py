@@ -117,6 +117,7 @@ def simulate_on(
     stop_summaries: StopSummaries | None = None,
     features: RBFBasis | None = None,
     ends: bool = False,
+    feature_stride: int = 1,
 ) -> Episodes:
     """The episodes of rows ``theta`` on ``engine``, group j from ``streams[j]`` (drawn
     from by the reference engine, keyed from by the fast one, which takes the keys
@@ -126,6 +127,7 @@ def simulate_on(
         return simulate_fast(
             sim, theta, mix, keys, horizon=horizon, gamma=gamma,
             stop_groups=stop_groups, features=features, ends=ends, stop_summaries=stop_summaries,
+            feature_stride=feature_stride,
         )  # fmt: skip
     if stop_summaries is not None:
         raise ValueError("the reference engine's early rejection bounds the utility alone")
@@ -134,7 +136,7 @@ def simulate_on(
     return simulate(
         sim, theta, mix, streams, horizon=horizon, gamma=gamma, geometric=geometric,
         stop_groups=stop_groups, features=None if features is None else features.features,
-        ends=ends,
+        ends=ends, feature_stride=feature_stride,
     )  # fmt: skip
 
 
@@ -151,11 +153,13 @@ def simulate_fast(
     ends: bool = False,
     stop_summaries: StopSummaries | None = None,
     compiled: bool | None = None,
+    feature_stride: int = 1,
 ) -> Episodes:
     """One episode per row of ``theta`` (n, P): group j (ticket j, ``mix.group_size``
     rows) from ``keys[j]``. The fields of abcrl.rollout.simulate's Episodes it fills
     (utility, length, terminated, stopped, and with ``features`` (a 2-D basis)
-    feature_sums, with ``ends`` end_state) mean what they mean there.
+    feature_sums, with ``ends`` end_state) mean what they mean there, ψ taken at every
+    ``feature_stride``-th step.
     ``stop_summaries`` is early rejection with features: every CHUNK_STEPS steps it
     gets bounds on each group's mean summaries and stops the groups it proves rejected
     (their proven distances go into ``Episodes.stopped_distance``). ``compiled``: the
@@ -187,7 +191,8 @@ def simulate_fast(
     end_state = np.zeros((n, state.shape[0])) if ends else None
     no_grid = (np.zeros((2, 0)), np.zeros(2))
     centres, inv_beta = basis_grid(features) if features is not None else no_grid
-    fw = (1.0 - gamma) * discs
+    # ψ's weight per step, 0 between strides: the kernels skip those steps' ψ
+    fw = (1.0 - gamma**feature_stride) * discs * (np.arange(horizon) % feature_stride == 0)
     ret, steps, ended = np.zeros(n), np.zeros(n, dtype=np.int64), np.zeros(n, bool)
     live, rows = np.ones(n, dtype=bool), np.arange(n)
     if domain.sort_by is not None:  # a row's numbers do not depend on its place
@@ -227,9 +232,10 @@ def simulate_fast(
                     partial[rows], psi[rows] = ret, sums.T
                     summaries = np.column_stack([partial, psi])
                     totals = segment_totals(summaries, rows[live], mix, n_groups)
+                # what the rest of an episode can add to a ψ sum (ψ ≤ 1)
+                rest = (1.0 - gamma) * left if feature_stride == 1 else float(fw[t0:].sum())
                 now = _stop_by_summaries(
-                    stop_summaries, totals, mix, (span, (0.0, (1.0 - gamma) * left)), stopped,
-                    stopped_distance,
+                    stop_summaries, totals, mix, (span, (0.0, rest)), stopped, stopped_distance,
                 )  # fmt: skip
             live &= ~now[rows // g]
         if live.sum() < _COMPACT_BELOW * live.size:

@@ -60,7 +60,7 @@ def chunk_numpy(state, ret, steps, live, ended, hi, lo, salts, discs, theta, n_a
     th = tuple(theta)
     sums, fw, centres, inv_beta = feat
     for t in range(discs.size):
-        if sums.shape[0]:
+        if sums.shape[0] and fw[t] != 0.0:  # 0 between a feature stride's steps
             accumulate_numpy(sums, state[0], state[1], live, fw[t], centres, inv_beta)
         out = advance(
             state[0], state[1], ret, steps, live, ended, hi, lo, salts[t], discs[t], n_actions,
@@ -73,11 +73,11 @@ def _chunk(state, ret, steps, live, ended, hi, lo, salts, discs, theta, n_action
     """chunk_numpy compiled: blocks of rows in lockstep, the same numbers.
 
     A block works on slices, in loops from 0, with each step's salt and discount read
-    before the loop over rows, four steps of a row at a time (one at a time with
-    features, whose sums come between, and for a chunk's last steps short of four: the
-    horizon's 459 = 28 · 16 + 11 leaves 11): the form LLVM vectorises and keeps in
-    registers (otherwise it cannot prove the stores independent of the loads and stays
-    scalar, at a third of the speed).
+    before the loop over rows, four steps of a row at a time (one at a time when a
+    feature's sum comes between, as at every step with a feature stride of 1, and for a
+    chunk's last steps short of four: the horizon's 459 = 28 · 16 + 11 leaves 11): the
+    form LLVM vectorises and keeps in registers (otherwise it cannot prove the stores
+    independent of the loads and stays scalar, at a third of the speed).
     """
     n = ret.size
     sums, fw, centres, inv_beta = feat
@@ -90,7 +90,11 @@ def _chunk(state, ret, steps, live, ended, hi, lo, salts, discs, theta, n_action
         t4, t5, t6 = theta[4, b:e], theta[5, b:e], theta[6, b:e]
         t = 0
         while t < discs.size:
-            if not sums.shape[0] and t + 4 <= discs.size:  # four steps, no stores between
+            if sums.shape[0] and fw[t] != 0.0:  # the ψ sums of the state the step starts from
+                accumulate_block(sums, x, v, lv, fw[t], centres, inv_beta, f0, f1, b, e - b)
+            if t + 4 <= discs.size and (
+                not sums.shape[0] or (fw[t + 1] == 0.0 and fw[t + 2] == 0.0 and fw[t + 3] == 0.0)
+            ):  # four steps, no stores between (none of them takes ψ)
                 s0, s1, s2, s3 = salts[t], salts[t + 1], salts[t + 2], salts[t + 3]
                 d0, d1, d2, d3 = discs[t], discs[t + 1], discs[t + 2], discs[t + 3]
                 for i in range(e - b):
@@ -114,8 +118,6 @@ def _chunk(state, ret, steps, live, ended, hi, lo, salts, discs, theta, n_action
                     )  # fmt: skip
                 t += 4
                 continue
-            if sums.shape[0]:  # the ψ sums of the state the step starts from
-                accumulate_block(sums, x, v, lv, fw[t], centres, inv_beta, f0, f1, b, e - b)
             s0, d0 = salts[t], discs[t]
             for i in range(e - b):
                 x[i], v[i], r[i], k[i], en[i], lv[i] = advance(

@@ -69,7 +69,7 @@ def chunk_numpy(state, ret, steps, live, ended, hi, lo, salts, discs, cols, n_ac
     n_sub = cols[SUBSTEPS]
     sums, fw, centres, inv_beta = feat
     for t in range(discs.size):
-        if sums.shape[0]:
+        if sums.shape[0] and fw[t] != 0.0:  # 0 between a feature stride's steps
             accumulate_numpy(sums, state[0], state[1], live, fw[t], centres, inv_beta)
         u_act, u_noise = uniforms(hi, lo, salts[t])
         af = pushed(u_act, u_noise, n_actions, cols[NOISE], cols[ALPHA])
@@ -101,7 +101,7 @@ def _chunk(state, ret, steps, live, ended, hi, lo, salts, discs, cols, n_actions
         for i in range(e - b):
             most = max(most, n_sub[i])
         for t in range(discs.size):
-            if sums.shape[0]:
+            if sums.shape[0] and fw[t] != 0.0:
                 accumulate_block(sums, phi, dphi, lv, fw[t], centres, inv_beta, f0, f1, b, e - b)
             salt, d = salts[t], discs[t]
             for i in range(e - b):

@@ -63,6 +63,7 @@ def job_to_wire(job_id: str, job: TicketJob) -> dict:
             "data": encode_array(f.data, "<f8"),  # nested: encode() does the top level only
             "weights": encode_array(f.weights, "<f8"),
             "ends": f.ends,
+            "stride": f.stride,
         }
         if f.shares is not None:
             wire["features"]["shares"] = encode_array(f.shares, "<f8")
@@ -76,7 +77,7 @@ def _features(spec: dict | None) -> FeatureSummary | None:
     basis = RBFBasis.from_dict(spec["basis"])
     return FeatureSummary(
         basis, spec["data"], spec["weights"], spec["ends"],
-        spec.get("shares"), spec.get("log_weights"),
+        spec.get("shares"), spec.get("log_weights"), spec["stride"],
     )  # fmt: skip
 
 

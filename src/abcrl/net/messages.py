@@ -59,7 +59,7 @@ from abcrl.policies import (
 )
 from abcrl.priors import ALLOWED_DISTRIBUTIONS
 from abcrl.proposal import MAX_KERNEL_VALUES, MAX_POPULATION
-from abcrl.statistics import STATISTICS
+from abcrl.statistics import MAX_FEATURE_STRIDE, STATISTICS
 from abcrl.value_iteration import GridSettings
 
 JOB_ID = r"[A-Za-z0-9_-]{1,64}"
@@ -232,6 +232,7 @@ SCHEMAS: dict[str, Validator] = {
                     "data": array("<f8", 1, MAX_SUMMARY),
                     "weights": array("<f8", 1, MAX_SUMMARY),
                     "ends": boolean(),
+                    "stride": integer(1, MAX_FEATURE_STRIDE),
                 },
                 optional={  # several logged policies
                     "shares": array("<f8", 1, MAX_SUMMARY),

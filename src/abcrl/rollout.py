@@ -22,6 +22,7 @@ import numpy as np
 from abcrl.envs.base import Simulator
 from abcrl.policies import Policy
 from abcrl.policy_mix import PolicyMix, PolicyPerGroup
+from abcrl.statistics import psi_weights
 
 #: Steps of uniforms drawn per stream at a time. Part of the reproducibility
 #: contract: changing it changes every simulated number.
@@ -232,8 +233,8 @@ def simulate(
             for tc in range(min(CHUNK_STEPS, horizon - t)):
                 u = uniforms[tc].T
                 action = mix.act(state, u[:, :pa], rows)
-                if features is not None and t % feature_stride == 0:  # ψ of the state the
-                    w = (1.0 - gamma**feature_stride) * disc  # step starts from (live rows)
+                # ψ of the state the step starts from (live rows), if the stride takes it
+                if features is not None and (w := psi_weights(disc, t, feature_stride, gamma)):
                     if n_live == live.size:
                         facc += w * features(state)
                     else:

@@ -104,9 +104,16 @@ def feature_expectations(
     for lo in range(0, ep.size, FEATURE_ROWS):
         part = slice(lo, lo + FEATURE_ROWS)
         weighted = basis.features(transitions.state[order[part]])
-        weighted *= ((1 - gamma**stride) * gamma ** t[part] * (t[part] % stride == 0))[:, None]
+        weighted *= psi_weights(gamma ** t[part], t[part], stride, gamma)[:, None]
         np.add.at(out, ep[part], weighted)
     return out
+
+
+def psi_weights(discounts, steps, stride: int, gamma: float):
+    """ψ's weight at ``steps`` (arrays or one int) whose discounts γ^t are ``discounts``:
+    (1 − γ^m) γ^t at every m-th step, 0 between ((1 − γ) γ^t for m = 1). The one
+    definition the data's sums, both engines and early rejection's bound share."""
+    return (1.0 - gamma**stride) * discounts * (steps % stride == 0)
 
 
 #: Rows whose features :func:`feature_expectations` makes at once.

@@ -38,6 +38,7 @@ from abcrl.rollout import (
     simulate,
     stop_groups_now,
 )
+from abcrl.statistics import psi_weights
 
 #: The engines a job may name: the reference (numpy's generators, any simulator and
 #: policy) and the fast one (this module).
@@ -191,8 +192,7 @@ def simulate_fast(
     end_state = np.zeros((n, state.shape[0])) if ends else None
     no_grid = (np.zeros((2, 0)), np.zeros(2))
     centres, inv_beta = basis_grid(features) if features is not None else no_grid
-    # ψ's weight per step, 0 between strides: the kernels skip those steps' ψ
-    fw = (1.0 - gamma**feature_stride) * discs * (np.arange(horizon) % feature_stride == 0)
+    fw = psi_weights(discs, np.arange(horizon), feature_stride, gamma)  # the kernels skip 0s
     ret, steps, ended = np.zeros(n), np.zeros(n, dtype=np.int64), np.zeros(n, bool)
     live, rows = np.ones(n, dtype=bool), np.arange(n)
     if domain.sort_by is not None:  # a row's numbers do not depend on its place
@@ -206,7 +206,7 @@ def simulate_fast(
     r_min, r_max = min(0.0, sim.reward_range[0]), max(0.0, sim.reward_range[1])
     group_totals = None
     if stop_summaries is not None and compiled:
-        group_totals = GroupTotals(n, n_groups, tuple(mix.counts), n_feat)
+        group_totals = GroupTotals(n, n_groups, mix, n_feat)
 
     def flush(mask: np.ndarray) -> None:
         done = rows[mask]
@@ -352,7 +352,8 @@ def warm(first: type | None = None) -> float:
         mix = PolicyMix((RandomPolicy(sim.n_actions),), (rows,))
         keys = np.zeros(1, np.uint64)
         simulate_fast(sim, theta, mix, keys, horizon=horizon, gamma=0.5, compiled=True)
-    totals = GroupTotals(1, 1, (1,), 1)  # early rejection's pass with features
+    # early rejection's pass with features
+    totals = GroupTotals(1, 1, PolicyMix((RandomPolicy(3),), (1,)), 1)
     one = np.zeros(1)
     totals(one, np.zeros((1, 1)), np.zeros(1, np.int64), one, np.zeros((1, 1)), np.ones(1, bool))
     return time.perf_counter() - start

@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from abcrl.kernels.jit import kernel
+from abcrl.policy_mix import PolicyMix
 
 
 def _group_totals_loop(
@@ -53,12 +54,12 @@ _group_totals = kernel(_group_totals_loop)
 class GroupTotals:
     """The scratch arrays of one simulate_fast call, reused at every check."""
 
-    def __init__(self, n: int, n_groups: int, counts: tuple[int, ...], n_feat: int) -> None:
+    def __init__(self, n: int, n_groups: int, mix: PolicyMix, n_feat: int) -> None:
         self.where = np.empty(n, dtype=np.int64)
-        self.starts = np.r_[0, np.cumsum(counts)[:-1]].astype(np.int64)
-        self.counts = np.asarray(counts, dtype=np.int64)
-        self.total = np.empty((n_groups, len(counts), 1 + n_feat))
-        self.running = np.empty((n_groups, len(counts)), dtype=np.int64)
+        self.starts = mix.starts()
+        self.counts = np.asarray(mix.counts, dtype=np.int64)
+        self.total = np.empty((n_groups, len(mix.counts), 1 + n_feat))
+        self.running = np.empty((n_groups, len(mix.counts)), dtype=np.int64)
 
     def __call__(self, utility, feature_sums, rows, ret, sums, live):
         """(total, running) as abcrl.rollout.segment_totals gives them (fresh arrays)."""

@@ -58,7 +58,8 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     p.add_argument("--ndat", type=int, default=100)
-    p.add_argument("--feature-stride", type=int, default=1)
+    p.add_argument("--feature-stride", type=int, default=1, choices=range(1, 1001),
+                   metavar="M", help="features' stride, 1 … 1000")  # fmt: skip
     p.add_argument("--repeats", type=int, default=3, help="runs of each; the least counts")
     args = p.parse_args()
     header("ABC seconds of features against utility, reference and fast engines, one core")

@@ -71,6 +71,16 @@ def test_distances_that_are_all_the_same_do_not_discriminate():
     d = diagnose(first, accepted, sim.default_prior(), sim.param_names, bound=0.0)
     assert not d["discriminates"]
     assert "the first 100 draws' distances are all 1e-14" in d["warnings"][0]
+    # the advice names what would see more than the statistic already in use
+    advice = {
+        (stat, stride): diagnose(first, accepted, sim.default_prior(), sim.param_names,
+                                 bound=0.0, statistic=stat, feature_stride=stride)["warnings"][0]
+        for stat, stride in [("utility", 1), ("features", 1), ("features", 4), ("ends", 1)]
+    }  # fmt: skip
+    assert "Try --statistic features (or ends), more data" in advice["utility", 1]
+    assert "Try --statistic ends, more data" in advice["features", 1]
+    assert "Try a --feature-stride below 4, more data" in advice["features", 4]
+    assert "Try more data, or a logging policy" in advice["ends", 1]
 
 
 def test_solve_prints_the_warning_on_one_line_of_stderr():

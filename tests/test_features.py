@@ -129,9 +129,11 @@ def test_the_features_statistic_refuses_what_it_cannot_do():
                           text=True, timeout=60)  # fmt: skip
     assert proc.returncode == 2 and "drop --geometric" in proc.stderr
     for flags, says in [
-        (["--feature-stride", "0"], "--feature-stride: must be an integer ≥ 1, got '0'"),
-        (["--feature-stride", "1001"], "feature_stride must be an integer in 1 … 1000, got 1001"),
-        (["--statistic", "utility", "--feature-stride", "2"], "it would do nothing"),
+        (["--feature-stride", "0"], "--feature-stride: must be an integer in 1 … 1000, got '0'"),
+        (["--feature-stride", "1001"], "--feature-stride: must be an integer in 1 … 1000, got"),
+        (["--statistic", "utility", "--feature-stride", "2"],
+         "applies to the features and ends statistics only: with statistic utility it would "
+         "do nothing, so leave it at 1"),
     ]:
         proc = subprocess.run([*ABCRL, "solve", *JOB, *flags], capture_output=True, text=True,
                               timeout=60)  # fmt: skip

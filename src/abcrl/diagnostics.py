@@ -81,12 +81,14 @@ def diagnose(
     bound: float,
     nearest: bool = False,
     weights: np.ndarray | None = None,
+    statistic: str = "",
+    feature_stride: int = 1,
 ) -> dict[str, Any]:
     """The result's ``diagnostics`` from the job's ``first`` draws (see the module docstring).
 
     A draw passes below ε, as ε doubling accepts; under the ``nearest`` rule at or below
     it, ε being the largest distance kept. ``weights``: the accepted sample's (ABC-SMC's),
-    for its spread."""
+    for its spread. ``statistic`` and ``feature_stride`` choose the advice a warning gives."""
     d = first.distance[first.complete & np.isfinite(first.distance)]
     spread = float(np.subtract(*np.percentile(d, [90, 10]))) if d.size >= 2 else float("nan")
     within = first.distance <= accepted.epsilon if nearest else first.distance < accepted.epsilon
@@ -94,10 +96,15 @@ def diagnose(
     why = _why_not(d, spread, passing, len(first), accepted.epsilon, bound)
     warnings: list[str] = []
     if why:
+        if statistic not in ("features", "ends"):
+            sharper = "--statistic features (or ends), "
+        elif feature_stride > 1:
+            sharper = f"a --feature-stride below {feature_stride}, "
+        else:
+            sharper = "--statistic ends, " if statistic == "features" else ""
         warnings.append(
             f"the statistic does not discriminate: {why}, so the accepted θ are as good as "
-            "prior draws. Try --statistic features (or ends), more data, or a logging "
-            "policy that explores"
+            f"prior draws. Try {sharper}more data, or a logging policy that explores"
         )
     parameters = _parameters(accepted, prior, names, weights)
     loose = [n for n, p in parameters.items() if p["verdict"] == "not identified"]

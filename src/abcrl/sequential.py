@@ -173,8 +173,9 @@ class SolveSettings:
         check_int("feature_stride", self.feature_stride, low=1, high=MAX_FEATURE_STRIDE)
         if self.feature_stride != 1 and self.statistic not in SUMMARY_STATISTICS:
             raise ValueError(
-                f"feature_stride = {self.feature_stride} is the features and ends statistics' "
-                f"setting: with --statistic {self.statistic} it would do nothing"
+                f"feature_stride = {self.feature_stride} (--feature-stride, "
+                "statistic.feature_stride) applies to the features and ends statistics only: "
+                f"with statistic {self.statistic} it would do nothing, so leave it at 1"
             )
         if self.abc.nearest and self.statistic == "hoeffding":
             raise ValueError(
@@ -527,6 +528,7 @@ def solve(
     diagnostics = diagnose(
         first, accepted, job.prior, sim.param_names, bound=float(job.bounds.max()),
         nearest=settings.abc.nearest, weights=None if smc is None else smc.weights,
+        statistic=settings.statistic, feature_stride=settings.feature_stride,
     )  # fmt: skip
     t1 = time.perf_counter()
     planned, plan_models = plan_posterior(sim, accepted, settings, planner)

@@ -26,7 +26,7 @@ from abcrl.rejection import AbcSettings
 from abcrl.seeding import check_seed
 from abcrl.sequential import SAMPLERS, SolveSettings
 from abcrl.smc import SmcSettings
-from abcrl.statistics import STATISTICS
+from abcrl.statistics import MAX_FEATURE_STRIDE, STATISTICS
 from abcrl.value_iteration import GridSettings
 
 SUPPRESS = argparse.SUPPRESS
@@ -260,10 +260,10 @@ def add_job(p: argparse.ArgumentParser) -> None:
     )
     opt(
         "--feature-stride",
-        type=positive_int,
+        type=integer(1, MAX_FEATURE_STRIDE),
         metavar="M",
-        help="features and ends: ψ at every M-th step, about M times less of their cost "
-        "for a little less information (docs/algorithm.md#features; default "
+        help="features and ends: ψ at every M-th step, 1 … 1000: cheaper tickets for a "
+        "little less information (docs/algorithm.md#features; default "
         f"{d.feature_stride})",
     )
     opt(

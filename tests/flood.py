@@ -1,6 +1,6 @@
 """A hostile zenoh client: floods every key the services listen on with garbage.
 
-    python tests/flood.py ENDPOINT JOB_ID SECONDS
+    python tests/flood.py ENDPOINT JOB_ID SECONDS [ROUNDS]
 
 What it sends, round after round, on the job's keys (spec and lease queries,
 results, done, heartbeats, the planner's plan queryable, the policy key):
@@ -8,7 +8,8 @@ random bytes, truncated msgpack, wrong versions, wrong types, NaN/inf arrays,
 an oversized payload, forged results for tickets never leased and results
 for another job. It never sends a well-formed message that a role would
 rightly obey (a valid ``done``, say): keeping those out is access control's
-job (deploy/tls). Prints how many messages it sent.
+job (deploy/tls). It goes on for SECONDS and at least ROUNDS rounds (default 0), so
+that a slow machine sends as much as a fast one. Prints how many messages it sent.
 """
 
 from __future__ import annotations
@@ -67,6 +68,7 @@ def garbage(job: str, rng: np.random.Generator) -> list[bytes]:
 
 def main() -> None:
     endpoint, job, seconds = sys.argv[1], sys.argv[2], float(sys.argv[3])
+    rounds = int(sys.argv[4]) if len(sys.argv) > 4 else 0
     rng = np.random.default_rng(int.from_bytes(os.urandom(4), "little"))
     other = "job-000000000000"
     forged = [
@@ -91,7 +93,9 @@ def main() -> None:
         queries = [keys.spec(job), keys.lease(job), keys.plan("p", job)]
         deadline = time.monotonic() + seconds
         next_oversized = 0.0  # once a second: one alone can be lost behind a full inbox
-        while time.monotonic() < deadline:
+        done_rounds = 0
+        while time.monotonic() < deadline or done_rounds < rounds:
+            done_rounds += 1
             if time.monotonic() >= next_oversized:
                 # With congestion control BLOCK, as the services send: under the default
                 # (DROP) zenoh drops a 16 MiB message (257 fragments) whenever the link to

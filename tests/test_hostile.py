@@ -180,7 +180,9 @@ def test_a_flood_of_garbage_on_every_key_changes_nothing(cluster):
     run = cluster.run(LONG_JOB)
     job_id = run.job_id()
     flood = subprocess.run(
-        [sys.executable, str(FLOOD), cluster.endpoint, job_id, "3"],
+        # 3 s and at least 40 rounds (~6 malformed messages each for the coordinator):
+        # on a busy machine 3 s alone were 15 rounds, 90 of them
+        [sys.executable, str(FLOOD), cluster.endpoint, job_id, "3", "40"],
         capture_output=True,
         text=True,
         timeout=120,

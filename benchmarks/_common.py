@@ -29,3 +29,9 @@ def pin_to_one_core() -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+
+
+def seed_range(text: str) -> list[int]:
+    """``--seeds``: "3-7" (both ends in), "4" or "1,5,9"."""
+    a, _, b = text.partition("-")
+    return list(range(int(a), int(b) + 1)) if b else [int(t) for t in text.split(",")]

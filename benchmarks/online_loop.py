@@ -20,6 +20,7 @@ import sys
 import time
 
 import numpy as np
+from _common import seed_range
 
 from abcrl import envs
 from abcrl.online_loop import OnlineLoop, OnlineSettings
@@ -29,11 +30,6 @@ from abcrl.rejection import AbcSettings, abc_rl
 from abcrl.sequential import SolveSettings, observe, ticket_job
 
 
-def seeds(text: str) -> list[int]:
-    a, _, b = text.partition("-")
-    return list(range(int(a), int(b) + 1)) if b else [int(t) for t in text.split(",")]
-
-
 def rmse(theta: np.ndarray, star: np.ndarray) -> np.ndarray:
     return np.sqrt(theta.std(axis=0) ** 2 + (theta.mean(axis=0) - star) ** 2)
 
@@ -41,7 +37,7 @@ def rmse(theta: np.ndarray, star: np.ndarray) -> np.ndarray:
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--env", default="mountain-car")
-    p.add_argument("--seeds", type=seeds, default=seeds("0-4"))
+    p.add_argument("--seeds", type=seed_range, default=seed_range("0-4"))
     p.add_argument("--statistic", default="ends")
     p.add_argument("--epsilon", type=float, default=0.5)
     p.add_argument("--nearest", action="store_true", help="the nearest rule instead of ε levels")

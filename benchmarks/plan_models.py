@@ -24,6 +24,7 @@ import warnings
 from dataclasses import replace
 
 import numpy as np
+from _common import seed_range
 
 from abcrl import envs
 from abcrl.planning import evaluate
@@ -46,11 +47,6 @@ def robust(sim, thetas, st):
     return plans[int(np.argmax(means))]
 
 
-def seeds(text: str) -> list[int]:
-    lo, _, hi = text.partition("-")
-    return list(range(int(lo), int(hi or lo) + 1))
-
-
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--env", default="mountain-car", choices=envs.names())
@@ -61,7 +57,7 @@ def main() -> int:
     p.add_argument("--nearest", type=int, metavar="N", help="the nearest rule, N of --nsam")
     p.add_argument("--nsam", type=int, default=1000)
     p.add_argument("--planner", default="value-iteration")
-    p.add_argument("--seeds", type=seeds, default=seeds("0-9"))
+    p.add_argument("--seeds", type=seed_range, default=seed_range("0-9"))
     args = p.parse_args()
     print("command: python " + " ".join(sys.argv), flush=True)
     warnings.simplefilter("ignore")

@@ -19,16 +19,12 @@ import time
 import warnings
 
 import numpy as np
+from _common import seed_range
 
 from abcrl import envs
 from abcrl.rejection import AbcSettings, abc_rl
 from abcrl.sequential import SolveSettings, observe, ticket_job
 from abcrl.smc import SmcSettings, abc_smc
-
-
-def seeds(text: str) -> list[int]:
-    lo, _, hi = text.partition("-")
-    return list(range(int(lo), int(hi or lo) + 1))
 
 
 def error(theta: np.ndarray, weights: np.ndarray, star: np.ndarray) -> np.ndarray:
@@ -45,7 +41,7 @@ def main() -> int:
     p.add_argument("--generations", type=int, default=12)
     p.add_argument("--kernel", default="local", choices=("local", "global"))
     p.add_argument("--quantile", type=float, default=0.3)
-    p.add_argument("--seeds", type=seeds, default=seeds("0-2"))
+    p.add_argument("--seeds", type=seed_range, default=seed_range("0-2"))
     args = p.parse_args()
     print("command: python " + " ".join(sys.argv), flush=True)
     warnings.simplefilter("ignore")

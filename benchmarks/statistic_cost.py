@@ -7,9 +7,14 @@ process on one core, the fast engine's kernels compiled and loaded first (a
 sampler does that once, when it starts): per seed, engine and statistic, the
 seconds to build the job from the log (for features: the pilot that sets the
 summary's weights) and the seconds of ABC's sampler, with the tickets it drew.
-``--feature-stride M`` gives ``features`` ψ at every M-th step (its default is 1).
+``--feature-stride M`` gives ``features`` ψ at every M-th step (default ``auto``, as
+``solve``'s: the stride the log shows costs little).
 
-    python benchmarks/statistic_cost.py --seeds 0 1 2 [--feature-stride 8] [--repeats 3]
+ABC's time depends on how many tickets a statistic needs as much as on what one
+costs, so the figure that counts is the ratio of the seconds summed over the
+seeds (a user's jobs); each seed's ratio and the per-ticket ratio are printed too.
+
+    python benchmarks/statistic_cost.py --seeds 0 1 2 3 4 5 6 7 8 9 [--feature-stride 1]
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ pin_to_one_core()
 os.environ.pop("ABCRL_NO_NUMBA", None)
 
 from abcrl import envs  # noqa: E402
+from abcrl.auto_stride import AUTO, stride_setting, stride_text  # noqa: E402
 from abcrl.kernels.engine import warm  # noqa: E402
 from abcrl.rejection import AbcSettings, abc_rl  # noqa: E402
 from abcrl.sequential import SolveSettings, observe, ticket_job  # noqa: E402
@@ -40,7 +46,8 @@ def timed(
     sim = envs.make("mountain-car")
     settings = SolveSettings(
         n_dat=ndat, seed=seed, statistic=stat, engine=engine,
-        abc=AbcSettings(epsilon=EPSILON[stat]), feature_stride=stride if stat == "features" else 1,
+        abc=AbcSettings(epsilon=EPSILON[stat]),
+        feature_stride=stride if stat == "features" else AUTO,
     )
     data = observe(sim, ndat, seed, horizon=settings.horizon, gamma=settings.gamma)
     best = {"job": float("inf"), "abc": float("inf")}
@@ -51,15 +58,16 @@ def timed(
         result = abc_rl(job, settings.abc)
         t2 = time.perf_counter()
         best = {"job": min(best["job"], t1 - t0), "abc": min(best["abc"], t2 - t1)}
-    return {**best, "tickets": result.tickets_simulated}
+    stride = job.features.stride if job.features is not None else 1
+    return {**best, "tickets": result.tickets_simulated, "stride": stride}
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     p.add_argument("--ndat", type=int, default=100)
-    p.add_argument("--feature-stride", type=int, default=1, choices=range(1, 1001),
-                   metavar="M", help="features' stride, 1 … 1000")  # fmt: skip
+    p.add_argument("--feature-stride", type=_stride, default=AUTO, metavar="M",
+                   help="features' stride: auto (the default) or 1 … 1000")  # fmt: skip
     p.add_argument("--repeats", type=int, default=3, help="runs of each; the least counts")
     args = p.parse_args()
     header("ABC seconds of features against utility, reference and fast engines, one core")
@@ -70,26 +78,38 @@ def main() -> None:
             for stat in EPSILON:
                 run = timed(engine, stat, seed, args.ndat, args.feature_stride, args.repeats)
                 runs.setdefault((engine, stat), []).append(run)
-    print(f"{'engine':10s} {'statistic':10s} {'job s':>7s} {'abc s':>7s} {'tickets':>8s}", end="")
-    print(f" {'ms/ticket':>10s}")
-    med = {}
+    print(f"{'engine':10s} {'statistic':10s} {'seed':>5s} {'stride':>6s} {'job s':>7s} "
+          f"{'abc s':>7s} {'tickets':>8s} {'ms/ticket':>10s}")  # fmt: skip
     for (engine, stat), rs in runs.items():
-        med[engine, stat] = m = {k: statistics.median(r[k] for r in rs) for k in rs[0]}
-        m["per"] = per = statistics.median(1e3 * r["abc"] / r["tickets"] for r in rs)
-        row = f"{engine:10s} {stat:10s} {m['job']:7.2f} {m['abc']:7.2f} {m['tickets']:8.0f}"
-        print(f"{row} {per:10.3f}")
+        for seed, r in zip(args.seeds, rs, strict=True):
+            per = 1e3 * r["abc"] / r["tickets"]
+            print(f"{engine:10s} {stat:10s} {seed:5d} {r['stride']:6d} {r['job']:7.2f} "
+                  f"{r['abc']:7.3f} {r['tickets']:8.0f} {per:10.3f}")  # fmt: skip
+    total = {key: {k: sum(r[k] for r in rs) for k in ("job", "abc", "tickets")}
+             for key, rs in runs.items()}  # fmt: skip
     for engine in ("reference", "fast"):
-        u, f = med[engine, "utility"], med[engine, "features"]
+        u, f = total[engine, "utility"], total[engine, "features"]
+        pairs = zip(runs[engine, "features"], runs[engine, "utility"], strict=True)
+        each = [a["abc"] / b["abc"] for a, b in pairs]
+        per = (f["abc"] / f["tickets"]) / (u["abc"] / u["tickets"])
         print(
-            f"{engine}: features / utility, ABC {f['abc'] / u['abc']:.2f}×, "
+            f"{engine}: features / utility, ABC summed over the seeds {f['abc'] / u['abc']:.2f}×, "
             f"job + ABC {(f['abc'] + f['job']) / (u['abc'] + u['job']):.2f}×, "
-            f"per ticket {f['per'] / u['per']:.2f}×"
+            f"median of the seeds' ratios {statistics.median(each):.2f}×, per ticket {per:.2f}×, "
+            f"tickets {f['tickets']:.0f} / {u['tickets']:.0f}"
         )
     for stat in EPSILON:
-        r, f = med["reference", stat], med["fast", stat]
+        r, f = total["reference", stat], total["fast", stat]
         print(f"{stat}: reference / fast, ABC {r['abc'] / f['abc']:.2f}×")
-    print(f"(medians over seeds {args.seeds}, features' stride {args.feature_stride}; "
-          "target: fast features ≤ 1.5× utility)")
+    print(f"(seeds {args.seeds}, features' stride {stride_text(args.feature_stride)}; "
+          "target: features ≤ 1.5× utility)")
+
+
+def _stride(text: str) -> int:
+    try:
+        return stride_setting(text if text == "auto" else int(text))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 if __name__ == "__main__":

@@ -129,11 +129,13 @@ def test_the_features_statistic_refuses_what_it_cannot_do():
                           text=True, timeout=60)  # fmt: skip
     assert proc.returncode == 2 and "drop --geometric" in proc.stderr
     for flags, says in [
-        (["--feature-stride", "0"], "--feature-stride: must be an integer in 1 … 1000, got '0'"),
-        (["--feature-stride", "1001"], "--feature-stride: must be an integer in 1 … 1000, got"),
+        (["--feature-stride", "0"],
+         "--feature-stride: must be auto or an integer in 1 … 1000, got '0'"),
+        (["--feature-stride", "1001"], "--feature-stride: must be auto or an integer in 1 … 1000"),
+        (["--feature-stride", "fast"], "must be auto or an integer in 1 … 1000, got 'fast'"),
         (["--statistic", "utility", "--feature-stride", "2"],
          "applies to the features and ends statistics only: with statistic utility it would "
-         "do nothing, so leave it at 1"),
+         "do nothing, so leave it out"),
     ]:
         proc = subprocess.run([*ABCRL, "solve", *JOB, *flags], capture_output=True, text=True,
                               timeout=60)  # fmt: skip
@@ -160,7 +162,8 @@ def test_a_features_job_on_two_samplers_answers_as_solve(tmp_path):
     assert b["statistic_features"] == a["statistic_features"]
     report = subprocess.run([*ABCRL, "report", str(tmp_path / "s"), "--no-plots"],
                             capture_output=True, text=True, timeout=60)  # fmt: skip
-    assert report.returncode == 0 and "statistic features" in report.stdout
+    assert report.returncode == 0
+    assert "statistic features (ψ every 3 steps, as asked)" in report.stdout
 
 
 def test_hostile_or_broken_feature_inputs_are_refused_not_fatal():

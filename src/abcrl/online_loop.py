@@ -261,6 +261,8 @@ class OnlineLoop:
         record["tickets_simulated"] = result["tickets_simulated"]  # the round's ABC work
         if "smc" in result:  # ABC-SMC: each generation's ε, simulations and acceptance
             record["smc"] = result["smc"]
+        if "statistic_features" in result:  # ψ's stride: chosen per round from its log
+            record["feature_stride"] = result["statistic_features"]["stride"]
         if "diagnostics" in result:  # the round's inference checks (abcrl.diagnostics)
             record["diagnostics"] = result["diagnostics"]
         if self.online.optimum is not None:

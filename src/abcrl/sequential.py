@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from abcrl.allow import ANY, Allow
+from abcrl.auto_stride import AUTO, choose_stride
 from abcrl.basis import RBFBasis
 from abcrl.checks import check_choice, check_int, check_real
 from abcrl.diagnostics import FIRST_DRAWS, diagnose, first_draws
@@ -85,8 +86,9 @@ class SolveSettings:
     eval_horizon: int = 1000
     geometric: bool = False
     #: ``features`` and ``ends`` take ψ at every m-th step (1: every step): m times
-    #: less of their cost, a little less information (docs/algorithm.md#features).
-    feature_stride: int = 1
+    #: less of their cost, a little less information (docs/algorithm.md#features);
+    #: 0 (``auto``): the stride the log shows costs little (abcrl.auto_stride).
+    feature_stride: int = AUTO
     lspi: LspiSettings = field(default_factory=LspiSettings)
     #: How the accepted model is planned in (abcrl.planning.PLANNERS).
     planner: str = "lspi"
@@ -170,12 +172,14 @@ class SolveSettings:
                 "use --engine reference"
             )
         check_real("delta", self.delta, low=0, high=1, low_open=True, high_open=True)
-        check_int("feature_stride", self.feature_stride, low=1, high=MAX_FEATURE_STRIDE)
-        if self.feature_stride != 1 and self.statistic not in SUMMARY_STATISTICS:
+        check_int(
+            "feature_stride (0: auto)", self.feature_stride, low=AUTO, high=MAX_FEATURE_STRIDE
+        )
+        if self.feature_stride not in (AUTO, 1) and self.statistic not in SUMMARY_STATISTICS:
             raise ValueError(
                 f"feature_stride = {self.feature_stride} (--feature-stride, "
                 "statistic.feature_stride) applies to the features and ends statistics only: "
-                f"with statistic {self.statistic} it would do nothing, so leave it at 1"
+                f"with statistic {self.statistic} it would do nothing, so leave it out"
             )
         if self.abc.nearest and self.statistic == "hoeffding":
             raise ValueError(
@@ -329,13 +333,18 @@ def feature_summary(
     basis = prior_basis(sim, prior, settings)
     logged = logged_policies(sim, data, settings.n_trj)
     n = data.utility.size
+    _, index, used = _policy_index(sim, data)
+    stride = settings.feature_stride
+    if stride == AUTO:
+        stride, psi_sums, _ = choose_stride(data.transitions, n, basis, settings.gamma, index)
+    else:
+        psi_sums = feature_expectations(data.transitions, n, basis, settings.gamma, stride)
     per_episode = episode_summaries(
         data.utility,
-        feature_expectations(data.transitions, n, basis, settings.gamma, settings.feature_stride),
+        psi_sums,
         data.terminated if ends else None,
         end_states(data.transitions, n, sim.state_dim) if ends else None,
     )
-    _, index, used = _policy_index(sim, data)
     observed = np.concatenate([per_episode[index == i].mean(axis=0) for i in used])
     mix = simulated_mix(logged)
     rngs = [stream(settings.seed, Purpose.PILOT, i) for i in range(PILOT_DRAWS)]
@@ -344,7 +353,7 @@ def feature_summary(
     with simulator_errors(f"the features pilot ({PILOT_DRAWS} prior draws)", sim.name):
         ep = simulate_on(  # on the job's engine, as its tickets
             settings.engine, sim, rows, mix, rngs, horizon=settings.horizon,
-            gamma=settings.gamma, features=basis, ends=ends, feature_stride=settings.feature_stride,
+            gamma=settings.gamma, features=basis, ends=ends, feature_stride=stride,
         )  # fmt: skip
     pilot = mean_summaries(
         episode_summaries(
@@ -357,13 +366,13 @@ def feature_summary(
     scale = ends_scale(basis.n_features, basis.dim) if ends else np.ones(per_policy)
     weights = summary_weights(pilot) * np.tile(scale, len(logged))
     if len(logged) == 1:
-        return FeatureSummary(basis, observed, weights, ends=ends, stride=settings.feature_stride)
+        return FeatureSummary(basis, observed, weights, ends=ends, stride=stride)
     share = np.array([lp.n_dat for lp in logged], dtype=np.float64) / n
     weights *= np.repeat(np.sqrt(share), per_policy)  # each block's squares average
     whole = np.einsum("dpf,p->df", pilot.reshape(PILOT_DRAWS, len(logged), -1), share)
     log_weights = summary_weights(whole) * scale
     return FeatureSummary(
-        basis, observed, weights, ends, share, log_weights, stride=settings.feature_stride
+        basis, observed, weights, ends, share, log_weights, stride=stride
     )
 
 
@@ -528,7 +537,7 @@ def solve(
     diagnostics = diagnose(
         first, accepted, job.prior, sim.param_names, bound=float(job.bounds.max()),
         nearest=settings.abc.nearest, weights=None if smc is None else smc.weights,
-        statistic=settings.statistic, feature_stride=settings.feature_stride,
+        statistic=settings.statistic, feature_stride=job.features.stride if job.features else 1,
     )  # fmt: skip
     t1 = time.perf_counter()
     planned, plan_models = plan_posterior(sim, accepted, settings, planner)
@@ -644,6 +653,17 @@ def logged_from_record(record: Any, allow: Allow = ANY) -> tuple[LoggedPolicy, .
         )  # fmt: skip
     except (KeyError, TypeError) as exc:
         raise ValueError(f"a logged policy record lacks {exc}") from None
+
+
+def statistic_line(result: dict) -> str:
+    """ "features (ψ every 4 steps, auto)", "utility (bound term 0.000)": what was compared."""
+    features = result.get("statistic_features")
+    if features is None:
+        return f"{result['statistic']} (bound term {result['statistic_bound']:.3f})"
+    m = features.get("stride", 1)  # results from before strides took every step
+    how = "auto" if result.get("settings", {}).get("feature_stride", 1) == AUTO else "as asked"
+    every = "every step" if m == 1 else f"every {m} steps"
+    return f"{result['statistic']} (ψ {every}, {how})"
 
 
 def how_accepted(result: dict[str, Any]) -> str:

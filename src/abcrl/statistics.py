@@ -90,22 +90,32 @@ def feature_expectations(
     transitions, n_episodes: int, basis: RBFBasis, gamma: float, stride: int = 1
 ) -> np.ndarray:
     """Per episode, (1 − γ) Σ_t γ^t ψ(s_t), from transitions recorded in step order; with
-    ``stride`` m, (1 − γ^m) Σ_{t = 0, m, 2m, …} γ^t ψ(s_t) (the same for m = 1).
+    ``stride`` m, (1 − γ^m) Σ_{t = 0, m, 2m, …} γ^t ψ(s_t) (the same for m = 1)."""
+    return feature_expectations_at(transitions, n_episodes, basis, gamma, (stride,))[0]
 
-    Summed in step order, in pieces of FEATURE_ROWS rows: the same sums as in one piece
-    (np.add.at adds row by row), without the features of a whole log at once (50 MB
-    for the 360,000 states of Fig. 3's N_dat 1000).
+
+def feature_expectations_at(
+    transitions, n_episodes: int, basis: RBFBasis, gamma: float, strides: tuple[int, ...]
+) -> list[np.ndarray]:
+    """:func:`feature_expectations` for each of ``strides``, the features made once.
+
+    Summed in step order, in pieces of FEATURE_ROWS rows, the steps of weight 0 left out:
+    the same sums as in one piece (np.add.at adds row by row), without the features of a
+    whole log at once (50 MB for the 360,000 states of Fig. 3's N_dat 1000).
     """
     order = np.argsort(transitions.episode, kind="stable")
     ep = transitions.episode[order]
     starts = np.r_[0, np.flatnonzero(np.diff(ep)) + 1] if ep.size else np.zeros(0, np.int64)
     t = np.arange(ep.size) - np.repeat(starts, np.diff(np.r_[starts, ep.size]))
-    out = np.zeros((n_episodes, basis.n_features))
+    out = [np.zeros((n_episodes, basis.n_features)) for _ in strides]
     for lo in range(0, ep.size, FEATURE_ROWS):
         part = slice(lo, lo + FEATURE_ROWS)
-        weighted = basis.features(transitions.state[order[part]])
-        weighted *= psi_weights(gamma ** t[part], t[part], stride, gamma)[:, None]
-        np.add.at(out, ep[part], weighted)
+        psi = basis.features(transitions.state[order[part]])
+        discounts = gamma ** t[part]
+        for sums, stride in zip(out, strides, strict=True):
+            weights = psi_weights(discounts, t[part], stride, gamma)
+            used = np.flatnonzero(weights)  # adding a 0 (to a sum ≥ +0) changes no bit
+            np.add.at(sums, ep[part][used], psi[used] * weights[used, None])
     return out
 
 

@@ -15,6 +15,7 @@ import re
 from collections.abc import Callable
 
 from abcrl import envs
+from abcrl.auto_stride import stride_setting, stride_text
 from abcrl.checks import BadValue, check_int, check_real
 from abcrl.fqi import FqiSettings
 from abcrl.kernels.engine import ENGINES
@@ -26,7 +27,7 @@ from abcrl.rejection import AbcSettings
 from abcrl.seeding import check_seed
 from abcrl.sequential import SAMPLERS, SolveSettings
 from abcrl.smc import SmcSettings
-from abcrl.statistics import MAX_FEATURE_STRIDE, STATISTICS
+from abcrl.statistics import STATISTICS
 from abcrl.value_iteration import GridSettings
 
 SUPPRESS = argparse.SUPPRESS
@@ -57,6 +58,10 @@ def typed(parse: Callable[[str], object], check: Callable[[object], object]):
         return value if out is None else out
 
     return parse_and_check
+
+
+def _stride(text: str) -> int | str:
+    return text if text == "auto" else int(text)
 
 
 def file_path(text: str) -> str:
@@ -260,11 +265,11 @@ def add_job(p: argparse.ArgumentParser) -> None:
     )
     opt(
         "--feature-stride",
-        type=integer(1, MAX_FEATURE_STRIDE),
+        type=typed(_stride, stride_setting),
         metavar="M",
-        help="features and ends: ψ at every M-th step, 1 … 1000: cheaper tickets for a "
-        "little less information (docs/algorithm.md#features; default "
-        f"{d.feature_stride})",
+        help="features and ends: ψ at every M-th step, 1 … 1000, or auto: the largest "
+        "stride the log shows costs little (docs/algorithm.md#features; default "
+        f"{stride_text(d.feature_stride)})",
     )
     opt(
         "--geometric",

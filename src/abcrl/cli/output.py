@@ -10,7 +10,13 @@ from abcrl.diagnostics import summary_line
 from abcrl.files.outdir import FinishedRun, OutDirError, check_out, write_out
 from abcrl.net.jobspec import job_to_wire
 from abcrl.net.messages import encode
-from abcrl.sequential import how_accepted, planned_label, pooled_line, posterior_shortfall
+from abcrl.sequential import (
+    how_accepted,
+    planned_label,
+    pooled_line,
+    posterior_shortfall,
+    statistic_line,
+)
 
 
 def format_summary(result: dict, title: str = "abcrl solve") -> str:
@@ -23,8 +29,7 @@ def format_summary(result: dict, title: str = "abcrl solve") -> str:
         [
             f"{title}  env={result['env']}  seed={result['seed']}  N_dat={result['n_dat']}",
             f"  observed mean utility    {result['data_utility']:.3f}",
-            f"  statistic                {result['statistic']} "
-            f"(bound term {result['statistic_bound']:.3f})",
+            f"  statistic                {statistic_line(result)}",
             f"  engine                   {result.get('settings', {}).get('engine', 'reference')}",
             f"  accepted ticket          {how_accepted(result)}",
             f"  accepted θ               {params}",

@@ -20,7 +20,13 @@ from abcrl.experiments.plots import pyplot, save_png
 from abcrl.files.outdir import policy_from_npz
 from abcrl.policies import ForestGreedyPolicy, Policy
 from abcrl.priors import prior_from_spec
-from abcrl.sequential import how_accepted, planned_label, pooled_line, posterior_shortfall
+from abcrl.sequential import (
+    how_accepted,
+    planned_label,
+    pooled_line,
+    posterior_shortfall,
+    statistic_line,
+)
 from abcrl.tickets import round_epsilon
 
 
@@ -82,7 +88,7 @@ def summary(out: str | Path) -> str:
         f"{out}: {run['name']}"
         + (f" ({run['simulator']})" if run["simulator"] != run["name"] else "")
         + f", seed {result['seed']}, "
-        f"N_dat {result['n_dat']}, statistic {result['statistic']}, "
+        f"N_dat {result['n_dat']}, statistic {statistic_line(result)}, "
         f"engine {result.get('settings', {}).get('engine', 'reference')}",
         f"  accepted ticket {how_accepted(result)}",
         f"  posterior sample: {theta.shape[0]} accepted θ",

@@ -36,6 +36,7 @@ from pathlib import Path
 from typing import Any
 
 from abcrl import envs
+from abcrl.auto_stride import stride_setting
 from abcrl.checks import BadValue, check_choice, check_int, check_real
 from abcrl.envs import contract
 from abcrl.forest import MAX_TREES
@@ -48,7 +49,7 @@ from abcrl.priors import ALLOWED_DISTRIBUTIONS, IndependentPrior, ParamDistribut
 from abcrl.rejection import AbcSettings
 from abcrl.sequential import SAMPLERS, SolveSettings
 from abcrl.smc import KERNELS, SmcSettings
-from abcrl.statistics import MAX_FEATURE_STRIDE, STATISTICS
+from abcrl.statistics import STATISTICS
 from abcrl.tickets import check_model_work
 from abcrl.value_iteration import GridSettings
 
@@ -114,7 +115,7 @@ _CHECKS: dict[str, dict[str, Any]] = {
         "delta": _real(low=0, high=1, low_open=True, high_open=True),
         "n_trj": _int(),
         "geometric": _BOOL,
-        "feature_stride": _int(1, MAX_FEATURE_STRIDE),
+        "feature_stride": stride_setting,
     },
     "abc": {
         "n_sam": _int(),
@@ -280,7 +281,7 @@ def job_from_doc(
         "eval_episodes": ev.get("episodes", defaults.eval_episodes),
         "eval_horizon": ev.get("horizon", defaults.eval_horizon),
         "geometric": st.get("geometric", False),
-        "feature_stride": st.get("feature_stride", defaults.feature_stride),
+        "feature_stride": stride_setting(st.get("feature_stride", "auto")),
         "abc": {k: v for k, v in ab.items() if k != "sampler"},
         "sampler": ab.get("sampler", defaults.sampler),
         "smc": dict(sm),

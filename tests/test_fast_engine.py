@@ -307,13 +307,16 @@ def test_a_job_file_names_its_engine(tmp_path):
     assert "engine = 'warp'" in proc.stderr and "'reference' or 'fast'" in proc.stderr
 
 
-@pytest.mark.parametrize("policies, stride", [(1, 1), (2, 1), (1, 5)])
-def test_early_rejection_with_features_stops_only_tickets_proven_far(policies, stride):
+@pytest.mark.parametrize("engine, policies, stride", [
+    ("fast", 1, 1), ("fast", 2, 1), ("fast", 1, 5), ("reference", 1, 1), ("reference", 2, 3),
+])  # fmt: skip
+def test_early_rejection_with_features_stops_only_tickets_proven_far(engine, policies, stride):
     """Stopped tickets' distances are proven floors ≥ their round's ε and ≤ the distance
-    they would have had; the others are the tickets simulated to the end, number for number."""
+    they would have had; the others are the tickets simulated to the end, number for
+    number: on either engine."""
     sim = envs.make("mountain-car")
     abc = AbcSettings(epsilon=3.0)  # about a tenth of the prior's draws are nearer
-    settings = SolveSettings(n_dat=30, seed=4, n_trj=30, engine="fast", abc=abc,
+    settings = SolveSettings(n_dat=30, seed=4, n_trj=30, engine=engine, abc=abc,
                              feature_stride=stride)  # fmt: skip
     data = observe(sim, 30, 4, horizon=settings.horizon, gamma=settings.gamma)
     if policies == 2:  # the same episodes, logged as two (random) policies

@@ -89,12 +89,13 @@ def _job(**changes):
 
 def test_tickets_give_the_same_distances_whatever_the_block_split():
     job = _job()
-    assert job.early_rejection is None  # its bounds are for the utility alone
+    assert job.early_rejection is not None  # the reference engine bounds ψ sums too
     whole = compute_tickets(job, 0, 60)
     parts = [compute_tickets(job, 0, 23), compute_tickets(job, 23, 60)]
     np.testing.assert_array_equal(whole.distance, np.concatenate([p.distance for p in parts]))
     np.testing.assert_array_equal(whole.theta, np.concatenate([p.theta for p in parts]))
-    assert np.all(whole.distance >= 0) and np.all(whole.complete)
+    np.testing.assert_array_equal(whole.complete, np.concatenate([p.complete for p in parts]))
+    assert np.all(whole.distance >= 0) and 0 < whole.complete.mean() < 1
 
 
 def test_the_job_travels_the_wire_and_comes_back_the_same():
@@ -119,8 +120,10 @@ def encode_unchecked(body: dict) -> bytes:
 
 def test_the_features_statistic_refuses_what_it_cannot_do():
     job = _job()
-    with pytest.raises(ValueError, match="early rejection with a feature summary needs the fast"):
-        replace(job, early_rejection=EarlyRejection(0.01, 100))
+    ends = _job(statistic="ends")
+    assert ends.early_rejection is None  # the bounds do not cover the ends coordinates
+    with pytest.raises(ValueError, match="early rejection with a feature summary needs the feat"):
+        replace(ends, early_rejection=EarlyRejection(0.01, 100))
     with pytest.raises(ValueError, match="need a feature summary; none other"):
         replace(job, features=None)
     with pytest.raises(ValueError, match="drop --geometric"):

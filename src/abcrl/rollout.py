@@ -100,6 +100,10 @@ class Episodes:
 #: (arrays of shape (groups, policies)), which groups need not be simulated further.
 #: Called every CHUNK_STEPS steps.
 StopGroups = Callable[[np.ndarray, np.ndarray], np.ndarray]
+#: Early rejection with features: from bounds (low, high) on each group's mean summaries
+#: (groups, policies, 1 + F: utility and ψ sums), which groups are certainly rejected
+#: and the least distance each can end at.
+StopSummaries = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
 
 
 def simulate(
@@ -117,6 +121,7 @@ def simulate(
     features: Callable[[np.ndarray], np.ndarray] | None = None,
     ends: bool = False,
     feature_stride: int = 1,
+    stop_summaries: StopSummaries | None = None,
 ) -> Episodes:
     """Run one episode per row of ``theta`` (shape ``(n, P)``).
 
@@ -140,12 +145,16 @@ def simulate(
     (1 − γ) Σ_t γ^t ψ(s_t) over the states it visits, for statistics that
     see more of an episode than its utility (docs/algorithm.md#features), or with
     ``feature_stride`` m, (1 − γ^m) Σ γ^t ψ(s_t) over t = 0, m, 2m, …; ``ends`` the
-    state each episode ended in.
+    state each episode ended in. ``stop_summaries`` is early rejection with features,
+    as the fast engine's (abcrl.kernels.engine.simulate_fast): the groups it stops get
+    their proven distances in ``Episodes.stopped_distance``.
     """
     theta = np.asfortranarray(theta, dtype=np.float64)
     n = theta.shape[0]
     if features is not None and (geometric or record or stop_groups is not None):
         raise ValueError("features go with the discounted episode model alone")
+    if stop_summaries is not None and (features is None or ends):
+        raise ValueError("stop_summaries bounds the utility and ψ sums, with features alone")
     n_groups = len(streams)
     if n_groups == 0 or n % n_groups:
         raise ValueError(f"{n} rows cannot be split evenly over {n_groups} streams")
@@ -189,7 +198,12 @@ def simulate(
     stop_p = 1.0 - gamma
     disc = 1.0
     recorded: list[tuple[np.ndarray, ...]] = []
-    stopped = np.full((n_groups, 2, len(mix.counts)), np.nan) if stop_groups is not None else None
+    stopping = stop_groups is not None or stop_summaries is not None
+    stopped = np.full((n_groups, 2, len(mix.counts)), np.nan) if stopping else None
+    stopped_distance = np.full(n_groups, np.nan) if stop_summaries is not None else None
+    if stop_summaries is not None:  # ψ's weight at each step as the loop makes it
+        discounts = np.cumprod(np.r_[1.0, np.full(horizon - 1, gamma)])
+        psi_weight = psi_weights(discounts, np.arange(horizon), feature_stride, gamma)
 
     def flush(mask: np.ndarray) -> None:
         utility[rows[mask]] = acc[mask]
@@ -212,7 +226,15 @@ def simulate(
         else:  # Σ_{τ=t}^{H−1} γ^τ
             left = disc * (1.0 - gamma ** (horizon - t)) / (1.0 - gamma)
         span = (r_min * left, r_max * left)
-        return stop_groups_now(stop_groups, partial, rows[live], mix, span, stopped)[rows // g]
+        if stop_summaries is None:
+            return stop_groups_now(stop_groups, partial, rows[live], mix, span, stopped)[rows // g]
+        psi = feature_sums.copy()
+        psi[rows] = facc
+        totals = segment_totals(np.column_stack([partial, psi]), rows[live], mix, n_groups)
+        rest = psi_rest(psi_weight, t, left, gamma, feature_stride)
+        spans = (span, (0.0, rest))
+        now = stop_by_summaries(stop_summaries, totals, mix, spans, stopped, stopped_distance)
+        return now[rows // g]
 
     draws = _UniformChunks(streams, g, n_u)
     compact_below = sim.compact_below
@@ -296,8 +318,9 @@ def simulate(
                 np.empty(0, np.int64),
             )
     return Episodes(
-        utility, length, terminated, transitions, stopped, feature_sums, end_state=end_state
-    )
+        utility, length, terminated, transitions, stopped, feature_sums, end_state=end_state,
+        stopped_distance=stopped_distance,
+    )  # fmt: skip
 
 
 def _joined(recorded: list[tuple[np.ndarray, ...]]) -> Transitions:
@@ -331,6 +354,38 @@ def stop_groups_now(
     now = np.asarray(stop_groups(lo, hi), dtype=bool) & (running.sum(axis=1) > 0)
     stopped[now, 0], stopped[now, 1] = lo[now], hi[now]
     return now
+
+
+def stop_by_summaries(
+    stop: StopSummaries,
+    totals: tuple[np.ndarray, np.ndarray],
+    mix: PolicyMix,
+    spans: tuple[tuple[float, float], tuple[float, float]],
+    stopped: np.ndarray,
+    stopped_distance: np.ndarray,
+) -> np.ndarray:
+    """Which groups ``stop`` stops now, from each group's summed summaries so far and
+    its running rows per policy (``totals``: (groups, policies, 1 + F) and (groups,
+    policies)), and what one episode's rest can add to its utility and to each ψ sum
+    (``spans``; ψ is in [0, 1]). Both engines' early rejection with features."""
+    total, running = totals
+    running = running[:, :, None]
+    rows = np.asarray(mix.counts, dtype=np.float64)[None, :, None]
+    add_lo = np.r_[spans[0][0], np.full(total.shape[2] - 1, spans[1][0])]
+    add_hi = np.r_[spans[0][1], np.full(total.shape[2] - 1, spans[1][1])]
+    low, high = (total + running * add_lo) / rows, (total + running * add_hi) / rows
+    now, floor = stop(low, high)
+    now = np.asarray(now, dtype=bool) & (running.sum(axis=(1, 2)) > 0)
+    stopped[now, 0], stopped[now, 1] = low[now, :, 0], high[now, :, 0]
+    stopped_distance[now] = floor[now]
+    return now
+
+
+def psi_rest(weights: np.ndarray, t: int, left: float, gamma: float, stride: int) -> float:
+    """What the rest of an episode from step ``t`` can add to a ψ sum (ψ ≤ 1): the sum
+    of ψ's ``weights`` (psi_weights, per step) still to come; for stride 1 the closed
+    form (1 − γ)·``left``, ``left`` being Σ_{τ ≥ t} γ^τ to the horizon."""
+    return (1.0 - gamma) * left if stride == 1 else float(weights[t:].sum())
 
 
 def segment_totals(

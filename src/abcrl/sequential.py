@@ -435,11 +435,11 @@ def ticket_job(
         geometric=settings.geometric,
         early_rejection=(
             EarlyRejection(settings.abc.epsilon, settings.abc.n_sam)
-            # The reference engine's bounds are for utility, the fast engine's also for the
-            # features statistic's summaries; the nearest rule needs every distance.
+            # The bounds cover the utility and ψ sums, not the ends coordinates; the
+            # nearest rule needs every distance.
             if settings.abc.early_rejection
             and not settings.abc.nearest
-            and (features is None or (settings.engine == "fast" and not features.ends))
+            and (features is None or not features.ends)
             else None
         ),
         features=features,

@@ -29,7 +29,7 @@ import numpy as np
 from abcrl.checks import check_choice, check_int, check_real
 from abcrl.envs.base import Simulator
 from abcrl.envs.valid import InvalidTheta
-from abcrl.kernels.engine import ENGINES, StopSummaries, simulate_on
+from abcrl.kernels.engine import ENGINES, simulate_on
 from abcrl.kernels.engine import unsupported as fast_unsupported
 from abcrl.kernels.stream_heads import box_heads
 from abcrl.limits import (
@@ -43,7 +43,7 @@ from abcrl.policies import Policy
 from abcrl.policy_mix import PolicyMix
 from abcrl.priors import BoxUniform, Prior
 from abcrl.proposal import Proposal
-from abcrl.rollout import StopGroups
+from abcrl.rollout import StopGroups, StopSummaries
 from abcrl.seeding import Purpose, check_seed, stream
 from abcrl.statistics import (
     SUMMARY_STATISTICS,
@@ -178,12 +178,10 @@ class TicketJob:
             raise ValueError("the ends statistic's summary has the ends coordinates, and only it")
         if self.features is not None and self.geometric:
             raise ValueError("the features statistic goes with the discounted episode model")
-        if self.features is not None and self.early_rejection is not None and (
-            self.engine != "fast" or self.features.ends
-        ):
+        if self.features is not None and self.early_rejection is not None and self.features.ends:
             raise ValueError(
-                "early rejection with a feature summary needs the fast engine and the features "
-                "statistic (the reference engine's bounds cover the utility alone)"
+                "early rejection with a feature summary needs the features statistic (its bounds "
+                "do not cover the ends coordinates)"
             )
         if self.features is not None and self.features.basis.dim != self.simulator.state_dim:
             raise ValueError(

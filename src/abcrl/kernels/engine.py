@@ -34,8 +34,11 @@ from abcrl.rollout import (
     CHUNK_STEPS,
     Episodes,
     StopGroups,
+    StopSummaries,
+    psi_rest,
     segment_totals,
     simulate,
+    stop_by_summaries,
     stop_groups_now,
 )
 from abcrl.statistics import psi_weights
@@ -44,12 +47,6 @@ from abcrl.statistics import psi_weights
 #: policy) and the fast one (this module).
 ENGINES = ("reference", "fast")
 _COMPACT_BELOW = 0.9
-
-#: Early rejection with features: from bounds (low, high) on each group's mean summaries
-#: (groups, policies, 1 + F: utility and ψ sums), which groups are certainly rejected
-#: and the least distance each can end at.
-StopSummaries = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
-
 
 @dataclass(frozen=True)
 class Domain:
@@ -130,14 +127,12 @@ def simulate_on(
             stop_groups=stop_groups, features=features, ends=ends, stop_summaries=stop_summaries,
             feature_stride=feature_stride,
         )  # fmt: skip
-    if stop_summaries is not None:
-        raise ValueError("the reference engine's early rejection bounds the utility alone")
     if streams is None:
         raise ValueError("the reference engine draws its episodes from the tickets' streams")
     return simulate(
         sim, theta, mix, streams, horizon=horizon, gamma=gamma, geometric=geometric,
         stop_groups=stop_groups, features=None if features is None else features.features,
-        ends=ends, feature_stride=feature_stride,
+        ends=ends, feature_stride=feature_stride, stop_summaries=stop_summaries,
     )  # fmt: skip
 
 
@@ -232,9 +227,8 @@ def simulate_fast(
                     partial[rows], psi[rows] = ret, sums.T
                     summaries = np.column_stack([partial, psi])
                     totals = segment_totals(summaries, rows[live], mix, n_groups)
-                # what the rest of an episode can add to a ψ sum (ψ ≤ 1)
-                rest = (1.0 - gamma) * left if feature_stride == 1 else float(fw[t0:].sum())
-                now = _stop_by_summaries(
+                rest = psi_rest(fw, t0, left, gamma, feature_stride)
+                now = stop_by_summaries(
                     stop_summaries, totals, mix, (span, (0.0, rest)), stopped, stopped_distance,
                 )  # fmt: skip
             live &= ~now[rows // g]
@@ -308,31 +302,6 @@ def _compact_rows_loop(
 
 
 _compact_rows = kernel(_compact_rows_loop)
-
-
-def _stop_by_summaries(
-    stop: StopSummaries,
-    totals: tuple[np.ndarray, np.ndarray],
-    mix: PolicyMix,
-    spans: tuple[tuple[float, float], tuple[float, float]],
-    stopped: np.ndarray,
-    stopped_distance: np.ndarray,
-) -> np.ndarray:
-    """Which groups ``stop`` stops now, from each group's summed summaries so far and
-    its running rows per policy (``totals``: (groups, policies, 1 + F) and (groups,
-    policies)), and what one episode's rest can add to its utility and to each ψ sum
-    (``spans``; ψ is in [0, 1])."""
-    total, running = totals
-    running = running[:, :, None]
-    rows = np.asarray(mix.counts, dtype=np.float64)[None, :, None]
-    add_lo = np.r_[spans[0][0], np.full(total.shape[2] - 1, spans[1][0])]
-    add_hi = np.r_[spans[0][1], np.full(total.shape[2] - 1, spans[1][1])]
-    low, high = (total + running * add_lo) / rows, (total + running * add_hi) / rows
-    now, floor = stop(low, high)
-    now = np.asarray(now, dtype=bool) & (running.sum(axis=(1, 2)) > 0)
-    stopped[now, 0], stopped[now, 1] = low[now, :, 0], high[now, :, 0]
-    stopped_distance[now] = floor[now]
-    return now
 
 
 def warm(first: type | None = None) -> float:

@@ -39,7 +39,7 @@ def one(env: str, seed: int, stride: int, args: argparse.Namespace) -> dict:
     t0 = time.perf_counter()
     accepted = abc_rl(job, abc)
     seconds = time.perf_counter() - t0
-    error = np.abs(accepted.theta - sim.theta_star_array()).mean(axis=0)
+    error = np.abs(accepted.posterior.theta - sim.theta_star_array()).mean(axis=0)
     out = {"error": error, "stride": job.features.stride, "abc": seconds}
     if args.values:
         whole = SolveSettings(n_dat=args.ndat, seed=seed, engine="fast", feature_stride=stride,

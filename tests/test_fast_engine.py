@@ -337,13 +337,14 @@ def test_early_rejection_with_features_stops_only_tickets_proven_far(engine, pol
 
 
 @needs_numba
-@pytest.mark.parametrize("policies", [1, 2])
-def test_early_rejection_with_features_gives_numpys_bits_compiled(policies, monkeypatch):
+@pytest.mark.parametrize("engine, policies", [("fast", 1), ("fast", 2), ("reference", 2)])
+def test_early_rejection_with_features_gives_numpys_bits_compiled(engine, policies, monkeypatch):
     """The compiled pass that sums each ticket's summaries at every check
-    (abcrl.kernels.group_totals) proves the same floors as numpy's, to the bit."""
+    (abcrl.kernels.group_totals) proves the same floors as numpy's, to the bit, on
+    either engine (the reference engine uses it too when numba is there)."""
     monkeypatch.delenv("ABCRL_NO_NUMBA", raising=False)
     sim = envs.make("mountain-car")
-    settings = SolveSettings(n_dat=30, seed=5, n_trj=30, engine="fast",
+    settings = SolveSettings(n_dat=30, seed=5, n_trj=30, engine=engine,
                              abc=AbcSettings(epsilon=3.0))  # fmt: skip
     data = observe(sim, 30, 5, horizon=settings.horizon, gamma=settings.gamma)
     if policies == 2:  # uneven shares: 11 and 19 of a ticket's 30 rows

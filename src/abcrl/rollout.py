@@ -122,6 +122,7 @@ def simulate(
     ends: bool = False,
     feature_stride: int = 1,
     stop_summaries: StopSummaries | None = None,
+    group_totals: Callable | None = None,
 ) -> Episodes:
     """Run one episode per row of ``theta`` (shape ``(n, P)``).
 
@@ -147,7 +148,8 @@ def simulate(
     ``feature_stride`` m, (1 − γ^m) Σ γ^t ψ(s_t) over t = 0, m, 2m, …; ``ends`` the
     state each episode ended in. ``stop_summaries`` is early rejection with features,
     as the fast engine's (abcrl.kernels.engine.simulate_fast): the groups it stops get
-    their proven distances in ``Episodes.stopped_distance``.
+    their proven distances in ``Episodes.stopped_distance``. ``group_totals`` is a
+    compiled pass to its sums with numpy's bits (abcrl.kernels.group_totals), if any.
     """
     theta = np.asfortranarray(theta, dtype=np.float64)
     n = theta.shape[0]
@@ -182,7 +184,7 @@ def simulate(
     utility = np.zeros(n)
     n_feat = 0 if features is None else features(state[:1]).shape[1]
     feature_sums = np.zeros((n, n_feat)) if features is not None else None
-    facc = np.zeros((n, n_feat))
+    facc = np.zeros((n, n_feat), order="F")  # as ψ comes: adding it runs down columns
     length = np.zeros(n, dtype=np.int64)
     terminated = np.zeros(n, dtype=bool)
 
@@ -218,19 +220,24 @@ def simulate(
     r_min, r_max = min(0.0, sim.reward_range[0]), max(0.0, sim.reward_range[1])
 
     def stop_now() -> np.ndarray:
-        """Rows of the groups ``stop_groups`` stops now (their bounds go into ``stopped``)."""
-        partial = utility.copy()  # rows already flushed hold their final utility
-        partial[rows] = acc
+        """Rows of the groups ``stop_groups`` or ``stop_summaries`` stops now (their bounds
+        go into ``stopped``, their proven distances into ``stopped_distance``)."""
         if geometric:  # undiscounted, at most horizon − t more rewards
             left = float(horizon - t)
         else:  # Σ_{τ=t}^{H−1} γ^τ
             left = disc * (1.0 - gamma ** (horizon - t)) / (1.0 - gamma)
         span = (r_min * left, r_max * left)
-        if stop_summaries is None:
-            return stop_groups_now(stop_groups, partial, rows[live], mix, span, stopped)[rows // g]
-        psi = feature_sums.copy()
-        psi[rows] = facc
-        totals = segment_totals(np.column_stack([partial, psi]), rows[live], mix, n_groups)
+        if group_totals is not None:
+            totals = group_totals(utility, feature_sums, rows, acc, facc.T, live)
+        else:
+            partial = utility.copy()  # rows already flushed hold their final utility
+            partial[rows] = acc
+            if stop_summaries is None:
+                alive = rows[live]
+                return stop_groups_now(stop_groups, partial, alive, mix, span, stopped)[rows // g]
+            summaries = np.column_stack([partial, feature_sums])
+            summaries[rows, 1:] = facc
+            totals = segment_totals(summaries, rows[live], mix, n_groups)
         rest = psi_rest(psi_weight, t, left, gamma, feature_stride)
         spans = (span, (0.0, rest))
         now = stop_by_summaries(stop_summaries, totals, mix, spans, stopped, stopped_distance)
@@ -257,10 +264,11 @@ def simulate(
                 action = mix.act(state, u[:, :pa], rows)
                 # ψ of the state the step starts from (live rows), if the stride takes it
                 if features is not None and (w := psi_weights(disc, t, feature_stride, gamma)):
-                    if n_live == live.size:
-                        facc += w * features(state)
-                    else:
-                        facc[live] += w * features(state[live])
+                    psi = features(state)  # a row's ψ depends on its state alone
+                    psi *= w
+                    if n_live < live.size:  # finished rows add +0: their sums keep their bits
+                        psi[~live] = 0.0
+                    facc += psi
                 nxt, reward, term = sim.step(th, state, action, u[:, pa : pa + ps])
                 if record:
                     recorded.append(
@@ -289,7 +297,7 @@ def simulate(
                 if n_live < compact_below * live.size:
                     flush(~live)
                     rows, th, acc, steps = rows[live], th[live], acc[live], steps[live]
-                    facc = facc[live]
+                    facc = np.asfortranarray(facc[live])
                     ended_inside = ended_inside[live]
                     eacc = eacc[live] if eacc is not None else None
                     th, state = np.asfortranarray(th), np.asfortranarray(state[live])

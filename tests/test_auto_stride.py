@@ -11,7 +11,13 @@ import numpy as np
 import pytest
 
 from abcrl import envs
-from abcrl.auto_stride import AUTO, AUTO_STRIDE_NOISE, choose_stride, stride_noise
+from abcrl.auto_stride import (
+    AUTO,
+    AUTO_MIN_EPISODES,
+    AUTO_STRIDE_NOISE,
+    choose_stride,
+    stride_noise,
+)
 from abcrl.basis import RBFBasis
 from abcrl.sequential import SolveSettings, observe, prior_basis, ticket_job
 from abcrl.statistics import feature_expectations
@@ -89,5 +95,40 @@ def test_solve_says_the_stride_it_chose(tmp_path):
     toml.write_text('simulator = "mountain-car"\n[statistic]\nfeature_stride = "every"\n')
     proc = subprocess.run([*ABCRL, "solve", str(toml)], capture_output=True, text=True,
                           timeout=60)  # fmt: skip
-    assert proc.returncode == 2 and "auto or an integer in 1 … 1000" in proc.stderr
+    assert proc.returncode == 2 and '"auto" or an integer in 1 … 1000' in proc.stderr
     assert "'every'" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_a_log_too_small_to_measure_the_noise_keeps_every_step():
+    basis = RBFBasis(np.array([0.0]), np.array([1.0]), 4)
+    n = AUTO_MIN_EPISODES - 1  # smooth episodes that 10 of would give m = 16
+    drift = np.linspace(0, 1, n)[:, None, None] + np.linspace(0, 0.05, 200)[None, :, None]
+    m, sums, noise = choose_stride(_log(drift), n, basis, 0.99, np.zeros(n, int))
+    assert m == 1 and noise == {}
+    assert sums.tobytes() == feature_expectations(_log(drift), n, basis, 0.99, 1).tobytes()
+
+
+def test_settings_from_before_auto_read_as_they_ran():
+    """A result or journal from before ``auto``: no stride meant ψ at every step, and
+    utility's 1 (its old default, which did nothing) reads as auto."""
+    features = SolveSettings(statistic="features", feature_stride=4).to_dict()
+    del features["feature_stride"]
+    assert SolveSettings.from_dict(features).feature_stride == 1
+    utility = {**SolveSettings(statistic="utility").to_dict(), "feature_stride": 1}
+    assert SolveSettings.from_dict(utility).feature_stride == AUTO
+    with pytest.raises(ValueError, match="applies to the features and ends statistics only"):
+        SolveSettings.from_dict({**utility, "feature_stride": 4})
+
+
+def test_resume_says_auto_not_its_code():
+    from argparse import Namespace
+
+    from abcrl.cli.jobs import resume_conflict
+
+    line = resume_conflict(Namespace(resume="job-1", feature_stride=4), SolveSettings())
+    assert line.startswith("--feature-stride 4 differs from job job-1's journaled setting "
+                           "(feature_stride = auto)")  # fmt: skip
+    fixed = SolveSettings(feature_stride=8)
+    line = resume_conflict(Namespace(resume="job-1", feature_stride=AUTO), fixed)
+    assert line.startswith("--feature-stride auto differs from job job-1's journaled setting "
+                           "(feature_stride = 8)")  # fmt: skip

@@ -133,12 +133,14 @@ def test_the_features_statistic_refuses_what_it_cannot_do():
     assert proc.returncode == 2 and "drop --geometric" in proc.stderr
     for flags, says in [
         (["--feature-stride", "0"],
-         "--feature-stride: must be auto or an integer in 1 … 1000, got '0'"),
-        (["--feature-stride", "1001"], "--feature-stride: must be auto or an integer in 1 … 1000"),
-        (["--feature-stride", "fast"], "must be auto or an integer in 1 … 1000, got 'fast'"),
+         "--feature-stride: must be \"auto\" or an integer in 1 … 1000, got '0'"),
+        (["--feature-stride", "1001"], '--feature-stride: must be "auto" or an integer in 1 … 1'),
+        (["--feature-stride", "fast"], "or an integer in 1 … 1000, got 'fast'"),
         (["--statistic", "utility", "--feature-stride", "2"],
          "applies to the features and ends statistics only: with statistic utility it would "
          "do nothing, so leave it out"),
+        (["--statistic", "hoeffding", "--feature-stride", "1"],  # 1 is no longer the default
+         "feature_stride = 1 (--feature-stride, statistic.feature_stride) applies to the"),
     ]:
         proc = subprocess.run([*ABCRL, "solve", *JOB, *flags], capture_output=True, text=True,
                               timeout=60)  # fmt: skip

@@ -15,7 +15,8 @@ made to look noisier than one. The same noise enters every ticket's episodes, so
 a stride that adds 5 % to this variance costs the statistic about what 5 % fewer
 episodes would. Episodes shorter than a few strides (pendulum's ~9 steps) are
 noisy at any m > 1 and keep m = 1; long smooth ones (mountain car's 459) get
-m = 4. Nothing here uses θ* or the evaluation: only the log.
+m = 4. A log of fewer than AUTO_MIN_EPISODES episodes keeps m = 1: its
+variances are too loose a measure. Nothing here uses θ* or the evaluation: only the log.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ import numpy as np
 
 from abcrl.basis import RBFBasis
 from abcrl.checks import BadValue
-from abcrl.statistics import MAX_FEATURE_STRIDE, feature_expectations_at
+from abcrl.statistics import MAX_FEATURE_STRIDE, feature_expectations, feature_expectations_at
 
 #: The strides ``auto`` chooses among, smallest first.
 AUTO_STRIDES = (1, 2, 4, 8, 16)
@@ -32,6 +33,8 @@ AUTO_STRIDES = (1, 2, 4, 8, 16)
 AUTO_STRIDE_NOISE = 0.05
 #: ``feature_stride`` 0 in the settings: chosen from the log (``auto`` to users).
 AUTO = 0
+#: Fewer logged episodes than this measure the noise too loosely: ``auto`` keeps m = 1.
+AUTO_MIN_EPISODES = 10
 
 
 def stride_setting(value: object) -> int:
@@ -41,7 +44,7 @@ def stride_setting(value: object) -> int:
         return AUTO
     if isinstance(value, int) and not isinstance(value, bool) and 1 <= value <= MAX_FEATURE_STRIDE:
         return value
-    raise BadValue("value", value, f"auto or an integer in 1 … {MAX_FEATURE_STRIDE}")
+    raise BadValue("value", value, f'"auto" or an integer in 1 … {MAX_FEATURE_STRIDE}')
 
 
 def stride_text(stride: int) -> str:
@@ -72,6 +75,8 @@ def choose_stride(
 ) -> tuple[int, np.ndarray, dict[int, float]]:
     """The stride for this log, its per-episode ψ sums (feature_expectations' bits at
     that stride) and each tried stride's noise."""
+    if n_episodes < AUTO_MIN_EPISODES:
+        return 1, feature_expectations(transitions, n_episodes, basis, gamma, 1), {}
     sums = feature_expectations_at(transitions, n_episodes, basis, gamma, AUTO_STRIDES)
     chosen, noise = 0, {}
     for i, m in enumerate(AUTO_STRIDES[1:], start=1):

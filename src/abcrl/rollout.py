@@ -122,7 +122,6 @@ def simulate(
     ends: bool = False,
     feature_stride: int = 1,
     stop_summaries: StopSummaries | None = None,
-    group_totals: Callable | None = None,
 ) -> Episodes:
     """Run one episode per row of ``theta`` (shape ``(n, P)``).
 
@@ -148,8 +147,7 @@ def simulate(
     ``feature_stride`` m, (1 − γ^m) Σ γ^t ψ(s_t) over t = 0, m, 2m, …; ``ends`` the
     state each episode ended in. ``stop_summaries`` is early rejection with features,
     as the fast engine's (abcrl.kernels.engine.simulate_fast): the groups it stops get
-    their proven distances in ``Episodes.stopped_distance``. ``group_totals`` is a
-    compiled pass to its sums with numpy's bits (abcrl.kernels.group_totals), if any.
+    their proven distances in ``Episodes.stopped_distance``.
     """
     theta = np.asfortranarray(theta, dtype=np.float64)
     n = theta.shape[0]
@@ -227,17 +225,11 @@ def simulate(
         else:  # Σ_{τ=t}^{H−1} γ^τ
             left = disc * (1.0 - gamma ** (horizon - t)) / (1.0 - gamma)
         span = (r_min * left, r_max * left)
-        if group_totals is not None:
-            totals = group_totals(utility, feature_sums, rows, acc, facc.T, live)
-        else:
+        if stop_summaries is None:
             partial = utility.copy()  # rows already flushed hold their final utility
             partial[rows] = acc
-            if stop_summaries is None:
-                alive = rows[live]
-                return stop_groups_now(stop_groups, partial, alive, mix, span, stopped)[rows // g]
-            summaries = np.column_stack([partial, feature_sums])
-            summaries[rows, 1:] = facc
-            totals = segment_totals(summaries, rows[live], mix, n_groups)
+            return stop_groups_now(stop_groups, partial, rows[live], mix, span, stopped)[rows // g]
+        totals = _busy_totals(utility, feature_sums, rows, acc, facc, live, mix, n_groups)
         rest = psi_rest(psi_weight, t, left, gamma, feature_stride)
         spans = (span, (0.0, rest))
         now = stop_by_summaries(stop_summaries, totals, mix, spans, stopped, stopped_distance)
@@ -387,6 +379,37 @@ def stop_by_summaries(
     stopped[now, 0], stopped[now, 1] = low[now, :, 0], high[now, :, 0]
     stopped_distance[now] = floor[now]
     return now
+
+
+def _busy_totals(
+    utility: np.ndarray,
+    feature_sums: np.ndarray,
+    rows: np.ndarray,
+    acc: np.ndarray,
+    facc: np.ndarray,
+    live: np.ndarray,
+    mix: PolicyMix,
+    n_groups: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """segment_totals of [utility, ψ sums] for the reference engine's check, summed for
+    the groups with a running row alone (the others cannot be stopped: 0 rows, 0
+    sums). The batch's rows are written into ``utility`` and ``feature_sums`` first
+    (their final flush writes them again). Each group's rows are added in row order,
+    whatever the batch, so a group's sums are the same in any block of tickets."""
+    utility[rows], feature_sums[rows] = acc, facc
+    g = mix.group_size
+    busy = np.unique(rows[live] // g)
+    idx = (busy[:, None] * g + np.arange(g)).reshape(-1)
+    summaries = np.column_stack([utility[idx], feature_sums[idx]])
+    total_busy, _ = segment_totals(summaries, np.empty(0, np.int64), mix, busy.size)
+    total = np.zeros((n_groups, *total_busy.shape[1:]))
+    total[busy] = total_busy
+    alive = rows[live]
+    running = np.bincount(
+        (alive // g) * len(mix.counts) + mix.segment_of_rows(alive),
+        minlength=n_groups * len(mix.counts),
+    ).reshape(n_groups, len(mix.counts))
+    return total, running
 
 
 def psi_rest(weights: np.ndarray, t: int, left: float, gamma: float, stride: int) -> float:

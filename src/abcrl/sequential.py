@@ -175,7 +175,7 @@ class SolveSettings:
         check_int(
             "feature_stride (0: auto)", self.feature_stride, low=AUTO, high=MAX_FEATURE_STRIDE
         )
-        if self.feature_stride not in (AUTO, 1) and self.statistic not in SUMMARY_STATISTICS:
+        if self.feature_stride != AUTO and self.statistic not in SUMMARY_STATISTICS:
             raise ValueError(
                 f"feature_stride = {self.feature_stride} (--feature-stride, "
                 "statistic.feature_stride) applies to the features and ends statistics only: "
@@ -233,6 +233,10 @@ class SolveSettings:
         also says ``horizon``); bad fields: ValueError."""
         d = dict(d)
         d.pop("horizon", None)
+        if d.get("statistic", cls.statistic) in SUMMARY_STATISTICS:
+            d.setdefault("feature_stride", 1)  # before strides, ψ was taken at every step
+        elif d.get("feature_stride", 1) == 1:
+            d["feature_stride"] = AUTO  # 1 until auto came: it did nothing there
         for part in ("abc", "lspi"):  # written whole, always: a missing one is damage
             # (grid and planner came later: a result without them planned with LSPI)
             if part not in d:

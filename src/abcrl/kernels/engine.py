@@ -129,15 +129,10 @@ def simulate_on(
         )  # fmt: skip
     if streams is None:
         raise ValueError("the reference engine draws its episodes from the tickets' streams")
-    group_totals = None
-    if stop_summaries is not None and compiled_available():  # numpy's bits, one pass
-        n_feat = features.n_features
-        group_totals = GroupTotals(theta.shape[0], len(streams), mix, n_feat)
     return simulate(
         sim, theta, mix, streams, horizon=horizon, gamma=gamma, geometric=geometric,
         stop_groups=stop_groups, features=None if features is None else features.features,
         ends=ends, feature_stride=feature_stride, stop_summaries=stop_summaries,
-        group_totals=group_totals,
     )  # fmt: skip
 
 

@@ -37,7 +37,7 @@ SETTINGS = SolveSettings(
 ONLINE = OnlineSettings(rounds=3, episodes=5)
 #: What two runs of one loop must agree on, round by round (not timings or workers).
 SAME = ("round", "episodes", "seed", "accepted", "posterior", "epsilon", "value", "lspi",
-        "realised", "deployed", "judged", "planned")  # fmt: skip
+        "realised", "deployed", "judged", "planned", "feature_stride")  # fmt: skip
 
 
 @pytest.fixture(scope="module")
@@ -55,6 +55,8 @@ def same_rounds(a: dict, b: dict) -> None:
 def test_each_round_learns_from_every_episode_so_far_under_its_own_policy(reference):
     rounds = reference["rounds"]
     assert [r["episodes"] for r in rounds] == [5, 10, 15]
+    # each round's log chooses ψ's stride: 5 episodes are too few to measure its noise
+    assert rounds[0]["feature_stride"] == 1 and all("feature_stride" in r for r in rounds)
     assert len({r["seed"] for r in rounds}) == 3
     assert rounds[0]["seed"] == round_seed(SETTINGS.seed, 1)
     loop = OnlineLoop(envs.make("mountain-car"), SETTINGS, ONLINE)

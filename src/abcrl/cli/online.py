@@ -270,10 +270,17 @@ def _progress(rnd: dict, loop: OnlineLoop) -> str:
     )
     return (
         f"  round {rnd['round']}/{loop.online.rounds}: {rnd['episodes']} episodes, "
-        f"ε {rnd['epsilon']:.3g}, value {rnd['value']:.2f} ({_deployed(rnd)}), realised "
+        f"ε {rnd['epsilon']:.3g}{_stride(rnd)}, value {rnd['value']:.2f} ({_deployed(rnd)}), "
+        "realised "
         f"{rnd['realised']:.2f}, {rnd['seconds']:.1f} s; posterior of {rnd['posterior']['size']}: "
         f"{post}" + (f"; {summary_line(rnd['diagnostics'])}" if "diagnostics" in rnd else "")
     )
+
+
+def _stride(rnd: dict) -> str:
+    """", ψ every 4 steps" for a features round whose log chose a stride."""
+    m = rnd.get("feature_stride", 1)
+    return "" if m == 1 else f", ψ every {m} steps"
 
 
 def _deployed(rnd: dict) -> str:

@@ -1,8 +1,8 @@
 """What the features statistic costs against utility, per engine, on the same job.
 
-Mountain car, N_dat 100, the paper's N_sam, N_trj, H; ``utility`` at ε₀ = 0.01 and
-``features`` at ε₀ = 1 (each its usual scale), early rejection on (the default: the
-reference engine has it for utility alone, the fast engine for both). In one
+Mountain car (``--env``: or the pendulum), N_dat 100, the paper's N_sam, N_trj, H;
+``utility`` at ε₀ = 0.01 and ``features`` at ε₀ = 1 (each its usual scale), early
+rejection on (the default, on both engines for both statistics). In one
 process on one core, the fast engine's kernels compiled and loaded first (a
 sampler does that once, when it starts): per seed, engine and statistic, the
 seconds to build the job from the log (for features: the pilot that sets the
@@ -39,11 +39,11 @@ EPSILON = {"utility": 0.01, "features": 1.0}
 
 
 def timed(
-    engine: str, stat: str, seed: int, ndat: int, stride: int, repeats: int
+    env: str, engine: str, stat: str, seed: int, ndat: int, stride: int, repeats: int
 ) -> dict[str, float]:
     """Seconds of the job's making and of its ABC, each the least of ``repeats`` runs of
     the same work (this VM's speed moves from second to second)."""
-    sim = envs.make("mountain-car")
+    sim = envs.make(env)
     settings = SolveSettings(
         n_dat=ndat, seed=seed, statistic=stat, engine=engine,
         abc=AbcSettings(epsilon=EPSILON[stat]),
@@ -65,18 +65,21 @@ def timed(
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--env", choices=("mountain-car", "pendulum"), default="mountain-car")
     p.add_argument("--ndat", type=int, default=100)
     p.add_argument("--feature-stride", type=_stride, default=AUTO, metavar="M",
                    help="features' stride: auto (the default) or 1 … 1000")  # fmt: skip
     p.add_argument("--repeats", type=int, default=3, help="runs of each; the least counts")
     args = p.parse_args()
-    header("ABC seconds of features against utility, reference and fast engines, one core")
+    header(f"ABC seconds of features against utility, reference and fast engines, one core, "
+           f"{args.env}")  # fmt: skip
     warm()
     runs: dict[tuple[str, str], list[dict[str, float]]] = {}
     for seed in args.seeds:
         for engine in ("reference", "fast"):
             for stat in EPSILON:
-                run = timed(engine, stat, seed, args.ndat, args.feature_stride, args.repeats)
+                run = timed(args.env, engine, stat, seed, args.ndat, args.feature_stride,
+                            args.repeats)  # fmt: skip
                 runs.setdefault((engine, stat), []).append(run)
     print(f"{'engine':10s} {'statistic':10s} {'seed':>5s} {'stride':>6s} {'job s':>7s} "
           f"{'abc s':>7s} {'tickets':>8s} {'ms/ticket':>10s}")  # fmt: skip

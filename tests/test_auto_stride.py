@@ -81,7 +81,9 @@ def test_solve_says_the_stride_it_chose(tmp_path):
            "--nrol", "50", "--eval-episodes", "5", "--engine", "fast"]  # fmt: skip
     proc = subprocess.run([*ABCRL, "solve", *job], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
-    assert "statistic                features (ψ every 4 steps, auto)" in proc.stdout
+    line = next(x for x in proc.stdout.splitlines() if x.startswith("  statistic "))
+    assert line.startswith("  statistic                features (ψ every 4 steps, auto: noise ")
+    assert line.endswith(" (limit 5 %))") and "% at 8" in line  # why: 8 was the first too noisy
     toml = tmp_path / "job.toml"
     toml.write_text('simulator = "mountain-car"\nn_dat = 10\n[statistic]\nfeature_stride = "auto"\n'
                     '[abc]\nepsilon = 2.0\nn_sam = 100\n[lspi]\nn_rol = 50\n'
@@ -92,6 +94,8 @@ def test_solve_says_the_stride_it_chose(tmp_path):
     result = json.loads(proc.stdout)
     assert result["settings"]["feature_stride"] == AUTO
     assert result["statistic_features"]["stride"] == 4
+    noise = result["statistic_features"]["stride_noise"]
+    assert list(noise) == ["2", "4", "8"] and noise["4"] <= AUTO_STRIDE_NOISE < noise["8"]
     toml.write_text('simulator = "mountain-car"\n[statistic]\nfeature_stride = "every"\n')
     proc = subprocess.run([*ABCRL, "solve", str(toml)], capture_output=True, text=True,
                           timeout=60)  # fmt: skip

@@ -7,6 +7,7 @@ policy. Every stage draws from its own stream of the one seed.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
@@ -15,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from abcrl.allow import ANY, Allow
-from abcrl.auto_stride import AUTO, choose_stride
+from abcrl.auto_stride import AUTO, AUTO_MIN_EPISODES, AUTO_STRIDE_NOISE, choose_stride
 from abcrl.basis import RBFBasis
 from abcrl.checks import check_choice, check_int, check_real
 from abcrl.diagnostics import FIRST_DRAWS, diagnose, first_draws
@@ -338,9 +339,10 @@ def feature_summary(
     logged = logged_policies(sim, data, settings.n_trj)
     n = data.utility.size
     _, index, used = _policy_index(sim, data)
-    stride = settings.feature_stride
+    stride, noise = settings.feature_stride, None
     if stride == AUTO:
-        stride, psi_sums, _ = choose_stride(data.transitions, n, basis, settings.gamma, index)
+        stride, psi_sums, tried = choose_stride(data.transitions, n, basis, settings.gamma, index)
+        noise = tuple(tried.items())
     else:
         psi_sums = feature_expectations(data.transitions, n, basis, settings.gamma, stride)
     per_episode = episode_summaries(
@@ -370,13 +372,15 @@ def feature_summary(
     scale = ends_scale(basis.n_features, basis.dim) if ends else np.ones(per_policy)
     weights = summary_weights(pilot) * np.tile(scale, len(logged))
     if len(logged) == 1:
-        return FeatureSummary(basis, observed, weights, ends=ends, stride=stride)
+        return FeatureSummary(
+            basis, observed, weights, ends=ends, stride=stride, stride_noise=noise
+        )
     share = np.array([lp.n_dat for lp in logged], dtype=np.float64) / n
     weights *= np.repeat(np.sqrt(share), per_policy)  # each block's squares average
     whole = np.einsum("dpf,p->df", pilot.reshape(PILOT_DRAWS, len(logged), -1), share)
     log_weights = summary_weights(whole) * scale
     return FeatureSummary(
-        basis, observed, weights, ends, share, log_weights, stride=stride
+        basis, observed, weights, ends, share, log_weights, stride=stride, stride_noise=noise
     )
 
 
@@ -623,6 +627,10 @@ def _features_record(job: TicketJob) -> dict[str, Any]:
         "stride": f.stride,
         "pilot_draws": PILOT_DRAWS,
     }
+    if f.stride_noise is not None:  # auto's reasons: each stride tried, the noise it adds
+        record["stride_noise"] = {
+            str(m): v if math.isfinite(v) else None for m, v in f.stride_noise
+        }
     if f.shares is not None:
         record.update(shares=f.shares.tolist(), log_weights=f.log_weights.tolist())
     return {"statistic_features": record}
@@ -666,6 +674,15 @@ def statistic_line(result: dict) -> str:
         return f"{result['statistic']} (bound term {result['statistic_bound']:.3f})"
     m = features.get("stride", 1)  # results from before strides took every step
     how = "auto" if result.get("settings", {}).get("feature_stride", 1) == AUTO else "as asked"
+    noise = features.get("stride_noise")
+    if how == "auto" and isinstance(noise, dict):  # why: what each stride tried adds
+        tried = ", ".join(
+            f"{100 * v:.1f} % at {k}" if isinstance(v, (int, float)) else f"unmeasured at {k}"
+            for k, v in noise.items()
+        )
+        limit = f"limit {100 * AUTO_STRIDE_NOISE:g} %"
+        few = f": fewer than {AUTO_MIN_EPISODES} episodes"
+        how += f": noise {tried} ({limit})" if tried else few
     every = "every step" if m == 1 else f"every {m} steps"
     return f"{result['statistic']} (ψ {every}, {how})"
 

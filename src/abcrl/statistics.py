@@ -23,7 +23,7 @@ every coordinate counts in units of how much the prior moves it.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -166,6 +166,9 @@ class FeatureSummary:
     shares: np.ndarray | None = None  # (policies,), summing to 1; None for one policy
     log_weights: np.ndarray | None = None  # (per_policy,), ≥ 0
     stride: int = 1  # ψ of every stride-th step (feature_expectations)
+    #: With ``auto``: each stride tried and the noise it adds (abcrl.auto_stride), for the
+    #: result. Not a part of the job: it does not travel, and equal jobs may differ in it.
+    stride_noise: tuple[tuple[int, float], ...] | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
         check_int("feature stride", self.stride, low=1, high=MAX_FEATURE_STRIDE)

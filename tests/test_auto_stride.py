@@ -136,3 +136,23 @@ def test_resume_says_auto_not_its_code():
     line = resume_conflict(Namespace(resume="job-1", feature_stride=AUTO), fixed)
     assert line.startswith("--feature-stride auto differs from job job-1's journaled setting "
                            "(feature_stride = 8)")  # fmt: skip
+
+
+def test_an_experiments_stride_applies_to_its_features_and_ends_runs():
+    from abcrl.experiments.offline import run_settings
+
+    options = {"feature_stride": 1}  # `abcrl experiment offline --feature-stride 1`
+    assert run_settings("features", 10, 0, options).feature_stride == 1
+    assert run_settings("ends", 10, 0, options).feature_stride == 1
+    assert run_settings("utility", 10, 0, options).feature_stride == AUTO  # not refused
+    assert run_settings("features", 10, 0, {}).feature_stride == AUTO
+
+
+def test_a_stride_is_auto_or_an_integer_numpys_too():
+    from abcrl.auto_stride import stride_setting
+    from abcrl.checks import BadValue
+
+    assert stride_setting("auto") == AUTO and stride_setting(np.int64(8)) == 8
+    for bad in ("AUTO", "4", 4.0, True, 0, 1001, None):
+        with pytest.raises(BadValue, match=r'"auto" or an integer in 1 … 1000'):
+            stride_setting(bad)

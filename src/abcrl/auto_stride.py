@@ -21,6 +21,8 @@ variances are too loose a measure. Nothing here uses θ* or the evaluation: only
 
 from __future__ import annotations
 
+import numbers
+
 import numpy as np
 
 from abcrl.basis import RBFBasis
@@ -42,8 +44,9 @@ def stride_setting(value: object) -> int:
     AUTO, else an integer in 1 … MAX_FEATURE_STRIDE; BadValue otherwise."""
     if value == "auto":
         return AUTO
-    if isinstance(value, int) and not isinstance(value, bool) and 1 <= value <= MAX_FEATURE_STRIDE:
-        return value
+    integer = isinstance(value, numbers.Integral) and not isinstance(value, bool)
+    if integer and 1 <= value <= MAX_FEATURE_STRIDE:
+        return int(value)  # numpy's integers too, as every integer setting takes them
     raise BadValue("value", value, f'"auto" or an integer in 1 … {MAX_FEATURE_STRIDE}')
 
 

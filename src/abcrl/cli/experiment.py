@@ -10,11 +10,13 @@ import time
 from pathlib import Path
 
 from abcrl import envs
+from abcrl.auto_stride import AUTO
 from abcrl.cli.options import (
     add_connect,
     comma_list,
     count,
     epsilon,
+    feature_stride,
     integer,
     number,
     positive_int,
@@ -93,6 +95,10 @@ def _add_offline(exp) -> None:
     p.add_argument(
         "--nrol", type=positive_int, default=d.n_rol, help="as solve's (default %(default)s)"
     )
+    p.add_argument(
+        "--feature-stride", type=feature_stride, default=AUTO, metavar="M",
+        help="as solve's, for the features and ends runs (default auto)",
+    )  # fmt: skip
     p.add_argument(
         "--eval-episodes", type=positive_int, default=d.eval_episodes,
         help="as solve's (default %(default)s)",
@@ -225,6 +231,8 @@ def offline(args: argparse.Namespace) -> int:
         options["abc"]["accept"] = accept
     if args.plan_models > 1:
         options["plan_models"] = args.plan_models
+    if args.feature_stride != AUTO:
+        options["feature_stride"] = args.feature_stride
     if args.planner != "lspi":
         options["planner"] = args.planner
     if args.sampler != "rejection":

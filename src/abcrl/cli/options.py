@@ -64,6 +64,10 @@ def _stride(text: str) -> int | str:
     return text if text == "auto" else int(text)
 
 
+#: --feature-stride's type: "auto" (the settings' AUTO) or an integer in 1 … 1000.
+feature_stride = typed(_stride, stride_setting)
+
+
 def file_path(text: str) -> str:
     """A file's path: not empty (``--journal ""`` was taken as the default journal)."""
     if not text.strip():
@@ -265,7 +269,7 @@ def add_job(p: argparse.ArgumentParser) -> None:
     )
     opt(
         "--feature-stride",
-        type=typed(_stride, stride_setting),
+        type=feature_stride,
         metavar="M",
         help="features and ends: ψ at every M-th step, 1 … 1000, or auto: the largest "
         "stride the log shows costs little (docs/algorithm.md#features; default "

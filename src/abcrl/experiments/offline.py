@@ -29,6 +29,7 @@ from abcrl.rejection import AbcSettings
 from abcrl.seeding import check_seed
 from abcrl.sequential import SolveSettings, solve
 from abcrl.smc import SmcSettings
+from abcrl.statistics import SUMMARY_STATISTICS
 from abcrl.value_iteration import GridSettings
 
 METHODS = ("abc_lspi", "lspi", "random")
@@ -211,6 +212,8 @@ def run_settings(statistic: str, n_dat: int, seed: int, options: dict):
     smc = SmcSettings(**options.get("smc", {}))
     fqi = FqiSettings(**options.get("fqi", {}))
     rest = {k: v for k, v in options.items() if k not in ("abc", "lspi", "grid", "smc", "fqi")}
+    if statistic not in SUMMARY_STATISTICS:  # the stride is the features and ends runs'
+        rest.pop("feature_stride", None)
     return SolveSettings(
         n_dat=n_dat, seed=seed, statistic=statistic, abc=abc, lspi=lspi, grid=grid, smc=smc,
         fqi=fqi, **rest,

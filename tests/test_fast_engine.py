@@ -340,8 +340,9 @@ def test_early_rejection_with_features_stops_only_tickets_proven_far(engine, pol
 @pytest.mark.parametrize("engine, policies", [("fast", 1), ("fast", 2), ("reference", 2)])
 def test_early_rejection_with_features_gives_numpys_bits_compiled(engine, policies, monkeypatch):
     """The compiled pass that sums each ticket's summaries at every check
-    (abcrl.kernels.group_totals) proves the same floors as numpy's, to the bit, on
-    either engine (the reference engine uses it too when numba is there)."""
+    (abcrl.kernels.group_totals) proves the same floors as numpy's
+    (abcrl.rollout.summary_totals), to the bit; the reference engine, which never
+    loads numba, gives the same tickets with numba there or not."""
     monkeypatch.delenv("ABCRL_NO_NUMBA", raising=False)
     sim = envs.make("mountain-car")
     settings = SolveSettings(n_dat=30, seed=5, n_trj=30, engine=engine,

@@ -59,10 +59,11 @@ def stride_noise(every: np.ndarray, strided: np.ndarray, policy: np.ndarray) -> 
     """noise(m) of the module docstring for per-episode ψ sums ``every`` (m = 1) and
     ``strided`` (n, F), ``policy`` the logged policy of each episode; inf when no
     coordinate moves between the episodes of a policy."""
+    policies = np.unique(policy)
+    dof = every.shape[0] - policies.size
     centred = every.copy()
-    for i in np.unique(policy):
+    for i in policies:
         centred[policy == i] -= every[policy == i].mean(axis=0)
-    dof = every.shape[0] - np.unique(policy).size
     if dof < 1:
         return float("inf")
     spread = (centred**2).sum(axis=0) / dof

@@ -45,6 +45,7 @@ import numpy as np
 
 from abcrl.priors import Prior
 from abcrl.rejection import AbcResult
+from abcrl.statistics import SUMMARY_STATISTICS
 from abcrl.tickets import TicketJob, TicketResults, compute_tickets
 
 #: The first draws looked at under ε doubling.
@@ -96,7 +97,7 @@ def diagnose(
     why = _why_not(d, spread, passing, len(first), accepted.epsilon, bound)
     warnings: list[str] = []
     if why:
-        if statistic not in ("features", "ends"):
+        if statistic not in SUMMARY_STATISTICS:
             sharper = "--statistic features (or ends), "
         elif feature_stride > 1:
             sharper = f"a --feature-stride below {feature_stride}, "

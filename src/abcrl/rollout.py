@@ -229,7 +229,7 @@ def simulate(
             partial = utility.copy()  # rows already flushed hold their final utility
             partial[rows] = acc
             return stop_groups_now(stop_groups, partial, rows[live], mix, span, stopped)[rows // g]
-        totals = _busy_totals(utility, feature_sums, rows, acc, facc, live, mix, n_groups)
+        totals = summary_totals(utility, feature_sums, rows, acc, facc, live, mix, n_groups)
         rest = psi_rest(psi_weight, t, left, gamma, feature_stride)
         spans = (span, (0.0, rest))
         now = stop_by_summaries(stop_summaries, totals, mix, spans, stopped, stopped_distance)
@@ -381,34 +381,33 @@ def stop_by_summaries(
     return now
 
 
-def _busy_totals(
+def summary_totals(
     utility: np.ndarray,
     feature_sums: np.ndarray,
     rows: np.ndarray,
-    acc: np.ndarray,
-    facc: np.ndarray,
+    ret: np.ndarray,
+    psi: np.ndarray,
     live: np.ndarray,
     mix: PolicyMix,
     n_groups: int,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """segment_totals of [utility, ψ sums] for the reference engine's check, summed for
-    the groups with a running row alone (the others cannot be stopped: 0 rows, 0
-    sums). The batch's rows are written into ``utility`` and ``feature_sums`` first
-    (their final flush writes them again). Each group's rows are added in row order,
-    whatever the batch, so a group's sums are the same in any block of tickets."""
-    utility[rows], feature_sums[rows] = acc, facc
+    """segment_totals of every row's [utility, ψ sums] so far, numpy's way for both
+    engines' checks with features: the batch's rows (``rows``, their ``ret`` and ψ sums
+    ``psi`` (rows, F)) are written into ``utility`` and ``feature_sums`` first (their
+    final flush writes them again), then the groups with a running row are summed, the
+    others left 0 (with no running row they cannot be stopped). Each group's rows are
+    added in row order, whatever the batch: a group's sums are the same in any block."""
+    utility[rows], feature_sums[rows] = ret, psi
     g = mix.group_size
-    busy = np.unique(rows[live] // g)
+    alive = rows[live]
+    busy = np.unique(alive // g)
     idx = (busy[:, None] * g + np.arange(g)).reshape(-1)
     summaries = np.column_stack([utility[idx], feature_sums[idx]])
-    total_busy, _ = segment_totals(summaries, np.empty(0, np.int64), mix, busy.size)
+    alive_in_busy = np.searchsorted(busy, alive // g) * g + alive % g
+    total_busy, running_busy = segment_totals(summaries, alive_in_busy, mix, busy.size)
     total = np.zeros((n_groups, *total_busy.shape[1:]))
-    total[busy] = total_busy
-    alive = rows[live]
-    running = np.bincount(
-        (alive // g) * len(mix.counts) + mix.segment_of_rows(alive),
-        minlength=n_groups * len(mix.counts),
-    ).reshape(n_groups, len(mix.counts))
+    running = np.zeros((n_groups, running_busy.shape[1]), dtype=running_busy.dtype)
+    total[busy], running[busy] = total_busy, running_busy
     return total, running
 
 

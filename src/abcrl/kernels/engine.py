@@ -36,10 +36,10 @@ from abcrl.rollout import (
     StopGroups,
     StopSummaries,
     psi_rest,
-    segment_totals,
     simulate,
     stop_by_summaries,
     stop_groups_now,
+    summary_totals,
 )
 from abcrl.statistics import psi_weights
 
@@ -223,10 +223,8 @@ def simulate_fast(
                 if group_totals is not None:
                     totals = group_totals(utility, feature_sums, rows, ret, sums, live)
                 else:
-                    partial, psi = utility.copy(), feature_sums.copy()
-                    partial[rows], psi[rows] = ret, sums.T
-                    summaries = np.column_stack([partial, psi])
-                    totals = segment_totals(summaries, rows[live], mix, n_groups)
+                    args = (utility, feature_sums, rows, ret, sums.T, live, mix, n_groups)
+                    totals = summary_totals(*args)
                 rest = psi_rest(fw, t0, left, gamma, feature_stride)
                 now = stop_by_summaries(
                     stop_summaries, totals, mix, (span, (0.0, rest)), stopped, stopped_distance,

@@ -62,7 +62,8 @@ class GroupTotals:
         self.running = np.empty((n_groups, len(mix.counts)), dtype=np.int64)
 
     def __call__(self, utility, feature_sums, rows, ret, sums, live):
-        """(total, running) as abcrl.rollout.segment_totals gives them (fresh arrays)."""
+        """(total, running) as abcrl.rollout.summary_totals gives them (fresh arrays; here
+        also for the groups with no running row)."""
         _group_totals(
             utility, feature_sums, rows, ret, sums, live, self.where, self.starts,
             self.counts, self.total, self.running,

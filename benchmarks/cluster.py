@@ -162,7 +162,8 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--nsam", type=int, default=1000)
     p.add_argument("--epsilon", type=float, default=1e-6, help="small: many ε levels")
-    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--seeds", type=int, default=3, help="of part 2; 0 skips it")
+    p.add_argument("--repeats", type=int, default=3, help="of part 1, each 1 and 2 samplers")
     p.add_argument(
         "--no-early-rejection",
         action="store_true",
@@ -175,28 +176,41 @@ def main() -> None:
         n_sam=args.nsam, epsilon=args.epsilon, early_rejection=not args.no_early_rejection
     )
     print(f"early rejection: {'off' if args.no_early_rejection else 'on'}")
-    rows = [scaling(n, abc, log) for n in (1, 2)]
     print("\n1. tickets/s at Fig. 3 settings (mountain car, N_trj 100, H 459), running cluster")
     print(
-        f"{'samplers':>8s} {'tickets':>8s} {'wall s':>7s} {'tickets/s':>10s} "
+        f"{'repeat':>6s} {'samplers':>8s} {'tickets':>8s} {'wall s':>7s} {'tickets/s':>10s} "
         f"{'coord CPU %':>11s} {'router CPU %':>12s} {'samplers busy %':>15s}"
     )
-    for r in rows:  # CPU % of the samplers' CPU; busy: their CPU over samplers × wall
+    speedups, ceilings = [], []
+    for repeat in range(args.repeats):  # 1 then 2, then 2 then 1: drift hits both sides
+        order = (1, 2) if repeat % 2 == 0 else (2, 1)
+        rows = {n: scaling(n, abc, log) for n in order}
+        for n in (1, 2):  # CPU % of the samplers' CPU; busy: their CPU over samplers × wall
+            r = rows[n]
+            print(
+                f"{repeat:6d} {r['samplers']:8d} {r['tickets']:8d} {r['wall']:7.2f} "
+                f"{r['rate']:10.0f} {100 * r['coordinator_cpu'] / r['sampler_cpu']:11.2f} "
+                f"{100 * r['router_cpu'] / r['sampler_cpu']:12.2f} "
+                f"{100 * r['sampler_cpu'] / (r['samplers'] * r['wall']):15.1f}"
+            )
+        assert rows[1]["ticket"] == rows[2]["ticket"]
+        speedups.append(rows[2]["rate"] / rows[1]["rate"])
+        ceilings.append(machine_ceiling())
         print(
-            f"{r['samplers']:8d} {r['tickets']:8d} {r['wall']:7.2f} {r['rate']:10.0f} "
-            f"{100 * r['coordinator_cpu'] / r['sampler_cpu']:11.2f} "
-            f"{100 * r['router_cpu'] / r['sampler_cpu']:12.2f} "
-            f"{100 * r['sampler_cpu'] / (r['samplers'] * r['wall']):15.1f}"
+            f"       speed-up 1 → 2 samplers {speedups[-1]:.2f}×, the machine's ceiling "
+            f"{ceilings[-1]:.2f}×; accepted ticket {rows[1]['ticket']} both times"
         )
-    assert rows[0]["ticket"] == rows[1]["ticket"]
     print(
-        f"speed-up 1 → 2 samplers: {rows[1]['rate'] / rows[0]['rate']:.2f}× "
-        f"(target ≥ 1.9×); accepted ticket {rows[0]['ticket']} both times"
+        f"speed-up 1 → 2 samplers, median of {args.repeats}: {statistics.median(speedups):.2f}× "
+        f"(range {min(speedups):.2f} – {max(speedups):.2f}; target ≥ 1.9×)"
     )
     print(
         f"the machine's ceiling, the same engine work in 2 processes at once against 1, "
-        f"no cluster: {machine_ceiling():.2f}×"
+        f"no cluster, median: {statistics.median(ceilings):.2f}× "
+        f"(range {min(ceilings):.2f} – {max(ceilings):.2f})"
     )
+    if args.seeds == 0:
+        return
     print(f"\n2. wall time, N_dat = 100, Fig. 3 settings, median of {args.seeds} seeds")
     print(f"{'env':13s} {'solve s':>8s} {'run s':>8s} {'run/solve':>9s}")
     for env in ("pendulum", "mountain-car"):

@@ -22,7 +22,7 @@ from _common import header, pin_to_one_core, seed_range
 pin_to_one_core()
 
 from abcrl import envs  # noqa: E402
-from abcrl.auto_stride import stride_setting, stride_text  # noqa: E402
+from abcrl.auto_stride import stride_setting  # noqa: E402
 from abcrl.kernels.engine import warm  # noqa: E402
 from abcrl.rejection import AbcSettings, abc_rl  # noqa: E402
 from abcrl.sequential import SolveSettings, observe, solve, ticket_job  # noqa: E402
@@ -68,7 +68,7 @@ def main() -> None:
         used = sorted({r["stride"] for r in rs})
         err = np.mean([r["error"] for r in rs], axis=0)
         line = ", ".join(f"{n} {e:.4g}" for n, e in zip(names, err, strict=True))
-        print(f"stride {stride_text(m):>5s} (used {used}): mean |θ − θ*| {line}; "
+        print(f"stride {m!s:>5s} (used {used}): mean |θ − θ*| {line}; "
               f"ABC {sum(r['abc'] for r in rs):.2f} s")  # fmt: skip
         if m != strides[0]:
             rel = [100 * (np.mean([r["error"][i] for r in rs])

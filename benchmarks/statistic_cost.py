@@ -30,7 +30,7 @@ pin_to_one_core()
 os.environ.pop("ABCRL_NO_NUMBA", None)
 
 from abcrl import envs  # noqa: E402
-from abcrl.auto_stride import AUTO, stride_setting, stride_text  # noqa: E402
+from abcrl.auto_stride import AUTO, stride_setting  # noqa: E402
 from abcrl.kernels.engine import warm  # noqa: E402
 from abcrl.rejection import AbcSettings, abc_rl  # noqa: E402
 from abcrl.sequential import SolveSettings, observe, ticket_job  # noqa: E402
@@ -104,7 +104,7 @@ def main() -> None:
     for stat in EPSILON:
         r, f = total["reference", stat], total["fast", stat]
         print(f"{stat}: reference / fast, ABC {r['abc'] / f['abc']:.2f}×")
-    print(f"(seeds {args.seeds}, features' stride {stride_text(args.feature_stride)}; "
+    print(f"(seeds {args.seeds}, features' stride {args.feature_stride}; "
           "target: features ≤ 1.5× utility)")
 
 

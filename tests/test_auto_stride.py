@@ -122,6 +122,15 @@ def test_settings_from_before_auto_read_as_they_ran():
     assert SolveSettings.from_dict(utility).feature_stride == AUTO
     with pytest.raises(ValueError, match="applies to the features and ends statistics only"):
         SolveSettings.from_dict({**utility, "feature_stride": 4})
+    first_auto = {**SolveSettings().to_dict(), "feature_stride": 0}  # auto's code for a day
+    assert SolveSettings.from_dict(first_auto).feature_stride == AUTO
+
+
+def test_auto_is_written_as_users_write_it():
+    """``--json``, results and journals say "auto", the word flags and job files take."""
+    assert AUTO == "auto" and SolveSettings().to_dict()["feature_stride"] == "auto"
+    with pytest.raises(ValueError, match=r'feature_stride must be "auto" or an integer in 1'):
+        SolveSettings(feature_stride=0)
 
 
 def test_resume_says_auto_not_its_code():
@@ -131,7 +140,7 @@ def test_resume_says_auto_not_its_code():
 
     line = resume_conflict(Namespace(resume="job-1", feature_stride=4), SolveSettings())
     assert line.startswith("--feature-stride 4 differs from job job-1's journaled setting "
-                           "(feature_stride = auto)")  # fmt: skip
+                           "(feature_stride = 'auto')")  # fmt: skip
     fixed = SolveSettings(feature_stride=8)
     line = resume_conflict(Namespace(resume="job-1", feature_stride=AUTO), fixed)
     assert line.startswith("--feature-stride auto differs from job job-1's journaled setting "

@@ -52,6 +52,8 @@ def test_junk_keywords_and_hand_edited_folders_are_refused_naming_what(tmp_path)
         abcrl.solve("pendulum", data=None)
     with pytest.raises(ValueError, match=r"give exactly one of n_dat .* and data"):
         abcrl.solve("pendulum", n_dat=5, data="log.jsonl")
+    with pytest.raises(ValueError, match=r"^abcrl.online\('pendulum'\): .*feature_stride"):
+        abcrl.online("pendulum", rounds=1, episodes=5, feature_stride=0)  # its own name
     result = abcrl.solve("pendulum", n_dat=5, n_sam=50, accept=5, nearest=True, n_rol=50,
                          eval_episodes=5, statistic="utility")  # fmt: skip
     result.save(tmp_path / "a")

@@ -33,26 +33,21 @@ from abcrl.statistics import MAX_FEATURE_STRIDE, feature_expectations, feature_e
 AUTO_STRIDES = (1, 2, 4, 8, 16)
 #: The most a chosen stride may add to the variance of an episode's ψ sums (relative).
 AUTO_STRIDE_NOISE = 0.05
-#: ``feature_stride`` 0 in the settings: chosen from the log (``auto`` to users).
-AUTO = 0
+#: The settings' ``feature_stride`` when the log chooses it.
+AUTO = "auto"
 #: Fewer logged episodes than this measure the noise too loosely: ``auto`` keeps m = 1.
 AUTO_MIN_EPISODES = 10
 
 
-def stride_setting(value: object) -> int:
-    """A user's stride (a flag's, a job file's) as the settings hold it: ``"auto"`` is
-    AUTO, else an integer in 1 … MAX_FEATURE_STRIDE; BadValue otherwise."""
+def stride_setting(value: object, name: str = "value") -> int | str:
+    """A user's stride (a flag's, a job file's, a keyword's) as the settings hold it:
+    AUTO, or an integer in 1 … MAX_FEATURE_STRIDE; BadValue otherwise."""
     if value == "auto":
         return AUTO
     integer = isinstance(value, numbers.Integral) and not isinstance(value, bool)
     if integer and 1 <= value <= MAX_FEATURE_STRIDE:
         return int(value)  # numpy's integers too, as every integer setting takes them
-    raise BadValue("value", value, f'"auto" or an integer in 1 … {MAX_FEATURE_STRIDE}')
-
-
-def stride_text(stride: int) -> str:
-    """How a settings' stride reads to a user."""
-    return "auto" if stride == AUTO else str(stride)
+    raise BadValue(name, value, f'"auto" or an integer in 1 … {MAX_FEATURE_STRIDE}')
 
 
 def stride_noise(every: np.ndarray, strided: np.ndarray, policy: np.ndarray) -> float:

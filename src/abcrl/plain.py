@@ -10,6 +10,7 @@ or missing fields and non-scalar values raise ValueError.
 from __future__ import annotations
 
 import dataclasses
+import types
 import typing
 from functools import cache
 from typing import Any, TypeVar
@@ -61,13 +62,17 @@ def count_values(d: Any) -> int:
 
 @cache
 def field_types(cls: type) -> dict[str, type]:
-    """Each init field's type: a scalar type or a nested settings class."""
+    """Each init field's type: a scalar type, a union of them, or a nested settings class."""
     hints = typing.get_type_hints(cls)
     out = {}
     for f in dataclasses.fields(cls):
         if not f.init:
             continue
         kind = hints[f.name]
+        union = typing.get_origin(kind) is types.UnionType  # e.g. a stride: int | str
+        if union and all(k in SCALARS for k in typing.get_args(kind)):
+            out[f.name] = kind
+            continue
         if not (kind in SCALARS or dataclasses.is_dataclass(kind)):
             raise TypeError(f"{cls.__name__}.{f.name}: {kind!r} is not a plain settings type")
         out[f.name] = kind

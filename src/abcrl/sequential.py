@@ -16,7 +16,13 @@ from typing import Any
 import numpy as np
 
 from abcrl.allow import ANY, Allow
-from abcrl.auto_stride import AUTO, AUTO_MIN_EPISODES, AUTO_STRIDE_NOISE, choose_stride
+from abcrl.auto_stride import (
+    AUTO,
+    AUTO_MIN_EPISODES,
+    AUTO_STRIDE_NOISE,
+    choose_stride,
+    stride_setting,
+)
 from abcrl.basis import RBFBasis
 from abcrl.checks import check_choice, check_int, check_real
 from abcrl.diagnostics import FIRST_DRAWS, diagnose, first_draws
@@ -42,7 +48,6 @@ from abcrl.rollout import Episodes, episodes_in_model, horizon_for, utility_rang
 from abcrl.seeding import Purpose, check_seed, stream
 from abcrl.smc import SmcSettings, abc_smc
 from abcrl.statistics import (
-    MAX_FEATURE_STRIDE,
     STATISTICS,
     SUMMARY_STATISTICS,
     FeatureSummary,
@@ -88,8 +93,8 @@ class SolveSettings:
     geometric: bool = False
     #: ``features`` and ``ends`` take ψ at every m-th step (1: every step): m times
     #: less of their cost, a little less information (docs/algorithm.md#features);
-    #: 0 (``auto``): the stride the log shows costs little (abcrl.auto_stride).
-    feature_stride: int = AUTO
+    #: ``"auto"``: the stride the log shows costs little (abcrl.auto_stride).
+    feature_stride: int | str = AUTO
     lspi: LspiSettings = field(default_factory=LspiSettings)
     #: How the accepted model is planned in (abcrl.planning.PLANNERS).
     planner: str = "lspi"
@@ -173,9 +178,7 @@ class SolveSettings:
                 "use --engine reference"
             )
         check_real("delta", self.delta, low=0, high=1, low_open=True, high_open=True)
-        check_int(
-            "feature_stride (0: auto)", self.feature_stride, low=AUTO, high=MAX_FEATURE_STRIDE
-        )
+        stride_setting(self.feature_stride, "feature_stride")
         if self.feature_stride != AUTO and self.statistic not in SUMMARY_STATISTICS:
             raise ValueError(
                 f"feature_stride = {self.feature_stride} (--feature-stride, "
@@ -238,6 +241,8 @@ class SolveSettings:
             d.setdefault("feature_stride", 1)  # before strides, ψ was taken at every step
         elif d.get("feature_stride", 1) == 1:
             d["feature_stride"] = AUTO  # 1 until auto came: it did nothing there
+        if d.get("feature_stride") == 0:
+            d["feature_stride"] = AUTO  # auto's first encoding (2026-12-25)
         for part in ("abc", "lspi"):  # written whole, always: a missing one is damage
             # (grid and planner came later: a result without them planned with LSPI)
             if part not in d:
@@ -673,7 +678,8 @@ def statistic_line(result: dict) -> str:
     if features is None:
         return f"{result['statistic']} (bound term {result['statistic_bound']:.3f})"
     m = features.get("stride", 1)  # results from before strides took every step
-    how = "auto" if result.get("settings", {}).get("feature_stride", 1) == AUTO else "as asked"
+    asked = result.get("settings", {}).get("feature_stride", 1)
+    how = "auto" if asked in (AUTO, 0) else "as asked"  # 0: auto's first code
     noise = features.get("stride_noise")
     if how == "auto" and isinstance(noise, dict):  # why: what each stride tried adds
         tried = ", ".join(

@@ -66,7 +66,7 @@ class LocalCluster(contextlib.AbstractContextManager):
         """One job on the cluster (keywords as :func:`abcrl.solve`'s); the same answer."""
         if self._session is None:
             raise RuntimeError("use the cluster inside `with abcrl.LocalCluster(...) as c:`")
-        job = make_job(simulator, fields)
+        job = make_job(simulator, fields, "LocalCluster.run")
         self._check_allowed(job.sim)
         kept: dict = {}
         result = solve_on_cluster(
@@ -90,7 +90,7 @@ class LocalCluster(contextlib.AbstractContextManager):
                 result.pop(key, None)  # the cluster's bookkeeping, not the round's answer
             return result
 
-        loop = make_online(simulator, dict(fields), solver)
+        loop = make_online(simulator, dict(fields), solver, "LocalCluster.online")
         self._check_allowed(loop.simulator)
         return loop
 

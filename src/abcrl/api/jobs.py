@@ -76,9 +76,12 @@ class Job:
     data: Episodes | None
 
 
-def make_job(simulator: str | Path, fields: Mapping[str, Any]) -> Job:
-    """The job of ``simulator`` (a name or a job file) with ``fields``; ValueError if bad."""
-    doc, where, base, prior = _doc(simulator, fields)
+def make_job(
+    simulator: str | Path, fields: Mapping[str, Any], caller: str = "abcrl.solve"
+) -> Job:
+    """The job of ``simulator`` (a name or a job file) with ``fields``; ValueError if bad.
+    ``caller``: the call an error names when there is no job file to name."""
+    doc, where, base, prior = _doc(simulator, fields, caller)
     job = job_from_doc(doc, where, base)
     settings = job.settings
     try:
@@ -98,7 +101,7 @@ def make_job(simulator: str | Path, fields: Mapping[str, Any]) -> Job:
 
 
 def _doc(
-    simulator: str | Path, fields: Mapping[str, Any]
+    simulator: str | Path, fields: Mapping[str, Any], caller: str
 ) -> tuple[dict, str, Path, Prior | None]:
     """The job file's tables with ``fields`` put in; where errors point; data's base folder;
     a Prior object given as ``prior`` (a table of [prior.NAME] goes into the tables)."""
@@ -116,7 +119,7 @@ def _doc(
             raise JobFileError(f"{path}: cannot read it as TOML ({exc})") from None
         where, base = str(path), path.parent
     else:
-        doc, where, base = {"simulator": text}, f"abcrl.solve({text!r})", Path.cwd()
+        doc, where, base = {"simulator": text}, f"{caller}({text!r})", Path.cwd()
     prior = None
     for key, value in fields.items():
         if key == "prior" and isinstance(value, Prior):

@@ -75,7 +75,10 @@ class Online:
 
 
 def make_online(
-    simulator: str | Path, fields: dict[str, Any], solver: Solver = solve_locally
+    simulator: str | Path,
+    fields: dict[str, Any],
+    solver: Solver = solve_locally,
+    caller: str = "abcrl.online",
 ) -> Online:
     """The loop of ``simulator`` with ``fields``: the loop's own (``rounds``, ``episodes``,
     ``explore``, ``deploy``, ``optimum``) and a job's (:func:`abcrl.solve`'s keywords)."""
@@ -85,7 +88,7 @@ def make_online(
     if missing:
         raise TypeError(f"abcrl.online needs {' and '.join(missing)} (rounds=R, episodes=M)")
     settings = OnlineSettings(**own)
-    job = make_job(simulator, fields)
+    job = make_job(simulator, fields, caller)
     loop = OnlineLoop(job.sim, job.settings, settings, prior=job.prior, data=job.data,
                       solver=solver)  # fmt: skip
     return Online(loop)

@@ -18,7 +18,6 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 from abcrl import envs
-from abcrl.auto_stride import stride_text
 from abcrl.files.datafile import DataFileError, load_history
 from abcrl.files.jobfile import check_model, load_job
 from abcrl.files.journal import Journal, JournaledJob, JournalError
@@ -180,15 +179,6 @@ def _leaves(d: dict, prefix: str = "") -> dict[str, object]:
     return out
 
 
-def _as_user_sees(setting: str, value: Any) -> str:
-    """A journaled setting as the user wrote it (the stride's 0 is ``auto``)."""
-    return stride_text(value) if setting == "feature_stride" else repr(value)
-
-
-def _flag_text(dest: str, value: Any) -> str:
-    return stride_text(value) if dest == "feature_stride" else str(value)
-
-
 def resume_conflict(
     args: argparse.Namespace, settings: SolveSettings, what: str = "job"
 ) -> str | None:
@@ -208,14 +198,14 @@ def resume_conflict(
         except ValueError as exc:  # a flag the journaled settings cannot take at all
             option = "--" + dest.replace("_", "-")
             return (
-                f"{option} {_flag_text(dest, value)} cannot apply to {what} {args.resume}'s "
+                f"{option} {value} cannot apply to {what} {args.resume}'s "
                 "journaled settings "
                 f"({exc}); --resume runs the {what} as journaled: drop the flag"
             )
-        changed = [f"{k} = {_as_user_sees(k, old[k])}" for k in old if new.get(k) != old[k]]
+        changed = [f"{k} = {old[k]!r}" for k in old if new.get(k) != old[k]]
         if changed:
             option = "--" + dest.replace("_", "-")
-            shown = option if isinstance(value, bool) else f"{option} {_flag_text(dest, value)}"
+            shown = option if isinstance(value, bool) else f"{option} {value}"
             return (
                 f"{shown} differs from {what} {args.resume}'s journaled setting "
                 f"({', '.join(changed)}); --resume runs the {what} as journaled: drop the flag"

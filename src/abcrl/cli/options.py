@@ -15,7 +15,7 @@ import re
 from collections.abc import Callable
 
 from abcrl import envs
-from abcrl.auto_stride import stride_setting, stride_text
+from abcrl.auto_stride import stride_setting
 from abcrl.checks import BadValue, check_int, check_real
 from abcrl.fqi import FqiSettings
 from abcrl.kernels.engine import ENGINES
@@ -64,7 +64,7 @@ def _stride(text: str) -> int | str:
     return text if text == "auto" else int(text)
 
 
-#: --feature-stride's type: "auto" (the settings' AUTO) or an integer in 1 … 1000.
+#: --feature-stride's type: "auto" or an integer in 1 … 1000.
 feature_stride = typed(_stride, stride_setting)
 
 
@@ -273,7 +273,7 @@ def add_job(p: argparse.ArgumentParser) -> None:
         metavar="M",
         help="features and ends: ψ at every M-th step, 1 … 1000, or auto: the largest "
         "stride the log shows costs little (docs/algorithm.md#features; default "
-        f"{stride_text(d.feature_stride)})",
+        f"{d.feature_stride})",
     )
     opt(
         "--geometric",

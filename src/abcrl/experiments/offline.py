@@ -286,6 +286,12 @@ def check_same_setup(out: Path, *, env: str, seed: int, options: dict) -> None:
                 f"not seed {seed} and {options}: give another --out, or the same options"
             )
         return
+    runs = out / "runs.csv"
+    if runs.exists() and len(runs.read_text().splitlines()) > 1:
+        raise OtherSetup(  # e.g. docs/results' folders, from before experiment.json
+            f"{out} holds runs.csv but no experiment.json: its runs' code and options are "
+            "not recorded, and their numbers would mix with this code's; give another --out"
+        )
     atomic.write_text(path, json.dumps(setup, indent=1))
 
 

@@ -143,5 +143,5 @@ def test_a_journal_or_an_experiment_of_other_code_is_not_taken_as_this_codes(tmp
         check_same_setup(tmp_path, env="pendulum", seed=1, options={"runs": 2})
     setup.unlink()  # runs of before experiment.json (docs/results'): whose, unknown
     (tmp_path / "runs.csv").write_text("env,statistic,n_dat,run\npendulum,utility,1,0\n")
-    with pytest.raises(OtherSetup, match="holds runs.csv but no experiment.json"):
+    with pytest.raises(OtherSetup, match=r"holds runs\.csv but no experiment\.json"):
         check_same_setup(tmp_path, env="pendulum", seed=1, options={"runs": 2})

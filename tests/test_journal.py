@@ -394,21 +394,35 @@ def test_abcrl_jobs_lists_the_journals_jobs_and_how_to_resume_the_interrupted(tm
     import subprocess
     import sys
 
+    from abcrl import envs
+    from abcrl.code_id import code_id
     from abcrl.files.journal import Journal
+    from abcrl.net.jobspec import job_to_wire
+    from abcrl.net.messages import encode
+    from abcrl.sequential import SolveSettings, ticket_job
 
+    job = ticket_job(envs.make("pendulum"), 50.0, SolveSettings(n_dat=5, statistic="utility"))
+    ours = encode("job_spec", job_to_wire("loop-abc-r2", job))
+    theirs = encode("job_spec", {**job_to_wire("job-old", job), "code": "0123456789abcdef"})
     path = tmp_path / "journal.sqlite"
     with Journal(path) as journal:
+        journal.start("job-old", theirs, {"env": "pendulum"}, 5)  # another abcrl's
+        journal.unlock("job-old")
         journal.start("job-done", b"spec", {"env": "pendulum", "settings": {"engine": "fast"}}, 6)
         journal.finish("job-done", {"accepted": {"ticket": 3}, "epsilon": 0.02,
                                     "values": {"abc_lspi": 99.5}})  # fmt: skip
-        journal.start("loop-abc-r2", b"spec", {"env": "mountain-car"}, 7)
+        journal.start("loop-abc-r2", ours, {"env": "mountain-car"}, 7)
         journal.unlock("loop-abc-r2")  # its coordinator is gone: interrupted
         journal.start("job-edited", b"spec", {"env": "pendulum"}, 5)  # a hand-edited result
         journal.finish("job-edited", {"accepted": {"ticket": [1, 2]}, "epsilon": "x"})
     jobs = [sys.executable, "-m", "abcrl", "jobs", "--journal", str(path)]
     out = subprocess.run(jobs, capture_output=True, text=True, timeout=60, check=True).stdout
     lines = out.splitlines()
-    assert lines[0] == f"{path}: 3 job(s), newest first"
+    assert lines[0] == f"{path}: 4 job(s), newest first"
+    old = [line for line in lines if "job-old" in line]  # not offered for --resume
+    assert old[0].endswith(f"interrupted, 0 tickets journaled by abcrl code 0123456789abcdef "
+                           f"(this is {code_id()}): it cannot be resumed"), lines  # fmt: skip
+    lines = [line for line in lines if "job-old" not in line]
     edited = [line for line in lines if "job-edited" in line]
     assert edited[0].endswith("finished (its result in the journal is unreadable)"), lines
     lines = [line for line in lines if "job-edited" not in line]
@@ -421,7 +435,7 @@ def test_abcrl_jobs_lists_the_journals_jobs_and_how_to_resume_the_interrupted(tm
     assert lines[2].split()[2] == "fast" and lines[1].split()[2] == "?"  # no settings kept
     listed = json_.loads(subprocess.run([*jobs, "--json"], capture_output=True, text=True,
                                         timeout=60, check=True).stdout)  # fmt: skip
-    listed = [j for j in listed if j["id"] != "job-edited"]
+    listed = [j for j in listed if j["id"] not in ("job-edited", "job-old")]
     assert [(j["id"], j["state"], j["env"], j["engine"]) for j in listed] == [
         ("loop-abc-r2", "interrupted", "mountain-car", None),
         ("job-done", "finished", "pendulum", "fast"),

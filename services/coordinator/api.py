@@ -137,9 +137,8 @@ def check_same_code(jj: JournaledJob, *, unreadable_ok: bool = False) -> None:
     tickets and result are that code's numbers (abcrl.code_id). A spec that does not
     decode (damage, or a journal from before code ids) is refused too, unless
     ``unreadable_ok`` (the caller compares the whole spec next and says so)."""
-    try:
-        theirs = decode(jj.spec, "job_spec")[1]["code"]
-    except ProtocolError:
+    theirs = journaled_code(jj.spec)
+    if theirs is None:
         if unreadable_ok:
             return
         raise JournalError(
@@ -151,6 +150,14 @@ def check_same_code(jj: JournaledJob, *, unreadable_ok: bool = False) -> None:
             f"job {jj.id}: journaled by abcrl code {theirs}, this is {code_id()}: its numbers "
             "would mix with this code's; it cannot be resumed"
         )
+
+
+def journaled_code(spec: bytes) -> str | None:
+    """The abcrl code id a journaled job spec was written by; None if it does not decode."""
+    try:
+        return decode(spec, "job_spec")[1]["code"]
+    except ProtocolError:
+        return None
 
 
 def smc_generation_id(run_id: str, g: int) -> str:

@@ -9,8 +9,9 @@ import time
 from pathlib import Path
 
 from abcrl.cli.options import file_path, loop_of, resume_command
+from abcrl.code_id import code_id
 from abcrl.files.journal import Journal, JournalError, default_path
-from abcrl.services.coordinator.api import smc_run_of
+from abcrl.services.coordinator.api import journaled_code, smc_run_of
 
 
 def add(sub) -> None:
@@ -72,9 +73,13 @@ def _row(journal: Journal, job: dict, args: argparse.Namespace) -> dict:
         "coordinator": job["running"],
     }
     if state == "interrupted":
-        run_id = smc_run_of(job["id"])  # ABC-SMC's generation g ≥ 1: its run
-        loop = loop_of(run_id)
-        row["resume"] = resume_command(*(("online", loop) if loop else ("run", run_id)), args)
+        spec = journal.spec(job["id"])
+        row["code"] = journaled_code(spec) if spec is not None else None
+        if row["code"] == code_id():  # another code's tickets would mix with this one's
+            run_id = smc_run_of(job["id"])  # ABC-SMC's generation g ≥ 1: its run
+            loop = loop_of(run_id)
+            which = ("online", loop) if loop else ("run", run_id)
+            row["resume"] = resume_command(*which, args)
     if isinstance(result, dict) and isinstance(result.get("accepted"), dict):
         row["result"] = {
             "ticket": result["accepted"].get("ticket"),
@@ -87,8 +92,12 @@ def _row(journal: Journal, job: dict, args: argparse.Namespace) -> dict:
 def _state(r: dict) -> str:
     if r["state"] == "running":
         return f"running (coordinator {r['coordinator']}, {r['tickets']} tickets journaled)"
-    if r["state"] == "interrupted":
+    if r["state"] == "interrupted" and "resume" in r:
         return f"interrupted, {r['tickets']} tickets journaled: {r['resume']}"
+    if r["state"] == "interrupted":
+        by = f"abcrl code {r['code']}" if r["code"] else "a spec that does not decode"
+        return (f"interrupted, {r['tickets']} tickets journaled by {by} (this is "
+                f"{code_id()}): it cannot be resumed")  # fmt: skip
     res = r.get("result") or {}
     ticket, eps, value = res.get("ticket"), res.get("epsilon"), res.get("abc_lspi")
     if not isinstance(ticket, int) or isinstance(ticket, bool):

@@ -387,6 +387,14 @@ class Journal:
         except (sqlite3.DatabaseError, ValueError) as exc:
             raise JournalError(f"job {job_id}: its journaled result is unreadable: {exc}") from None
 
+    def spec(self, job_id: str) -> bytes | None:
+        """A job's encoded spec, without its tickets (None: no such job)."""
+        try:
+            row = self._db.execute("SELECT spec FROM jobs WHERE id = ?", (job_id,)).fetchone()
+        except sqlite3.DatabaseError as exc:
+            raise JournalError(f"job {job_id}: its journaled spec is unreadable: {exc}") from None
+        return None if row is None else bytes(row[0])
+
     def load(self, job_id: str) -> JournaledJob:
         """The job and its tickets, every row checked; JournalError (one line) if any is bad."""
         try:

@@ -32,7 +32,7 @@ from abcrl.history import join
 from abcrl.limits import MAX_LOGGED_VALUES, check_data_size
 from abcrl.policies import EpsilonGreedyPolicy, Policy
 from abcrl.priors import Prior
-from abcrl.rollout import Episodes, episodes_in_model
+from abcrl.rollout import Episodes, episodes_in_model, log_horizon
 from abcrl.seeding import Purpose, check_seed, stream
 from abcrl.sequential import SolveSettings, observe, policy_from_record, solve
 
@@ -162,6 +162,9 @@ class OnlineLoop:
                 sim, settings.n_dat, settings.seed, horizon=settings.horizon, gamma=settings.gamma
             )
         self.data = data
+        #: The loop's episodes are as long as its log's: H, or the step count the log cut
+        #: its episodes at, so that every round's log is cut at one (abcrl.rollout).
+        self.acting_horizon = log_horizon(data.length, data.terminated, settings.horizon)
         self.rounds: list[dict[str, Any]] = []
         self.results: list[dict[str, Any]] = []
         self.policy: Policy | None = None
@@ -198,8 +201,8 @@ class OnlineLoop:
         self._greedy = (greedy, values[chosen])
         deployed = EpsilonGreedyPolicy(greedy, explore) if explore > 0 else greedy
         acted = observe(
-            self.sim, self.online.episodes, st.seed, horizon=st.horizon, gamma=st.gamma,
-            policy=deployed,
+            self.sim, self.online.episodes, st.seed, horizon=self.acting_horizon,
+            gamma=st.gamma, policy=deployed,
         )  # fmt: skip
         episodes_before = int(self.data.utility.size)
         self.data = join([self.data, acted])

@@ -41,6 +41,37 @@ def horizon_for(gamma: float, tolerance: float = 0.01) -> int:
     return h
 
 
+def log_horizon(length: np.ndarray, terminated: np.ndarray, horizon: int) -> int:
+    """The steps ABC's simulated episodes take to be compared with a log's: ``horizon``,
+    or the one step count at which the log cut its episodes short (ended them before
+    ``horizon`` without terminating). Simulated episodes run to one horizon; compared
+    with logged ones cut at other lengths, every statistic would be biased, so a log
+    cut at several step counts, or cut at L with other episodes running past L, is
+    refused (ValueError)."""
+    short = (~np.asarray(terminated, dtype=bool)) & (np.asarray(length) < horizon)
+    if not short.any():
+        return horizon
+    steps = np.unique(np.asarray(length)[short])
+    whole = f"log whole episodes (to their terminal state, or {horizon} steps)"
+    if steps.size > 1:
+        shown = ", ".join(str(int(s)) for s in steps[:3]) + (" …" if steps.size > 3 else "")
+        raise ValueError(
+            f"the log's episodes stop without terminating at {steps.size} different step "
+            f"counts ({shown}), before H = {horizon}: ABC compares them with simulated "
+            f"episodes of one length; cut every episode at one step count, or {whole}"
+        )
+    cut = int(steps[0])
+    longer = np.flatnonzero(np.asarray(length) > cut)
+    if longer.size:
+        raise ValueError(
+            f"the log cuts episodes at {cut} steps without terminating, but episode "
+            f"{int(longer[0])} runs {int(np.asarray(length)[longer[0]])}: ABC compares them "
+            f"with simulated episodes of one length; cut every episode at {cut} steps, or "
+            f"{whole}"
+        )
+    return cut
+
+
 def utility_range(reward_range: tuple[float, float], gamma: float, horizon: int) -> float:
     """U_range = (r_max − r_min)(1 − γ^H)/(1 − γ): the span of an episode's utility."""
     r_min, r_max = reward_range

@@ -44,7 +44,7 @@ from abcrl.policies import LinearGreedyPolicy, Policy, RandomPolicy, policy_from
 from abcrl.policy_mix import PolicyMix
 from abcrl.priors import Prior
 from abcrl.rejection import AbcResult, AbcSettings, abc_rl
-from abcrl.rollout import Episodes, episodes_in_model, horizon_for, utility_range
+from abcrl.rollout import Episodes, episodes_in_model, horizon_for, log_horizon, utility_range
 from abcrl.seeding import Purpose, check_seed, stream
 from abcrl.smc import SmcSettings, abc_smc
 from abcrl.statistics import (
@@ -310,6 +310,14 @@ def _policy_index(sim: Simulator, data: Episodes) -> tuple[tuple[Policy, ...], n
     return policies, index, [i for i in range(len(policies)) if np.any(index == i)]
 
 
+def abc_horizon(data: object, settings: SolveSettings) -> int:
+    """The steps ABC's episodes take: H, or the step count a log cut its episodes at
+    (abcrl.rollout.log_horizon; ValueError for a log cut at several)."""
+    if isinstance(data, Episodes):
+        return log_horizon(data.length, data.terminated, settings.horizon)
+    return settings.horizon
+
+
 #: Prior draws (N_trj episodes each) that set the features statistic's weights, and
 #: whose state boxes bound the bases that are not a model's own.
 PILOT_DRAWS = 200
@@ -363,7 +371,7 @@ def feature_summary(
     rows = np.repeat(theta, settings.n_trj, axis=0)
     with simulator_errors(f"the features pilot ({PILOT_DRAWS} prior draws)", sim.name):
         ep = simulate_on(  # on the job's engine, as its tickets
-            settings.engine, sim, rows, mix, rngs, horizon=settings.horizon,
+            settings.engine, sim, rows, mix, rngs, horizon=abc_horizon(data, settings),
             gamma=settings.gamma, features=basis, ends=ends, feature_stride=stride,
         )  # fmt: skip
     pilot = mean_summaries(
@@ -410,13 +418,15 @@ def ticket_job(
     prior: Prior | None = None,
     *,
     features: FeatureSummary | None = None,
+    horizon: int | None = None,
 ) -> TicketJob:
     """The ABC job for the observed episodes ``data``, for their logged policies (as a
     result's ``logged`` record holds them, :func:`logged_from_record`), or for a number:
     the mean utility of ``settings.n_dat`` episodes of the uniformly random policy.
 
     The features statistic needs the episodes themselves, or a summary already made
-    from them (``features``).
+    from them (``features``). The episodes' length is H, or the step count the log cut
+    its episodes at (:func:`abc_horizon`; ``horizon``: a result's ``abc_horizon``).
     """
     if isinstance(data, Episodes):
         logged = logged_policies(sim, data, settings.n_trj)
@@ -431,7 +441,8 @@ def ticket_job(
         features = feature_summary(sim, data, settings, prior)
     elif settings.statistic not in SUMMARY_STATISTICS:
         features = None
-    horizon = settings.horizon
+    if horizon is None:
+        horizon = abc_horizon(data, settings)
     if settings.geometric:  # undiscounted sums of up to H rewards
         u_range = (sim.reward_range[1] - sim.reward_range[0]) * horizon
     else:
@@ -583,6 +594,8 @@ def solve(
         # The largest per-policy bound term (hoeffding's; 0 for the others).
         "statistic_bound": float(job.bounds.max()),
         "logged": logged_record(job.logged, job.bounds),
+        # A log cut at L < H steps: ABC's episodes were L steps (planning's still H).
+        **({"abc_horizon": job.horizon} if job.horizon != settings.horizon else {}),
         **_features_record(job),
         "epsilon": accepted.epsilon,
         "rounds": accepted.rounds,

@@ -18,6 +18,7 @@ from abcrl.files.outdir import npz_fields, policy_from_npz
 from abcrl.history import join
 from abcrl.limits import check_data_size
 from abcrl.policies import EpsilonGreedyPolicy, Policy, policy_from_dict
+from abcrl.rollout import log_horizon
 from abcrl.sequential import SolveSettings, observe
 
 
@@ -160,6 +161,12 @@ def check(args: argparse.Namespace) -> int:
         print(f"abcrl data check: {exc}", file=sys.stderr)
         return 2
     length = episodes.length
+    try:  # what a job would compare them with: H, or the step count they were cut at
+        job_steps = log_horizon(np.minimum(length, horizon),
+                                episodes.terminated & (length <= horizon), horizon)  # fmt: skip
+    except ValueError as exc:
+        print(f"abcrl data check: {args.file}: {exc}", file=sys.stderr)
+        return 2
     per_policy = [
         {"policy": p.to_dict()["kind"], "episodes": int(np.sum(episodes.policy == i))}
         for i, p in enumerate(episodes.policies)
@@ -179,6 +186,7 @@ def check(args: argparse.Namespace) -> int:
         "gamma": gamma,
         "horizon": horizon,
         "longer_than_horizon": int(np.sum(length > horizon)),  # a job cuts them at H
+        "abc_horizon": job_steps,
         "policies": per_policy,
     }
     if report["longer_than_horizon"]:  # what a job's Û_dat is: those episodes cut at H
@@ -194,6 +202,11 @@ def check(args: argparse.Namespace) -> int:
             f"Û_dat = {report['mean_utility']:.4f} (γ = {gamma}); episodes per policy: "
             + ", ".join(f"{p['episodes']} {p['policy']}" for p in per_policy)
         )
+        if job_steps < horizon:
+            print(
+                f"{args.file}: its episodes are cut at {job_steps} steps, not terminal: a job "
+                f"simulates {job_steps}-step episodes to compare with them"
+            )
         if report["longer_than_horizon"]:
             print(
                 f"{args.file}: {report['longer_than_horizon']} episode(s) longer than the "

@@ -51,7 +51,7 @@ from abcrl.policies import (
     RandomPolicy,
     policy_from_dict,
 )
-from abcrl.rollout import Episodes, Transitions
+from abcrl.rollout import Episodes, Transitions, log_horizon
 
 MAX_EPISODES = 1_000_000
 #: The format written; version 1 files (no policies) still load.
@@ -112,6 +112,17 @@ def load_history(
             f"H = {horizon} steps (γ = {gamma:g}); ABC and LSPI use their first {horizon} "
             "steps, as long as the simulated episodes they are compared with"
         )
+    if horizon is not None:  # what a job compares them with (abcrl.rollout.log_horizon)
+        try:
+            steps = log_horizon(data.length, data.terminated, horizon)
+        except ValueError as exc:
+            raise DataFileError(f"{path}: {exc}") from None
+        if steps < horizon and notes is not None:
+            notes.append(
+                f"{path}: its episodes are cut at {steps} steps, not terminal: ABC simulates "
+                f"{steps}-step episodes to compare with them (planning still looks H = "
+                f"{horizon} steps ahead)"
+            )
     return replace(data, policies=pols, policy=index)
 
 

@@ -358,7 +358,8 @@ def _journal(path: Path, finished: FinishedRun, encode_spec: SpecEncoder) -> Non
             RBFBasis.from_dict(sf["basis"]), sf["data"], sf["weights"], sf.get("ends", False),
             sf.get("shares"), sf.get("log_weights"), sf.get("stride", 1),
         )  # fmt: skip
-    job = ticket_job(sim, logged_from_record(result["logged"]), settings, prior, features=features)
+    job = ticket_job(sim, logged_from_record(result["logged"]), settings, prior,
+                     features=features, horizon=result.get("abc_horizon"))  # fmt: skip
     spec = encode_spec(job_id, job)
     path.unlink(missing_ok=True)
     with Journal(path, pause_on_error=False) as journal:  # a copy: whole, or the folder fails

@@ -1,7 +1,16 @@
+import logging
 import os
 import subprocess
+import threading
 
 import pytest
+import zenoh
+
+from abcrl import envs
+from abcrl.net.session import client_config, open_session, router_config
+from abcrl.services.coordinator.cluster import free_port
+
+LOG = logging.getLogger("test.inprocess")
 
 
 @pytest.fixture(autouse=True, scope="session")
@@ -43,3 +52,37 @@ def small_disk(tmp_path):
         pytest.skip(f"cannot mount a tmpfs here: {mount.stderr.decode().strip()}")
     yield disk
     subprocess.run(["umount", "-l", str(disk)], check=False)
+
+
+@pytest.fixture
+def cluster():
+    """A router in this process, and a function that starts a worker on a thread (the
+    services as objects in one process: tests/test_services_inprocess.py)."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    stop = threading.Event()
+    threads: list[threading.Thread] = []
+    sessions: list[zenoh.Session] = []
+    router = open_session(router_config([endpoint]), endpoint)
+
+    def start(kind, name: str, allow: envs.Allow = envs.BUILT_INS):
+        session = open_session(client_config([endpoint]), endpoint)
+        sessions.append(session)
+        worker = kind(session, name, LOG, allow)
+        thread = threading.Thread(target=worker.run, args=(stop,), daemon=True)
+        thread.start()
+        threads.append(thread)
+        return worker
+
+    def coordinator() -> zenoh.Session:
+        session = open_session(client_config([endpoint], lease_ms=None), endpoint)
+        sessions.append(session)
+        return session
+
+    yield start, coordinator
+    stop.set()
+    for t in threads:
+        t.join(timeout=10)
+    for s in reversed(sessions):
+        s.close()
+    router.close()
+    assert not any(t.is_alive() for t in threads), "a worker did not stop"

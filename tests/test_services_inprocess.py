@@ -7,55 +7,15 @@ cost, and with the workers' state at hand to look at.
 
 from __future__ import annotations
 
-import logging
-import threading
-
 import pytest
-import zenoh
+from conftest import LOG
 
 from abcrl import envs
-from abcrl.net.session import client_config, open_session, router_config
 from abcrl.sequential import SolveSettings, solve
 from abcrl.services.coordinator.api import solve_on_cluster, submit
-from abcrl.services.coordinator.cluster import free_port
 from abcrl.services.coordinator.errors import JobRefused
 from abcrl.services.planner.worker import Planner
 from abcrl.services.sampler.worker import Sampler
-
-LOG = logging.getLogger("test.inprocess")
-
-
-@pytest.fixture
-def cluster():
-    """A router in this process, and a function that starts a worker on a thread."""
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    stop = threading.Event()
-    threads: list[threading.Thread] = []
-    sessions: list[zenoh.Session] = []
-    router = open_session(router_config([endpoint]), endpoint)
-
-    def start(kind, name: str, allow: envs.Allow = envs.BUILT_INS):
-        session = open_session(client_config([endpoint]), endpoint)
-        sessions.append(session)
-        worker = kind(session, name, LOG, allow)
-        thread = threading.Thread(target=worker.run, args=(stop,), daemon=True)
-        thread.start()
-        threads.append(thread)
-        return worker
-
-    def coordinator() -> zenoh.Session:
-        session = open_session(client_config([endpoint], lease_ms=None), endpoint)
-        sessions.append(session)
-        return session
-
-    yield start, coordinator
-    stop.set()
-    for t in threads:
-        t.join(timeout=10)
-    for s in reversed(sessions):
-        s.close()
-    router.close()
-    assert not any(t.is_alive() for t in threads), "a worker did not stop"
 
 
 def test_a_sampler_and_a_planner_on_threads_answer_as_solve(cluster):

@@ -220,7 +220,7 @@ class CornerNaN(Chain):
 
 
 def test_a_simulator_giving_nan_at_a_grid_point_is_named_not_a_traceback():
-    from abcrl.tickets import SimulatorError
+    from abcrl.user_errors import SimulatorError
 
     with pytest.raises(SimulatorError, match=r"corner-nan.step gave a non-finite reward"):
         value_iteration(CornerNaN(), np.array([1.0]), gamma=0.5, seed=0,

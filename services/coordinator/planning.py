@@ -24,7 +24,7 @@ from abcrl.fqi import FqiSettings
 from abcrl.lspi import LspiSettings
 from abcrl.net import keys
 from abcrl.net.codec import ProtocolError
-from abcrl.net.messages import PLAN_NOT_ALLOWED, decode, encode, policy_of
+from abcrl.net.messages import PLAN_NOT_ALLOWED, PLAN_SIMULATOR_FAILED, decode, encode, policy_of
 from abcrl.net.session import payload_bytes, put
 from abcrl.plain import to_plain
 from abcrl.planning import Planned
@@ -166,13 +166,14 @@ def _ask(job: ClusterJob, name: str, request: bytes, plan_timeout: float):
             return ("failed", why)
         if reply.ok is None:
             why = payload_bytes(reply.err)[:1000].decode(errors="replace")
-            if why.startswith(PLAN_NOT_ALLOWED):  # it never will: do not ask it again
-                job.refused[name] = why[len(PLAN_NOT_ALLOWED) :].strip()
-                job.log.info("planner %s refused: %s", name, why[:200])  # said at the end
-                return ("failed", why)
+            for never in (PLAN_NOT_ALLOWED, PLAN_SIMULATOR_FAILED):  # do not ask it again
+                if why.startswith(never):
+                    job.refused[name] = why[len(never) :].strip()
+                    job.log.info("planner %s refused: %s", name, why[:200])  # said at the end
+                    return ("failed", why)
             if why.startswith("busy"):
                 return ("busy", why)
-            job.log.warning("planner %s failed: %s", name, why[:200])
+            job.log.warning("planner %s: %s", name, why[:200])  # why: "failed: …" and such
             return ("failed", why)
         try:
             _, msg = decode(payload_bytes(reply.ok), "plan_reply")

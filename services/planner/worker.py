@@ -27,11 +27,18 @@ from abcrl.fqi import FqiSettings
 from abcrl.lspi import LspiSettings, PlanCancelled
 from abcrl.net import keys
 from abcrl.net.codec import ProtocolError
-from abcrl.net.messages import PLAN_NOT_ALLOWED, decode, encode, policy_fields
+from abcrl.net.messages import (
+    PLAN_NOT_ALLOWED,
+    PLAN_SIMULATOR_FAILED,
+    decode,
+    encode,
+    policy_fields,
+)
 from abcrl.net.session import payload_bytes
 from abcrl.plain import from_plain
 from abcrl.planning import plan_model
 from abcrl.services.common import Heartbeat, Inbox, Worker
+from abcrl.user_errors import SimulatorError
 from abcrl.value_iteration import GridSettings
 
 #: Plan requests waiting beyond this are answered "busy" (the coordinator tries
@@ -158,6 +165,10 @@ class Planner(Worker):
                 "abandoned", f"plan for job {job} cancelled after {time.perf_counter() - t0:.1f} s"
             )
             query.reply_err(b"cancelled: nobody waits for this plan any more")
+            return
+        except SimulatorError as exc:  # the simulator's code, in this model: one line
+            self.log.error("job %s: %s", job, exc)
+            query.reply_err(f"{PLAN_SIMULATOR_FAILED} {exc}"[:1000].encode())
             return
         except ValueError as exc:  # θ outside the valid set (InvalidTheta), work over the limits
             self.drop("field", f"plan request: {exc}")

@@ -24,6 +24,7 @@ from abcrl.policies import Policy, RandomPolicy
 from abcrl.policy_mix import PolicyPerGroup
 from abcrl.rollout import Episodes, episodes_in_models, simulate
 from abcrl.seeding import Purpose, stream
+from abcrl.user_errors import SimulatorError, simulator_errors
 from abcrl.value_iteration import GridSettings, value_iteration
 
 #: The planners a job may name; ``lspi`` is the default and the paper's.
@@ -126,10 +127,20 @@ def _rollouts(
     sim.check_theta(models)
     cost = sim.step_cost(models.min(axis=0), models.max(axis=0))
     check_simulated_work("N_rol", n_rol, horizon, cost, MAX_PLAN_STEPS)
-    rollouts = episodes_in_models(
-        sim, models, n_rol, RandomPolicy(sim.n_actions), stream(seed, Purpose.PLAN),
-        horizon=horizon, gamma=gamma, start="uniform", record=True,
-    )  # fmt: skip
+    with simulator_errors("the planner's rollouts in the accepted model", sim.name):
+        rollouts = episodes_in_models(
+            sim, models, n_rol, RandomPolicy(sim.n_actions), stream(seed, Purpose.PLAN),
+            horizon=horizon, gamma=gamma, start="uniform", record=True,
+        )  # fmt: skip
+    tr = rollouts.transitions
+    bad = ~(np.isfinite(tr.reward) & np.all(np.isfinite(tr.next_state), axis=1))
+    if bad.any():  # LSPI would fail on it with "policy weights must be finite"
+        i = int(np.flatnonzero(bad)[0])
+        raise SimulatorError(
+            f"{sim.name}.step gave a non-finite reward or state in the planner's rollouts, "
+            f"from the state {tr.state[i].tolist()} under action {int(tr.action[i])} (θ = "
+            f"{models[int(tr.episode[i]) % len(models)].tolist()}): it cannot be planned in"
+        )
     return models, rollouts
 
 
@@ -190,12 +201,18 @@ def evaluate_all(
     star, values = sim.theta_star_array()[None], [0.0] * len(policies)
     for k in sorted({p.n_uniforms for p in policies}):
         alike = [i for i, p in enumerate(policies) if p.n_uniforms == k]
-        got = side_by_side(
-            sim, star, [policies[i] for i in alike], episodes,
-            lambda: stream(seed, Purpose.EVAL), horizon=horizon, gamma=gamma,
-        )  # fmt: skip
+        with simulator_errors(f"evaluating the policies at θ* ({episodes} episodes)", sim.name):
+            got = side_by_side(
+                sim, star, [policies[i] for i in alike], episodes,
+                lambda: stream(seed, Purpose.EVAL), horizon=horizon, gamma=gamma,
+            )  # fmt: skip
         for i, v in zip(alike, got, strict=True):
             values[i] = v
+    if not all(np.isfinite(values)):  # NaN in a result would not even be JSON
+        raise SimulatorError(
+            f"evaluating the policies at θ* ({episodes} episodes) gave the values {values}: "
+            f"{sim.name} returned non-finite rewards there"
+        )
     return values
 
 

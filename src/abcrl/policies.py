@@ -35,6 +35,7 @@ from abcrl.basis import RBFBasis
 from abcrl.checks import check_int, check_real
 from abcrl.forest import Forest
 from abcrl.grid import Grid
+from abcrl.user_errors import PolicyError, raised
 
 
 class Policy(ABC):
@@ -249,7 +250,17 @@ class UserPolicy(Policy):
     Implement ``act`` and ``n_actions``/``n_uniforms`` as any policy, a
     classmethod ``from_params(params: dict)`` and ``params() -> dict`` (plain
     numbers, strings, lists: they are what a log and the wire carry).
+
+    Every subclass's ``act`` is checked as it runs: an error it raises, or actions
+    that are not ``n`` integers in 0 … n_actions − 1, end the job with one line
+    naming the class (PolicyError), not as the simulator's fault or a silent
+    out-of-range action.
     """
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if "act" in cls.__dict__:
+            cls.act = _checked_act(cls.__dict__["act"])  # type: ignore[method-assign]
 
     @classmethod
     def from_params(cls, params: dict[str, Any]) -> UserPolicy:
@@ -263,6 +274,36 @@ class UserPolicy(Policy):
             "kind": f"{type(self).__module__}:{type(self).__qualname__}",
             "params": self.params(),
         }
+
+
+def _checked_act(act):
+    """``act`` with its errors and its actions checked (UserPolicy's docstring)."""
+
+    def checked(self: UserPolicy, states: np.ndarray, u: np.ndarray) -> np.ndarray:
+        name = f"{type(self).__module__}:{type(self).__qualname__}"
+        try:
+            out = act(self, states, u)
+        except PolicyError:
+            raise
+        except (Exception, SystemExit, GeneratorExit) as exc:  # a user's policy's code
+            raise PolicyError(f"policy {name} raised {raised(exc)}") from None
+        actions = np.asarray(out)
+        n = states.shape[0]
+        if actions.shape != (n,) or actions.dtype.kind not in "iu":
+            raise PolicyError(
+                f"policy {name}.act must return {n} integer actions for {n} states, got "
+                f"{actions.dtype} of shape {actions.shape}"
+            )
+        bad = np.flatnonzero((actions < 0) | (actions >= self.n_actions))
+        if bad.size:
+            raise PolicyError(
+                f"policy {name}.act returned action {int(actions[bad[0]])}; allowed "
+                f"0 … {self.n_actions - 1}"
+            )
+        return actions
+
+    checked.__doc__, checked.__name__ = act.__doc__, act.__name__
+    return checked
 
 
 #: Each built-in kind's fields besides ``kind`` (a user's class has ``params``).

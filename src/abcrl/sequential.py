@@ -64,9 +64,9 @@ from abcrl.tickets import (
     LoggedPolicy,
     TicketJob,
     simulated_mix,
-    simulator_errors,
     split_episodes,
 )
+from abcrl.user_errors import simulator_errors
 from abcrl.value_iteration import GridSettings, check_grid_size
 
 #: How models are accepted: the paper's rejection sampler, or ABC-SMC.

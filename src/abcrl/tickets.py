@@ -18,17 +18,13 @@ steps.
 
 from __future__ import annotations
 
-import contextlib
 import math
-import traceback
-from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
 
 from abcrl.checks import check_choice, check_int, check_real
 from abcrl.envs.base import Simulator
-from abcrl.envs.valid import InvalidTheta
 from abcrl.kernels.engine import ENGINES, simulate_on
 from abcrl.kernels.engine import unsupported as fast_unsupported
 from abcrl.kernels.stream_heads import box_heads
@@ -52,6 +48,7 @@ from abcrl.statistics import (
     episode_summaries,
     mean_summaries,
 )
+from abcrl.user_errors import SimulatorError, simulator_errors
 
 
 def round_epsilon(epsilon0: float, r):
@@ -290,38 +287,10 @@ class TicketResults:
 _RESULT_FIELDS = ("ticket", "theta", "utility", "distance", "complete")
 
 
-class SimulatorError(ValueError):
-    """The simulator failed during a job, at a θ the contract check's rows did not meet:
-    the message is one line, naming the tickets, the error and where it was raised."""
-
-
 class NonFiniteTickets(SimulatorError):
     """Tickets whose distance or utility is not finite: the simulator returned NaN or inf
     (the contract check before a job sees only a few rows). The same rule in ``solve``
     and on every sampler, so the one and the other refuse the same job."""
-
-
-def raised(exc: BaseException) -> str:
-    """"KeyError: 'x' (at mysim.py:12)": an exception in one line, with where it was raised."""
-    try:
-        text = str(exc).splitlines()[0] if str(exc) else ""
-    except Exception:  # an exception whose __str__ fails
-        text = ""
-    frames = traceback.extract_tb(exc.__traceback__)
-    where = f" (at {frames[-1].filename}:{frames[-1].lineno})" if frames else ""
-    return f"{type(exc).__name__}: {text[:300]}{where}"
-
-
-@contextlib.contextmanager
-def simulator_errors(what: str, owner: str) -> Iterator[None]:
-    """Turn an error raised while simulating ``what`` into a SimulatorError, as a sampler
-    refuses such a job; an invalid θ (the prior's fault) passes through as it is."""
-    try:
-        yield
-    except (InvalidTheta, SimulatorError):
-        raise
-    except (Exception, SystemExit, GeneratorExit) as exc:  # a user's simulator's code
-        raise SimulatorError(f"{what} failed: {owner} raised {raised(exc)}") from None
 
 
 def compute_checked(job: TicketJob, k0: int, k1: int) -> TicketResults:

@@ -31,7 +31,7 @@ from abcrl.limits import MAX_GRID_TABLE, MAX_PLAN_STEPS, MAX_PLAN_TRANSITIONS
 from abcrl.lspi import PlanCancelled
 from abcrl.policies import GridGreedyPolicy
 from abcrl.seeding import Purpose, stream
-from abcrl.tickets import SimulatorError, simulator_errors
+from abcrl.user_errors import SimulatorError, simulator_errors
 
 #: Most value-iteration sweeps one plan may ask for.
 MAX_SWEEPS = 100_000

@@ -95,3 +95,17 @@ class PushRight(UserPolicy):
 
     def act(self, states, u):
         return np.where(u[:, 0] < self.p, 2, 1)
+
+
+class PushOutside(PushRight):
+    """A user's policy with a bug: it pushes with action 7, which drift-walk lacks."""
+
+    def act(self, states, u):
+        return np.where(u[:, 0] < self.p, 7, 1)
+
+
+class PushFails(PushRight):
+    """A user's policy whose controller fails."""
+
+    def act(self, states, u):
+        raise RuntimeError("controller offline")

@@ -13,6 +13,7 @@ import numpy as np
 
 from abcrl import envs
 from abcrl.cli.options import number, positive_int, seed, simulator
+from abcrl.envs import contract
 from abcrl.files.datafile import DataFileError, check_policy, load_history, save_history
 from abcrl.files.outdir import npz_fields, policy_from_npz
 from abcrl.history import join
@@ -20,6 +21,7 @@ from abcrl.limits import check_data_size
 from abcrl.policies import EpsilonGreedyPolicy, Policy, policy_from_dict
 from abcrl.rollout import log_horizon
 from abcrl.sequential import SolveSettings, observe
+from abcrl.user_errors import simulator_errors
 
 
 def add(sub) -> None:
@@ -84,17 +86,25 @@ def generate(args: argparse.Namespace) -> int:
     try:
         check_data_size(n_dat=args.ndat, horizon=defaults.horizon)
         policy = _policy(args, sim)
-    except ValueError as exc:
+        if sim.param_names:  # as solve checks it (a gymnasium env taken as it is has none)
+            contract.check(sim)
+        with simulator_errors(f"drawing {args.ndat} episodes at θ*", sim.name):
+            episodes = observe(sim, args.ndat, args.seed, horizon=defaults.horizon,
+                               gamma=defaults.gamma, policy=policy)  # fmt: skip
+    except ValueError as exc:  # the contract, a simulator's or policy's error (one line)
         print(f"abcrl data generate: {exc}", file=sys.stderr)
         return 2
-    episodes = observe(
-        sim, args.ndat, args.seed, horizon=defaults.horizon, gamma=defaults.gamma, policy=policy
-    )
     try:
         save_history(out, episodes)
+        load_history(out, sim, gamma=defaults.gamma)  # what data check and a job would say
     except OSError as exc:
         print(f"abcrl data generate: cannot write {out}: {exc.strerror or exc}", file=sys.stderr)
         return 1
+    except DataFileError as exc:  # e.g. NaN states at θ*, which the contract's rows missed
+        out.unlink(missing_ok=True)
+        print(f"abcrl data generate: the episodes drawn are not a valid log, so {out} is "
+              f"not written: {exc}", file=sys.stderr)  # fmt: skip
+        return 2
     kind = episodes.policies[0].to_dict()["kind"]
     print(
         f"{out}: {args.ndat} episodes of {sim.name} (policy: {kind}), "

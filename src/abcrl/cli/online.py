@@ -38,7 +38,7 @@ from abcrl.rejection import NoModelAccepted
 from abcrl.sequential import SolveSettings
 from abcrl.services.coordinator.api import check_same_code, smc_run_of, solve_on_cluster
 from abcrl.services.coordinator.errors import JobRefused, JobTimeout
-from abcrl.tickets import SimulatorError
+from abcrl.user_errors import SimulatorError
 
 
 def add(sub) -> None:

@@ -27,7 +27,7 @@ from abcrl.services.common import setup_logging
 from abcrl.services.coordinator.api import JobElsewhere, solve_on_cluster
 from abcrl.services.coordinator.cluster import LocalCluster
 from abcrl.services.coordinator.errors import JobRefused, JobTimeout
-from abcrl.tickets import SimulatorError
+from abcrl.user_errors import SimulatorError
 
 #: A local cluster's processes by default: one sampler per core of a 2-core laptop.
 SAMPLERS, PLANNERS = 2, 1

@@ -11,7 +11,7 @@ from abcrl.cli.output import keep_for_out, print_result
 from abcrl.envs.valid import InvalidTheta
 from abcrl.rejection import NoModelAccepted
 from abcrl.sequential import solve
-from abcrl.tickets import SimulatorError
+from abcrl.user_errors import SimulatorError
 
 
 def add(sub) -> None:

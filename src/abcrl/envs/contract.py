@@ -37,7 +37,7 @@ import numpy as np
 from abcrl.envs.base import Simulator
 from abcrl.envs.valid import InvalidTheta
 from abcrl.priors import Prior
-from abcrl.tickets import raised
+from abcrl.user_errors import raised
 
 #: Rows per check, steps per episode checked, and θ values tried per component.
 ROWS, STEPS, VALUES = 16, 20, 5

@@ -68,6 +68,9 @@ SIMULATOR = r"[A-Za-z0-9_.:-]{1,128}"
 #: How a planner's error reply starts when the job's simulator is not allowed there
 #: (the coordinator then stops asking it).
 PLAN_NOT_ALLOWED = "not allowed:"
+#: How it starts when the simulator (or a policy) failed in the plan: every planner
+#: would fail alike, so the coordinator stops asking it, as for ``not allowed``.
+PLAN_SIMULATOR_FAILED = "simulator failed:"
 #: How a lease error starts when none of the sampler's results ever reached the
 #: coordinator (an ACL dropping them, say): the sampler refuses that job, loudly.
 RESULTS_LOST = "results lost:"

@@ -6,10 +6,14 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
+from abcrl import envs
 from abcrl.experiments.offline import COLUMNS, RunsFile
 from abcrl.files import atomic
+from abcrl.files.datafile import DataFileError, load_history, save_history
+from abcrl.sequential import observe
 
 ABCRL = [sys.executable, "-m", "abcrl"]
 
@@ -218,3 +222,31 @@ def test_episodes_longer_than_the_horizon_are_cut_there_and_the_job_says_so(tmp_
     job += ["--nrol", "50", "--eval-episodes", "5", "--json"]
     proc = subprocess.run([*ABCRL, *job], check=True, capture_output=True, text=True, timeout=120)
     assert proc.stderr.count("note: ") == 1 and notes[0] in proc.stderr
+
+
+def test_policies_without_a_version_are_refused_not_read_as_the_random_ones(tmp_path):
+    """Found by a new user's trial: an npz with policies and policy arrays but no version
+    was read as version 1 (every episode the random policy's), its policies ignored."""
+    sim = envs.make("pendulum")
+    save_history(tmp_path / "v2.npz", observe(sim, 3, 0, horizon=50, gamma=0.99))
+    with np.load(tmp_path / "v2.npz") as z:
+        arrays = {k: z[k] for k in z.files if k != "version"}
+    np.savez(tmp_path / "noversion.npz", **arrays)
+    with pytest.raises(DataFileError, match="array 'policies' but no version"):
+        load_history(tmp_path / "noversion.npz", sim, gamma=0.99)
+    save_history(tmp_path / "v2.jsonl", observe(sim, 2, 0, horizon=50, gamma=0.99))
+    header, *lines = (tmp_path / "v2.jsonl").read_text().splitlines()
+    cases = {
+        "no header, policy": lines,
+        "header without its version": [header.replace('"abcrl_history": 2, ', ""), *lines],
+        "version 1 header": [header.replace('"abcrl_history": 2', '"abcrl_history": 1'), *lines],
+    }
+    said = {
+        "no header, policy": "policy indexes the header's policies, and this file has no header",
+        "header without its version": "a header needs its version too",
+        "version 1 header": "version 1 files have no header line",
+    }
+    for case, text in cases.items():
+        (tmp_path / "x.jsonl").write_text("\n".join(text) + "\n")
+        with pytest.raises(DataFileError, match=said[case]):
+            load_history(tmp_path / "x.jsonl", sim, gamma=0.99)

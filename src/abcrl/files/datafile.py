@@ -225,8 +225,9 @@ def _read_jsonl(path: Path) -> tuple[list[tuple], list | None]:
                     raise DataFileError(f"{where}: the header must be the first line")
                 if ep["abcrl_history"] != VERSION:
                     raise DataFileError(
-                        f"{where}: abcrl_history = {ep['abcrl_history']!r}; this abcrl reads "
-                        f"versions 1 and {VERSION}"
+                        f"{where}: abcrl_history = {ep['abcrl_history']!r}; a header says "
+                        f"version {VERSION} (version 1 files have no header line): "
+                        f'{{"abcrl_history": {VERSION}, "policies": [...]}}'
                     )
                 if "policies" not in ep:  # version 1 has no header at all
                     raise DataFileError(
@@ -235,6 +236,17 @@ def _read_jsonl(path: Path) -> tuple[list[tuple], list | None]:
                     )
                 policies = ep["policies"]
                 continue
+            if "policies" in ep and not episodes and policies is None:
+                raise DataFileError(
+                    f"{where}: a header needs its version too: "
+                    f'{{"abcrl_history": {VERSION}, "policies": [...]}}'
+                )
+            if "policy" in ep and policies is None:  # it would be read as the random one's
+                raise DataFileError(
+                    f"{where}: policy indexes the header's policies, and this file has no "
+                    f'header: add a first line {{"abcrl_history": {VERSION}, "policies": '
+                    "[...]}, or drop policy (a file without a header is the random policy's)"
+                )
             missing = {"states", "actions", "rewards"} - set(ep)
             if missing:
                 raise DataFileError(f"{where}: missing field {sorted(missing)[0]!r}")
@@ -307,6 +319,11 @@ def _read_npz(path: Path) -> tuple[list[tuple], list | None]:
 def _npz_policies(path: Path, extra: dict, n: int) -> tuple[list | None, np.ndarray]:
     """Version 2's policies and per-episode indices; version 1: none, all zero."""
     if "version" not in extra:
+        if extra:  # policies or policy alone: read as version 1, they would be ignored
+            raise DataFileError(
+                f"{path}: array {sorted(extra)[0]!r} but no version: a version {VERSION} "
+                f"file has the arrays version = {VERSION}, policies and policy"
+            )
         return None, np.zeros(n, dtype=np.int64)
     if extra["version"].shape != () or int(extra["version"]) != VERSION:
         raise DataFileError(f"{path}: version {extra['version']}; this abcrl reads 1 and {VERSION}")

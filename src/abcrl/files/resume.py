@@ -36,7 +36,8 @@ def check_resumable(
     if spec != jj.spec:
         raise JournalError(
             f"job {jj.id}: the journaled job spec differs from the one this abcrl rebuilds from "
-            "its settings (written by another version?); it cannot be resumed"
+            "its settings: the simulator's code, its data or its prior changed since it was "
+            "journaled; it cannot be resumed"
         )
     if len(res) == 0:
         return
@@ -71,6 +72,6 @@ def check_resumable(
             raise JournalError(
                 f"job {jj.id}: journaled ticket {k} differs from its recomputation (d = "
                 f"{float(res.distance[i])!r} journaled, {float(fresh.distance[0])!r} computed): "
-                "the journal "
-                "was edited, or written by another version; it cannot be resumed"
+                "the simulator's code changed since it was journaled (abcrl's own is checked "
+                "before), or the journal was edited; it cannot be resumed"
             )

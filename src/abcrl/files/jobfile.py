@@ -224,7 +224,10 @@ def job_from_doc(
     def fail(field: str, value: Any, allowed: str) -> JobFileError:
         hint = ""
         if "integer" in allowed and isinstance(value, float) and value.is_integer():
-            hint = f" (TOML reads 1e3 and 1000.0 as floats: write {int(value)})"
+            if where.endswith(".toml"):
+                hint = f" (TOML reads 1e3 and 1000.0 as floats: write {int(value)})"
+            else:  # a keyword from Python: a float as it was written
+                hint = f" (a float: give {int(value)})"
         shown = ("true" if value else "false") if isinstance(value, bool) else repr(value)
         return JobFileError(f"{where}: {field} = {shown}: must be {allowed}{hint}")
 

@@ -163,8 +163,10 @@ def test_solve_on_a_generated_file_answers_as_solve_drawing_the_same_data(tmp_pa
         answers.append(json.loads(out.stdout))
     a, b = answers
     assert a["n_dat"] == b["n_dat"] == 12
-    assert a["data_utility"] == b["data_utility"]
-    assert a["accepted"] == b["accepted"] and a["values"] == b["values"]
+    # The whole answer, the LSPI baseline's weights too: they differed by ~1e-8, its
+    # sums taken in the drawn order (step by step) against the file's (episode by episode).
+    del a["seconds"], b["seconds"]
+    assert a == b
 
 
 def test_data_check_names_a_history_of_another_simulator(tmp_path):

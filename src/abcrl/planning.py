@@ -22,7 +22,7 @@ from abcrl.limits import MAX_PLAN_STEPS, check_lspi_size, check_simulated_work
 from abcrl.lspi import LspiResult, LspiSettings, lspi
 from abcrl.policies import Policy, RandomPolicy
 from abcrl.policy_mix import PolicyPerGroup
-from abcrl.rollout import Episodes, episodes_in_models, simulate
+from abcrl.rollout import Episodes, Transitions, episodes_in_models, simulate
 from abcrl.seeding import Purpose, stream
 from abcrl.user_errors import SimulatorError, simulator_errors
 from abcrl.value_iteration import GridSettings, value_iteration
@@ -175,8 +175,16 @@ def baseline(
     sim: Simulator, data: Episodes, basis: RBFBasis, settings: LspiSettings = LspiSettings()
 ) -> LspiResult:
     """LSPI on the observed episodes alone, over ``basis`` (abcrl.sequential.prior_basis: from
-    the prior, never from θ*)."""
-    return lspi(data.transitions, basis, sim.n_actions, settings)
+    the prior, never from θ*).
+
+    Its sums depend on the order of the transitions, so they are taken episode by episode
+    (a log file's order), not as they were drawn (step by step across episodes): the same
+    episodes, drawn here or read from a file, give the same policy to the bit."""
+    tr = data.transitions
+    order = np.argsort(tr.episode, kind="stable")
+    ordered = Transitions(tr.state[order], tr.action[order], tr.reward[order],
+                          tr.next_state[order], tr.terminal[order], tr.episode[order])  # fmt: skip
+    return lspi(ordered, basis, sim.n_actions, settings)
 
 
 def evaluate(

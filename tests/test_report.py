@@ -186,7 +186,7 @@ def test_out_refuses_a_folder_holding_other_files_before_any_work(tmp_path):
     assert os.listdir(tmp_path) == ["notes.txt"]
 
 
-def test_report_without_matplotlib_says_so_before_printing_anything(tmp_path):
+def test_report_without_matplotlib_prints_the_summary_and_says_why_no_figures(tmp_path):
     out = tmp_path / "job"
     assert abcrl("solve", *JOB, "--out", str(out)).returncode == 0
     shadow = tmp_path / "shadow" / "matplotlib"
@@ -195,9 +195,9 @@ def test_report_without_matplotlib_says_so_before_printing_anything(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(shadow.parent)}
     proc = subprocess.run([*ABCRL, "report", str(out)], capture_output=True, text=True, env=env)
     assert proc.returncode == 2
-    assert proc.stdout == ""
-    assert proc.stderr.startswith("abcrl report: plots need matplotlib: pip install")
-    assert proc.stderr.count("\n") == 1
+    assert "posterior sample: 20 accepted θ" in proc.stdout  # the text needs no matplotlib
+    assert proc.stderr.startswith("abcrl report: no figures: plots need matplotlib: pip install")
+    assert proc.stderr.count("\n") == 1 and "--no-plots" in proc.stderr
     text_only = subprocess.run(
         [*ABCRL, "report", str(out), "--no-plots"], capture_output=True, text=True, env=env
     )

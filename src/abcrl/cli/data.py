@@ -125,7 +125,11 @@ def _policy(args: argparse.Namespace, sim) -> Policy | None:
         if path.suffix == ".npz":
             policy = _policy_npz(path)
         elif path.suffix == ".json":
-            policy = policy_from_dict(json.loads(path.read_text()))
+            try:
+                d = json.loads(path.read_text())
+            except json.JSONDecodeError as exc:
+                raise ValueError(f"not JSON ({exc.msg}, line {exc.lineno})") from None
+            policy = policy_from_dict(d)
         else:
             raise ValueError("must be a policy.npz (from --out) or a .json policy")
         check_policy(policy, sim)

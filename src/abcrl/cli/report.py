@@ -41,9 +41,12 @@ def run(args: argparse.Namespace) -> int:
     try:
         if not args.no_plots:
             check_axes(args.dir, axes)  # a bad name says so before anything is printed
-            check_plotting()  # as does a missing matplotlib (--no-plots needs none)
         print(summary(args.dir))
         if not args.no_plots:
+            try:  # the summary first: a missing matplotlib costs the figures only
+                check_plotting()
+            except ReportError as exc:
+                raise ReportError(f"no figures: {exc}; or --no-plots") from None
             for path in plots(args.dir, map_axes=axes):
                 print(f"  wrote {path}")
     except ReportError as exc:

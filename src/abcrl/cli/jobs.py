@@ -150,10 +150,10 @@ def resolve_job(args: argparse.Namespace):
     # Given to a running cluster (--connect), its planners plan: not this machine.
     plans_here = not getattr(args, "connect", None)
     prior = check_model(sim, prior, settings, str(args.job) if args.job else None, plans_here)
-    data = None
+    data, notes = None, []
     if data_file:
         try:
-            data = load_data(data_file, sim, settings)
+            data = load_data(data_file, sim, settings, notes)
         except ValueError as exc:
             if not data_in_file:
                 raise
@@ -166,6 +166,7 @@ def resolve_job(args: argparse.Namespace):
         except ValueError as exc:
             raise ValueError(f"{data_file}: {exc}") from None
     check_engine(sim, settings, data)  # e.g. --engine fast with a gymnasium simulator
+    say_notes(notes)
     return sim, settings, prior, data, data_file
 
 
@@ -279,10 +280,10 @@ def _resumed(args: argparse.Namespace, journal: Journal | None) -> JobToRun:
     except (KeyError, ValueError, TypeError, AttributeError) as exc:
         raise JournalError(f"job {args.resume}: its journaled run is unusable: {exc!r}") from None
     journal.lock(args.resume)  # one coordinator per job; JobLocked says who has it
-    data = None
+    data, notes = None, []
     if data_file:
         try:
-            data = load_data(data_file["path"], sim, settings)
+            data = load_data(data_file["path"], sim, settings, notes)
         except DataFileError as exc:
             raise UsageError(str(exc)) from None
         if file_sha256(data_file["path"]) != data_file["sha256"]:
@@ -290,16 +291,19 @@ def _resumed(args: argparse.Namespace, journal: Journal | None) -> JobToRun:
                 f"job {args.resume}: the data file {data_file['path']!r} changed since the "
                 "job started; it cannot be resumed"
             )
+        say_notes(notes)
     return JobToRun(sim, settings, data, jj.run, jj, prior=prior)
 
 
-def load_data(path: str, sim, settings: SolveSettings) -> Episodes:
-    """The job's log, cut at its horizon as its simulated episodes are; each note on stderr."""
-    notes: list[str] = []
-    data = load_history(path, sim, gamma=settings.gamma, horizon=settings.horizon, notes=notes)
+def load_data(path: str, sim, settings: SolveSettings, notes: list[str]) -> Episodes:
+    """The job's log, cut at its horizon as its simulated episodes are; its notes go into
+    ``notes``, for :func:`say_notes` once the job is not refused (one line if it is)."""
+    return load_history(path, sim, gamma=settings.gamma, horizon=settings.horizon, notes=notes)
+
+
+def say_notes(notes: list[str]) -> None:
     for note in notes:
         print(f"note: {note}", file=sys.stderr, flush=True)
-    return data
 
 
 def file_sha256(path: str) -> str:

@@ -25,6 +25,7 @@ from abcrl.cli.jobs import (
     load_data,
     resolve_job,
     resume_conflict,
+    say_notes,
 )
 from abcrl.cli.run import add_cluster, as_coordinator, cluster_session
 from abcrl.diagnostics import summary_line
@@ -153,13 +154,14 @@ def _resumed_loop(args: argparse.Namespace, journal: Journal) -> tuple[OnlineLoo
         on = OnlineSettings(**{"deploy": "planned", **record["online"]})  # older loops: planned
         data = None
         if record.get("data"):
-            path = record["data"]["path"]
-            data = load_data(path, sim, settings)
+            path, notes = record["data"]["path"], []
+            data = load_data(path, sim, settings, notes)
             if file_sha256(path) != record["data"]["sha256"]:
                 raise UsageError(
                     f"loop {args.resume}: the data file {path!r} changed since the loop started; "
                     "it cannot be resumed"
                 )
+            say_notes(notes)
     except DataFileError as exc:
         raise UsageError(str(exc)) from None
     except UsageError:

@@ -55,7 +55,7 @@ def small_disk(tmp_path):
 
 
 @pytest.fixture
-def cluster():
+def inprocess():
     """A router in this process, and a function that starts a worker on a thread (the
     services as objects in one process: tests/test_services_inprocess.py)."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"

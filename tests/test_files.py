@@ -252,3 +252,19 @@ def test_policies_without_a_version_are_refused_not_read_as_the_random_ones(tmp_
         (tmp_path / "x.jsonl").write_text("\n".join(text) + "\n")
         with pytest.raises(DataFileError, match=said[case]):
             load_history(tmp_path / "x.jsonl", sim, gamma=0.99)
+
+
+def test_nested_json_and_complex_states_are_refused_in_one_line(tmp_path):
+    """Found by an attack: [[[…]]] 100,000 deep gave a RecursionError traceback, and an
+    npz of complex states was read with their imaginary parts dropped."""
+    sim = envs.make("pendulum")
+    (tmp_path / "deep.jsonl").write_text("[" * 100_000 + "]" * 100_000 + "\n")
+    with pytest.raises(DataFileError, match=r"deep\.jsonl:1: nested too deep"):
+        load_history(tmp_path / "deep.jsonl", sim, gamma=0.99)
+    save_history(tmp_path / "log.npz", observe(sim, 3, 0, horizon=50, gamma=0.99))
+    with np.load(tmp_path / "log.npz") as z:
+        arrays = {k: z[k] for k in z.files}
+    np.savez(tmp_path / "complex.npz", **{**arrays, "states": arrays["states"] + 0j})
+    with pytest.raises(DataFileError, match="states must be real numbers, got complex128"):
+        load_history(tmp_path / "complex.npz", sim, gamma=0.99)
+

@@ -40,6 +40,15 @@ def test_round_trip_keeps_arrays_bit_for_bit():
     assert np.array_equal(back["theta"], body["theta"]) and back["theta"].flags.writeable
 
 
+def test_an_empty_array_of_a_huge_side_is_a_protocol_error_not_a_crash():
+    """Found by an attack: shape (0, 2**63 − 1) has 0 elements, so the element count
+    passed, and numpy's reshape raised ValueError, which killed every sampler."""
+    raw = msgpack.unpackb(encode("result", result_msg()), raw=False)
+    raw["theta"] = {"dtype": "<f8", "shape": [0, 2**63 - 1], "data": b""}
+    with pytest.raises(ProtocolError, match="shape must be 2 integers in 0"):
+        decode(msgpack.packb(raw, use_bin_type=True), "result")
+
+
 def test_job_spec_round_trip_rebuilds_the_same_job():
     sim = envs.make("mountain-car")
     job = ticket_job(sim, -80.0, SolveSettings(n_dat=7, seed=3, statistic="utility"))

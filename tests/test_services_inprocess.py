@@ -18,8 +18,8 @@ from abcrl.services.planner.worker import Planner
 from abcrl.services.sampler.worker import Sampler
 
 
-def test_a_sampler_and_a_planner_on_threads_answer_as_solve(cluster):
-    start, coordinator = cluster
+def test_a_sampler_and_a_planner_on_threads_answer_as_solve(inprocess):
+    start, coordinator = inprocess
     start(Sampler, "s-1")
     start(Planner, "p-1")
     sim = envs.make("mountain-car")
@@ -31,8 +31,8 @@ def test_a_sampler_and_a_planner_on_threads_answer_as_solve(cluster):
     assert result["workers"]["s-1"]["tickets"] == result["tickets_simulated"] > 0
 
 
-def test_a_sampler_that_does_not_allow_the_simulator_refuses_and_the_job_says_why(cluster):
-    start, coordinator = cluster
+def test_a_sampler_that_does_not_allow_the_simulator_refuses_and_the_job_says_why(inprocess):
+    start, coordinator = inprocess
     sampler = start(Sampler, "s-strict")
     start(Planner, "p-1", envs.Allow(("plugins",)))
     sim = envs.make("plugins.drift:DriftWalk", envs.Allow(("plugins",)))
@@ -42,8 +42,8 @@ def test_a_sampler_that_does_not_allow_the_simulator_refuses_and_the_job_says_wh
     assert all(state.refused for state in sampler.jobs.values())
 
 
-def test_two_jobs_submitted_on_one_session_each_get_their_own_answer(cluster):
-    start, coordinator = cluster
+def test_two_jobs_submitted_on_one_session_each_get_their_own_answer(inprocess):
+    start, coordinator = inprocess
     start(Sampler, "s-1")
     start(Sampler, "s-2")
     start(Planner, "p-1")
@@ -60,3 +60,18 @@ def test_two_jobs_submitted_on_one_session_each_get_their_own_answer(cluster):
         assert result["env"] == sim.name
         for key in ("accepted", "epsilon", "policy", "values", "diagnostics"):
             assert result[key] == alone[key], (sim.name, key)
+
+
+def test_a_planner_token_whose_name_is_no_key_chunk_is_no_member(inprocess):
+    """Found by an attack: a token alive/planner/!evil sorted first among the planners,
+    and making its plan request's key raised ValueError in every job's planning step."""
+    start, coordinator = inprocess
+    start(Sampler, "s-1")
+    start(Planner, "p-1")
+    evil = coordinator()
+    token = evil.liveliness().declare_token("abcrl/v1/alive/planner/!evil")
+    sim = envs.make("pendulum")
+    settings = SolveSettings(n_dat=5, n_rol=50, eval_episodes=10, statistic="utility", seed=2)
+    result = solve_on_cluster(coordinator(), sim, settings, LOG, timeout=60)
+    token.undeclare()
+    assert result["policy"] == solve(sim, settings)["policy"]

@@ -76,7 +76,7 @@ def test_a_simulator_failing_in_the_planners_rollouts_or_at_theta_star_is_one_li
         evaluate_all(sim, [policy], episodes=5, horizon=30, gamma=0.99, seed=0)
 
 
-def test_a_planner_the_simulator_fails_in_refuses_at_once(cluster, monkeypatch):
+def test_a_planner_the_simulator_fails_in_refuses_at_once(inprocess, monkeypatch):
     """Every planner would fail alike: the job ends then, not after its timeout."""
     import abcrl.services.planner.worker as worker
 
@@ -84,7 +84,7 @@ def test_a_planner_the_simulator_fails_in_refuses_at_once(cluster, monkeypatch):
         raise SimulatorError("the planner's rollouts in the accepted model failed: x raised Y")
 
     monkeypatch.setattr(worker, "plan_model", fails)
-    start, coordinator = cluster
+    start, coordinator = inprocess
     start(Sampler, "s-1")
     start(Planner, "p-1")
     settings = SolveSettings(n_dat=5, n_rol=50, eval_episodes=10, statistic="utility")

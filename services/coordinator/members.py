@@ -81,8 +81,13 @@ class Members:
             self._last_beat[name] = time.monotonic()
 
     def token(self, role: str, sample) -> None:
-        """A liveliness event of ``role``: joined, back, or going."""
+        """A liveliness event of ``role``: joined, back, or going. A token whose name is
+        not a key chunk is no member: its keys (a plan request's) could not be made."""
         name = keys.name_of(sample.key_expr)
+        try:
+            keys.check_name(name)
+        except ValueError:
+            return
         members = self.of(role)
         now = time.monotonic()
         if sample.kind == zenoh.SampleKind.PUT:

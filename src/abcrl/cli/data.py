@@ -129,6 +129,8 @@ def _policy(args: argparse.Namespace, sim) -> Policy | None:
                 d = json.loads(path.read_text())
             except json.JSONDecodeError as exc:
                 raise ValueError(f"not JSON ({exc.msg}, line {exc.lineno})") from None
+            except RecursionError:
+                raise ValueError("nested too deep to be a policy") from None
             policy = policy_from_dict(d)
         else:
             raise ValueError("must be a policy.npz (from --out) or a .json policy")

@@ -218,6 +218,8 @@ def _read_jsonl(path: Path) -> tuple[list[tuple], list | None]:
                 ep = json.loads(line)
             except json.JSONDecodeError as exc:
                 raise DataFileError(f"{where}: not JSON ({exc.msg})") from None
+            except RecursionError:  # e.g. [[[[…]]]]: Python's parser gives up, loudly
+                raise DataFileError(f"{where}: nested too deep to be an episode") from None
             if not isinstance(ep, dict):
                 raise DataFileError(f"{where}: expected an object per line")
             if "abcrl_history" in ep:
@@ -282,6 +284,9 @@ def _read_npz(path: Path) -> tuple[list[tuple], list | None]:
             extra = {k: z[k] for k in ("version", "policies", "policy") if k in z.files}
     except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
         raise DataFileError(f"{path}: not a readable npz file ({exc})") from None
+    for name in ("states", "rewards"):  # complex numbers would lose their imaginary part
+        if arrays[name].dtype.kind not in "fiu":
+            raise DataFileError(f"{path}: {name} must be real numbers, got {arrays[name].dtype}")
     lengths = arrays["lengths"]
     if lengths.ndim != 1 or lengths.dtype.kind not in "iu" or np.any(lengths < 0):
         raise DataFileError(f"{path}: lengths must be a 1-D array of non-negative integers")
@@ -336,7 +341,7 @@ def _npz_policies(path: Path, extra: dict, n: int) -> tuple[list | None, np.ndar
         raise DataFileError(f"{path}: policy must be {n} integers, one per episode")
     try:
         policies = json.loads(str(extra["policies"]))
-    except ValueError:
+    except (ValueError, RecursionError):
         raise DataFileError(f"{path}: policies must be JSON text") from None
     return policies, index.astype(np.int64)
 

@@ -226,9 +226,12 @@ def array(
         if (
             not isinstance(shape, list)
             or len(shape) != ndim
-            or not all(isinstance(s, int) and not isinstance(s, bool) and 0 <= s for s in shape)
+            or not all(
+                isinstance(s, int) and not isinstance(s, bool) and 0 <= s <= max_elems
+                for s in shape
+            )  # each side too: (0, 2**63 − 1) has 0 elements, and numpy cannot shape it
         ):
-            raise _fail(path, f"shape must be {ndim} non-negative integers")
+            raise _fail(path, f"shape must be {ndim} integers in 0 … {max_elems}")
         n = math.prod(shape)
         if n > max_elems:
             raise _fail(path, f"{n} elements, more than {max_elems}")

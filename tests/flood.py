@@ -25,13 +25,17 @@ import zenoh
 from abcrl.limits import MAX_MESSAGE_BYTES
 from abcrl.net import keys
 from abcrl.net.codec import encode_array
-from abcrl.net.messages import encode
-from abcrl.net.session import client_config, put
+from abcrl.net.messages import encode, spec_digest
+from abcrl.net.session import client_config, payload_bytes, put
 
 
 def _packed(kind: str, body: dict, version: int = 1) -> bytes:
     wire = {k: (encode_array(v) if isinstance(v, np.ndarray) else v) for k, v in body.items()}
     return msgpack.packb({"v": version, "type": kind, **wire}, use_bin_type=True)
+
+
+#: The digest of the job's spec, as a sampler that fetched it would say (main sets it).
+SPEC = ["0" * 32]
 
 
 def result(job: str, worker: str, lease: int, k0: int, k1: int, **over) -> dict:
@@ -42,6 +46,7 @@ def result(job: str, worker: str, lease: int, k0: int, k1: int, **over) -> dict:
         "worker": worker,
         "k0": k0,
         "k1": k1,
+        "spec": SPEC[0],
         "theta": np.ones((n, 7)),
         "utility": np.full(n, -80.0),
         "distance": np.zeros(n),  # "accept me": the lowest tickets, distance 0
@@ -71,16 +76,22 @@ def main() -> None:
     rounds = int(sys.argv[4]) if len(sys.argv) > 4 else 0
     rng = np.random.default_rng(int.from_bytes(os.urandom(4), "little"))
     other = "job-000000000000"
-    forged = [
-        # tickets never leased (lease ids far beyond any issued), under a real-looking name
-        encode("result", result(job, "intruder", 10**9, 0, 4)),
-        # another job's results, on this job's key and on its own
-        encode("result", result(other, "intruder", 1, 0, 4)),
-    ]
     oversized = b"\x00" * (MAX_MESSAGE_BYTES + 1)
     sent = 0
     conf = client_config([endpoint], lease_ms=None)
     with zenoh.open(conf) as s:
+        for reply in s.get(keys.spec(job), timeout=10.0):  # the real one, as a sampler asks
+            if reply.ok is not None:
+                SPEC[0] = spec_digest(payload_bytes(reply.ok))
+                break
+        forged = [
+            # tickets never leased (lease ids far beyond any issued), under a real-looking name
+            encode("result", result(job, "intruder", 10**9, 0, 4)),
+            # another job's results, on this job's key and on its own
+            encode("result", result(other, "intruder", 1, 0, 4)),
+            # tickets of another spec (one some other session answered the query with)
+            encode("result", result(job, "intruder", 1, 0, 4, spec="f" * 32)),
+        ]
         token = s.liveliness().declare_token(keys.alive("job", "job-fakefakefake"))
         puts = [
             keys.results(job, "intruder"),

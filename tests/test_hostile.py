@@ -194,7 +194,7 @@ def test_a_flood_of_garbage_on_every_key_changes_nothing(cluster):
     for proc in (a, b, planner, cluster.router):
         assert proc.p.poll() is None, f"{proc.label} died"
     dropped = result["dropped"]
-    for reason in ("oversize", "malformed", "version", "type", "field", "lease", "job"):
+    for reason in ("oversize", "malformed", "version", "type", "field", "lease", "job", "spec"):
         assert dropped.get(reason, 0) >= 1, (reason, dropped)
     # Logged once per reason per 10 s, however many there were.
     for reason, count in dropped.items():

@@ -24,6 +24,7 @@ def result_msg(k0=0, k1=3, p=2, **over):
         "worker": "s-1",
         "k0": k0,
         "k1": k1,
+        "spec": "0" * 32,
         "theta": np.ones((k1 - k0, p)),
         "utility": np.zeros(k1 - k0),
         "distance": np.zeros(k1 - k0),

@@ -24,7 +24,14 @@ from abcrl.files.journal import Journal, JournaledJob
 from abcrl.net import keys
 from abcrl.net.codec import ProtocolError
 from abcrl.net.jobspec import job_to_wire
-from abcrl.net.messages import RESULTS_LOST, UNKNOWN_SAMPLER, decode, encode, policy_fields
+from abcrl.net.messages import (
+    RESULTS_LOST,
+    UNKNOWN_SAMPLER,
+    decode,
+    encode,
+    policy_fields,
+    spec_digest,
+)
 from abcrl.net.session import payload_bytes, put
 from abcrl.planning import Planned
 from abcrl.policies import Policy
@@ -111,6 +118,7 @@ class ClusterJob:
         self.job_id = resume.id if resume is not None else (job_id or new_job_id())
         self.drop = DropLog(log)
         self.spec_bytes = encode("job_spec", job_to_wire(self.job_id, job))
+        self.spec_digest = spec_digest(self.spec_bytes)
         self.ledger = TicketLedger(
             n_sam=abc.n_sam,
             epsilon=abc.epsilon,
@@ -349,6 +357,8 @@ class ClusterJob:
                 raise ProtocolError("job", f"result for {msg['job']!r}")
             if keys.name_of(sample.key_expr) != msg["worker"]:
                 raise ProtocolError("field", "worker name in key and payload differ")
+            if msg["spec"] != self.spec_digest:  # a spec some other session answered
+                raise ProtocolError("spec", "tickets computed from another job spec")
             try:
                 fresh, dup = self.ledger.record(
                     msg["lease"],

@@ -24,7 +24,7 @@ from abcrl.kernels.engine import warm as warm_kernels
 from abcrl.net import keys
 from abcrl.net.codec import ProtocolError
 from abcrl.net.jobspec import job_from_wire
-from abcrl.net.messages import RESULTS_LOST, UNKNOWN_SAMPLER, decode, encode
+from abcrl.net.messages import RESULTS_LOST, UNKNOWN_SAMPLER, decode, encode, spec_digest
 from abcrl.net.session import payload_bytes, publisher, put
 from abcrl.services.common import Heartbeat, Worker
 from abcrl.services.sampler.passes import LeaseAbandoned, compute_in_passes
@@ -46,6 +46,8 @@ class Asking:
 
     kind: str  # the message kind of the answer: "job_spec" or "lease"
     replies: list = field(default_factory=list)
+    #: The answer's bytes, as :meth:`Sampler._first_answer` took it (a spec's digest).
+    raw: bytes = b""
     done: threading.Event = field(default_factory=threading.Event)
 
 
@@ -76,6 +78,8 @@ class JobState:
     #: A lease received and waiting for its turn; a lease being computed (busy).
     lease: dict | None = None
     busy: bool = False
+    #: spec_digest of the spec the job was built from: every result says it.
+    digest: str = ""
 
 
 class Sampler(Worker):
@@ -252,7 +256,8 @@ class Sampler(Worker):
         answer = self._first_answer(asking)  # None also for zenoh's own "timeout" reply
         state.silent = 0 if answer is not None else state.silent + 1
         if asking.kind == "job_spec":
-            if not (isinstance(answer, dict) and self._take_spec(job_id, state, answer)):
+            digest = spec_digest(asking.raw)
+            if not (isinstance(answer, dict) and self._take_spec(job_id, state, answer, digest)):
                 state.wait_until = time.monotonic() + _backoff(state.silent)
             return
         lease = self._check_lease(job_id, state, answer)
@@ -276,13 +281,14 @@ class Sampler(Worker):
                 self.drop("refused", f"{asking.kind}: {why[:300]}")  # logged once per 10 s
                 return None
             try:
-                _, msg = decode(payload_bytes(reply.ok), asking.kind)
+                asking.raw = payload_bytes(reply.ok)
+                _, msg = decode(asking.raw, asking.kind)
                 return msg
             except ProtocolError as exc:
                 self.drop(exc.reason, f"{asking.kind}: {exc.detail}")
         return None
 
-    def _take_spec(self, job_id: str, state: JobState, spec: dict) -> bool:
+    def _take_spec(self, job_id: str, state: JobState, spec: dict, digest: str) -> bool:
         try:
             if spec["job"] != job_id:
                 raise ProtocolError("job", f"spec for {spec['job']!r} under {job_id!r}")
@@ -307,6 +313,7 @@ class Sampler(Worker):
                 daemon=True,
             ).start()
         state.publisher = publisher(self.session, keys.results(job_id, self.name))
+        state.digest = digest
         state.spec_at = time.monotonic()
         self.log.info("job %s: %s, seed %d", job_id, state.job.simulator.name, state.job.seed)
         return True
@@ -425,6 +432,7 @@ class Sampler(Worker):
                 "worker": self.name,
                 "k0": k0,
                 "k1": k1,
+                "spec": state.digest,
                 "theta": res.theta,
                 "utility": res.utility,
                 "distance": res.distance,

@@ -6,6 +6,7 @@ constrain each other, a cross-check. :func:`decode` applies both.
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Mapping
 from typing import Any
 
@@ -65,6 +66,11 @@ from abcrl.value_iteration import GridSettings
 JOB_ID = r"[A-Za-z0-9_-]{1,64}"
 NAME = r"[A-Za-z0-9_.-]{1,128}"
 SIMULATOR = r"[A-Za-z0-9_.:-]{1,128}"
+def spec_digest(spec: bytes) -> str:
+    """What a result says of the job spec (encoded) its tickets were computed from."""
+    return hashlib.sha256(spec).hexdigest()[:32]
+
+
 #: How a planner's error reply starts when the job's simulator is not allowed there
 #: (the coordinator then stops asking it).
 PLAN_NOT_ALLOWED = "not allowed:"
@@ -262,6 +268,9 @@ SCHEMAS: dict[str, Validator] = {
             "worker": _name,
             "k0": _ticket,
             "k1": _ticket,
+            # spec_digest of the job spec the tickets were computed from: a spec answered
+            # by anyone but the job's coordinator gives results it drops
+            "spec": text(64, r"[0-9a-f]{32}"),
             "theta": array("<f8", 2, MAX_BLOCK * MAX_PARAMS),
             "utility": array("<f8", 1, MAX_BLOCK),
             "distance": array("<f8", 1, MAX_BLOCK),

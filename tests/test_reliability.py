@@ -81,6 +81,23 @@ def test_the_only_planner_dying_or_hanging_mid_plan_fails_the_job_within_timeout
     assert "Traceback" not in said
 
 
+def test_the_only_planner_hung_for_a_while_is_asked_again_once_it_beats(cluster):
+    """Found by an attack: a planner stopped past its silence limit, then continued, was
+    never asked again (its failure was kept while it stayed a member), and the job
+    failed after --timeout, saying it had died."""
+    cluster.sampler("s-a")
+    planner = cluster.planner("p-1")
+    run = cluster.run([*PLAN_JOB, "--timeout", "120"])
+    planner.wait_for_line("planning job=", timeout=120)
+    planner.signal(signal.SIGSTOP)
+    try:
+        run.wait_for_line("planner p-1 silent for", timeout=120)
+    finally:
+        planner.signal(signal.SIGCONT)
+    same_answer(run.json(timeout=180), solve(PLAN_JOB))
+    assert any("planner p-1 beats again: asking it again" in x for x in run.lines)
+
+
 def test_a_plan_outliving_plan_timeout_is_cancelled_on_the_planner(cluster):
     cluster.sampler("s-a")
     planner = cluster.planner("p-1")

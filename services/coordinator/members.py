@@ -9,6 +9,7 @@ drops and re-declares every token).
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections.abc import Callable
 
@@ -54,6 +55,16 @@ class Members:
 
     def of(self, role: str) -> set[str]:
         return self.samplers if role == "sampler" else self.planners
+
+    def beating_since(self, name: str, since: float) -> bool:
+        """Is ``name`` a member, not silent nor leaving, with a heartbeat after ``since``?"""
+        role = "sampler" if name in self.samplers else "planner"
+        return (
+            name in self.of(role)
+            and name not in self.silent
+            and (role, name) not in self.leaving
+            and self._last_beat.get(name, -math.inf) > since
+        )
 
     def watch(self, session: zenoh.Session, inbox: Inbox) -> None:
         """Subscribe to both roles' tokens (events go to ``inbox``) and heartbeats."""

@@ -92,6 +92,7 @@ def plan(job: ClusterJob, request: bytes, plan_timeout: float) -> Planned:
     members = job.members
     #: planner → why it will not be asked again for this job (failed, timed out, gone)
     failed: dict[str, str] = {}
+    lost_at: dict[str, float] = {}  # of those: hung, gone or no answer, and since when
     busy_until: dict[str, float] = {}
     wait = WorkerWait("no planner available", job.timeout, job.log)
     wait.none(time.monotonic(), str)  # the clock runs until a planner works on this plan
@@ -109,6 +110,12 @@ def plan(job: ClusterJob, request: bytes, plan_timeout: float) -> Planned:
         for name in list(failed):  # a planner that left and came back is asked again
             if name not in members.planners:
                 del failed[name]
+        for name in list(lost_at):  # as is one that hung, or was cut off, and beats again
+            if name not in failed:
+                del lost_at[name]
+            elif members.beating_since(name, lost_at[name]):
+                job.log.warning("planner %s beats again: asking it again", name)
+                del failed[name], lost_at[name]
         live = members.planners - members.silent
         if live and live <= set(job.refused):
             reasons = "; ".join(f"{n}: {job.refused[n]}" for n in sorted(live))
@@ -131,12 +138,15 @@ def plan(job: ClusterJob, request: bytes, plan_timeout: float) -> Planned:
             busy_until[name] = time.monotonic() + BUSY_RETRY
         else:
             failed[name] = why
+            if kind == "lost":  # hung, gone or cut off: asked again once it beats again
+                lost_at[name] = time.monotonic()
             wait.found()  # its time to answer was not time without a planner
             wait.none(time.monotonic(), give_up)
 
 
 def _ask(job: ClusterJob, name: str, request: bytes, plan_timeout: float):
-    """One request to one planner: its plan (a PlanReply), or (``busy``|``failed``, why)."""
+    """One request to one planner: its plan (a PlanReply), or (``busy``|``failed``|``lost``,
+    why); ``lost``: it hung, went or gave no answer, and may be asked again once it beats."""
     job.log.info("asking planner %s", name)
     replies: queue.SimpleQueue = queue.SimpleQueue()
     job.session.get(
@@ -158,12 +168,12 @@ def _ask(job: ClusterJob, name: str, request: bytes, plan_timeout: float):
                 continue
             _cancel(job, name)
             job.log.warning("planner %s given up: %s", name, why)
-            return ("failed", why)
+            return ("lost" if why != "cancelled" else "failed", why)
         if reply is None:
             why = f"no answer within --plan-timeout {plan_timeout:g} s (died?)"
             _cancel(job, name)
             job.log.warning("planner %s gave no answer (died or timed out)", name)
-            return ("failed", why)
+            return ("lost", why)
         if reply.ok is None:
             why = payload_bytes(reply.err)[:1000].decode(errors="replace")
             for never in (PLAN_NOT_ALLOWED, PLAN_SIMULATOR_FAILED):  # do not ask it again

@@ -75,3 +75,38 @@ def test_a_planner_token_whose_name_is_no_key_chunk_is_no_member(inprocess):
     result = solve_on_cluster(coordinator(), sim, settings, LOG, timeout=60)
     token.undeclare()
     assert result["policy"] == solve(sim, settings)["policy"]
+
+
+def test_jobs_that_only_say_wait_take_no_time_from_a_real_one(inprocess):
+    """Found by an attack: 20 announced jobs whose leases always answered "wait" were each
+    waited for in turn, credited the wait as their share: a real job crawled."""
+    from abcrl.net import keys
+    from abcrl.net.jobspec import job_to_wire
+    from abcrl.net.messages import encode
+    from abcrl.sequential import ticket_job
+
+    start, coordinator = inprocess
+    sampler = start(Sampler, "s-1")
+    start(Planner, "p-1")
+    sim = envs.make("pendulum")
+    fake = coordinator()
+    decls = []
+    for i in range(5):
+        job_id = f"job-waitwaitwai{i}"
+        spec = encode("job_spec", job_to_wire(job_id, ticket_job(sim, 50.0, SolveSettings(
+            n_dat=5, statistic="utility"))))  # fmt: skip
+        wait = encode("lease", {"job": job_id, "status": "wait", "lease": 0, "k0": 0, "k1": 0})
+        decls += [
+            fake.liveliness().declare_token(keys.alive("job", job_id)),
+            fake.declare_queryable(keys.spec(job_id), lambda q, b=spec: q.reply(q.key_expr, b)),
+            fake.declare_queryable(keys.lease(job_id), lambda q, b=wait: q.reply(q.key_expr, b)),
+        ]
+    real = envs.make("mountain-car")  # a job of a few seconds of tickets, two ε rounds
+    settings = SolveSettings(n_dat=10, n_rol=50, eval_episodes=10, statistic="utility", seed=4)
+    result = solve_on_cluster(coordinator(), real, settings, LOG, timeout=120)
+    waited = sum(st.used for j, st in sampler.jobs.items() if j.startswith("job-waitwait"))
+    for d in decls:
+        d.undeclare()
+    assert result["policy"] == solve(real, settings)["policy"]
+    # Before: waited for whenever it had used less, with no query out (0.8 s in all).
+    assert waited < 0.25, waited

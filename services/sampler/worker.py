@@ -178,9 +178,12 @@ class Sampler(Worker):
         Fair by time, not by leases: a job of 1-s tickets and one of 10-ms tickets
         alternating lease by lease would give the second 1 % of the sampler. The
         lease of the job with the least ``used`` time goes next; a job that has
-        used less and whose coordinator answers is waited for (its next lease may be
-        on the way, or come after a "wait"), and the wait is counted as its time: so
-        waiting never takes more than its share from the others.
+        used less, whose coordinator answers and whose lease query is out is waited
+        for, and the wait is counted as its time: so waiting never takes more than its
+        share from the others. A job with no query out (its coordinator not yet
+        listening for results), or whose last answer was "wait", is not waited for:
+        jobs that never give a lease would otherwise share the sampler's time among
+        themselves, doing nothing with it.
         False when no lease was computed.
         """
         now = time.monotonic()
@@ -211,7 +214,7 @@ class Sampler(Worker):
             if st.lease is None
             and not st.busy
             and st.job is not None
-            and _answers(st)
+            and _expecting(st)  # a lease query out, and its last answer was not "wait"
             and st.used < used
         ]
         if behind:

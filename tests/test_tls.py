@@ -90,6 +90,17 @@ def test_a_two_sampler_job_over_mtls_gives_the_answer_of_solve(tls):
     assert result["workers"]["s-1"]["tickets"] > 0 and result["workers"]["s-2"]["tickets"] > 0
 
 
+def test_a_samplers_refusal_reaches_its_coordinator_through_the_acl(tls, monkeypatch):
+    """Found by an attack: the ACL let no sampler say why it refused a job, so a job of a
+    simulator no sampler allowed waited out --timeout instead of failing at once."""
+    tls.worker("sampler", "s-1").wait_for_line("ready", timeout=60)
+    monkeypatch.setenv("PYTHONPATH", str(Path(__file__).resolve().parent))  # the run only
+    run = tls.run(["--env", "plugins.drift:DriftWalk", "--ndat", "5", "--statistic", "utility",
+                   "--no-journal", "--timeout", "120"])  # fmt: skip
+    assert run.finish(timeout=90) == 1  # well before its 120 s
+    assert any("every sampler refused job" in x and "not allowed here" in x for x in run.lines)
+
+
 def without_client_certificate(pki: Path, out: Path) -> Path:
     conf = json.loads((pki / "s-1.json5").read_text())
     tls = conf["transport"]["link"]["tls"]

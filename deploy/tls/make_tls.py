@@ -13,8 +13,9 @@ OUT receives:
   by default and gives each role only the keys it needs;
 - per worker ``NAME/cert.pem``, ``NAME/key.pem`` and ``NAME.json5`` (a client
   config). A worker's certificate common name is its name, and the ACL ties
-  a sampler's results and heartbeat keys to it: sampler ``s-1`` can publish
-  results only as ``s-1``, never a job's ``done`` or policy.
+  a sampler's results, refusals and heartbeat keys to it: sampler ``s-1`` can
+  publish results (and say why it refuses a job) only as ``s-1``, never a job's
+  ``done`` or policy.
 
 Start each role with its config, e.g. ``abcrl sampler --config OUT/s-1.json5
 --connect tls/router.example.org:7447 --name s-1``. Needs ``openssl``.
@@ -110,7 +111,7 @@ def role_rules(role: str, name: str) -> list[dict]:
 def _role_rules(role: str, name: str) -> list[dict]:
     jobs = f"{P}/jobs/*"
     if role == "sampler":
-        mine = [f"{jobs}/results/{name}", f"{P}/heartbeat/sampler/{name}"]
+        mine = [f"{jobs}/results/{name}", f"{jobs}/refused/{name}", f"{P}/heartbeat/sampler/{name}"]
         return [
             rule(f"{name}-put", "ingress", ["put"], mine),
             rule(f"{name}-ask", "ingress", ["query"], [f"{jobs}/spec", f"{jobs}/lease"]),
@@ -139,7 +140,8 @@ def _role_rules(role: str, name: str) -> list[dict]:
         ]
     if role == "coordinator":
         served = [f"{jobs}/spec", f"{jobs}/lease"]
-        heard = [f"{jobs}/results/*", f"{P}/heartbeat/sampler/*", f"{P}/heartbeat/planner/*"]
+        heard = [f"{jobs}/results/*", f"{jobs}/refused/*", f"{P}/heartbeat/sampler/*",
+                 f"{P}/heartbeat/planner/*"]  # fmt: skip
         members = [f"{P}/alive/sampler/*", f"{P}/alive/planner/*"]
         said = [f"{jobs}/done", f"{jobs}/policy", f"{P}/planner/*/cancel/*"]
         plans = [f"{P}/planner/*/plan/*"]

@@ -180,8 +180,11 @@ class IndependentPrior(Prior):
 
     def sample(self, rng: np.random.Generator, n: int) -> np.ndarray:
         out = np.empty((n, len(self._frozen)))
-        for j, dist in enumerate(self._frozen):
-            out[:, j] = dist.rvs(size=n, random_state=rng)
+        # A draw that overflows is inf, refused as no valid model where θ is checked:
+        # scipy's warning would only add a line of its own source to that one line.
+        with np.errstate(over="ignore", invalid="ignore"):
+            for j, dist in enumerate(self._frozen):
+                out[:, j] = dist.rvs(size=n, random_state=rng)
         return out
 
     def support(self) -> tuple[np.ndarray, np.ndarray]:

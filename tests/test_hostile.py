@@ -37,7 +37,7 @@ def valid_messages() -> dict[str, dict]:
         "lease": {"job": "job-1", "status": "lease", "lease": 1, "k0": 0, "k1": 3},
         "result": result_msg(),
         "done": {"job": "job-1", "ticket": 5},
-        "cancel": {"job": "job-1"},
+        "cancel": {"job": "job-1", "nonce": "0" * 32},
         "heartbeat": {"worker": "s-1", "seq": 3},
         "refusal": {"job": "job-1", "worker": "s-1", "reason": "simulator 'x:Y' is not allowed"},
         "plan_request": {
@@ -49,6 +49,7 @@ def valid_messages() -> dict[str, dict]:
             "seed": 1,
             "lspi": {**lspi, "rbf_per_dim": 4, "select_episodes": 0},
             "code": code_id(),
+            "nonce": "0" * 32,
         },
         "plan_reply": {
             "job": "job-1",

@@ -133,6 +133,7 @@ def _plan_request(theta: list[float], job: str = "job-attack") -> bytes:
             "select_episodes": 0,
         },
         "code": code_id(),
+        "nonce": "0" * 32,
     }
     return encode("plan_request", body)
 

@@ -7,6 +7,8 @@ cost, and with the workers' state at hand to look at.
 
 from __future__ import annotations
 
+import time
+
 import pytest
 from conftest import LOG
 
@@ -110,3 +112,35 @@ def test_jobs_that_only_say_wait_take_no_time_from_a_real_one(inprocess):
     assert result["policy"] == solve(real, settings)["policy"]
     # Before: waited for whenever it had used less, with no query out (0.8 s in all).
     assert waited < 0.25, waited
+
+
+def test_a_cancel_from_anyone_but_the_jobs_coordinator_stops_no_plan(inprocess):
+    """Found by an attack: cancels put for every job seen made planning fail."""
+    import threading
+
+    from abcrl.net import keys
+    from abcrl.net.messages import encode
+
+    start, coordinator = inprocess
+    start(Sampler, "s-1")
+    start(Planner, "p-1")
+    forger, stop, jobs = coordinator(), threading.Event(), []
+
+    def spam() -> None:  # the job's cancel key, from its start to its end, a wrong nonce
+        while not stop.is_set():
+            for job in jobs:
+                forger.put(keys.cancel("p-1", job), encode("cancel", {"job": job,
+                                                                        "nonce": "0" * 32}))
+            time.sleep(0.005)
+
+    sim = envs.make("pendulum")
+    settings = SolveSettings(n_dat=5, n_rol=300, eval_episodes=10, statistic="utility", seed=6)
+    thread = threading.Thread(target=spam, daemon=True)
+    thread.start()
+    try:
+        result = solve_on_cluster(coordinator(), sim, settings, LOG, timeout=60,
+                                  on_start=jobs.append)  # fmt: skip
+    finally:
+        stop.set()
+        thread.join(timeout=10)
+    assert result["policy"] == solve(sim, settings)["policy"]

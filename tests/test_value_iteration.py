@@ -201,7 +201,7 @@ def test_a_pool_of_one_model_is_that_model_and_lspi_pools_rollouts_over_the_unio
 def test_a_plan_request_with_malformed_models_is_refused(models, named):
     req = {
         "job": "j", "simulator": "mountain-car", "theta": np.zeros(7), "n_rol": 10,
-        "horizon": 10, "seed": 0, "lspi": {}, "models": models, "code": "0",
+        "horizon": 10, "seed": 0, "lspi": {}, "models": models, "code": "0", "nonce": "0" * 32,
     }  # fmt: skip
     wire = {k: (encode_array(v) if isinstance(v, np.ndarray) else v) for k, v in req.items()}
     with pytest.raises(ProtocolError, match=named):

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import queue
+import secrets
 import threading
 import time
 import uuid
@@ -119,6 +120,8 @@ class ClusterJob:
         self.drop = DropLog(log)
         self.spec_bytes = encode("job_spec", job_to_wire(self.job_id, job))
         self.spec_digest = spec_digest(self.spec_bytes)
+        #: In this job's plan requests and cancels: a cancel from anyone else stops nothing.
+        self.plan_nonce = secrets.token_hex(16)
         self.ledger = TicketLedger(
             n_sam=abc.n_sam,
             epsilon=abc.epsilon,

@@ -78,6 +78,7 @@ def plan_request(
         "fqi": to_plain(fqi),
         "deadline": min(float(plan_timeout), 86_400.0),
         "code": code_id(),  # a planner running other code refuses the plan
+        "nonce": job.plan_nonce,  # its cancels say it too
     }
     if models.shape[0] > 1:
         body["models"] = models
@@ -215,4 +216,5 @@ def _why_give_up(job: ClusterJob, name: str, late: bool, plan_timeout: float) ->
 
 def _cancel(job: ClusterJob, name: str) -> None:
     """Tell a planner nobody waits for this job's plan (it stops between LSPI iterations)."""
-    put(job.session, keys.cancel(name, job.job_id), encode("cancel", {"job": job.job_id}))
+    body = {"job": job.job_id, "nonce": job.plan_nonce}
+    put(job.session, keys.cancel(name, job.job_id), encode("cancel", body))

@@ -58,9 +58,9 @@ DEFAULT_DEADLINE = 600.0
 class Planner(Worker):
     def run(self, stop: threading.Event) -> None:
         inbox = Inbox(self.drop, refuse=_busy, maxsize=MAX_WAITING_PLANS)
-        #: job → when its coordinator cancelled (monotonic); a request queued or
-        #: started before that is abandoned.
-        self._cancelled: dict[str, float] = {}
+        #: job → when its coordinator cancelled (monotonic), and the nonce it said; a
+        #: request of that nonce queued or started before then is abandoned.
+        self._cancelled: dict[str, tuple[float, str]] = {}
         self._stop = stop
         # The callbacks only hand off; planning happens on this thread.
         qa = self.session.declare_queryable(
@@ -98,14 +98,14 @@ class Planner(Worker):
             return
         if len(self._cancelled) > 4 * MAX_WAITING_PLANS:  # bounded: only recent ones matter
             self._cancelled.pop(next(iter(self._cancelled)))
-        self._cancelled[msg["job"]] = time.monotonic()
+        self._cancelled[msg["job"]] = (time.monotonic(), msg["nonce"])
 
-    def _abandoned(self, job: str, received: float, deadline: float) -> bool:
-        now = time.monotonic()
-        return (
-            self._stop.is_set()
-            or now > deadline
-            or self._cancelled.get(job, -float("inf")) >= received
+    def _abandoned(self, job: str, received: float, deadline: float, nonce: str) -> bool:
+        """Stop (or do not start) a plan: stopping, past its deadline, or cancelled since it
+        came by its own coordinator (the request's nonce)."""
+        at, said = self._cancelled.get(job, (-float("inf"), ""))
+        return self._stop.is_set() or time.monotonic() > deadline or (
+            at >= received and said == nonce
         )
 
     def _answer(self, query: zenoh.Query, received: float) -> None:
@@ -141,7 +141,7 @@ class Planner(Worker):
             query.reply_err(f"{PLAN_NOT_ALLOWED} {other}".encode())
             return
         deadline = received + req.get("deadline", DEFAULT_DEADLINE)
-        if self._abandoned(job, received, deadline):
+        if self._abandoned(job, received, deadline, req["nonce"]):
             self.drop("abandoned", f"plan for job {job} no longer awaited; not started")
             query.reply_err(b"cancelled: nobody waits for this plan any more")
             return
@@ -158,7 +158,7 @@ class Planner(Worker):
                 lspi=settings,
                 grid=grid,
                 fqi=fqi,
-                should_stop=lambda: self._abandoned(job, received, deadline),
+                should_stop=lambda: self._abandoned(job, received, deadline, req["nonce"]),
             )
         except PlanCancelled:
             self.drop(

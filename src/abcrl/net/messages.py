@@ -86,6 +86,7 @@ UNKNOWN_SAMPLER = "unknown sampler:"
 #: Largest θ.
 MAX_PARAMS = 256
 
+_nonce = text(32, r"[0-9a-f]{32}")
 _job = text(64, JOB_ID)
 #: A gymnasium simulator's configuration: attribute names and plain numbers only.
 _sim_config = mapping(
@@ -279,7 +280,9 @@ SCHEMAS: dict[str, Validator] = {
         }
     ),
     "done": mapping({"job": _job, "ticket": integer(-1, 2**62)}),
-    "cancel": mapping({"job": _job}),
+    # nonce: the plan requests' (only their coordinator and planner see them), so that
+    # no one else's cancel stops a plan
+    "cancel": mapping({"job": _job, "nonce": _nonce}),
     "heartbeat": mapping({"worker": _name, "seq": integer(0, 2**62)}),
     "refusal": mapping({"job": _job, "worker": _name, "reason": text(1000)}),
     "plan_request": mapping(
@@ -304,6 +307,7 @@ SCHEMAS: dict[str, Validator] = {
             # LspiSettings' fields, whatever they are; the planner's LspiSettings checks them
             "lspi": settings(LspiSettings),
             "code": _code,
+            "nonce": _nonce,
         },
     ),
     "plan_reply": mapping(

@@ -58,9 +58,10 @@ DEFAULT_DEADLINE = 600.0
 class Planner(Worker):
     def run(self, stop: threading.Event) -> None:
         inbox = Inbox(self.drop, refuse=_busy, maxsize=MAX_WAITING_PLANS)
-        #: job → when its coordinator cancelled (monotonic), and the nonce it said; a
-        #: request of that nonce queued or started before then is abandoned.
-        self._cancelled: dict[str, tuple[float, str]] = {}
+        #: (job, nonce) → when a cancel saying them came (monotonic); a request of that
+        #: job and nonce, queued or started before then, is abandoned. Keyed by both, so
+        #: that a cancel of another nonce cannot overwrite its coordinator's.
+        self._cancelled: dict[tuple[str, str], float] = {}
         self._stop = stop
         # The callbacks only hand off; planning happens on this thread.
         qa = self.session.declare_queryable(
@@ -98,15 +99,13 @@ class Planner(Worker):
             return
         if len(self._cancelled) > 4 * MAX_WAITING_PLANS:  # bounded: only recent ones matter
             self._cancelled.pop(next(iter(self._cancelled)))
-        self._cancelled[msg["job"]] = (time.monotonic(), msg["nonce"])
+        self._cancelled[(msg["job"], msg["nonce"])] = time.monotonic()
 
     def _abandoned(self, job: str, received: float, deadline: float, nonce: str) -> bool:
         """Stop (or do not start) a plan: stopping, past its deadline, or cancelled since it
         came by its own coordinator (the request's nonce)."""
-        at, said = self._cancelled.get(job, (-float("inf"), ""))
-        return self._stop.is_set() or time.monotonic() > deadline or (
-            at >= received and said == nonce
-        )
+        at = self._cancelled.get((job, nonce), -float("inf"))
+        return self._stop.is_set() or time.monotonic() > deadline or at >= received
 
     def _answer(self, query: zenoh.Query, received: float) -> None:
         try:

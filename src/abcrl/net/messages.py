@@ -66,11 +66,6 @@ from abcrl.value_iteration import GridSettings
 JOB_ID = r"[A-Za-z0-9_-]{1,64}"
 NAME = r"[A-Za-z0-9_.-]{1,128}"
 SIMULATOR = r"[A-Za-z0-9_.:-]{1,128}"
-def spec_digest(spec: bytes) -> str:
-    """What a result says of the job spec (encoded) its tickets were computed from."""
-    return hashlib.sha256(spec).hexdigest()[:32]
-
-
 #: How a planner's error reply starts when the job's simulator is not allowed there
 #: (the coordinator then stops asking it).
 PLAN_NOT_ALLOWED = "not allowed:"
@@ -86,7 +81,14 @@ UNKNOWN_SAMPLER = "unknown sampler:"
 #: Largest θ.
 MAX_PARAMS = 256
 
-_nonce = text(32, r"[0-9a-f]{32}")
+
+def spec_digest(spec: bytes) -> str:
+    """What a result says of the job spec (encoded) its tickets were computed from."""
+    return hashlib.sha256(spec).hexdigest()[:32]
+
+
+#: 32 hex digits: a spec_digest, a plan nonce.
+_hex32 = text(32, r"[0-9a-f]{32}")
 _job = text(64, JOB_ID)
 #: A gymnasium simulator's configuration: attribute names and plain numbers only.
 _sim_config = mapping(
@@ -271,7 +273,7 @@ SCHEMAS: dict[str, Validator] = {
             "k1": _ticket,
             # spec_digest of the job spec the tickets were computed from: a spec answered
             # by anyone but the job's coordinator gives results it drops
-            "spec": text(64, r"[0-9a-f]{32}"),
+            "spec": _hex32,
             "theta": array("<f8", 2, MAX_BLOCK * MAX_PARAMS),
             "utility": array("<f8", 1, MAX_BLOCK),
             "distance": array("<f8", 1, MAX_BLOCK),
@@ -282,7 +284,7 @@ SCHEMAS: dict[str, Validator] = {
     "done": mapping({"job": _job, "ticket": integer(-1, 2**62)}),
     # nonce: the plan requests' (only their coordinator and planner see them), so that
     # no one else's cancel stops a plan
-    "cancel": mapping({"job": _job, "nonce": _nonce}),
+    "cancel": mapping({"job": _job, "nonce": _hex32}),
     "heartbeat": mapping({"worker": _name, "seq": integer(0, 2**62)}),
     "refusal": mapping({"job": _job, "worker": _name, "reason": text(1000)}),
     "plan_request": mapping(
@@ -307,7 +309,7 @@ SCHEMAS: dict[str, Validator] = {
             # LspiSettings' fields, whatever they are; the planner's LspiSettings checks them
             "lspi": settings(LspiSettings),
             "code": _code,
-            "nonce": _nonce,
+            "nonce": _hex32,
         },
     ),
     "plan_reply": mapping(

@@ -23,7 +23,7 @@ from abcrl import envs
 from abcrl.envs import Pendulum
 from abcrl.planning import evaluate_all, plan_model
 from abcrl.policies import RandomPolicy
-from abcrl.sequential import SolveSettings
+from abcrl.sequential import SolveSettings, observe
 from abcrl.services.coordinator.api import solve_on_cluster
 from abcrl.services.coordinator.errors import JobRefused
 from abcrl.services.planner.worker import Planner
@@ -74,6 +74,11 @@ def test_a_simulator_failing_in_the_planners_rollouts_or_at_theta_star_is_one_li
     with pytest.raises(SimulatorError, match=r"evaluating the policies at θ\* \(5 episodes\) "
                                              r"gave the values \[nan\]"):  # fmt: skip
         evaluate_all(sim, [policy], episodes=5, horizon=30, gamma=0.99, seed=0)
+    # and the episodes solve draws at θ* itself (a traceback, "the observed mean utility
+    # must be finite", until a helper's trial found it)
+    drawn = r"drawing 5 episodes at θ\*: rare-nan\.step gave a non-finite reward or state"
+    with pytest.raises(SimulatorError, match=drawn + " in episode 0"):
+        observe(sim, 5, 0, horizon=30, gamma=0.99)
 
 
 def test_a_planner_the_simulator_fails_in_refuses_at_once(inprocess, monkeypatch):

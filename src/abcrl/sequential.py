@@ -66,7 +66,7 @@ from abcrl.tickets import (
     simulated_mix,
     split_episodes,
 )
-from abcrl.user_errors import simulator_errors
+from abcrl.user_errors import SimulatorError, simulator_errors
 from abcrl.value_iteration import GridSettings, check_grid_size
 
 #: How models are accepted: the paper's rejection sampler, or ABC-SMC.
@@ -271,19 +271,25 @@ def observe(
 ) -> Episodes:
     """N_dat episodes of ``policy`` (default: the uniformly random one) in the real environment θ*.
 
-    The episodes record which policy made them, as a logged history does.
+    The episodes record which policy made them, as a logged history does. The
+    simulator's errors, and non-finite rewards or states, are a SimulatorError (one line).
     """
     policy = policy or RandomPolicy(sim.n_actions)
-    episodes = episodes_in_model(
-        sim,
-        sim.theta_star_array(),
-        n_dat,
-        policy,
-        stream(seed, Purpose.DATA),
-        horizon=horizon,
-        gamma=gamma,
-        record=True,
-    )
+    what = f"drawing {n_dat} episodes at θ*"
+    with simulator_errors(what, sim.name):
+        episodes = episodes_in_model(
+            sim, sim.theta_star_array(), n_dat, policy, stream(seed, Purpose.DATA),
+            horizon=horizon, gamma=gamma, record=True,
+        )  # fmt: skip
+    tr = episodes.transitions
+    finite = np.isfinite(tr.reward) & np.all(np.isfinite(tr.next_state), axis=1)
+    if not finite.all():  # a log of it would be refused; a job would fail on its mean
+        i = int(np.flatnonzero(~finite)[0])
+        raise SimulatorError(
+            f"{what}: {sim.name}.step gave a non-finite reward or state in episode "
+            f"{int(tr.episode[i])}, from the state {tr.state[i].tolist()} under action "
+            f"{int(tr.action[i])}"
+        )
     return replace(episodes, policies=(policy,), policy=np.zeros(n_dat, dtype=np.int64))
 
 

@@ -21,7 +21,6 @@ from abcrl.limits import check_data_size
 from abcrl.policies import EpsilonGreedyPolicy, Policy, policy_from_dict
 from abcrl.rollout import log_horizon
 from abcrl.sequential import SolveSettings, observe
-from abcrl.user_errors import simulator_errors
 
 
 def add(sub) -> None:
@@ -88,9 +87,8 @@ def generate(args: argparse.Namespace) -> int:
         policy = _policy(args, sim)
         if sim.param_names:  # as solve checks it (a gymnasium env taken as it is has none)
             contract.check(sim)
-        with simulator_errors(f"drawing {args.ndat} episodes at θ*", sim.name):
-            episodes = observe(sim, args.ndat, args.seed, horizon=defaults.horizon,
-                               gamma=defaults.gamma, policy=policy)  # fmt: skip
+        episodes = observe(sim, args.ndat, args.seed, horizon=defaults.horizon,
+                           gamma=defaults.gamma, policy=policy)  # fmt: skip
     except ValueError as exc:  # the contract, a simulator's or policy's error (one line)
         print(f"abcrl data generate: {exc}", file=sys.stderr)
         return 2

@@ -98,7 +98,7 @@ def test_a_rare_nan_the_check_misses_is_refused_alike_by_solve_and_run(tmp_path)
     assert solved.returncode == 2 and said in solved.stderr, solved.stderr
     assert solved.stdout == ""
     ran = abcrl("run", *job, "--samplers", "1", "--no-journal", cwd=tmp_path)
-    assert ran.returncode == 1 and "every sampler refused" in ran.stderr and said in ran.stderr
+    assert ran.returncode == 2 and "every sampler refused" in ran.stderr and said in ran.stderr
 
 
 def test_a_simulator_error_the_check_misses_is_one_line_from_solve_and_from_run(tmp_path):
@@ -113,10 +113,11 @@ def test_a_simulator_error_the_check_misses_is_one_line_from_solve_and_from_run(
             out = abcrl(command, *job, "--statistic", statistic, *extra, cwd=tmp_path)
             assert out.stderr.count("\n") == 1 and "Traceback" not in out.stderr, out.stderr
             assert "RuntimeError: my model blows up here" in out.stderr
+            assert out.returncode == 2, out.stderr  # the job's own simulator: as solve
             if command == "solve" or statistic == "features":  # found before the cluster
-                assert out.returncode == 2 and where in out.stderr, out.stderr
+                assert where in out.stderr, out.stderr
             else:
-                assert out.returncode == 1 and "every sampler refused" in out.stderr
+                assert "every sampler refused" in out.stderr
 
 
 def test_a_simulator_that_raises_systemexit_does_not_take_the_sampler_with_it(

@@ -39,9 +39,10 @@ def test_a_sampler_that_does_not_allow_the_simulator_refuses_and_the_job_says_wh
     start(Planner, "p-1", envs.Allow(("plugins",)))
     sim = envs.make("plugins.drift:DriftWalk", envs.Allow(("plugins",)))
     settings = SolveSettings(n_dat=5, n_rol=50, eval_episodes=10, statistic="utility")
-    with pytest.raises(JobRefused, match=r"every sampler refused job .*is not allowed here"):
+    with pytest.raises(JobRefused, match=r"every sampler refused job .*is not allowed here") as no:
         solve_on_cluster(coordinator(), sim, settings, LOG, timeout=30)
     assert all(state.refused for state in sampler.jobs.values())
+    assert not no.value.job_fault  # this cluster's rule, not the job's code: run exits 1
 
 
 def test_two_jobs_submitted_on_one_session_each_get_their_own_answer(inprocess):

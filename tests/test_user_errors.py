@@ -93,6 +93,7 @@ def test_a_planner_the_simulator_fails_in_refuses_at_once(inprocess, monkeypatch
     start(Sampler, "s-1")
     start(Planner, "p-1")
     settings = SolveSettings(n_dat=5, n_rol=50, eval_episodes=10, statistic="utility")
-    with pytest.raises(JobRefused, match=r"every planner refused job .*: p-1: the planner's "
-                                         r"rollouts in the accepted model failed"):  # fmt: skip
+    said = r"every planner refused job .*: p-1: the planner's rollouts in the accepted model"
+    with pytest.raises(JobRefused, match=said) as refused:
         solve_on_cluster(coordinator(), envs.make("pendulum"), settings, LOG, timeout=120)
+    assert refused.value.job_fault  # the job's own simulator: run exits 2, as solve does

@@ -6,7 +6,15 @@ class JobTimeout(RuntimeError):
 
 
 class JobRefused(RuntimeError):
-    """Every worker of a needed role refused the job (e.g. its simulator is not allowed)."""
+    """Every worker of a needed role refused the job (e.g. its simulator is not allowed).
+
+    ``job_fault``: some refusal blames the job's own simulator, policy or data, which
+    would fail alike anywhere, so a command exits 2 for it as ``solve`` does.
+    """
+
+    def __init__(self, message: str, *, job_fault: bool = False) -> None:
+        super().__init__(message)
+        self.job_fault = job_fault
 
 
 class JobCancelled(RuntimeError):

@@ -134,6 +134,7 @@ class ClusterJob:
         self.members = Members(log, self.ledger.release_worker)
         #: worker → why it will not run this job (samplers' refusals, planners' errors)
         self.refused: dict[str, str] = {}
+        self.job_faults: set[str] = set()  # the refusers that blame the job's own code
         self._inbox = Inbox(self.drop, refuse=_refuse)
         self._cancelled = threading.Event()
         self._fresh_at = time.monotonic()  # when a ticket result last arrived (the watchdog)
@@ -196,7 +197,10 @@ class ClusterJob:
                 able = samplers - self.members.silent - set(self.refused)
                 if not able and samplers and samplers <= set(self.refused):
                     reasons = "; ".join(f"{n}: {r}" for n, r in sorted(self.refused.items()))
-                    raise JobRefused(f"every sampler refused job {job}: {reasons}")
+                    raise JobRefused(
+                        f"every sampler refused job {job}: {reasons}",
+                        job_fault=bool(self.job_faults & samplers),
+                    )
                 if able:
                     wait.found()
                     if now - self._fresh_at > self.timeout:
@@ -312,6 +316,8 @@ class ClusterJob:
             return
         if msg["worker"] not in self.refused:
             self.refused[msg["worker"]] = msg["reason"]
+            if msg.get("blame") == "job":
+                self.job_faults.add(msg["worker"])
             # Said once: in the run's last line if every sampler refuses, else in the result.
             self.log.info("sampler %s refused the job: %s", msg["worker"], msg["reason"])
             self.ledger.release_worker(msg["worker"])

@@ -120,7 +120,10 @@ def plan(job: ClusterJob, request: bytes, plan_timeout: float) -> Planned:
         live = members.planners - members.silent
         if live and live <= set(job.refused):
             reasons = "; ".join(f"{n}: {job.refused[n]}" for n in sorted(live))
-            raise JobRefused(f"every planner refused job {job.job_id}: {reasons}")
+            raise JobRefused(
+                f"every planner refused job {job.job_id}: {reasons}",
+                job_fault=bool(job.job_faults & live),
+            )
         candidates = sorted(
             n
             for n in live - set(failed) - set(job.refused)
@@ -180,6 +183,8 @@ def _ask(job: ClusterJob, name: str, request: bytes, plan_timeout: float):
             for never in (PLAN_NOT_ALLOWED, PLAN_SIMULATOR_FAILED):  # do not ask it again
                 if why.startswith(never):
                     job.refused[name] = why[len(never) :].strip()
+                    if never == PLAN_SIMULATOR_FAILED:
+                        job.job_faults.add(name)
                     job.log.info("planner %s refused: %s", name, why[:200])  # said at the end
                     return ("failed", why)
             if why.startswith("busy"):

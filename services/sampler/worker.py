@@ -303,7 +303,8 @@ class Sampler(Worker):
             self._refuse(job_id, state, reason)
             return False
         except (Exception, SystemExit, GeneratorExit) as exc:  # a user's simulator: this job only
-            self._refuse(job_id, state, f"cannot build the job: {type(exc).__name__}: {exc}")
+            why = f"cannot build the job: {type(exc).__name__}: {exc}"
+            self._refuse(job_id, state, why, blame_job=True)
             return False
         other = mismatch(spec["code"], "sampler")
         if other is not None:  # its tickets would not be the coordinator's
@@ -321,11 +322,14 @@ class Sampler(Worker):
         self.log.info("job %s: %s, seed %d", job_id, state.job.simulator.name, state.job.seed)
         return True
 
-    def _refuse(self, job_id: str, state: JobState, reason: str) -> None:
-        """Stop working on the job and tell its coordinator why (it shows the reason)."""
+    def _refuse(self, job_id: str, state: JobState, reason: str, blame_job: bool = False) -> None:
+        """Stop working on the job and tell its coordinator why (it shows the reason);
+        ``blame_job``: the job's own simulator failed, as it would on any sampler."""
         self.log.error("refusing job %s: %s", job_id, reason)
         state.refused = True
         body = {"job": job_id, "worker": self.name, "reason": reason[:1000]}
+        if blame_job:
+            body["blame"] = "job"
         put(self.session, keys.refused(job_id, self.name), encode("refusal", body))
 
     def _check_lease(self, job_id: str, state: JobState, lease: dict | str | None) -> dict | None:
@@ -418,14 +422,15 @@ class Sampler(Worker):
             self.log.info("job %s: lease [%d, %d) abandoned (the job is gone)", job_id, k0, k1)
             return
         except (Exception, SystemExit, GeneratorExit) as exc:  # a simulator bug: this job only
-            self._refuse(job_id, state, f"tickets [{k0}, {k1}) failed: {type(exc).__name__}: {exc}")
+            why = f"tickets [{k0}, {k1}) failed: {type(exc).__name__}: {exc}"
+            self._refuse(job_id, state, why, blame_job=True)
             return
         finally:  # its own time: not the other jobs' leases served between its passes
             state.used += self._own_seconds(started, yielded)
         try:
             check_finite(res, k0, k1, state.job.simulator.name)
         except NonFiniteTickets as exc:
-            self._refuse(job_id, state, str(exc))
+            self._refuse(job_id, state, str(exc), blame_job=True)
             return
         msg = encode(
             "result",

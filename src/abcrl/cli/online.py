@@ -240,7 +240,7 @@ def _online(args: argparse.Namespace, log, journal: Journal | None) -> int:
                 print(_progress(rnd, loop), file=sys.stderr, flush=True)
     except (ConnectError, NoModelAccepted, JobTimeout, JobRefused) as exc:
         print(f"abcrl online: round {len(loop.rounds) + 1}: {exc}", file=sys.stderr)
-        return 1
+        return 2 if isinstance(exc, JobRefused) and exc.job_fault else 1  # 2: as solve says
     except SimulatorError as exc:  # e.g. in a round's features pilot: as solve says it
         print(f"abcrl online: round {len(loop.rounds) + 1}: {exc}", file=sys.stderr)
         return 2

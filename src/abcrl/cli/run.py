@@ -188,7 +188,7 @@ def _run(args: argparse.Namespace, log, journal: Journal | None) -> int:
             journal.finish(extra["job"], {**result, **extra})
     except (ConnectError, NoModelAccepted, JobTimeout, JobRefused) as exc:
         print(f"abcrl run: {exc}", file=sys.stderr)
-        return 1
+        return 2 if isinstance(exc, JobRefused) and exc.job_fault else 1  # 2: as solve says
     except SimulatorError as exc:  # here, e.g. in the features pilot: as solve says it
         print(f"abcrl run: {exc}", file=sys.stderr)
         return 2

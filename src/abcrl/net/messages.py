@@ -286,7 +286,13 @@ SCHEMAS: dict[str, Validator] = {
     # no one else's cancel stops a plan
     "cancel": mapping({"job": _job, "nonce": _hex32}),
     "heartbeat": mapping({"worker": _name, "seq": integer(0, 2**62)}),
-    "refusal": mapping({"job": _job, "worker": _name, "reason": text(1000)}),
+    # blame "job": the job's own simulator, policy or data failed, and every worker would
+    # fail alike (``run`` exits 2, as ``solve`` does); absent: this worker's allow list,
+    # code or link (another worker may take the job)
+    "refusal": mapping(
+        {"job": _job, "worker": _name, "reason": text(1000)},
+        optional={"blame": one_of("job")},
+    ),
     "plan_request": mapping(
         # deadline: seconds the coordinator waits; the planner stops after that (≤ a day)
         optional={

@@ -534,3 +534,25 @@ def test_run_keeps_the_same_posterior_sample_as_solve(cluster):
     assert result["posterior"] == ref["posterior"]
     assert len(ref["posterior"]["ticket"]) == 5
     assert ref["posterior"]["ticket"][0] == ref["accepted"]["ticket"]
+
+
+def test_local_workers_import_what_their_parent_imports(tmp_path, monkeypatch):
+    """A folder named ``abcrl`` in the working directory shadowed the package in every
+    ``python -m abcrl`` child (the router exited, and run gave a traceback), while the
+    console script's own imports were fine. A module beside the parent's first path
+    entry (a script's folder) still loads in the children."""
+    import shutil
+    import sys
+    from pathlib import Path
+
+    from abcrl.services.coordinator.cluster import spawn
+
+    (tmp_path / "abcrl").mkdir()
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    shutil.copy(Path(__file__).parent / "plugins" / "drift.py", mine / "besidemine.py")
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sys, "path", [str(mine), *sys.path])  # as `python mine/job.py`
+    monkeypatch.delenv("PYTHONPATH", raising=False)
+    for args in (["--version"], ["envs", "--check", "besidemine:DriftWalk"]):
+        assert spawn(args).wait(timeout=60) == 0, args

@@ -34,12 +34,23 @@ def _die_with_parent() -> None:
 
 
 def spawn(args: list[str], *, verbose: bool = False, env: dict | None = None) -> subprocess.Popen:
-    """``python -m abcrl ARGS`` as a child that dies with us."""
+    """``python -m abcrl ARGS`` as a child that dies with us, importing what we import.
+
+    ``-P``: the child's working directory is not put first on its path, where a folder
+    named ``abcrl`` (or a user's ``zenoh.py``) would shadow the installed package; our
+    own first path entry (a script's folder, ``python -m``'s working directory, the
+    console script's bin) goes on its ``PYTHONPATH`` instead, so a user's simulator
+    module beside their script still loads in the workers.
+    """
     child_env = dict(os.environ if env is None else env)
     child_env.setdefault("OPENBLAS_NUM_THREADS", "1")  # one process per core
     child_env.setdefault("OMP_NUM_THREADS", "1")
+    first = os.path.abspath(sys.path[0] or os.curdir) if sys.path else None
+    if first is not None and not sys.flags.safe_path:
+        given = child_env.get("PYTHONPATH")
+        child_env["PYTHONPATH"] = first + (os.pathsep + given if given else "")
     return subprocess.Popen(
-        [sys.executable, "-m", "abcrl", *args],
+        [sys.executable, "-P", "-m", "abcrl", *args],
         stdin=subprocess.DEVNULL,
         stdout=subprocess.DEVNULL,
         stderr=None if verbose else subprocess.DEVNULL,

@@ -556,3 +556,17 @@ def test_local_workers_import_what_their_parent_imports(tmp_path, monkeypatch):
     monkeypatch.delenv("PYTHONPATH", raising=False)
     for args in (["--version"], ["envs", "--check", "besidemine:DriftWalk"]):
         assert spawn(args).wait(timeout=60) == 0, args
+
+
+
+def test_a_local_router_that_cannot_start_is_a_connect_error(tmp_path):
+    """It was a RuntimeError, so run gave its traceback; a ConnectError is run's one line."""
+    import sys
+
+    from abcrl.net.session import ConnectError
+    from abcrl.services.coordinator.cluster import free_port, wait_for_port
+
+    router = subprocess.Popen([sys.executable, "-c", "raise SystemExit(3)"])
+    router.wait(timeout=60)
+    with pytest.raises(ConnectError, match="the local router exited with code 3 before"):
+        wait_for_port("127.0.0.1", free_port(), 30.0, router)

@@ -17,6 +17,7 @@ import time
 from contextlib import AbstractContextManager
 
 from abcrl.limits import check_local_workers
+from abcrl.net.session import ConnectError
 
 
 def free_port() -> int:
@@ -65,13 +66,16 @@ def wait_for_port(
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if proc is not None and proc.poll() is not None:
-            raise RuntimeError(f"the router exited with code {proc.returncode} before listening")
+            raise ConnectError(
+                f"the local router exited with code {proc.returncode} before listening on "
+                f"{host}:{port} (--verbose shows its output)"
+            )
         with socket.socket() as s:
             s.settimeout(0.2)
             if s.connect_ex((host, port)) == 0:
                 return
         time.sleep(0.05)
-    raise RuntimeError(f"nothing listens on {host}:{port} after {timeout:.0f} s")
+    raise ConnectError(f"nothing listens on {host}:{port} after {timeout:.0f} s")
 
 
 def stop_all(procs: list[subprocess.Popen], grace: float = 5.0) -> None:

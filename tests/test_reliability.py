@@ -264,6 +264,34 @@ def test_coordinators_that_never_answer_take_no_time_from_a_real_job(cluster, cl
     assert seconds_beside < 2 * seconds_alone + 5, (seconds_alone, seconds_beside)
 
 
+def test_one_long_ticket_holds_the_sampler_from_no_other_job_nor_from_its_stop(
+    cluster, monkeypatch
+):
+    """Other jobs and SIGTERM were heard only between passes, and a pass is one ticket
+    at least: one ticket of a slow simulator (459 steps at 50 ms here, 23 s) held the
+    sampler that long. Both are now heard between two chunks of its steps."""
+    monkeypatch.setenv("PYTHONPATH", str(Path(__file__).resolve().parent))
+    monkeypatch.setenv("ABCRL_TEST_STEP_SECONDS", "0.05")
+    sampler = cluster.sampler("s-a", "--allow", "plugins", "--verbose")
+    monkeypatch.delenv("ABCRL_TEST_STEP_SECONDS")  # the planner and the data: full speed
+    cluster.planner("p", "--allow", "plugins")
+    stuck = cluster.run(["--env", "plugins.drift:StuckWalk", "--ndat", "2", "--nsam", "50",
+                         "--statistic", "utility", "--no-early-rejection"], "stuck")  # fmt: skip
+    job = stuck.job_id()
+    sampler.wait_for_line(f"job {job}: stuck-walk", timeout=60)
+    time.sleep(1.0)  # inside its first ticket
+    quick = cluster.run(["--env", "mountain-car", "--ndat", "5", "--nsam", "50", *SMALL], "quick")
+    abc_seconds = quick.json(timeout=120)["seconds"]["abc"]
+    assert abc_seconds < 12, abc_seconds  # waiting for the stuck ticket: ≥ 20 s
+    sent = time.monotonic()
+    sampler.signal(signal.SIGTERM)
+    assert sampler.finish(timeout=60) == 0
+    took = time.monotonic() - sent
+    assert any("abandoned (this sampler stops)" in x for x in sampler.lines), sampler.lines[-5:]
+    assert took < 12, took  # the rest of the ticket: ≥ 15 s
+    stuck.signal(signal.SIGTERM)
+
+
 def test_a_job_of_slow_tickets_yields_the_sampler_to_another_job_between_passes(
     cluster, monkeypatch
 ):

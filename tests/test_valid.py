@@ -80,7 +80,7 @@ def test_a_plan_in_an_invalid_model_is_refused_before_any_rollout():
         plan(sim, theta, n_rol=10, horizon=10, seed=0)
 
 
-def test_a_lease_of_a_job_that_is_gone_is_abandoned_between_passes():
+def test_a_lease_of_a_job_that_is_gone_is_abandoned_between_passes_and_inside_them():
     from abcrl.sequential import SolveSettings, ticket_job
     from abcrl.services.sampler.passes import LeaseAbandoned, compute_in_passes
     from abcrl.tickets import compute_tickets
@@ -93,11 +93,14 @@ def test_a_lease_of_a_job_that_is_gone_is_abandoned_between_passes():
         parts = compute_in_passes(
             job, 3, 11, 40, lambda asked=asked: asked.append(1) or True, pass_seconds=pass_seconds
         )
-        # One ticket first; then at most 2 (40 rows) or 1 (no time): asked between passes.
-        assert len(asked) == passes - 1
-        assert np.array_equal(parts.distance, whole.distance)  # the split changes nothing
+        # One ticket first; then at most 2 (40 rows) or 1 (no time): asked between passes,
+        # and with no time, inside them too (before each chunk of steps)
+        assert len(asked) == passes - 1 if pass_seconds else len(asked) > passes - 1
+        assert np.array_equal(parts.distance, whole.distance)  # nor do the pauses
     with pytest.raises(LeaseAbandoned):
         compute_in_passes(job, 3, 11, max_rows=40, keep_going=lambda: False)
+    with pytest.raises(LeaseAbandoned, match="inside"):  # one pass, one ticket
+        compute_in_passes(job, 3, 4, keep_going=lambda: False, pass_seconds=0.0)
 
 
 def test_an_inbox_keeps_one_flooding_sender_from_crowding_out_the_others():

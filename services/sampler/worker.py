@@ -419,7 +419,8 @@ class Sampler(Worker):
                 keep_going=lambda: self._between_passes(job_id, state, started, yielded),
             )  # fmt: skip
         except LeaseAbandoned:
-            self.log.info("job %s: lease [%d, %d) abandoned (the job is gone)", job_id, k0, k1)
+            why = "this sampler stops" if self._stop.is_set() else "the job is gone"
+            self.log.info("job %s: lease [%d, %d) abandoned (%s)", job_id, k0, k1, why)
             return
         except (Exception, SystemExit, GeneratorExit) as exc:  # a simulator bug: this job only
             why = f"tickets [{k0}, {k1}) failed: {type(exc).__name__}: {exc}"

@@ -13,8 +13,10 @@ ones (pendulum) stop paying for dead rows.
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,6 +29,27 @@ from abcrl.statistics import psi_weights
 #: Steps of uniforms drawn per stream at a time. Part of the reproducibility
 #: contract: changing it changes every simulated number.
 CHUNK_STEPS = 16
+
+
+_PAUSE: contextvars.ContextVar[Callable[[], None] | None] = contextvars.ContextVar(
+    "abcrl_rollout_pause", default=None
+)
+
+
+@contextlib.contextmanager
+def pausing(hook: Callable[[], None]) -> Iterator[None]:
+    """Call ``hook`` before each chunk of steps of every :func:`simulate` in this context.
+
+    A sampler's way into one long ticket (a user's slow simulator): the hook hears a
+    stop signal or a job gone, and raises to leave the work, or serves other jobs for a
+    while. It must leave this simulation's arrays and streams alone; the numbers do not
+    depend on when or whether it is called.
+    """
+    token = _PAUSE.set(hook)
+    try:
+        yield
+    finally:
+        _PAUSE.reset(token)
 
 
 def horizon_for(gamma: float, tolerance: float = 0.01) -> int:
@@ -268,11 +291,14 @@ def simulate(
 
     draws = _UniformChunks(streams, g, n_u)
     compact_below = sim.compact_below
+    pause = _PAUSE.get()
     n_live = n
     t = 0
     # Finished rows keep stepping until compaction and may overflow: harmless, masked.
     with np.errstate(all="ignore"):
         while t < horizon and rows.size:
+            if pause is not None:
+                pause()
             if stopped is not None and t:
                 cut = stop_now()
                 if cut.any():

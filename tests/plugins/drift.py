@@ -60,6 +60,20 @@ class BrokenWalk(DriftWalk):
         return nxt, np.where(theta[:, 0] > 0.02, np.nan, reward), out
 
 
+class StuckWalk(DriftWalk):
+    """DriftWalk whose walker never gets out, so every episode runs all H steps; with
+    ``$ABCRL_TEST_STEP_SECONDS`` set each step sleeps that long (one ticket of H = 459
+    steps at 50 ms: 23 s), in the processes a test starts with it."""
+
+    name = "stuck-walk"
+
+    def step(self, theta, state, action, u):
+        if seconds := float(os.environ.get("ABCRL_TEST_STEP_SECONDS", "0")):
+            time.sleep(seconds)
+        nxt, reward, _ = super().step(theta, state, action, u)
+        return np.minimum(nxt, 0.99), np.full(reward.shape, -1.0), np.zeros(reward.shape, bool)
+
+
 class SlowWalk(DriftWalk):
     """DriftWalk taking 20 ms a step, as a simulator driving another process might.
 

@@ -11,7 +11,12 @@ import time
 from collections import Counter
 
 from abcrl.envs import BUILT_INS, Allow
-from abcrl.limits import MAX_INBOX, MAX_INBOX_PER_SENDER
+from abcrl.limits import (
+    MAX_INBOX,
+    MAX_INBOX_BYTES,
+    MAX_INBOX_BYTES_PER_SENDER,
+    MAX_INBOX_PER_SENDER,
+)
 from abcrl.net import keys
 from abcrl.net.messages import encode
 from abcrl.net.session import client_config, open_session, put, router_config
@@ -71,10 +76,11 @@ class Inbox:
 
     A flood must not grow a process without bound, nor crowd out honest
     senders: each sender (a worker name, from the key) may have at most
-    ``per_sender`` items waiting, and all senders together ``maxsize``. When
-    either is full a new item is refused at once (``refuse(item)``, e.g. an
-    error reply) and counted. A ``trusted`` item (a result for tickets its
-    sender holds a lease on) passes the global bound, never its sender's.
+    ``per_sender`` items and ``per_sender_bytes`` payload bytes waiting, and all
+    senders together ``maxsize`` and ``max_bytes``. When any is full a new item is
+    refused at once (``refuse(item)``, e.g. an error reply) and counted. A
+    ``trusted`` item (a result for tickets its sender holds a lease on) passes the
+    global bounds, never its sender's.
     """
 
     def __init__(
@@ -83,26 +89,41 @@ class Inbox:
         refuse=None,
         maxsize: int | None = None,
         per_sender: int | None = None,
+        max_bytes: int = MAX_INBOX_BYTES,
+        per_sender_bytes: int = MAX_INBOX_BYTES_PER_SENDER,
     ) -> None:
 
         self.maxsize = maxsize or MAX_INBOX
         self.per_sender = per_sender or MAX_INBOX_PER_SENDER
+        self.max_bytes, self.per_sender_bytes = max_bytes, per_sender_bytes
         self._q: queue.SimpleQueue = queue.SimpleQueue()
         self._drop, self._refuse = drop, refuse
         self._lock = threading.Lock()
         self._waiting: Counter[str | None] = Counter()
-        self._total = 0
+        self._bytes: Counter[str | None] = Counter()
+        self._total = self._total_bytes = 0
 
     def put(
-        self, item, *, always: bool = False, sender: str | None = None, trusted: bool = False
+        self,
+        item,
+        *,
+        always: bool = False,
+        sender: str | None = None,
+        trusted: bool = False,
+        size: int = 0,
     ) -> None:
-        """``always``: membership events, which are few and must never be lost."""
+        """``always``: membership events, which are few and must never be lost; ``size``:
+        the item's payload bytes."""
         with self._lock:
             if not always:
                 if sender is not None and self._waiting[sender] >= self.per_sender:
                     why = f"{self.per_sender} messages of {sender!r} waiting"
+                elif sender is not None and self._bytes[sender] + size > self.per_sender_bytes:
+                    why = f"{self._bytes[sender]} bytes of {sender!r} waiting"
                 elif not trusted and self._total >= self.maxsize:
                     why = f"inbox full ({self.maxsize} waiting)"
+                elif not trusted and self._total_bytes + size > self.max_bytes:
+                    why = f"inbox full ({self._total_bytes} bytes waiting)"
                 else:
                     why = None
                 if why is not None:
@@ -111,16 +132,20 @@ class Inbox:
                         self._refuse(item)
                     return
             self._waiting[sender] += 1
+            self._bytes[sender] += size
             self._total += 1
-        self._q.put((sender, item))
+            self._total_bytes += size
+        self._q.put((sender, size, item))
 
     def _took(self, entry):
-        sender, item = entry
+        sender, size, item = entry
         with self._lock:
             self._total -= 1
+            self._total_bytes -= size
             self._waiting[sender] -= 1
+            self._bytes[sender] -= size
             if self._waiting[sender] <= 0:
-                del self._waiting[sender]
+                del self._waiting[sender], self._bytes[sender]
         return item
 
     def get(self, timeout: float | None = None):

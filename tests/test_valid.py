@@ -103,6 +103,30 @@ def test_a_lease_of_a_job_that_is_gone_is_abandoned_between_passes_and_inside_th
         compute_in_passes(job, 3, 4, keep_going=lambda: False, pass_seconds=0.0)
 
 
+def test_an_inbox_bounds_the_bytes_waiting_as_well_as_the_messages():
+    """By count alone, 10⁴ messages of 16 MiB could wait (160 GiB); one sender's
+    256 of them, 4 GiB."""
+    import logging
+
+    from abcrl.services.common import DropLog, Inbox
+
+    drop = DropLog(logging.getLogger("test"))
+    inbox = Inbox(drop, max_bytes=1000, per_sender_bytes=400)
+    for i in range(10):
+        inbox.put(i, sender="flood", size=100)
+    assert drop.counts["overload"] == 6  # its own 400 bytes
+    for i in range(10):
+        inbox.put(i, sender=f"fake-{i}", size=300)
+    assert drop.counts["overload"] == 6 + 8  # 1000 bytes in all
+    inbox.put("result", sender="holder", trusted=True, size=300)  # a leaseholder's passes
+    inbox.put("big", sender="holder", trusted=True, size=500)  # but not its own bound
+    assert drop.counts["overload"] == 6 + 8 + 1
+    for _ in range(4):
+        inbox.get_nowait()  # the flood's four: their bytes are free again
+    inbox.put("again", sender="flood", size=100)
+    assert drop.counts["overload"] == 15
+
+
 def test_an_inbox_keeps_one_flooding_sender_from_crowding_out_the_others():
     import logging
 

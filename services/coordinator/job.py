@@ -33,7 +33,7 @@ from abcrl.net.messages import (
     policy_fields,
     spec_digest,
 )
-from abcrl.net.session import payload_bytes, put
+from abcrl.net.session import payload_bytes, payload_size, put
 from abcrl.planning import Planned
 from abcrl.policies import Policy
 from abcrl.rejection import AbcResult, AbcSettings, check_early_rejection
@@ -161,12 +161,20 @@ class ClusterJob:
         s, inbox, job = self.session, self._inbox, self.job_id
         self.members.watch(s, inbox)
         decls = [
-            s.declare_queryable(keys.spec(job), lambda q: inbox.put(("spec", q), sender="spec")),
-            s.declare_queryable(keys.lease(job), lambda q: inbox.put(("lease", q), sender="lease")),
+            s.declare_queryable(
+                keys.spec(job),
+                lambda q: inbox.put(("spec", q), sender="spec", size=payload_size(q)),
+            ),
+            s.declare_queryable(
+                keys.lease(job),
+                lambda q: inbox.put(("lease", q), sender="lease", size=payload_size(q)),
+            ),
             s.declare_subscriber(keys.results_all(job), self._on_result),
             s.declare_subscriber(
                 keys.refused_all(job),
-                lambda x: inbox.put(("refused", x), sender=keys.name_of(x.key_expr)),
+                lambda x: inbox.put(
+                    ("refused", x), sender=keys.name_of(x.key_expr), size=payload_size(x)
+                ),
             ),
         ]
         token = s.liveliness().declare_token(keys.alive("job", job))
@@ -240,7 +248,7 @@ class ClusterJob:
         name = keys.name_of(sample.key_expr)
         # A result from a worker holding a lease is never crowded out by others' floods.
         trusted = self.ledger.holding.get(name, 0) > 0
-        self._inbox.put(("result", sample), sender=name, trusted=trusted)
+        self._inbox.put(("result", sample), sender=name, trusted=trusted, size=payload_size(sample))
 
     def _pump(self, wait: float) -> float:
         """Handle what arrived (a batch at most, waiting up to ``wait`` for the first), then

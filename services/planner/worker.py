@@ -34,7 +34,7 @@ from abcrl.net.messages import (
     encode,
     policy_fields,
 )
-from abcrl.net.session import payload_bytes
+from abcrl.net.session import payload_bytes, payload_size
 from abcrl.plain import from_plain
 from abcrl.planning import plan_model
 from abcrl.services.common import Heartbeat, Inbox, Worker
@@ -65,7 +65,8 @@ class Planner(Worker):
         self._stop = stop
         # The callbacks only hand off; planning happens on this thread.
         qa = self.session.declare_queryable(
-            keys.plan_all(self.name), lambda q: inbox.put((time.monotonic(), q))
+            keys.plan_all(self.name),
+            lambda q: inbox.put((time.monotonic(), q), size=payload_size(q)),
         )
         cancels = self.session.declare_subscriber(keys.cancel_all(self.name), self._on_cancel)
         token = self.session.liveliness().declare_token(keys.alive("planner", self.name))

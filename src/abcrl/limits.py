@@ -77,6 +77,10 @@ MAX_SUMMARY = 1 << 16
 MAX_INBOX = 10_000
 #: Messages of one sender waiting in an inbox: no sender crowds out the others.
 MAX_INBOX_PER_SENDER = 256
+#: Payload bytes waiting in an inbox, and of one sender: counts alone would let
+#: 10⁴ messages of 16 MiB wait (160 GiB). An honest result is ~100 bytes a ticket.
+MAX_INBOX_BYTES = 16 * MAX_MESSAGE_BYTES
+MAX_INBOX_BYTES_PER_SENDER = 4 * MAX_MESSAGE_BYTES
 #: Leases one sampler may hold at once (an honest sampler asks for the next when it
 #: has sent the last block's result, which may still be on its way).
 MAX_LEASES_PER_WORKER = 2

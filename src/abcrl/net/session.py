@@ -112,6 +112,12 @@ def put(session: zenoh.Session, key: str, payload: bytes) -> None:
     session.put(key, payload, congestion_control=BLOCK)
 
 
+def payload_size(obj) -> int:
+    """The bytes of a sample's or query's payload, without copying them (0: none)."""
+    p = obj.payload
+    return 0 if p is None else len(p)
+
+
 def payload_bytes(obj) -> bytes:
     """The payload of a sample or query as bytes (empty when there is none)."""
     p = obj.payload

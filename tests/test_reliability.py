@@ -292,6 +292,26 @@ def test_one_long_ticket_holds_the_sampler_from_no_other_job_nor_from_its_stop(
     stuck.signal(signal.SIGTERM)
 
 
+def test_a_planner_stops_inside_rollouts_a_slow_simulator_makes_long(cluster, monkeypatch):
+    """SIGTERM was heard between LSPI iterations alone: the rollouts before the first
+    (459 steps at 50 ms here, 23 s) held the planner that long."""
+    monkeypatch.setenv("PYTHONPATH", str(Path(__file__).resolve().parent))
+    cluster.sampler("s-a", "--allow", "plugins")
+    monkeypatch.setenv("ABCRL_TEST_STEP_SECONDS", "0.05")
+    planner = cluster.planner("p", "--allow", "plugins", "--verbose")
+    monkeypatch.delenv("ABCRL_TEST_STEP_SECONDS")
+    stuck = cluster.run(["--env", "plugins.drift:StuckWalk", "--ndat", "2", "--nsam", "20",
+                         "--nrol", "20", "--statistic", "utility"], "stuck")  # fmt: skip
+    planner.wait_for_line("planning job=", timeout=120)
+    time.sleep(1.0)  # inside its rollouts
+    sent = time.monotonic()
+    planner.signal(signal.SIGTERM)
+    assert planner.finish(timeout=60) == 0
+    took = time.monotonic() - sent
+    assert took < 12, took  # the rest of the rollouts: ≥ 20 s
+    stuck.signal(signal.SIGTERM)
+
+
 def test_a_job_of_slow_tickets_yields_the_sampler_to_another_job_between_passes(
     cluster, monkeypatch
 ):

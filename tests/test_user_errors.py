@@ -81,6 +81,20 @@ def test_a_simulator_failing_in_the_planners_rollouts_or_at_theta_star_is_one_li
         observe(sim, 5, 0, horizon=30, gamma=0.99)
 
 
+def test_a_pause_that_leaves_the_work_is_not_blamed_on_the_simulator():
+    """A planner's or sampler's pausing hook raises to leave a simulation: that is no
+    error of the simulator's code, and must reach the worker as it was raised."""
+    from abcrl.lspi import PlanCancelled
+    from abcrl.rollout import pausing
+
+    def leave() -> None:
+        raise PlanCancelled("nobody waits")
+
+    with pausing(leave), pytest.raises(PlanCancelled, match="nobody waits"):
+        plan_model(envs.make("pendulum"), np.array(Pendulum.theta_star), planner="lspi",
+                   n_rol=20, horizon=30, seed=0)  # fmt: skip
+
+
 def test_a_planner_the_simulator_fails_in_refuses_at_once(inprocess, monkeypatch):
     """Every planner would fail alike: the job ends then, not after its timeout."""
     import abcrl.services.planner.worker as worker

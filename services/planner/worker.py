@@ -37,6 +37,7 @@ from abcrl.net.messages import (
 from abcrl.net.session import payload_bytes, payload_size
 from abcrl.plain import from_plain
 from abcrl.planning import plan_model
+from abcrl.rollout import pausing
 from abcrl.services.common import Heartbeat, Inbox, Worker
 from abcrl.user_errors import SimulatorError
 from abcrl.value_iteration import GridSettings
@@ -147,19 +148,25 @@ class Planner(Worker):
             return
         self.log.info("planning job=%s in %s", job, sim.name)
         t0 = time.perf_counter()
+
+        def between_chunks() -> None:  # inside rollouts a slow simulator makes long
+            if self._abandoned(job, received, deadline, req["nonce"]):
+                raise PlanCancelled("plan cancelled between two chunks of rollout steps")
+
         try:
-            res = plan_model(
-                sim,
-                theta,
-                planner=req.get("planner", "lspi"),
-                n_rol=req["n_rol"],
-                horizon=req["horizon"],
-                seed=req["seed"],
-                lspi=settings,
-                grid=grid,
-                fqi=fqi,
-                should_stop=lambda: self._abandoned(job, received, deadline, req["nonce"]),
-            )
+            with pausing(between_chunks):
+                res = plan_model(
+                    sim,
+                    theta,
+                    planner=req.get("planner", "lspi"),
+                    n_rol=req["n_rol"],
+                    horizon=req["horizon"],
+                    seed=req["seed"],
+                    lspi=settings,
+                    grid=grid,
+                    fqi=fqi,
+                    should_stop=lambda: self._abandoned(job, received, deadline, req["nonce"]),
+                )
         except PlanCancelled:
             self.drop(
                 "abandoned", f"plan for job {job} cancelled after {time.perf_counter() - t0:.1f} s"

@@ -15,13 +15,14 @@ from abcrl.limits import MAX_FEATURE_CELLS, MAX_PASS_STEPS, MAX_ROWS_PER_PASS
 from abcrl.rollout import pausing
 from abcrl.services.pacing import next_batch
 from abcrl.tickets import TicketJob, TicketResults, compute_tickets, prior_step_cost
+from abcrl.user_errors import Abandoned
 
 #: How long one pass of a lease aims to take: between passes, the other jobs get
 #: their turn, so no job holds a sampler longer than about this (or one ticket).
 PASS_SECONDS = 0.3
 
 
-class LeaseAbandoned(RuntimeError):
+class LeaseAbandoned(Abandoned):
     """``keep_going`` said no between two passes, or inside one: nobody wants this
     lease's results (its job is gone, or the sampler is stopping)."""
 

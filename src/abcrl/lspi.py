@@ -34,6 +34,7 @@ from abcrl.checks import check_int, check_real
 from abcrl.limits import check_lspi_size
 from abcrl.policies import LinearGreedyPolicy
 from abcrl.rollout import Transitions
+from abcrl.user_errors import Abandoned
 
 #: Bounds that keep one plan's work finite whatever a job file or request asks.
 MAX_LSPI_ITERATIONS = 10_000
@@ -85,7 +86,7 @@ class LspiResult:
         return self.earlier[0] if self.earlier else None
 
 
-class PlanCancelled(RuntimeError):
+class PlanCancelled(Abandoned):
     """The caller's ``should_stop`` said to stop: nobody waits for this plan any more."""
 
 

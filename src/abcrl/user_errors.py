@@ -16,6 +16,12 @@ from collections.abc import Iterator
 from abcrl.envs.valid import InvalidTheta
 
 
+class Abandoned(Exception):
+    """Not the user's code failing: the caller left the work (a stop signal, a job gone,
+    a plan nobody waits for), e.g. from an abcrl.rollout.pausing hook inside a
+    simulation; :func:`simulator_errors` lets it through."""
+
+
 class SimulatorError(ValueError):
     """The simulator (or a policy) failed during a job, at a θ the contract check's rows
     did not meet: the message is one line, naming the work, the error and where it was
@@ -47,7 +53,7 @@ def simulator_errors(what: str, owner: str) -> Iterator[None]:
         yield
     except PolicyError as exc:
         raise PolicyError(f"{what} failed: {exc}") from None
-    except (InvalidTheta, SimulatorError):
+    except (InvalidTheta, SimulatorError, Abandoned):
         raise
     except (Exception, SystemExit, GeneratorExit) as exc:  # a user's simulator's code
         raise SimulatorError(f"{what} failed: {owner} raised {raised(exc)}") from None

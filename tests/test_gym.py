@@ -333,6 +333,47 @@ def test_a_nan_reward_from_a_gymnasium_environment_is_refused_not_zeroed():
         check(GymSimulator("AbcrlNanReward-v0", ["length"]))
 
 
+def test_actions_of_a_discrete_space_not_starting_at_0_are_the_environments():
+    """Discrete(3, start=-1): the adapter stepped the environment with 0, 1, 2, so an
+    environment that does not check its actions answered for actions it does not have,
+    and every value of the job was of another environment. abcrl's action a is now the
+    environment's start + a; spaces it cannot use are named in the refusal."""
+    import gymnasium
+    from gymnasium import spaces
+
+    from abcrl.envs.gym_adapter import GymSimulator
+
+    class Shifted(gymnasium.Env):
+        def __init__(self):
+            self.drift, self.state = 0.0, None
+            self.action_space = spaces.Discrete(3, start=-1)
+            self.observation_space = spaces.Box(-5.0, 5.0, (1,), dtype=np.float64)
+
+        def reset(self, *, seed=None, options=None):
+            super().reset(seed=seed)
+            self.state = np.array([0.0])
+            return self.state.copy(), {}
+
+        def step(self, action):
+            self.state = self.state + int(action) + self.drift  # the action is the push
+            return self.state.copy(), -1.0, False, False, {}
+
+    gymnasium.register("abcrl-test/Shifted-v0", entry_point=Shifted)
+    sim = GymSimulator("abcrl-test/Shifted-v0", ["drift"], low=[-5.0], high=[5.0])
+    theta, state = np.zeros((3, 1)), np.zeros((3, 1))
+    nxt, _, _ = sim.step(theta, state, np.array([0, 1, 2]), np.zeros((3, 0)))
+    assert nxt[:, 0].tolist() == [-1.0, 0.0, 1.0]
+
+    class Continuous(Shifted):
+        def __init__(self):
+            super().__init__()
+            self.action_space = spaces.Box(-2.0, 2.0, (1,))
+
+    gymnasium.register("abcrl-test/Continuous-v0", entry_point=Continuous)
+    with pytest.raises(ValueError, match=r"needs a Discrete action space, got Box\(-2\.0, 2\.0"):
+        GymSimulator("abcrl-test/Continuous-v0", ["drift"])
+
+
 CARTPOLE = {"low": [-2.4, -3.0, -0.21, -3.5], "high": [2.4, 3.0, 0.21, 3.5]}
 
 

@@ -88,16 +88,22 @@ class GymSimulator(Simulator):
         self._env = made.unwrapped
         self._kwargs = dict(getattr(made.spec, "kwargs", None) or {})
         space = self._env.observation_space
-        if not hasattr(self._env.action_space, "n"):
-            raise ValueError(f"{env_id}: abcrl needs a Discrete action space")
+        if not isinstance(self._env.action_space, gymnasium.spaces.Discrete):
+            raise ValueError(
+                f"{env_id}: abcrl needs a Discrete action space, got {self._env.action_space}"
+            )
         if not isinstance(space, gymnasium.spaces.Box) or len(space.shape) != 1:
-            raise ValueError(f"{env_id}: abcrl needs a 1-D Box observation space")
+            raise ValueError(f"{env_id}: abcrl needs a 1-D Box observation space, got {space}")
         twice = sorted({p for p in params if list(params).count(p) > 1})
         if twice:
             raise ValueError(f"{env_id}: params names {', '.join(map(repr, twice))} twice")
         for p in params:
-            if not isinstance(getattr(self._env, p, None), (int, float)):
-                raise ValueError(f"{env_id}: {p!r} is not a numeric attribute of the environment")
+            if not _is_number(getattr(self._env, p, None)):
+                got = type(getattr(self._env, p)).__name__ if hasattr(self._env, p) else "none"
+                raise ValueError(
+                    f"{env_id}: {p!r} is not a numeric attribute of the environment (a "
+                    f"number such as an int, a float or numpy.float32; got {got})"
+                )
         self.name = PREFIX + env_id
         self.param_names = tuple(params)
         if theta_star is not None and len(theta_star) != len(params):
@@ -111,9 +117,7 @@ class GymSimulator(Simulator):
         self._derive = dict(derive or {})
         self._formulas: dict[str, tuple[str, arith.Formula]] = {}
         for target, text in self._derive.items():
-            if target in self.param_names or not isinstance(
-                getattr(self._env, target, None), (int, float)
-            ):
+            if target in self.param_names or not _is_number(getattr(self._env, target, None)):
                 raise ValueError(
                     f"{env_id}: derive {target!r}: must name a numeric attribute of the "
                     f"environment that is not in θ ({', '.join(self.param_names)})"
@@ -121,6 +125,8 @@ class GymSimulator(Simulator):
             owner = f"{env_id}: derive {target}"
             self._formulas[target] = (text, arith.parse(text, self.param_names, owner))
         self.n_actions = int(self._env.action_space.n)
+        #: abcrl's action a is the environment's start + a (Discrete(3, start=-1): −1, 0, 1)
+        self._action_start = int(self._env.action_space.start)
         self.reward_range = tuple(reward_range) if reward_range is not None else (-1.0, 1.0)
         self._pinned_class = pinned_class(type(self._env))
         self._instances: OrderedDict[tuple[float, ...], Any] = OrderedDict()
@@ -273,7 +279,7 @@ class GymSimulator(Simulator):
             env.reset(seed=episode)
             for _ in range(PROBE_STEPS):
                 seen.append(np.asarray(env.state, dtype=np.float64))
-                _, _, term, _, _ = env.step(int(rng.integers(self.n_actions)))
+                _, _, term, _, _ = env.step(int(rng.integers(self.n_actions)) + self._action_start)
                 if term:
                     break
             seen.append(np.asarray(env.state, dtype=np.float64))
@@ -300,11 +306,10 @@ class GymSimulator(Simulator):
             return self._step_rows(theta, state, action)
         return self._step_vector(self._vector, theta, state, action)
 
-    @staticmethod
-    def _step_vector(stepper: gym_vector.VectorStepper, theta, state, action):
+    def _step_vector(self, stepper: gym_vector.VectorStepper, theta, state, action):
         """The batch through the vector environment, non-finite rows kept as
         :meth:`_step_rows` keeps them."""
-        nxt, reward, terminal = stepper.step(theta, state, action)
+        nxt, reward, terminal = stepper.step(theta, state, action + self._action_start)
         done = ~np.all(np.isfinite(state), axis=1)  # finished rows the engine still steps
         if done.any():
             nxt[done], reward[done], terminal[done] = state[done], 0.0, True
@@ -323,11 +328,18 @@ class GymSimulator(Simulator):
             env.state = np.array(state[i])
             if hasattr(env, "steps_beyond_terminated"):  # classic control: a fresh row
                 env.steps_beyond_terminated = None
-            _, r, term, _, _ = env.step(int(action[i]))
+            _, r, term, _, _ = env.step(int(action[i]) + self._action_start)
             nxt[i] = np.asarray(env.state, dtype=np.float64)
             reward[i] = r  # a NaN stays NaN: the contract and the tickets' check refuse it
             terminal[i] = term
         return nxt, reward, terminal
+
+
+def _is_number(v: Any) -> bool:
+    """A number θ may set: Python's or numpy's (an environment keeping np.float32), not a bool."""
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(
+        v, (bool, np.bool_)
+    )
 
 
 def _numbers(env: Any) -> dict[str, Any]:
@@ -336,7 +348,7 @@ def _numbers(env: Any) -> dict[str, Any]:
     for k, v in vars(env).items():
         if k.startswith("_"):
             continue
-        if isinstance(v, (int, float)) and not isinstance(v, bool):
+        if _is_number(v):
             out[k] = float(v)
         elif isinstance(v, np.ndarray) and v.dtype.kind == "f" and k != "state":
             out[k] = tuple(v.ravel().tolist())

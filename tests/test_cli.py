@@ -214,3 +214,17 @@ def test_an_experiment_folder_refuses_runs_with_other_options(tmp_path):
     assert again.returncode == 2
     assert "holds runs with seed 0 and options" in again.stderr
     assert abcrl(*small, "--nsam", "20", "--runs", "2").returncode == 0  # more runs: fine
+
+
+def test_ctrl_c_in_a_command_is_one_line_and_exit_130(monkeypatch, capsys):
+    """solve and data generate gave KeyboardInterrupt's traceback (run, online and
+    experiment said one line)."""
+    import abcrl.cli.data as data_cli
+    from abcrl.cli import main
+
+    def interrupted(args):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(data_cli, "generate", interrupted)
+    assert main(["data", "generate", "--env", "pendulum", "--ndat", "5", "--out", "x.npz"]) == 130
+    assert capsys.readouterr().err.splitlines() == ["abcrl data generate: interrupted"]

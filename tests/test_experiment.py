@@ -182,3 +182,35 @@ def test_offline_on_a_local_cluster_gives_the_same_rows(tmp_path):
 
     assert len(rows("cluster")) == 4
     assert rows("local") == rows("cluster")
+
+
+def test_ctrl_c_stops_an_offline_experiment_in_one_line_even_in_the_background(tmp_path):
+    """Started with SIGINT ignored (a shell's background job), it ran to its end; with
+    Ctrl-C reaching the whole process group, its starting workers printed tracebacks."""
+    import os
+    import signal
+    import time
+
+    def background() -> None:
+        os.setpgrp()
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    args = ["experiment", "offline", "--env", "mountain-car", "--ndat", "5,10,20", "--runs",
+            "6", "--nsam", "200", "--ntrj", "20", "--nrol", "300", "--eval-episodes", "50",
+            "--statistic", "utility", "--no-plot", "--epsilon", "0.1", "--workers", "2",
+            "--out", str(tmp_path / "exp")]  # fmt: skip
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "abcrl", *args],
+        stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True, preexec_fn=background,
+    )  # fmt: skip
+    runs = tmp_path / "exp" / "runs.csv"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if runs.exists() and len(runs.read_text().splitlines()) >= 2:  # a run is in
+            break
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGINT)  # what a terminal's Ctrl-C does
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "abcrl experiment: interrupted" in err, err
+    assert len(runs.read_text().splitlines()) < 1 + 18  # it did not run on to the end

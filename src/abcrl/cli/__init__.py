@@ -57,12 +57,13 @@ def _own_errors(parser: argparse.ArgumentParser) -> None:
     for action in parser._actions:
         if isinstance(action, argparse._SubParsersAction):
             for child in action.choices.values():
-                child.set_defaults(error=child.error)
+                child.set_defaults(error=child.error, prog=child.prog)
                 _own_errors(child)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     keep_freed_memory()  # every command's process is long-lived or plans: abcrl.heap says why
+    args = None
     try:
         parser = build_parser()
         args, unknown = parser.parse_known_args(list(sys.argv[1:] if argv is None else argv))
@@ -71,6 +72,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         status = args.func(args)
         sys.stdout.flush()  # a closed pipe shows here, not in Python's own flush at exit
         return status
+    except KeyboardInterrupt:  # Ctrl-C in a command that keeps nothing to resume from
+        if sys.stderr.isatty():
+            sys.stderr.write("\n")  # off the ^C
+        print(f"{getattr(args, 'prog', 'abcrl')}: interrupted", file=sys.stderr)
+        return 130
     except BrokenPipeError:
         # `abcrl report DIR | head`: the reader left. Say nothing more, as other
         # command-line tools do, and point stdout at /dev/null so that Python's

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import sys
 import time
 from pathlib import Path
@@ -258,6 +259,10 @@ def offline(args: argparse.Namespace) -> int:
     except ValueError as exc:  # limits, the endpoint: before any work
         print(f"abcrl experiment offline: {exc}", file=sys.stderr)
         return 2
+
+    # SIGINT too: Python installs no handler when it starts with SIGINT ignored (a
+    # background job of a shell script), and the experiment must stop on it anyway.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
     def go(solver) -> list[dict]:
         return run_offline(

@@ -8,11 +8,14 @@ finish; a restarted experiment skips the rows already there.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import math
 import os
-from collections.abc import Callable, Iterable, Sequence
+import signal
+import threading
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -335,24 +338,29 @@ def run_offline(
         for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):  # inherited by the workers
             os.environ.setdefault(var, "1")
         with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-            futures = [
-                pool.submit(
-                    _one_run,
-                    k.env,
-                    k.statistic,
-                    k.n_dat,
-                    k.run,
-                    run_seed(seed, k.n_dat, k.run),
-                    options,
-                    solver,
-                )
-                for k in pending
-            ]
-            for fut in as_completed(futures):
-                book.add(fut.result())
-                finished += 1
-                if progress:
-                    progress(finished, total)
+            try:
+                with _sigint_blocked():  # the workers start so: a Ctrl-C is the parent's alone
+                    futures = [
+                        pool.submit(
+                            _one_run,
+                            k.env,
+                            k.statistic,
+                            k.n_dat,
+                            k.run,
+                            run_seed(seed, k.n_dat, k.run),
+                            options,
+                            solver,
+                        )
+                        for k in pending
+                    ]
+                for fut in as_completed(futures):
+                    book.add(fut.result())
+                    finished += 1
+                    if progress:
+                        progress(finished, total)
+            except KeyboardInterrupt:  # the finished runs are in runs.csv; the rest stop
+                _stop_workers(pool)
+                raise
     finally:
         book.close()
     return [row for key, row in book.done.items() if key in mine]
@@ -362,3 +370,28 @@ def write_summary(out: Path, rows: list[dict]) -> list[dict]:
     summary = summarise(rows)
     atomic.write_text(out / "summary.json", json.dumps(summary, indent=1))
     return summary
+
+
+@contextlib.contextmanager
+def _sigint_blocked() -> Iterator[None]:
+    """SIGINT blocked while worker processes (and the pool's thread) start, which keep it
+    blocked: a terminal's Ctrl-C reaches the whole process group, and workers caught by
+    it as they started printed their tracebacks. The parent's comes when this ends, and
+    the parent stops the workers itself."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+
+def _stop_workers(pool) -> None:
+    """End a pool's worker processes now: ProcessPoolExecutor has no terminate, and its
+    shutdown waits for the runs they are on."""
+    running = list(getattr(pool, "_processes", {}).values())  # the executor's own table
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in running:
+        proc.terminate()

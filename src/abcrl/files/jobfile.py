@@ -337,8 +337,14 @@ def _prior(where: str, table: dict | None) -> Prior | None:
                 f"{where}: {field}.dist = {spec['dist']!r}: must be one of "
                 f"{', '.join(ALLOWED_DISTRIBUTIONS)}"
             )
+        args = spec.get("args", {})
+        if not isinstance(args, dict):
+            raise JobFileError(
+                f"{where}: {field}.args = {args!r}: must be a table of the distribution's "
+                "arguments by name, e.g. args = { loc = 0.05, scale = 0.1 }"
+            )
         try:
-            param = ParamDistribution(name, spec["dist"], dict(spec.get("args", {})))
+            param = ParamDistribution(name, spec["dist"], dict(args))
             param.frozen()  # its arguments are checked here, where the field is known
             params.append(param)
         except (TypeError, ValueError) as exc:

@@ -94,6 +94,16 @@ def test_gymnasium_state_names_are_checked_against_the_observation(tmp_path):
     assert "state_names has 3 names for a 4-component state (unwrapped.state)" in proc.stderr
 
 
+def test_state_bounds_given_the_wrong_way_round_are_refused_naming_them():
+    """low and high swapped were taken, and blamed on the prior's first draw."""
+    from abcrl.envs.gym_adapter import GymSimulator
+
+    low, high = CARTPOLE["low"], CARTPOLE["high"]
+    with pytest.raises(ValueError, match=r"low must be below high in every component; "
+                                         r"component 0: low 2\.4, high -2\.4"):  # fmt: skip
+        GymSimulator("CartPole-v1", ["length"], low=high, high=low)
+
+
 def test_a_gymnasium_simulator_needs_its_parameters():
     proc = abcrl("solve", "--env", "gymnasium:CartPole-v1", "--ndat", "5")
     assert proc.returncode == 2

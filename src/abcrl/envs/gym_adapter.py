@@ -259,6 +259,12 @@ class GymSimulator(Simulator):
                     f"{self.env_id}: {name} has {b.size} entries for a {dim}-component state "
                     "(unwrapped.state)"
                 )
+        if given[0] is not None and given[1] is not None and not np.all(given[0] < given[1]):
+            i = int(np.flatnonzero(~(given[0] < given[1]))[0])
+            raise ValueError(
+                f"{self.env_id}: low must be below high in every component; component {i}: "
+                f"low {float(given[0][i])!r}, high {float(given[1][i])!r}"
+            )
         # The observation's bounds are the state's only when it is the state's size.
         observed = (space.low, space.high) if space.shape == (dim,) else (-np.inf, np.inf)
         lo, hi = (

@@ -223,7 +223,8 @@ def test_an_smc_run_resumes_every_generation_from_the_journal(cluster, tmp_path)
         capture_output=True, text=True, timeout=60,
     )  # fmt: skip
     assert refused.returncode == 2
-    assert f"generation 1 of the ABC-SMC run {job_id}: resume the run" in refused.stderr
+    said = f"resume the run, abcrl run --resume {job_id} --journal {journal}"
+    assert f"generation 1 of the ABC-SMC run {job_id}: {said}" in refused.stderr
 
     result = cluster.run(["--resume", job_id, "--journal", str(journal)], "run-2").json()
     same_answer(result, solve(SMC_JOB))

@@ -495,3 +495,13 @@ def test_online_resume_of_a_rounds_id_points_at_its_loop(tmp_path):
         lines = proc.stderr.strip().splitlines()
         assert proc.returncode == 2 and len(lines) == 1, proc.stderr
         assert lines[0].startswith(f"abcrl online: --resume {given}: {says}"), lines
+
+
+def test_a_journaled_simulator_that_cannot_be_made_here_is_a_usage_error_naming_it():
+    """Its module off this PYTHONPATH was called an unusable journal record."""
+    from abcrl.cli.jobs import UsageError, journaled_simulator
+
+    record = {"env": "abcrl_no_such_module:Sim"}
+    said = r"loop loop-x: its simulator cannot be made here: cannot load simulator 'abcrl_no"
+    with pytest.raises(UsageError, match=said):
+        journaled_simulator("loop loop-x", record)

@@ -186,9 +186,8 @@ def test_a_loop_killed_mid_round_resumes_to_the_same_rounds(tmp_path, reference)
         # A round is not a run of its own: abcrl run --resume says which command resumes it.
         round_2 = c._start(["run", "--resume", f"{loop_id}-r2", "--journal", journal], "run-r2")
         assert round_2.finish(timeout=60) == 2
-        assert f"online loop {loop_id}: resume the loop, abcrl online --resume {loop_id}" in (
-            round_2.lines[-1]
-        ), round_2.lines
+        said = f"resume the loop, abcrl online --resume {loop_id} --journal {journal}"
+        assert f"online loop {loop_id}: {said}" in round_2.lines[-1], round_2.lines
         resume = ["online", "--connect", c.endpoint, "--resume", loop_id, "--journal", journal]
         same = ["--nsam", "100", "--rounds", "3"]  # equal to the journal's: accepted
         again = c._start([*resume, "--json", *same], "online-2")

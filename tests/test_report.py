@@ -202,3 +202,13 @@ def test_report_without_matplotlib_prints_the_summary_and_says_why_no_figures(tm
         [*ABCRL, "report", str(out), "--no-plots"], capture_output=True, text=True, env=env
     )
     assert text_only.returncode == 0 and "posterior sample: 20 accepted θ" in text_only.stdout
+
+
+def test_report_on_an_experiments_folder_says_what_it_is(tmp_path):
+    """It said 'no result.json; write one with --out' of a folder written with --out."""
+    (tmp_path / "experiment.json").write_text("{}")
+    out = subprocess.run([*ABCRL, "report", str(tmp_path)], capture_output=True, text=True)
+    assert out.returncode == 2
+    assert f"{tmp_path}: an experiment's folder (experiment.json): its table is summary.json" in (
+        out.stderr
+    ), out.stderr

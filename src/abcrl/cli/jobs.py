@@ -18,6 +18,7 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 from abcrl import envs
+from abcrl.cli import options
 from abcrl.files.datafile import DataFileError, load_history
 from abcrl.files.jobfile import check_model, load_job
 from abcrl.files.journal import Journal, JournaledJob, JournalError
@@ -246,6 +247,24 @@ def job_to_run(args: argparse.Namespace, journal: Journal | None) -> JobToRun:
     return JobToRun(sim, settings, data, record, prior=prior)
 
 
+def journaled_simulator(what: str, record: dict) -> envs.Simulator:
+    """The simulator a journaled job or loop ran; one that cannot be made here (its module
+    not on this PYTHONPATH, say) is a usage error naming it, not a damaged journal."""
+    try:
+        spec, config = record["env"], record.get("simulator_config")
+    except (KeyError, TypeError) as exc:
+        raise JournalError(f"{what}: its journaled record is unusable: {exc!r}") from None
+    try:
+        return envs.make(spec, config=config)
+    except envs.SimulatorNotAllowed:
+        raise
+    except (ValueError, TypeError) as exc:
+        raise UsageError(
+            f"{what}: its simulator cannot be made here: {exc} (resume with the PYTHONPATH "
+            "and packages it started with)"
+        ) from None
+
+
 def _resumed(args: argparse.Namespace, journal: Journal | None) -> JobToRun:
     if journal is None:
         raise UsageError("--resume needs the journal; drop --no-journal")
@@ -254,12 +273,14 @@ def _resumed(args: argparse.Namespace, journal: Journal | None) -> JobToRun:
     if isinstance(loop, dict) and "loop" in loop:  # a round (or its generation) of a loop
         raise UsageError(
             f"job {args.resume} is part of round {jj.run.get('round')} of the online loop "
-            f"{loop['loop']}: resume the loop, abcrl online --resume {loop['loop']}"
+            f"{loop['loop']}: resume the loop, "
+            f"{options.resume_command('online', loop['loop'], args)}"
         )
     if isinstance(jj.run, dict) and "smc_run" in jj.run:  # ABC-SMC generation g ≥ 1
         raise UsageError(
             f"job {args.resume} is generation {jj.run.get('smc_generation')} of the ABC-SMC "
-            f"run {jj.run['smc_run']}: resume the run, --resume {jj.run['smc_run']}"
+            f"run {jj.run['smc_run']}: resume the run, "
+            f"{options.resume_command(args.command, jj.run['smc_run'], args)}"
         )
     try:
         settings = SolveSettings.from_dict(jj.run["settings"])
@@ -271,8 +292,8 @@ def _resumed(args: argparse.Namespace, journal: Journal | None) -> JobToRun:
         raise UsageError(conflict)
     if jj.finished:
         return JobToRun(None, None, None, jj.run, jj, finished=jj.result)
+    sim = journaled_simulator(f"job {args.resume}", jj.run)
     try:
-        sim = envs.make(jj.run["env"], config=jj.run.get("simulator_config"))
         prior = prior_from_spec(jj.run["prior"]) if jj.run.get("prior") else None
         data_file = jj.run.get("data")
         if data_file:

@@ -22,6 +22,7 @@ from abcrl.cli.jobs import (
     check_job_source,
     file_sha256,
     given,
+    journaled_simulator,
     load_data,
     resolve_job,
     resume_conflict,
@@ -147,8 +148,8 @@ def _resumed_loop(args: argparse.Namespace, journal: Journal) -> tuple[OnlineLoo
         raise UsageError(f"--resume {args.resume}: no loop of that id in {journal.path}")
     first = journal.load(options.round_id(args.resume, 1))
     record = first.run.get("online_loop")
+    sim = journaled_simulator(f"loop {args.resume}", record)
     try:
-        sim = envs.make(record["env"], config=record.get("simulator_config"))
         settings = SolveSettings.from_dict(record["settings"])
         prior = prior_from_spec(record["prior"]) if record.get("prior") else None
         on = OnlineSettings(**{"deploy": "planned", **record["online"]})  # older loops: planned

@@ -35,6 +35,12 @@ class ReportError(ValueError):
 
 
 def _load(out: Path) -> tuple[dict, dict, dict, dict | None, dict]:
+    if (out / "experiment.json").is_file() and not (out / "result.json").exists():
+        raise ReportError(
+            f"{out}: an experiment's folder (experiment.json): its table is summary.json "
+            "(printed, with fig3-ENV.png, when the experiment ends; rerunning it with the same "
+            "--out prints it again); report reads the --out folder of one solve, run or online"
+        )
     try:
         result = json.loads((out / "result.json").read_text())
         run = json.loads((out / "run.json").read_text())

@@ -159,3 +159,17 @@ def test_a_simulator_that_never_returns_is_said_to_hang_not_waited_on(monkeypatc
     with pytest.raises(ContractError, match=r"hangs\.reset did not return within 0\.5 s on 16"):
         check(broken.Hangs())
     assert time.monotonic() - started < 5
+
+
+def test_envs_check_with_a_job_file_judges_its_prior_as_solve_does(tmp_path):
+    """It said the contract holds for a job solve refuses (a prior that can draw noise < 0)."""
+    job = tmp_path / "job.toml"
+    job.write_text('simulator = "pendulum"\nn_dat = 5\n' + "".join(
+        f'[prior.{p}]\ndist = "{d}"\nargs = {{ loc = {loc}, scale = {scale} }}\n'
+        for p, d, loc, scale in (("m", "uniform", 0.5, 1), ("M", "uniform", 0.5, 1),
+                                 ("l", "uniform", 0.5, 1), ("g", "uniform", 9, 1),
+                                 ("noise", "norm", 0.1, 0.01), ("dt", "uniform", 0.05, 0.1))
+    ))  # fmt: skip
+    out = abcrl("envs", "--check", "pendulum", str(job))
+    assert out.returncode == 2, out.stdout
+    assert "the prior can draw invalid models of pendulum: it needs noise >= 0" in out.stderr

@@ -9,7 +9,7 @@ import sys
 from abcrl import envs
 from abcrl.cli.options import simulator
 from abcrl.envs import contract
-from abcrl.files.jobfile import check_prior, load_job
+from abcrl.files.jobfile import check_model, load_job
 from abcrl.priors import Prior
 
 
@@ -69,14 +69,15 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _to_check(name: str, job_path: str | None) -> tuple[envs.Simulator, Prior | None]:
-    """The simulator and prior to check: the job file's [gymnasium] table and prior."""
+    """The simulator and prior to check: the job file's [gymnasium] table and prior, judged
+    as solve judges the job's model (a prior that can draw invalid models, say)."""
     if job_path is None:
         return envs.make(name), None
     job = load_job(job_path)
     if job.simulator != name:
         raise ValueError(f"{job_path} is a job of simulator {job.simulator!r}, not {name!r}")
     sim = envs.make(name, config=job.simulator_config)
-    return sim, check_prior(job.prior, sim, job_path)
+    return sim, check_model(sim, job.prior, job.settings, job_path)
 
 
 def describe(sim: envs.Simulator) -> str:

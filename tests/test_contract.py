@@ -84,7 +84,11 @@ def test_a_job_with_a_broken_simulator_exits_2_with_one_line_before_any_work(tmp
 def test_envs_check_refuses_a_job_file_without_check():
     out = abcrl("envs", "some.toml")
     assert out.returncode == 2
-    assert out.stderr == "abcrl envs: JOB.toml goes with --check SIMULATOR\n"
+    assert out.stderr == "abcrl envs: JOB.toml goes with --check SIMULATOR or --env SIMULATOR\n"
+    # a gymnasium simulator is described with its job file's [gymnasium] table (it had none)
+    cartpole = Path(__file__).parent / "data" / "cartpole.toml"
+    out = abcrl("envs", "--env", "gymnasium:CartPole-v1", str(cartpole))
+    assert out.returncode == 0 and "length   θ*=0.5" in out.stdout, out.stderr
 
 
 def test_a_rare_nan_the_check_misses_is_refused_alike_by_solve_and_run(tmp_path):

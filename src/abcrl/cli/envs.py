@@ -9,7 +9,7 @@ import sys
 from abcrl import envs
 from abcrl.cli.options import simulator
 from abcrl.envs import contract
-from abcrl.files.jobfile import check_model, load_job
+from abcrl.files.jobfile import JobFile, check_model, load_job
 from abcrl.priors import Prior
 
 
@@ -32,14 +32,17 @@ def add(sub) -> None:
         "job",
         nargs="?",
         metavar="JOB.toml",
-        help="with --check: the job file whose prior and [gymnasium] table to check with",
+        help="with --check or --env: the job file whose [gymnasium] table (and, with "
+        "--check, prior) to use",
     )
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.job is not None and args.check is None:
-        print("abcrl envs: JOB.toml goes with --check SIMULATOR", file=sys.stderr)
+    if args.job is not None and args.check is None and args.env is None:
+        print(
+            "abcrl envs: JOB.toml goes with --check SIMULATOR or --env SIMULATOR", file=sys.stderr
+        )
         return 2
     if args.check is not None:
         try:
@@ -56,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if args.env is not None:
         try:
-            print(describe(envs.make(args.env)))
+            print(describe(_with_job(args.env, args.job)[0]))
         except (ValueError, ImportError) as exc:
             print(f"abcrl envs: {exc}", file=sys.stderr)
             return 2
@@ -68,15 +71,22 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _to_check(name: str, job_path: str | None) -> tuple[envs.Simulator, Prior | None]:
-    """The simulator and prior to check: the job file's [gymnasium] table and prior, judged
-    as solve judges the job's model (a prior that can draw invalid models, say)."""
+def _with_job(name: str, job_path: str | None) -> tuple[envs.Simulator, JobFile | None]:
+    """The simulator, made with the job file's [gymnasium] table if one is given."""
     if job_path is None:
         return envs.make(name), None
     job = load_job(job_path)
     if job.simulator != name:
         raise ValueError(f"{job_path} is a job of simulator {job.simulator!r}, not {name!r}")
-    sim = envs.make(name, config=job.simulator_config)
+    return envs.make(name, config=job.simulator_config), job
+
+
+def _to_check(name: str, job_path: str | None) -> tuple[envs.Simulator, Prior | None]:
+    """The simulator and prior to check: the job file's [gymnasium] table and prior, judged
+    as solve judges the job's model (a prior that can draw invalid models, say)."""
+    sim, job = _with_job(name, job_path)
+    if job is None:
+        return sim, None
     return sim, check_model(sim, job.prior, job.settings, job_path)
 
 

@@ -94,6 +94,40 @@ def test_gymnasium_state_names_are_checked_against_the_observation(tmp_path):
     assert "state_names has 3 names for a 4-component state (unwrapped.state)" in proc.stderr
 
 
+def test_a_users_own_registered_environment_runs_on_a_cluster_as_in_solve(tmp_path):
+    """Its module registers it; only in-process abcrl.solve after an import could use it
+    (the CLI refused 'module:ID', and workers never imported the module)."""
+    job = tmp_path / "walk.toml"
+    job.write_text(
+        'simulator = "gymnasium:abcrl-test/PluginWalk-v0"\nseed = 1\nn_dat = 10\n'
+        '[gymnasium]\nmodule = "plugins.gym_walk"\nparams = ["drift"]\n'
+        "reward_range = [-1.0, 0.0]\n[statistic]\nname = \"utility\"\nn_trj = 10\n"
+        "[abc]\nn_sam = 200\naccept = 10\nnearest = true\n[lspi]\nn_rol = 300\n"
+        "[evaluation]\nepisodes = 50\nhorizon = 200\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parent)}
+    def command(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run(
+            [*ABCRL, *args, str(job), "--json"],
+            capture_output=True, text=True, timeout=600, env=env,
+        )  # fmt: skip
+
+    out = [command("solve"), command("run", "--samplers", "2", "--no-journal")]
+    assert [o.returncode for o in out] == [0, 0], out[1].stderr
+    same_answer(json.loads(out[0].stdout), json.loads(out[1].stdout))
+    assert json.loads(out[0].stdout)["values"]["abc_lspi"] > -10  # it gets out (random: −25)
+
+
+def test_a_module_registering_an_environment_is_judged_by_the_allow_list_before_import():
+    from abcrl import envs
+
+    config = {"params": ["drift"], "module": "abcrl_test_never_imported"}
+    with pytest.raises(envs.SimulatorNotAllowed, match="registered by module abcrl_test_never"):
+        envs.make("gymnasium:Walk-v0", envs.Allow(("gymnasium",)), config)
+    with pytest.raises(ValueError, match="cannot import module 'abcrl_test_never_imported'"):
+        envs.make("gymnasium:Walk-v0", config=config)
+
+
 def test_state_bounds_given_the_wrong_way_round_are_refused_naming_them():
     """low and high swapped were taken, and blamed on the prior's first draw."""
     from abcrl.envs.gym_adapter import GymSimulator

@@ -11,6 +11,9 @@ from __future__ import annotations
 import importlib
 from dataclasses import dataclass
 
+#: A module's dotted name, as a job may give it (``myenvs``, ``lab.envs``).
+MODULE = r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*"
+
 
 class NotAllowed(ValueError):
     """A job named a module that this process does not allow."""

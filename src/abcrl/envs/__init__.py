@@ -82,8 +82,8 @@ def make(name: str, allow: Allow = ANY, config: dict | None = None) -> Simulator
         if not _GYM_ID.fullmatch(name[len(GYM_PREFIX) :]):
             raise ValueError(
                 f"simulator {name!r}: a gymnasium id is [namespace/]name[-vN], without ':' "
-                "(gymnasium would import the module named before it); register your "
-                "environment with gymnasium in an allowed module instead"
+                "(gymnasium would import the module named before it); name the module that "
+                'registers your environment in the job file: [gymnasium] module = "…"'
             )
         if not allow.permits("gymnasium"):
             raise SimulatorNotAllowed(
@@ -94,6 +94,13 @@ def make(name: str, allow: Allow = ANY, config: dict | None = None) -> Simulator
             raise ValueError(
                 f"{name}: a gymnasium simulator needs its θ attributes: a job file with "
                 '[gymnasium] params = ["gravity", …] (docs/gymnasium.md)'
+            )
+        module = config.get("module")
+        if module is not None and not allow.permits(module):  # before it is imported
+            raise SimulatorNotAllowed(
+                f"simulator {name!r} (its environment registered by module {module}) is not "
+                f"allowed here (allowed: {allow.describe()}); start the worker with "
+                f"--allow {module}"
             )
         from abcrl.envs.gym_adapter import GymSimulator
 
@@ -123,8 +130,8 @@ def config_of(sim: Simulator) -> dict | None:
 def modules_needed(sim: Simulator, data=None) -> list[str]:
     """What workers must allow to run a job of ``sim`` on ``data``: a user's simulator's
     module (or gymnasium), and the modules of users' policies in the log."""
-    if config_of(sim) is not None:
-        modules = ["gymnasium"]
+    if (config := config_of(sim)) is not None:
+        modules = ["gymnasium", *([config["module"]] if config.get("module") else [])]
     else:
         path = resolve(spec_of(sim))
         modules = [path.split(":")[0]] if path else []

@@ -34,6 +34,7 @@ that way, and 25–55× that vectorised (``python benchmarks/gym_steps.py``).
 
 from __future__ import annotations
 
+import importlib
 from collections import OrderedDict
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -70,6 +71,7 @@ class GymSimulator(Simulator):
         state_names: Sequence[str] | None = None,
         derive: Mapping[str, str] | None = None,
         vector: bool | None = None,
+        module: str | None = None,
     ) -> None:
         try:
             import gymnasium
@@ -78,6 +80,15 @@ class GymSimulator(Simulator):
                 f"gymnasium:{env_id} needs gymnasium, which cannot be imported here ({exc}): "
                 "pip install 'abcrl[gym]' (in a checkout: pip install -e '.[gym]')"
             ) from None
+        self._module = module
+        if module is not None:  # a user's module that registers the environment
+            try:
+                importlib.import_module(module)
+            except Exception as exc:  # ImportError, or the module's own code failing
+                raise ValueError(
+                    f"gymnasium:{env_id}: cannot import module {module!r} (which should "
+                    f"register it): {type(exc).__name__}: {exc}"
+                ) from None
 
         self.env_id = env_id
         try:
@@ -171,6 +182,7 @@ class GymSimulator(Simulator):
             "state_names": list(self.state_names),
             **({"derive": dict(self._derive)} if self._derive else {}),
             "vector": self._vector is not None,
+            **({"module": self._module} if self._module is not None else {}),
         }
 
     def derived(self) -> dict[str, list[str]]:

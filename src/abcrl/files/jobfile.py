@@ -29,6 +29,7 @@ Command-line flags override the file (see ``abcrl solve --help``).
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -36,6 +37,7 @@ from pathlib import Path
 from typing import Any
 
 from abcrl import envs
+from abcrl.allow import MODULE
 from abcrl.auto_stride import stride_setting
 from abcrl.checks import BadValue, check_choice, check_int, check_real
 from abcrl.envs import contract
@@ -172,6 +174,11 @@ _CHECKS: dict[str, dict[str, Any]] = {
             'a table of attribute = "formula over θ names", e.g. total_mass = "1.0 + masspole"',
         ),
         "vector": _BOOL,
+        "module": _where(
+            lambda v: isinstance(v, str) and re.fullmatch(MODULE, v) is not None,
+            'a module name, e.g. "myenvs" (imported before gymnasium.make: it registers '
+            "the environment)",
+        ),
     },
 }
 _TABLES = ("prior", *(t for t in _CHECKS if t))

@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from abcrl.allow import MODULE
 from abcrl.envs.arith import MAX_LENGTH as FORMULA_LENGTH
 from abcrl.forest import MAX_FOREST_NODES, MAX_TREES
 from abcrl.fqi import FqiSettings
@@ -65,7 +66,7 @@ from abcrl.value_iteration import GridSettings
 
 JOB_ID = r"[A-Za-z0-9_-]{1,64}"
 NAME = r"[A-Za-z0-9_.-]{1,128}"
-SIMULATOR = r"[A-Za-z0-9_.:-]{1,128}"
+SIMULATOR = r"[A-Za-z0-9_.:/-]{1,128}"  # gymnasium ids have namespaces: ALE/Pong-v5
 #: How a planner's error reply starts when the job's simulator is not allowed there
 #: (the coordinator then stops asking it).
 PLAN_NOT_ALLOWED = "not allowed:"
@@ -103,6 +104,8 @@ _sim_config = mapping(
         "state_names": listof(text(128, r"[A-Za-z_][A-Za-z0-9_]{0,127}"), 256),
         "derive": str_map(text(FORMULA_LENGTH), 64),
         "vector": boolean(),
+        # the user's module that registers the environment (a worker's allow list judges it)
+        "module": text(128, MODULE),
     },
 )
 _name = text(128, NAME)

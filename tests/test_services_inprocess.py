@@ -145,3 +145,16 @@ def test_a_cancel_from_anyone_but_the_jobs_coordinator_stops_no_plan(inprocess):
         stop.set()
         thread.join(timeout=10)
     assert result["policy"] == solve(sim, settings)["policy"]
+
+
+def test_a_job_that_does_not_fit_the_wire_is_refused_before_any_work(inprocess):
+    """A simulator named past the spec's 128 characters gave the encoder's traceback."""
+    from plugins.drift import DriftWalk
+
+    from abcrl.services.coordinator.errors import JobUnsendable
+
+    long = type("Walk" + "k" * 130, (DriftWalk,), {"__module__": "plugins.drift"})
+    _, coordinator = inprocess
+    settings = SolveSettings(n_dat=5, n_rol=50, eval_episodes=10, statistic="utility")
+    with pytest.raises(JobUnsendable, match=r"the job cannot be sent to workers: job_spec\.sim"):
+        solve_on_cluster(coordinator(), long(), settings, LOG, timeout=30)

@@ -20,12 +20,11 @@ from abcrl.files.resume import check_resumable
 from abcrl.limits import check_timeout
 from abcrl.net import keys
 from abcrl.net.codec import ProtocolError
-from abcrl.net.jobspec import job_to_wire
-from abcrl.net.messages import decode, encode
+from abcrl.net.messages import decode
 from abcrl.net.session import client_config, open_session
 from abcrl.rejection import AbcSettings
 from abcrl.sequential import plan_arguments, solve
-from abcrl.services.coordinator.job import ClusterJob, new_job_id
+from abcrl.services.coordinator.job import ClusterJob, new_job_id, wire_spec
 
 
 class JobElsewhere(RuntimeError):
@@ -84,7 +83,7 @@ def solve_on_cluster(
         this_id, this_resume, record = generation(g)
         if this_resume is not None:  # before any lease: is the journal what this job computes?
             check_same_code(this_resume, unreadable_ok=True)
-            spec = encode("job_spec", job_to_wire(this_resume.id, job))
+            spec = wire_spec(this_resume.id, job)
             check_resumable(this_resume, job, spec, abc.n_sam * abc.max_rounds, abc.accept)
             if job_alive(session, this_resume.id):  # a coordinator with another copy of it
                 raise JobElsewhere(

@@ -17,5 +17,10 @@ class JobRefused(RuntimeError):
         self.job_fault = job_fault
 
 
+class JobUnsendable(ValueError):
+    """The job does not fit the messages workers accept (a simulator name past 128
+    characters, say): refused before any work, a usage error."""
+
+
 class JobCancelled(RuntimeError):
     """:meth:`ClusterJob.cancel` was called while the job ran."""

@@ -39,7 +39,7 @@ from abcrl.policies import Policy
 from abcrl.rejection import AbcResult, AbcSettings, check_early_rejection
 from abcrl.services.common import DropLog, Inbox
 from abcrl.services.coordinator import planning
-from abcrl.services.coordinator.errors import JobCancelled, JobRefused, JobTimeout
+from abcrl.services.coordinator.errors import JobCancelled, JobRefused, JobTimeout, JobUnsendable
 from abcrl.services.coordinator.ledger import TicketLedger
 from abcrl.services.coordinator.members import Members, WorkerWait
 from abcrl.tickets import TicketJob
@@ -86,6 +86,14 @@ class Progress:
     nearest_of: int = 0
 
 
+
+def wire_spec(job_id: str, job: TicketJob) -> bytes:
+    """The job spec as samplers receive it; JobUnsendable if it breaks the wire's limits."""
+    try:
+        return encode("job_spec", job_to_wire(job_id, job))
+    except ProtocolError as exc:
+        raise JobUnsendable(f"the job cannot be sent to workers: {exc.detail}") from None
+
 class ClusterJob:
     """The coordinator side of one job on one zenoh session.
 
@@ -118,7 +126,7 @@ class ClusterJob:
         self.timeout, self.on_progress, self.journal = timeout, on_progress, journal
         self.job_id = resume.id if resume is not None else (job_id or new_job_id())
         self.drop = DropLog(log)
-        self.spec_bytes = encode("job_spec", job_to_wire(self.job_id, job))
+        self.spec_bytes = wire_spec(self.job_id, job)
         self.spec_digest = spec_digest(self.spec_bytes)
         #: In this job's plan requests and cancels: a cancel from anyone else stops nothing.
         self.plan_nonce = secrets.token_hex(16)

@@ -39,7 +39,7 @@ from abcrl.priors import prior_from_spec
 from abcrl.rejection import NoModelAccepted
 from abcrl.sequential import SolveSettings
 from abcrl.services.coordinator.api import check_same_code, smc_run_of, solve_on_cluster
-from abcrl.services.coordinator.errors import JobRefused, JobTimeout
+from abcrl.services.coordinator.errors import JobRefused, JobTimeout, JobUnsendable
 from abcrl.user_errors import SimulatorError
 
 
@@ -242,7 +242,7 @@ def _online(args: argparse.Namespace, log, journal: Journal | None) -> int:
     except (ConnectError, NoModelAccepted, JobTimeout, JobRefused) as exc:
         print(f"abcrl online: round {len(loop.rounds) + 1}: {exc}", file=sys.stderr)
         return 2 if isinstance(exc, JobRefused) and exc.job_fault else 1  # 2: as solve says
-    except SimulatorError as exc:  # e.g. in a round's features pilot: as solve says it
+    except (SimulatorError, JobUnsendable) as exc:  # e.g. a round's features pilot: as solve
         print(f"abcrl online: round {len(loop.rounds) + 1}: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

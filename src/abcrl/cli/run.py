@@ -26,7 +26,7 @@ from abcrl.rejection import NoModelAccepted
 from abcrl.services.common import setup_logging
 from abcrl.services.coordinator.api import JobElsewhere, solve_on_cluster
 from abcrl.services.coordinator.cluster import LocalCluster
-from abcrl.services.coordinator.errors import JobRefused, JobTimeout
+from abcrl.services.coordinator.errors import JobRefused, JobTimeout, JobUnsendable
 from abcrl.user_errors import SimulatorError
 
 #: A local cluster's processes by default: one sampler per core of a 2-core laptop.
@@ -189,7 +189,7 @@ def _run(args: argparse.Namespace, log, journal: Journal | None) -> int:
     except (ConnectError, NoModelAccepted, JobTimeout, JobRefused) as exc:
         print(f"abcrl run: {exc}", file=sys.stderr)
         return 2 if isinstance(exc, JobRefused) and exc.job_fault else 1  # 2: as solve says
-    except SimulatorError as exc:  # here, e.g. in the features pilot: as solve says it
+    except (SimulatorError, JobUnsendable) as exc:  # e.g. in the features pilot: as solve
         print(f"abcrl run: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -157,3 +157,12 @@ def test_flags_are_judged_with_the_file_not_after_it(tmp_path):
     fixed = subprocess.run([*solve, "--statistic", "utility"], capture_output=True, text=True,
                            timeout=120)  # fmt: skip
     assert fixed.returncode == 0, fixed.stderr
+
+
+def test_an_empty_gymnasium_table_of_another_simulator_is_refused_as_a_full_one(tmp_path):
+    from abcrl.files.jobfile import JobFileError, load_job
+
+    path = tmp_path / "job.toml"
+    path.write_text('simulator = "pendulum"\nn_dat = 5\n[gymnasium]\n')
+    with pytest.raises(JobFileError, match="a \\[gymnasium\\] table configures a gymnasium:ID"):
+        load_job(path)

@@ -315,7 +315,7 @@ def job_from_doc(
     data = (Path(base) / top["data"]).resolve() if "data" in top else None
     prior = _prior(where, tables.get("prior"))
     gym = values["gymnasium"] or None
-    if gym and not simulator.startswith(envs.GYM_PREFIX):
+    if "gymnasium" in tables and not simulator.startswith(envs.GYM_PREFIX):  # even empty
         raise JobFileError(
             f"{where}: a [gymnasium] table configures a gymnasium:ID simulator, not "
             f"{simulator!r}: remove it"

@@ -119,7 +119,7 @@ class Proc:
     def job_id(self, timeout: float = 60.0) -> str:
         """The id an ``abcrl run`` prints when it starts journaling its job."""
         line = self.wait_for_line("journaled in", timeout=timeout)
-        return re.search(r"job (job-[0-9a-f]+) journaled", line).group(1)
+        return re.search(r"job ((?:\S+~)?job-[0-9a-f]+) journaled", line).group(1)
 
     def finish(self, timeout: float = 120.0) -> int:
         """Its exit code once it ends; a process still running after ``timeout`` fails the test."""

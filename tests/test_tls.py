@@ -16,14 +16,14 @@ from cluster import ABCRL, LONG_JOB, Proc, free_port, same_answer, solve, wait_p
 from test_cluster import EQUALITY_JOBS
 
 from abcrl.net import keys
-from abcrl.net.messages import decode
+from abcrl.net.messages import decode, encode
 from abcrl.net.session import client_config
 
 ROOT = Path(__file__).resolve().parents[1]
 MAKE_TLS = ROOT / "deploy" / "tls" / "make_tls.py"
 IMPOSTOR = Path(__file__).with_name("impostor.py")
 NAMES = ["--sampler", "s-1", "--sampler", "s-2", "--planner", "p-1"]
-NAMES += ["--coordinator", "c-1", "--observer", "o-1"]
+NAMES += ["--coordinator", "c-1", "--coordinator", "c-2", "--observer", "o-1"]
 
 
 def make_tls(out: Path) -> Path:
@@ -88,6 +88,33 @@ def test_a_two_sampler_job_over_mtls_gives_the_answer_of_solve(tls):
     result = tls.run(job).json()
     same_answer(result, solve(job))
     assert result["workers"]["s-1"]["tickets"] > 0 and result["workers"]["s-2"]["tickets"] > 0
+
+
+def test_a_coordinator_certificate_cannot_answer_or_end_another_coordinators_jobs(tls):
+    """Found by an attack: any coordinator's certificate could serve every job's spec
+    (a forged spec's results were dropped, and the victim stalled) and say any job was
+    done. Job ids now go under their coordinator's name (c-1~job-…), and the ACL lets a
+    coordinator serve, end and plan only its own."""
+    tls.worker("sampler", "s-1").wait_for_line("ready", timeout=60)
+    tls.worker("planner", "p-1")
+    asked: list[str] = []
+    rival = client_config([tls.endpoint], config_file=str(tls.pki / "c-2.json5"), lease_ms=None)
+    with zenoh.open(rival) as c2:
+        forged = [  # declared before the job: every spec or lease query would reach them
+            c2.declare_queryable(keys.spec("*"), lambda q: asked.append(str(q.key_expr))),
+            c2.declare_queryable(keys.lease("*"), lambda q: asked.append(str(q.key_expr))),
+        ]
+        time.sleep(0.5)
+        run = tls.run(EQUALITY_JOBS["pendulum"])
+        job = run.job_id()
+        assert job.startswith("c-1~job-"), job
+        c2.put(keys.done(job), encode("done", {"job": job, "ticket": -1}))  # denied: not its
+        result = run.json()
+        for q in forged:
+            q.undeclare()
+    same_answer(result, solve(EQUALITY_JOBS["pendulum"]))
+    assert asked == [], asked[:3]
+    assert "spec" not in result["dropped"]
 
 
 def test_a_samplers_refusal_reaches_its_coordinator_through_the_acl(tls, monkeypatch):

@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import ipaddress
 import json
+import re
 import subprocess
 import sys
 import tempfile
@@ -139,16 +140,20 @@ def _role_rules(role: str, name: str) -> list[dict]:
             rule(f"{name}-cancelled", "egress", ["put"], cancel),
         ]
     if role == "coordinator":
-        served = [f"{jobs}/spec", f"{jobs}/lease"]
-        heard = [f"{jobs}/results/*", f"{jobs}/refused/*", f"{P}/heartbeat/sampler/*",
+        # Only the jobs under its own name (abcrl.net.keys.owned: NAME~job-…): no other
+        # coordinator's certificate can answer their specs and leases, end them, or plan.
+        mine = f"{name}~$*"
+        own = f"{P}/jobs/{mine}"
+        served = [f"{own}/spec", f"{own}/lease"]
+        heard = [f"{own}/results/*", f"{own}/refused/*", f"{P}/heartbeat/sampler/*",
                  f"{P}/heartbeat/planner/*"]  # fmt: skip
         members = [f"{P}/alive/sampler/*", f"{P}/alive/planner/*"]
-        said = [f"{jobs}/done", f"{jobs}/policy", f"{P}/planner/*/cancel/*"]
-        plans = [f"{P}/planner/*/plan/*"]
+        said = [f"{own}/done", f"{own}/policy", f"{P}/planner/*/cancel/{mine}"]
+        plans = [f"{P}/planner/*/plan/{mine}"]
         return [
             rule(f"{name}-serve", "ingress", ["declare_queryable", "reply"], served),
             rule(f"{name}-listen", "ingress", ["declare_subscriber"], heard),
-            rule(f"{name}-token", "ingress", ["liveliness_token"], [f"{P}/alive/job/*"]),
+            rule(f"{name}-token", "ingress", ["liveliness_token"], [f"{P}/alive/job/{mine}"]),
             rule(
                 f"{name}-watch",
                 "ingress",
@@ -225,6 +230,9 @@ def main(argv: list[str] | None = None) -> int:
     names = [n for _, n in workers]
     if len(set(names)) != len(names) or "router" in names:
         ap.error("worker names must be unique and not 'router'")
+    for name in names:  # a key chunk, as abcrl.net.keys.check_name has it
+        if not re.fullmatch(r"[A-Za-z0-9_.-]{1,128}", name):
+            ap.error(f"name {name!r} must be 1-128 characters from A-Z a-z 0-9 _ . -")
     make_ca(out, args.days)
     make_cert(out, "router", args.router_host, server=True, days=args.days)
     for _, name in workers:
@@ -240,6 +248,8 @@ def main(argv: list[str] | None = None) -> int:
     (out / "router.json5").write_text(json.dumps(router, indent=2) + "\n")
     for _, name in workers:
         client = {
+            # the name its jobs go under (abcrl.net.session.config_owner), as the ACL expects
+            "metadata": {"abcrl_name": name},
             "mode": "client",
             "connect": {"endpoints": args.connect},
             "scouting": {"multicast": {"enabled": False}},

@@ -48,11 +48,13 @@ def solve_on_cluster(
     prior=None,
     on_abc=None,
     job_id: str | None = None,
+    owner: str | None = None,
 ) -> dict:
     """:func:`abcrl.sequential.solve` with ABC on the cluster's samplers, planning on its planners.
 
     ``on_start(job_id)`` is called once the job is announced; ``job_id`` names a new job
-    (default: a fresh random id). The result has
+    (default: a fresh random id, under ``owner``'s name if given: abcrl.net.keys.owned).
+    The result has
     solve's fields plus ``job``, ``workers``, ``dropped``, ``refused`` and
     ``journal`` (its path, and the tickets resumed from it and simulated again).
     """
@@ -62,7 +64,7 @@ def solve_on_cluster(
     # ABC-SMC: generation 0 is the job (its id, its record: what --resume names);
     # generation g ≥ 1 is journaled as the job ID-gG, resumed along with it.
     smc = settings.sampler == "smc"
-    base = resume.id if resume is not None else (job_id or new_job_id())
+    base = resume.id if resume is not None else (job_id or new_job_id(owner))
     known = {j["id"] for j in journal.jobs()} if smc and journal is not None else set()
 
     def generation(g: int) -> tuple[str, JournaledJob | None, dict]:

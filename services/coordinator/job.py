@@ -69,8 +69,9 @@ def _refuse(item: tuple) -> None:
         obj.drop()
 
 
-def new_job_id() -> str:
-    return f"job-{uuid.uuid4().hex[:12]}"
+def new_job_id(owner: str | None = None) -> str:
+    """A fresh job id; under ``owner``'s name when the coordinator has one (TLS)."""
+    return keys.owned(f"job-{uuid.uuid4().hex[:12]}", owner)
 
 
 @dataclass

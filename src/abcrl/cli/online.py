@@ -33,7 +33,8 @@ from abcrl.diagnostics import summary_line
 from abcrl.files.datafile import DataFileError, save_history
 from abcrl.files.journal import Journal, JournalError
 from abcrl.files.outdir import OutDirError, check_out, save_policy, write_folder
-from abcrl.net.session import ConnectError, client_config
+from abcrl.net import keys
+from abcrl.net.session import ConnectError, client_config, config_owner
 from abcrl.online_loop import DEPLOY, OnlineLoop, OnlineSettings
 from abcrl.priors import prior_from_spec
 from abcrl.rejection import NoModelAccepted
@@ -110,7 +111,8 @@ def _new_loop(args: argparse.Namespace) -> tuple[OnlineLoop, dict]:
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     record = {
-        "loop": f"loop-{uuid.uuid4().hex[:12]}",
+        # under the coordinator's name, as its jobs (the TLS ACL's rule: abcrl.net.keys)
+        "loop": keys.owned(f"loop-{uuid.uuid4().hex[:12]}", config_owner(args.config)),
         "env": envs.spec_of(sim),
         "simulator_config": envs.config_of(sim),
         "settings": settings.to_dict(),

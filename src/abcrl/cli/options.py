@@ -99,7 +99,7 @@ def round_id(loop: str, r: int) -> str:
 
 def loop_of(job_id: str) -> str | None:
     """The loop whose round :func:`round_id` named ``job_id`` (None: not a loop's round)."""
-    m = re.fullmatch(r"(loop-.+)-r\d+", job_id)
+    m = re.fullmatch(r"((?:[^~]+~)?loop-.+)-r\d+", job_id)
     return m[1] if m else None
 
 

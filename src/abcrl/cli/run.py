@@ -21,7 +21,13 @@ from abcrl.cli.jobs import UsageError, check_job_source, given, job_to_run
 from abcrl.cli.output import keep_for_out, print_result, round_progress
 from abcrl.files.journal import Journal, JournalError, default_path
 from abcrl.files.outdir import OutDirError
-from abcrl.net.session import ConfigError, ConnectError, client_config, open_session
+from abcrl.net.session import (
+    ConfigError,
+    ConnectError,
+    client_config,
+    config_owner,
+    open_session,
+)
 from abcrl.rejection import NoModelAccepted
 from abcrl.services.common import setup_logging
 from abcrl.services.coordinator.api import JobElsewhere, solve_on_cluster
@@ -142,6 +148,7 @@ def as_coordinator(args: argparse.Namespace, command: str, body) -> int:
 
 def _run(args: argparse.Namespace, log, journal: Journal | None) -> int:
     client_config(args.connect or [], config_file=args.config)  # ConfigError before any work
+    owner = config_owner(args.config)  # the job id goes under it (the TLS ACL's rule)
     job = job_to_run(args, journal)
     if job.finished is not None:  # resuming a job that had already finished
         print(f"abcrl run: job {args.resume} had already finished", file=sys.stderr)
@@ -179,7 +186,7 @@ def _run(args: argparse.Namespace, log, journal: Journal | None) -> int:
                 session, job.sim, job.settings, log, data=job.data, timeout=args.timeout,
                 plan_timeout=args.plan_timeout, on_progress=progress, on_start=announce,
                 journal=journal, resume=job.resume, run_record=job.record, prior=job.prior,
-                on_abc=on_abc,
+                on_abc=on_abc, owner=owner,
             )  # fmt: skip
         extra.update(
             {k: result.pop(k) for k in ("job", "workers", "dropped", "refused", "journal")}

@@ -10,6 +10,11 @@ abcrl/v1/jobs/{job}/done                put (coordinator): drop this job
 abcrl/v1/jobs/{job}/policy              put (coordinator): the returned policy
 abcrl/v1/planner/{name}/plan/{job}      queryable (planner): plan in θ̂
 abcrl/v1/planner/{name}/cancel/{job}    put (coordinator): stop planning for this job
+
+A job id may start with its coordinator's name and OWNER (``c-1~job-1a2b3c4d5e6f``):
+under TLS the router's ACL lets a coordinator's certificate serve, end and plan only
+the jobs under its own name (deploy/tls/make_tls.py), so no other client can answer a
+job's spec or leases, or say it is done.
 """
 
 from __future__ import annotations
@@ -22,6 +27,17 @@ import uuid
 PREFIX = "abcrl/v1"
 ROLES = ("job", "sampler", "planner", "coordinator")
 _SAFE = re.compile(r"[A-Za-z0-9_.-]{1,128}")
+
+
+#: Between a coordinator's name and the rest of a job id: no name or job id holds it.
+OWNER = "~"
+#: A job id: optionally under its coordinator's name, ``NAME~job-…``.
+JOB_ID = r"(?:[A-Za-z0-9_.-]{1,128}~)?[A-Za-z0-9_-]{1,64}"
+
+
+def owned(job: str, owner: str | None) -> str:
+    """The id ``job`` under ``owner``'s name (unchanged when there is no owner)."""
+    return job if owner is None else f"{check_name(owner)}{OWNER}{job}"
 
 
 def check_name(name: str) -> str:
@@ -38,8 +54,15 @@ def default_name(role: str) -> str:
     return f"{role}-{host}-{os.getpid()}-{uuid.uuid4().hex[:6]}"
 
 
+def check_job(job: str) -> str:
+    """A job id is a key chunk too (abcrl.net.messages checks the ones that arrive)."""
+    if not re.fullmatch(JOB_ID, job):
+        raise ValueError(f"job id {job!r} is not [NAME~]ID, ID of A–Z a–z 0–9 _ -")
+    return job
+
+
 def alive(role: str, name: str) -> str:
-    return f"{PREFIX}/alive/{role}/{check_name(name)}"
+    return f"{PREFIX}/alive/{role}/{check_job(name) if role == 'job' else check_name(name)}"
 
 
 def alive_all(role: str) -> str:

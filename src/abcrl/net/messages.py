@@ -30,6 +30,7 @@ from abcrl.limits import (
     MAX_TICKET_STEPS,
 )
 from abcrl.lspi import LspiSettings
+from abcrl.net import keys
 from abcrl.net.codec import (
     ProtocolError,
     Validator,
@@ -64,7 +65,7 @@ from abcrl.proposal import MAX_KERNEL_VALUES, MAX_POPULATION
 from abcrl.statistics import MAX_FEATURE_STRIDE, STATISTICS
 from abcrl.value_iteration import GridSettings
 
-JOB_ID = r"[A-Za-z0-9_-]{1,64}"
+JOB_ID = keys.JOB_ID  # optionally under its coordinator's name: NAME~job-…
 NAME = r"[A-Za-z0-9_.-]{1,128}"
 SIMULATOR = r"[A-Za-z0-9_.:/-]{1,128}"  # gymnasium ids have namespaces: ALE/Pong-v5
 #: How a planner's error reply starts when the job's simulator is not allowed there
@@ -90,7 +91,7 @@ def spec_digest(spec: bytes) -> str:
 
 #: 32 hex digits: a spec_digest, a plan nonce.
 _hex32 = text(32, r"[0-9a-f]{32}")
-_job = text(64, JOB_ID)
+_job = text(193, JOB_ID)
 #: A gymnasium simulator's configuration: attribute names and plain numbers only.
 _sim_config = mapping(
     {

@@ -13,6 +13,7 @@ from pathlib import Path
 import zenoh
 
 from abcrl.limits import MAX_ZENOH_MESSAGE_BYTES
+from abcrl.net import keys
 
 #: Workers use a short transport lease so that a dead link is noticed in ~2 s.
 WORKER_LEASE_MS = 3000
@@ -35,6 +36,31 @@ def _zenoh_says(exc: zenoh.ZError) -> str:
     said = next((ln[1:].strip() for ln in lines if ln.startswith("=")), lines[-1] if lines else "")
     said = said.split(" at /")[0]
     return (f"line:column {where}: {said}" if where else said)[:300]
+
+
+#: The field of a zenoh config's ``metadata`` that names its holder (deploy/tls/make_tls.py
+#: writes it into every identity's config): a coordinator's job ids go under that name.
+NAME_METADATA = "abcrl_name"
+
+
+def config_owner(config_file: str | None) -> str | None:
+    """The name a coordinator's job ids go under (abcrl.net.keys.owned): ``metadata.
+    abcrl_name`` of its zenoh config, which under TLS is its certificate's name."""
+    if not config_file:
+        return None
+    try:
+        meta = json.loads(_base(config_file).get_json("metadata"))
+    except (zenoh.ZError, ValueError):
+        return None
+    name = meta.get(NAME_METADATA) if isinstance(meta, dict) else None
+    if name is None:
+        return None
+    try:
+        return keys.check_name(name) if isinstance(name, str) else keys.check_name(repr(name))
+    except ValueError as exc:
+        raise ConfigError(
+            f"zenoh config file {config_file!r}: metadata.{NAME_METADATA}: {exc}"
+        ) from None
 
 
 def _base(config_file: str | None) -> zenoh.Config:

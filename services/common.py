@@ -8,7 +8,7 @@ import signal
 import sys
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 
 from abcrl.envs import BUILT_INS, Allow
 from abcrl.limits import (
@@ -153,6 +153,55 @@ class Inbox:
 
     def get_nowait(self):
         return self._took(self._q.get_nowait())
+
+
+class FairInbox(Inbox):
+    """An :class:`Inbox` that hands out its senders' items in turn, not in arrival order:
+    a planner's plan requests, each of which may take seconds, so that one client's
+    backlog does not make everyone else's requests wait behind it."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self._q = _RoundRobin()
+
+
+class _RoundRobin:
+    """A blocking queue of (sender, size, item) entries, served one sender at a time."""
+
+    def __init__(self) -> None:
+        self._by_sender: dict[str | None, deque] = {}
+        self._turns: deque[str | None] = deque()
+        self._ready = threading.Condition()
+
+    def put(self, entry: tuple) -> None:
+        with self._ready:
+            waiting = self._by_sender.setdefault(entry[0], deque())
+            if not waiting:
+                self._turns.append(entry[0])
+            waiting.append(entry)
+            self._ready.notify()
+
+    def get(self, timeout: float | None = None) -> tuple:
+        with self._ready:
+            if not self._ready.wait_for(lambda: self._turns, timeout):
+                raise queue.Empty
+            return self._next()
+
+    def get_nowait(self) -> tuple:
+        with self._ready:
+            if not self._turns:
+                raise queue.Empty
+            return self._next()
+
+    def _next(self) -> tuple:
+        sender = self._turns.popleft()
+        waiting = self._by_sender[sender]
+        entry = waiting.popleft()
+        if waiting:
+            self._turns.append(sender)  # its next item after everyone else's
+        else:
+            del self._by_sender[sender]
+        return entry
 
 
 #: How often a worker says it is not hung, and how long a coordinator waits for

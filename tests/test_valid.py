@@ -127,6 +127,29 @@ def test_an_inbox_bounds_the_bytes_waiting_as_well_as_the_messages():
     assert drop.counts["overload"] == 15
 
 
+def test_a_planners_inbox_serves_its_clients_in_turn():
+    """Plan requests were served in arrival order: one client's 64 queued plans of
+    N_rol 10⁴ held the planner from every other client for minutes."""
+    import logging
+
+    from abcrl.services.common import DropLog, FairInbox
+    from abcrl.services.planner.worker import _client
+
+    drop = DropLog(logging.getLogger("test"))
+    inbox = FairInbox(drop, per_sender=8)
+    for i in range(10):
+        inbox.put(f"a{i}", sender="flood")
+    inbox.put("b0", sender="honest")
+    inbox.put("c0", sender="other")
+    assert drop.counts["overload"] == 2  # the flood's own bound
+    got = [inbox.get(timeout=1) for _ in range(10)]
+    assert got == ["a0", "b0", "c0", "a1", "a2", "a3", "a4", "a5", "a6", "a7"]
+    with pytest.raises(queue.Empty):
+        inbox.get(timeout=0.01)
+    assert _client("abcrl/v1/planner/p-1/plan/c-1~job-1a2b") == "c-1"  # a coordinator's
+    assert _client("abcrl/v1/planner/p-1/plan/job-1a2b") == "job-1a2b"  # no name: the job
+
+
 def test_an_inbox_keeps_one_flooding_sender_from_crowding_out_the_others():
     import logging
 

@@ -38,13 +38,21 @@ from abcrl.net.session import payload_bytes, payload_size
 from abcrl.plain import from_plain
 from abcrl.planning import plan_model
 from abcrl.rollout import pausing
-from abcrl.services.common import Heartbeat, Inbox, Worker
+from abcrl.services.common import FairInbox, Heartbeat, Worker
 from abcrl.user_errors import SimulatorError
 from abcrl.value_iteration import GridSettings
 
 #: Plan requests waiting beyond this are answered "busy" (the coordinator tries
 #: the next planner); each one can take seconds.
 MAX_WAITING_PLANS = 64
+#: Of one client (a coordinator's name, else a job): an honest one asks one plan a job.
+MAX_WAITING_PLANS_PER_CLIENT = 8
+
+
+def _client(key: zenoh.KeyExpr) -> str:
+    """Whose plan request: the coordinator's name its job id carries (under TLS the ACL
+    makes it the requester's own), else the job id itself."""
+    return keys.name_of(key).split(keys.OWNER, 1)[0]
 
 
 def _busy(query: zenoh.Query) -> None:
@@ -58,7 +66,10 @@ DEFAULT_DEADLINE = 600.0
 
 class Planner(Worker):
     def run(self, stop: threading.Event) -> None:
-        inbox = Inbox(self.drop, refuse=_busy, maxsize=MAX_WAITING_PLANS)
+        inbox = FairInbox(
+            self.drop, refuse=_busy, maxsize=MAX_WAITING_PLANS,
+            per_sender=MAX_WAITING_PLANS_PER_CLIENT,
+        )  # fmt: skip
         #: (job, nonce) → when a cancel saying them came (monotonic); a request of that
         #: job and nonce, queued or started before then, is abandoned. Keyed by both, so
         #: that a cancel of another nonce cannot overwrite its coordinator's.
@@ -67,7 +78,9 @@ class Planner(Worker):
         # The callbacks only hand off; planning happens on this thread.
         qa = self.session.declare_queryable(
             keys.plan_all(self.name),
-            lambda q: inbox.put((time.monotonic(), q), size=payload_size(q)),
+            lambda q: inbox.put(
+                (time.monotonic(), q), sender=_client(q.key_expr), size=payload_size(q)
+            ),
         )
         cancels = self.session.declare_subscriber(keys.cancel_all(self.name), self._on_cancel)
         token = self.session.liveliness().declare_token(keys.alive("planner", self.name))

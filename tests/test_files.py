@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 
@@ -268,3 +269,31 @@ def test_nested_json_and_complex_states_are_refused_in_one_line(tmp_path):
     with pytest.raises(DataFileError, match="states must be real numbers, got complex128"):
         load_history(tmp_path / "complex.npz", sim, gamma=0.99)
 
+
+
+GOOD = {"states": [[0.1, 0.0], [0.2, 0.1]], "actions": [1], "rewards": [0.5], "terminal": True}
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [  # each was read without a word: a typo'd policy became the random policy's, etc.
+        ({"polcy": 1}, "unknown field 'polcy'; an episode has states, actions, rewards"),
+        ({"terminal": None}, "missing field 'terminal'"),  # it was taken as cut short
+        ({"rewards": ["0.5"]}, "rewards must be a list of numbers, got '0.5'"),
+        ({"rewards": [True]}, "rewards must be a list of numbers, got True"),
+        ({"states": [[0.1, True], [0.2, 0.1]]}, "states must be lists of numbers, one a state"),
+        ({"actions": [True]}, "actions must be a list of integers, got True"),
+        ({"states": [[0.1, 0.0], [0.2]]}, "states must be lists of numbers, one a state, with"),
+    ],
+)
+def test_a_jsonl_episode_with_a_field_misspelt_or_of_the_wrong_kind_is_refused(
+    tmp_path, change, message
+):
+    from abcrl.files.datafile import DataFileError, load_history
+
+    episode = {**GOOD, **change}
+    episode = {k: v for k, v in episode.items() if v is not None}
+    path = tmp_path / "log.jsonl"
+    path.write_text(json.dumps(GOOD) + "\n" + json.dumps(episode) + "\n")
+    with pytest.raises(DataFileError, match=re.escape(f"{path}:2: {message}")):
+        load_history(path, envs.make("pendulum"), gamma=0.99)

@@ -207,6 +207,32 @@ def check_policy(policy: Policy, sim: Simulator) -> None:
 _READS = {LinearGreedyPolicy: "a basis", GridGreedyPolicy: "a grid", ForestGreedyPolicy: "trees"}
 
 
+#: A JSON Lines episode's fields: the first four in every episode.
+_EPISODE_FIELDS = ("states", "actions", "rewards", "terminal", "policy")
+
+
+def _numbers(value, where: str, field: str, kinds: str, form: str) -> np.ndarray:
+    """An episode's field as an array of numbers of ``kinds`` (numpy's: i u f), or one
+    line naming it: numpy would take "1" and true as numbers, and say of ragged rows only
+    that the shape is inhomogeneous."""
+    stack = [value]
+    while stack:  # JSON's true is no number here, though numpy would take it as 1
+        v = stack.pop()
+        if isinstance(v, list):
+            stack.extend(v)
+        elif isinstance(v, bool) or not isinstance(v, int | float) or (
+            isinstance(v, float) and "f" not in kinds
+        ):
+            raise DataFileError(f"{where}: {field} must be {form}, got {v!r}")
+    try:
+        out = np.asarray(value)
+    except (TypeError, ValueError):
+        raise DataFileError(f"{where}: {field} must be {form}, with rows of one length") from None
+    if out.size and out.dtype.kind not in kinds:  # e.g. an integer past 64 bits
+        raise DataFileError(f"{where}: {field} must be {form}, got {out.ravel()[0]!r}")
+    return out.astype(np.float64) if "f" in kinds else out
+
+
 def _read_jsonl(path: Path) -> tuple[list[tuple], list | None]:
     episodes, policies = [], None
     with path.open() as f:
@@ -249,16 +275,18 @@ def _read_jsonl(path: Path) -> tuple[list[tuple], list | None]:
                     f'header: add a first line {{"abcrl_history": {VERSION}, "policies": '
                     "[...]}, or drop policy (a file without a header is the random policy's)"
                 )
-            missing = {"states", "actions", "rewards"} - set(ep)
+            if unknown := sorted(set(ep) - set(_EPISODE_FIELDS)):  # a typo changes meaning
+                raise DataFileError(
+                    f"{where}: unknown field {unknown[0]!r}; an episode has "
+                    f"{', '.join(_EPISODE_FIELDS)} (policy with a header)"
+                )
+            missing = [k for k in _EPISODE_FIELDS[:4] if k not in ep]
             if missing:
-                raise DataFileError(f"{where}: missing field {sorted(missing)[0]!r}")
-            try:
-                states = np.asarray(ep["states"], dtype=np.float64)
-                actions = np.asarray(ep["actions"])
-                rewards = np.asarray(ep["rewards"], dtype=np.float64)
-            except (TypeError, ValueError) as exc:
-                raise DataFileError(f"{where}: {exc}") from None
-            terminal = ep.get("terminal", False)
+                raise DataFileError(f"{where}: missing field {missing[0]!r}")
+            states = _numbers(ep["states"], where, "states", "iuf", "lists of numbers, one a state")
+            actions = _numbers(ep["actions"], where, "actions", "iu", "a list of integers")
+            rewards = _numbers(ep["rewards"], where, "rewards", "iuf", "a list of numbers")
+            terminal = ep["terminal"]
             if not isinstance(terminal, bool):
                 raise DataFileError(f"{where}: terminal must be true or false, got {terminal!r}")
             policy = ep.get("policy", 0)

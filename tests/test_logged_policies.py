@@ -357,3 +357,20 @@ def test_data_generate_refuses_a_policy_file_it_cannot_use_in_one_line(tmp_path)
         )  # fmt: skip
         assert proc.returncode == 2, proc.stderr
         assert len(proc.stderr.strip().splitlines()) == 1 and text in proc.stderr, proc.stderr
+
+
+def test_a_planned_policy_refuses_states_of_another_width_naming_the_shape():
+    """A grid policy acted on 3-wide states of a 2-D grid; a basis failed inside numpy."""
+    from abcrl.basis import RBFBasis
+    from abcrl.grid import Grid
+    from abcrl.policies import GridGreedyPolicy, LinearGreedyPolicy
+
+    basis = RBFBasis(np.zeros(2), np.ones(2), 2)
+    linear = LinearGreedyPolicy(basis, np.zeros((3, basis.n_features)))
+    grid = Grid(np.zeros(2), np.ones(2), cells=3)
+    gridded = GridGreedyPolicy(grid, np.zeros((3, grid.n_points)))
+    for policy in (linear, gridded):
+        assert policy.act(np.zeros((4, 2))).tolist() == [0, 0, 0, 0]
+        for states in (np.zeros((4, 3)), np.zeros((4, 1)), np.zeros(4)):
+            with pytest.raises(ValueError, match=r"states must be \(n, 2\), got \(4"):
+                policy.act(states)

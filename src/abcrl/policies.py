@@ -94,7 +94,7 @@ class LinearGreedyPolicy(Policy):
         return self.weights.shape[0]
 
     def q_values(self, states: np.ndarray) -> np.ndarray:
-        return linear_q(self.basis.features(states), self.weights)
+        return linear_q(self.basis.features(checked_states(states, self.state_dim)), self.weights)
 
     def act(self, states: np.ndarray, u: np.ndarray | None = None) -> np.ndarray:
         return np.argmax(self.q_values(states), axis=1)
@@ -136,7 +136,7 @@ class GridGreedyPolicy(Policy):
         return self.grid.dim
 
     def q_values(self, states: np.ndarray) -> np.ndarray:
-        return self.grid.interpolate(self.q, states)
+        return self.grid.interpolate(self.q, checked_states(states, self.state_dim))
 
     def act(self, states: np.ndarray, u: np.ndarray | None = None) -> np.ndarray:
         return np.argmax(self.q_values(states), axis=1)
@@ -164,9 +164,7 @@ class ForestGreedyPolicy(Policy):
         return self.forest.inputs - 1
 
     def q_values(self, states: np.ndarray) -> np.ndarray:
-        states = np.asarray(states, dtype=np.float64)
-        if states.ndim != 2 or states.shape[1] != self.state_dim:
-            raise ValueError(f"states must be (n, {self.state_dim}), got {states.shape}")
+        states = checked_states(states, self.state_dim)
         n = len(states)
         x = np.empty((n * self.n_actions, self.forest.inputs))
         x[:, :-1] = np.repeat(states, self.n_actions, axis=0)
@@ -214,6 +212,15 @@ class EpsilonGreedyPolicy(Policy):
 
     def to_dict(self) -> dict[str, Any]:
         return {"kind": "epsilon-greedy", "epsilon": self.epsilon, "base": self.base.to_dict()}
+
+
+def checked_states(states, dim: int) -> np.ndarray:
+    """``states`` as (n, dim) floats, or ValueError naming the shape: a planned policy read
+    a wrong width silently (a grid's) or failed inside numpy (a basis's)."""
+    states = np.asarray(states, dtype=np.float64)
+    if states.ndim != 2 or states.shape[1] != dim:
+        raise ValueError(f"states must be (n, {dim}), got {states.shape}")
+    return states
 
 
 def linear_q(features: np.ndarray, weights) -> np.ndarray:

@@ -72,6 +72,14 @@ def test_report_prints_a_summary_and_draws_the_pictures(tmp_path):
     assert bad.returncode == 2
     assert "--axes 'phi,omega': give two different state variables of phi, phi_dot" in bad.stderr
 
+    # a hand-edited result.json: one line, not report's traceback
+    result = json.loads((out / "result.json").read_text())
+    (out / "result.json").write_text(json.dumps({**result, "values": None}))
+    edited = abcrl("report", str(out), "--no-plots")
+    assert edited.returncode == 2 and edited.stderr.count("\n") == 1, edited.stderr
+    assert "its files are not as abcrl wrote them (edited?)" in edited.stderr
+    (out / "result.json").write_text(json.dumps(result))
+
     # `abcrl report DIR | head -1` where head has already left: no traceback, SIGPIPE's status
     gone, stdout = os.pipe()
     os.close(gone)

@@ -52,7 +52,16 @@ def run(args: argparse.Namespace) -> int:
     except ReportError as exc:
         print(f"abcrl report: {exc}", file=sys.stderr)
         return 2
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
+        print(f"abcrl report: {args.dir}: {_not_as_written(exc)}", file=sys.stderr)
+        return 2
     return 0
+
+
+def _not_as_written(exc: Exception) -> str:
+    """A folder whose files abcrl did not write as they are (hand-edited, say): what broke."""
+    what = f"no field {exc.args[0]!r}" if isinstance(exc, KeyError) else str(exc).split("\n")[0]
+    return f"its files are not as abcrl wrote them (edited?): {what}"
 
 
 def _online(args: argparse.Namespace, axes: tuple[str, ...] | None) -> int:

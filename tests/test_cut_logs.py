@@ -61,3 +61,22 @@ def test_abc_simulates_a_cut_logs_episodes_as_long_as_the_log_cut_them(tmp_path)
                             str(tmp_path / "cut.jsonl"), "--json"], capture_output=True,
                            text=True, timeout=60, check=True)  # fmt: skip
     assert '"abc_horizon": 60' in check.stdout
+
+
+def test_data_join_refuses_logs_cut_at_two_lengths_as_check_would(tmp_path):
+    """Each file alone is cut at one length; joined, they were written and exit 0, and
+    data check and solve then refused the joined log."""
+    import json
+
+    for name, steps in (("a.jsonl", 5), ("b.jsonl", 7)):
+        states = [[0.1 * i, 0.0] for i in range(steps + 1)]
+        ep = {"states": states, "actions": [0] * steps, "rewards": [0.0] * steps,
+              "terminal": False}  # fmt: skip
+        (tmp_path / name).write_text(json.dumps(ep) + "\n")
+    out = subprocess.run(
+        [*ABCRL, "data", "join", "--env", "pendulum", "a.jsonl", "b.jsonl", "--out", "j.npz"],
+        capture_output=True, text=True, cwd=tmp_path, timeout=120,
+    )  # fmt: skip
+    assert out.returncode == 2, out.stderr
+    assert out.stderr.startswith("abcrl data join: the joined log: the log's episodes stop")
+    assert not (tmp_path / "j.npz").exists()

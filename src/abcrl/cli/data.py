@@ -14,12 +14,17 @@ import numpy as np
 from abcrl import envs
 from abcrl.cli.options import number, positive_int, seed, simulator
 from abcrl.envs import contract
-from abcrl.files.datafile import DataFileError, check_policy, load_history, save_history
+from abcrl.files.datafile import (
+    DataFileError,
+    check_policy,
+    load_history,
+    save_history,
+    steps_compared,
+)
 from abcrl.files.outdir import npz_fields, policy_from_npz
 from abcrl.history import join
 from abcrl.limits import check_data_size
 from abcrl.policies import EpsilonGreedyPolicy, Policy, policy_from_dict
-from abcrl.rollout import log_horizon
 from abcrl.sequential import SolveSettings, observe
 
 
@@ -176,8 +181,7 @@ def check(args: argparse.Namespace) -> int:
         return 2
     length = episodes.length
     try:  # what a job would compare them with: H, or the step count they were cut at
-        job_steps = log_horizon(np.minimum(length, horizon),
-                                episodes.terminated & (length <= horizon), horizon)  # fmt: skip
+        job_steps = steps_compared(episodes, horizon)
     except ValueError as exc:
         print(f"abcrl data check: {args.file}: {exc}", file=sys.stderr)
         return 2
@@ -239,6 +243,10 @@ def join_logs(args: argparse.Namespace) -> int:
         parts = [load_history(f, sim, gamma=gamma) for f in args.files]
         joined = join(parts)
         check_data_size(n_dat=int(joined.utility.size), horizon=SolveSettings().horizon)
+        try:  # each file may be whole alone, and the two cut at different lengths
+            steps_compared(joined, SolveSettings().horizon)
+        except ValueError as exc:
+            raise ValueError(f"the joined log: {exc}") from None
         save_history(args.out, joined)
     except ValueError as exc:  # a bad file, a bad suffix, too many episodes
         print(f"abcrl data join: {exc}", file=sys.stderr)

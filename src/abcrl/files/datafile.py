@@ -63,6 +63,15 @@ class DataFileError(ValueError):
     """A data file that cannot be used; the message names the place and the problem."""
 
 
+def steps_compared(episodes: Episodes, horizon: int) -> int:
+    """The step count a job simulates to compare with ``episodes`` once it has cut them at
+    ``horizon`` as it loads them (abcrl.rollout.log_horizon; ValueError if several)."""
+    length = episodes.length
+    return log_horizon(
+        np.minimum(length, horizon), episodes.terminated & (length <= horizon), horizon
+    )
+
+
 def load_history(
     path: str | Path,
     sim: Simulator,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+import warnings
 from pathlib import Path
 
 import pytest
@@ -70,3 +71,18 @@ def test_the_diagnostics_warnings_reach_python_as_warnings():
     with pytest.warns(DiagnosticsWarning, match="the statistic does not discriminate"):
         abcrl.solve("pendulum", n_dat=20, statistic="hoeffding", n_sam=100, n_rol=50,
                     eval_episodes=5)  # fmt: skip
+
+
+def test_results_are_equal_when_their_answers_are_and_to_dict_is_a_copy():
+    """Two runs of one job compared False (their seconds differ), and editing to_dict()'s
+    dict changed the result's values."""
+    kw = dict(n_dat=5, seed=1, n_sam=50, nearest=True, accept=3, n_rol=50, eval_episodes=5,
+              statistic="utility")  # fmt: skip
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        a, b = abcrl.solve("pendulum", **kw), abcrl.solve("pendulum", **kw)
+        other = abcrl.solve("pendulum", **{**kw, "seed": 2})
+    assert a == b and a != other
+    d = a.to_dict()
+    d["values"]["abc_lspi"] = -1.0
+    assert a.values["abc_lspi"] != -1.0 and a == b

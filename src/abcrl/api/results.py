@@ -7,6 +7,7 @@
 
 from __future__ import annotations
 
+import copy
 import shutil
 import warnings
 from dataclasses import dataclass
@@ -121,8 +122,8 @@ class Result:
         return float(self._result["epsilon"])
 
     def to_dict(self) -> dict[str, Any]:
-        """The JSON result, as ``--json`` prints it and result.json holds it."""
-        return self._result
+        """The JSON result, as ``--json`` prints it and result.json holds it (a copy)."""
+        return copy.deepcopy(self._result)
 
     def __repr__(self) -> str:
         values = ", ".join(f"{k}={v:.4g}" for k, v in self.values.items())
@@ -131,13 +132,15 @@ class Result:
         return f"<Result {self.env} seed={seed}: {self.posterior!r}; {values}{warn}>"
 
     def __eq__(self, other: object) -> bool:
+        """The same answer: model, posterior, policy, values and diagnostics of the same
+        job and seed; not the seconds it took, the tickets simulated on the way, nor which
+        workers computed it (so a cluster's result equals solve's, as it is meant to)."""
         if not isinstance(other, Result):
             return NotImplemented
         return (
-            self._result == other._result
+            _answer(self._result) == _answer(other._result)
             and self._run == other._run
             and _same_arrays(self._post, other._post)
-            and _same_arrays(self._tickets or {}, other._tickets or {})
             and self.policy.to_dict() == other.policy.to_dict()
         )
 
@@ -211,6 +214,16 @@ def _copy(source: Path, tmp: Path) -> None:
     for path in source.iterdir():
         if path.is_file():
             shutil.copy2(path, tmp / path.name)
+
+
+#: A result's fields that say how it was computed, not what it is (Result.__eq__).
+_BOOKKEEPING = (
+    "seconds", "job", "workers", "dropped", "refused", "journal", "cluster", "tickets_simulated",
+)  # fmt: skip
+
+
+def _answer(result: dict) -> dict:
+    return {k: v for k, v in result.items() if k not in _BOOKKEEPING}
 
 
 def _same_arrays(a: dict, b: dict) -> bool:

@@ -220,3 +220,21 @@ def test_report_on_an_experiments_folder_says_what_it_is(tmp_path):
     assert f"{tmp_path}: an experiment's folder (experiment.json): its table is summary.json" in (
         out.stderr
     ), out.stderr
+
+
+def test_an_smc_runs_out_folder_holds_its_last_generation_at_its_epsilon(tmp_path):
+    """tickets.npz and posterior.npz said every ticket was judged at the unused rejection
+    ε₀ (0.01), held whatever tickets the sampler had computed (solve 250, run 134 of one
+    job), and posterior.npz had no weights."""
+    out = tmp_path / "smc"
+    job = ["--env", "pendulum", "--ndat", "10", "--seed", "6", "--nrol", "100",
+           "--eval-episodes", "10", "--statistic", "utility", "--sampler", "smc",
+           "--smc-population", "20", "--smc-generations", "2"]  # fmt: skip
+    proc = abcrl("solve", *job, "--out", str(out), "--json")
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads(proc.stdout)
+    last = result["smc"]["generations"][-1]
+    with np.load(out / "tickets.npz") as t, np.load(out / "posterior.npz") as p:
+        assert t["ticket"].tolist() == list(range(last["needed"]))
+        assert np.all(t["epsilon"] == result["epsilon"]) and np.all(p["epsilon"] == last["epsilon"])
+        assert p["weight"].tolist() == result["posterior"]["weight"]

@@ -115,9 +115,10 @@ def summary(out: str | Path) -> str:
         )
     if tickets is not None:
         done = tickets["complete"]
+        which = "of the last generation" if "smc" in result else "kept"
         lines.append(
-            f"  tickets: {tickets['ticket'].size}, of which {int((~done).sum())} stopped early "
-            "(rejected for certain)"
+            f"  tickets {which}: {tickets['ticket'].size}, of which {int((~done).sum())} "
+            "stopped early (rejected for certain)"
         )
     if "plan_models" in result:
         lines.append(f"  planned in {pooled_line(result['plan_models'])}")

@@ -274,10 +274,17 @@ def contents(finished: FinishedRun) -> tuple[dict, dict | None, dict]:
         "epsilon0": e0,
     }
     tickets = None
+    if "smc" in result:  # ABC-SMC: its last generation, judged at that generation's ε
+        last = result["smc"]["generations"][-1]
+        nearest, kept = last["epsilon"], last["needed"]  # its tickets to its N-th acceptance
+    else:
+        kept = abc.rounds * n_sam
     if abc.tickets is not None:
-        tried = abc.tickets.take(abc.tickets.ticket < abc.rounds * n_sam)
-        tickets = _tickets(tried, e0, n_sam, nearest)
-    return run, tickets, _tickets(abc.posterior, e0, n_sam, nearest)
+        tickets = _tickets(abc.tickets.take(abc.tickets.ticket < kept), e0, n_sam, nearest)
+    posterior = _tickets(abc.posterior, e0, n_sam, nearest)
+    if "weight" in result.get("posterior", {}):  # ABC-SMC's importance weights
+        posterior["weight"] = np.asarray(result["posterior"]["weight"], dtype=np.float64)
+    return run, tickets, posterior
 
 
 def save_policy(path: Path, policy: Policy) -> None:

@@ -231,3 +231,18 @@ def test_no_early_rejection_is_an_smc_setting_now():
     SolveSettings(sampler="smc", abc=AbcSettings(early_rejection=False))  # not refused
     with pytest.raises(ValueError, match="rejection sampler's"):
         SolveSettings(sampler="smc", abc=AbcSettings(n_sam=500))
+
+
+def test_the_smc_kernel_is_a_flag_and_a_keyword_as_it_is_a_job_file_field():
+    """[smc] kernel existed in job files alone (no --smc-kernel, no smc_kernel keyword)."""
+    import argparse
+
+    from abcrl.api.jobs import make_job
+    from abcrl.cli import build_parser
+    from abcrl.cli.jobs import overrides
+
+    args = build_parser().parse_args(["solve", "--env", "pendulum", "--smc-kernel", "global"])
+    assert isinstance(args, argparse.Namespace)
+    assert overrides(args)["smc.kernel"] == "global"
+    job = make_job("pendulum", {"n_dat": 5, "sampler": "smc", "smc_kernel": "global"})
+    assert job.settings.smc.kernel == "global"

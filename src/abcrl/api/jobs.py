@@ -59,6 +59,7 @@ FIELDS: dict[str, tuple[str, str]] = {
     "smc_epsilon": ("smc", "epsilon"),
     "smc_budget": ("smc", "budget"),
     "smc_min_acceptance": ("smc", "min_acceptance"),
+    "smc_kernel": ("smc", "kernel"),
     "eval_episodes": ("evaluation", "episodes"),
     "eval_horizon": ("evaluation", "horizon"),
 }

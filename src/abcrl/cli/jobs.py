@@ -75,6 +75,7 @@ OVERRIDES: dict[str, tuple[str, Callable[[Any], Any]]] = {
     "smc_epsilon": ("smc.epsilon", _as_given),
     "smc_budget": ("smc.budget", _as_given),
     "smc_min_acceptance": ("smc.min_acceptance", _as_given),
+    "smc_kernel": ("smc.kernel", _as_given),
 }
 
 

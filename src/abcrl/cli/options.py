@@ -26,7 +26,7 @@ from abcrl.proposal import MAX_POPULATION
 from abcrl.rejection import AbcSettings
 from abcrl.seeding import check_seed
 from abcrl.sequential import SAMPLERS, SolveSettings
-from abcrl.smc import SmcSettings
+from abcrl.smc import KERNELS, SmcSettings
 from abcrl.statistics import STATISTICS
 from abcrl.value_iteration import GridSettings
 
@@ -366,6 +366,9 @@ def add_job(p: argparse.ArgumentParser) -> None:
         help="stop once this many tickets are needed (default 0: no budget)")  # fmt: skip
     opt("--smc-min-acceptance", type=number(low=0, high=1, low_open=True), metavar="RATE",
         help=f"stop at a generation accepting fewer (default {smc.min_acceptance:g})")
+    opt("--smc-kernel", choices=KERNELS,
+        help=f"the perturbation kernel: each ancestor's own covariance (local) or the "
+        f"population's (global) (default {smc.kernel})")  # fmt: skip
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument(
         "--out",

@@ -86,3 +86,19 @@ def test_results_are_equal_when_their_answers_are_and_to_dict_is_a_copy():
     d = a.to_dict()
     d["values"]["abc_lspi"] = -1.0
     assert a.values["abc_lspi"] != -1.0 and a == b
+
+
+def test_numpy_scalars_are_taken_as_python_numbers_and_bad_arguments_say_what_is_allowed():
+    """nearest=np.True_ was refused while np.int64 passed; LocalCluster refused np.int64(1)
+    and gave 'int object is not iterable' for allow=5; solve(None) said simulator 'None'."""
+    import numpy as np
+
+    from abcrl.api.jobs import make_job
+
+    job = make_job("pendulum", {"n_dat": np.int64(5), "nearest": np.True_, "accept": np.int64(3)})
+    assert job.settings.abc.nearest is True and job.settings.n_dat == 5
+    abcrl.LocalCluster(samplers=np.int64(1))  # not started: its workers start on `with`
+    with pytest.raises(TypeError, match="allow must be a module name or a list of them, got 5"):
+        abcrl.LocalCluster(allow=5)
+    with pytest.raises(TypeError, match=r"the simulator must be a name .* got None"):
+        abcrl.solve(None)

@@ -16,6 +16,7 @@ from abcrl import envs
 from abcrl.api.jobs import make_job
 from abcrl.api.online import Online, make_online
 from abcrl.api.results import Result, warn
+from abcrl.checks import check_int
 from abcrl.files.outdir import FinishedRun
 from abcrl.net.session import client_config, open_session
 from abcrl.services.coordinator.api import solve_on_cluster
@@ -37,10 +38,12 @@ class LocalCluster(contextlib.AbstractContextManager):
         allow: str | tuple[str, ...] | list[str] = (),
         verbose: bool = False,
     ) -> None:
-        for name, n in (("samplers", samplers), ("planners", planners)):
-            if not isinstance(n, int) or isinstance(n, bool):
-                raise TypeError(f"{name} must be an integer, got {n!r}")
-        allow = (allow,) if isinstance(allow, str) else tuple(allow)
+        samplers = check_int("samplers", samplers, low=1)  # numpy's integers too; the limit
+        planners = check_int("planners", planners, low=1)  # of workers a host is checked below
+        allow = (allow,) if isinstance(allow, str) else allow
+        if not isinstance(allow, list | tuple) or not all(isinstance(m, str) for m in allow):
+            raise TypeError(f"allow must be a module name or a list of them, got {allow!r}")
+        allow = tuple(allow)
         self._processes = _Processes(samplers, planners, verbose=verbose, allow=list(allow))
         self.allow = allow
         self._stack: contextlib.ExitStack | None = None

@@ -15,6 +15,8 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from abcrl import envs
 from abcrl.files.datafile import load_history
 from abcrl.files.jobfile import JobFileError, check_model, job_from_doc
@@ -101,6 +103,12 @@ def make_job(
     return Job(sim, settings, prior, data)
 
 
+def _plain(value: Any) -> Any:
+    """numpy's scalars as Python's, as a job file's TOML gives them: np.int64(5) and
+    np.True_ were taken and refused by turns."""
+    return value.item() if isinstance(value, np.generic) else value
+
+
 def _doc(
     simulator: str | Path, fields: Mapping[str, Any], caller: str
 ) -> tuple[dict, str, Path, Prior | None]:
@@ -110,6 +118,11 @@ def _doc(
     if unknown:
         raise TypeError(
             f"unknown keyword {unknown[0]!r}; allowed: {', '.join([*FIELDS, *TABLES])}"
+        )
+    if not isinstance(simulator, str | Path):
+        raise TypeError(
+            f"the simulator must be a name (e.g. 'pendulum', 'module:Class') or a job file's "
+            f"path, got {simulator!r}"
         )
     text = str(simulator)
     if text.endswith(".toml"):
@@ -135,7 +148,7 @@ def _doc(
         else:
             table, field = FIELDS[key]
             target = doc if not table else doc.setdefault(table, {})
-            target[field] = str(value) if key == "data" else value
+            target[field] = str(value) if key == "data" else _plain(value)
     if "data" in fields and "n_dat" in fields:
         raise ValueError(f"{where}: give exactly one of n_dat (draw the data) and data (a log)")
     if "data" in fields:

@@ -297,3 +297,20 @@ def test_a_jsonl_episode_with_a_field_misspelt_or_of_the_wrong_kind_is_refused(
     path.write_text(json.dumps(GOOD) + "\n" + json.dumps(episode) + "\n")
     with pytest.raises(DataFileError, match=re.escape(f"{path}:2: {message}")):
         load_history(path, envs.make("pendulum"), gamma=0.99)
+
+
+def test_an_npz_whose_arrays_disagree_says_which_ones(tmp_path):
+    """lengths one short was blamed on terminal; rewards of shape (56, 1) on the row count."""
+    from abcrl.files.datafile import DataFileError, load_history
+
+    arrays = {"states": np.zeros((4, 2)), "actions": np.zeros(2, dtype=np.int64),
+              "rewards": np.zeros(2), "lengths": np.array([1, 1]),
+              "terminal": np.array([True, True])}  # fmt: skip
+    for change, message in (
+        ({"terminal": np.array([True, True, False])}, "lengths has 2 entries and terminal 3"),
+        ({"rewards": np.zeros((2, 1))}, "rewards must be one number a step, shape"),
+    ):
+        path = tmp_path / "log.npz"
+        np.savez(path, **{**arrays, **change})
+        with pytest.raises(DataFileError, match=re.escape(message)):
+            load_history(path, envs.make("pendulum"), gamma=0.99)

@@ -328,14 +328,20 @@ def _read_npz(path: Path) -> tuple[list[tuple], list | None]:
     if lengths.ndim != 1 or lengths.dtype.kind not in "iu" or np.any(lengths < 0):
         raise DataFileError(f"{path}: lengths must be a 1-D array of non-negative integers")
     n = lengths.size
-    if arrays["terminal"].shape != (n,) or arrays["terminal"].dtype != bool:
-        raise DataFileError(f"{path}: terminal must be {n} booleans, one per episode")
-    if arrays["actions"].shape[:1] != (lengths.sum(),) or arrays["rewards"].shape != (
-        lengths.sum(),
-    ):
+    terminal = arrays["terminal"]
+    if terminal.ndim == 1 and terminal.size != n:  # which of the two is short is not known
         raise DataFileError(
-            f"{path}: actions and rewards must have sum(lengths) = {lengths.sum()} rows"
+            f"{path}: lengths has {n} entries and terminal {terminal.size}: one each per episode"
         )
+    if terminal.shape != (n,) or terminal.dtype != bool:
+        raise DataFileError(f"{path}: terminal must be {n} booleans, one per episode")
+    for name in ("actions", "rewards"):
+        got = arrays[name].shape
+        if got != (lengths.sum(),):
+            raise DataFileError(
+                f"{path}: {name} must be one number a step, shape (sum(lengths),) = "
+                f"({lengths.sum()},), got {got}"
+            )
     if arrays["states"].ndim != 2 or arrays["states"].shape[0] != lengths.sum() + n:
         raise DataFileError(
             f"{path}: states must have sum(lengths) + episodes = {lengths.sum() + n} rows"

@@ -505,3 +505,14 @@ def test_a_journaled_simulator_that_cannot_be_made_here_is_a_usage_error_naming_
     said = r"loop loop-x: its simulator cannot be made here: cannot load simulator 'abcrl_no"
     with pytest.raises(UsageError, match=said):
         journaled_simulator("loop loop-x", record)
+
+
+def test_abcrl_jobs_says_an_smc_generation_is_one_not_a_ticket_it_accepted():
+    """It said 'finished: ticket 0 at ε=1.556' of a generation, which plans nothing."""
+    from abcrl.cli.journal import _state
+
+    row = {"id": "job-abc-g2", "state": "finished", "result": {"ticket": 0, "epsilon": 1.5561}}
+    assert _state(row) == "finished: generation 2 of job-abc at ε=1.556"
+    row = {"id": "job-abc", "state": "finished",
+           "result": {"ticket": 7, "epsilon": 0.5, "abc_lspi": -40.0}}  # fmt: skip
+    assert _state(row) == "finished: ticket 7 at ε=0.5, its policy's value -40.000"

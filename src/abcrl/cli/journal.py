@@ -103,6 +103,8 @@ def _state(r: dict) -> str:
     if not isinstance(ticket, int) or isinstance(ticket, bool):
         return "finished (its result in the journal is unreadable)"
     shown = f" at ε={eps:.4g}" if _is_number(eps) else ""
+    if (run_id := smc_run_of(r["id"])) != r["id"]:  # ABC-SMC's generation g ≥ 1, unplanned
+        return f"finished: generation {r['id'][len(run_id) + 2 :]} of {run_id}{shown}"
     # Whichever planner planned it (--planner): the value of the policy it handed back.
     shown += f", its policy's value {value:.3f}" if _is_number(value) else ""
     return f"finished: ticket {ticket}{shown}"

@@ -102,3 +102,15 @@ def test_numpy_scalars_are_taken_as_python_numbers_and_bad_arguments_say_what_is
         abcrl.LocalCluster(allow=5)
     with pytest.raises(TypeError, match=r"the simulator must be a name .* got None"):
         abcrl.solve(None)
+
+
+def test_save_and_load_say_what_they_take():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        result = abcrl.solve("pendulum", n_dat=5, n_sam=50, nearest=True, accept=3, n_rol=50,
+                             eval_episodes=5, statistic="utility")  # fmt: skip
+    for call in (lambda: abcrl.load(None), lambda: result.save(None)):
+        with pytest.raises(TypeError, match="takes a folder's path"):
+            call()
+    with pytest.raises(TypeError, match="force must be True or False, got 'yes'"):
+        result.save("somewhere", force="yes")

@@ -149,6 +149,9 @@ class Result:
     def save(self, out: str | Path, *, force: bool = False) -> Path:
         """Write the ``--out`` folder (report, load and the CLI read it); ``force`` replaces
         an earlier run's folder. OutDirError (a ValueError) if it cannot."""
+        _check_path("save", out)
+        if not isinstance(force, bool):
+            raise TypeError(f"force must be True or False, got {force!r}")
         try:
             check_out(out, force=force)
             if self._finished is not None:
@@ -161,6 +164,7 @@ class Result:
         except OutDirError as exc:  # the folder rules are --out's: said in Python's words
             text = str(exc).removeprefix("--out ").replace("give --force", "give force=True")
             text = text.replace("an earlier --out", "an earlier save or --out")
+            text = text.replace("cannot write --out ", "cannot save to ")
             raise OutDirError(text) from None
         return Path(out)
 
@@ -183,6 +187,7 @@ def warn(result: Result) -> Result:
 
 def load(out: str | Path) -> Result:
     """The :class:`Result` an ``--out`` folder holds (``abcrl solve/run --out DIR``)."""
+    _check_path("load", out)
     out = Path(out)
     if not out.is_dir():
         raise report.ReportError(
@@ -214,6 +219,11 @@ def _copy(source: Path, tmp: Path) -> None:
     for path in source.iterdir():
         if path.is_file():
             shutil.copy2(path, tmp / path.name)
+
+
+def _check_path(what: str, out: object) -> None:
+    if not isinstance(out, str | Path) or not str(out).strip():
+        raise TypeError(f"{what} takes a folder's path (a str or Path), got {out!r}")
 
 
 #: A result's fields that say how it was computed, not what it is (Result.__eq__).

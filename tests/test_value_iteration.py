@@ -148,7 +148,7 @@ def _raw(msg: dict) -> bytes:
 
 
 def test_grids_too_large_or_of_too_many_dimensions_are_refused_by_name():
-    with pytest.raises(ValueError, match=r"has 4: use --planner lspi"):
+    with pytest.raises(ValueError, match=r"has 4: use --planner lspi or fqi"):
         check_grid_size(GridSettings(), 4, 2)
     with pytest.raises(ValueError, match=r"grid points × actions \(2000\^2 × 3\)"):
         check_grid_size(GridSettings(cells=2000), 2, 3)

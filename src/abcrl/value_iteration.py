@@ -75,7 +75,7 @@ def check_grid_size(
     if state_dim > MAX_GRID_DIM:
         raise ValueError(
             f"value iteration plans on a grid, for up to {MAX_GRID_DIM} state dimensions; "
-            f"this simulator has {state_dim}: use --planner lspi"
+            f"this simulator has {state_dim}: use --planner lspi or fqi"
         )
     points = settings.cells**state_dim
     for what, value, limit in (

@@ -455,7 +455,9 @@ def test_run_reads_a_logged_history(suffix, tmp_path):
 
 def test_a_malformed_history_exits_2(tmp_path):
     path = tmp_path / "bad.jsonl"
-    path.write_text('{"states": [[0, 0], [0.1, 0]], "actions": [7], "rewards": [1]}\n')
+    path.write_text(
+        '{"states": [[0, 0], [0.1, 0]], "actions": [7], "rewards": [1], "terminal": true}\n'
+    )
     proc = subprocess.run(
         [*ABCRL, "run", "--env", "pendulum", "--data", str(path)],
         capture_output=True,

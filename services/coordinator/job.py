@@ -87,13 +87,13 @@ class Progress:
     nearest_of: int = 0
 
 
-
 def wire_spec(job_id: str, job: TicketJob) -> bytes:
     """The job spec as samplers receive it; JobUnsendable if it breaks the wire's limits."""
     try:
         return encode("job_spec", job_to_wire(job_id, job))
     except ProtocolError as exc:
         raise JobUnsendable(f"the job cannot be sent to workers: {exc.detail}") from None
+
 
 class ClusterJob:
     """The coordinator side of one job on one zenoh session.

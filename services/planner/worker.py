@@ -162,8 +162,11 @@ class Planner(Worker):
         self.log.info("planning job=%s in %s", job, sim.name)
         t0 = time.perf_counter()
 
+        def abandoned() -> bool:
+            return self._abandoned(job, received, deadline, req["nonce"])
+
         def between_chunks() -> None:  # inside rollouts a slow simulator makes long
-            if self._abandoned(job, received, deadline, req["nonce"]):
+            if abandoned():
                 raise PlanCancelled("plan cancelled between two chunks of rollout steps")
 
         try:
@@ -178,7 +181,7 @@ class Planner(Worker):
                     lspi=settings,
                     grid=grid,
                     fqi=fqi,
-                    should_stop=lambda: self._abandoned(job, received, deadline, req["nonce"]),
+                    should_stop=abandoned,
                 )
         except PlanCancelled:
             self.drop(

@@ -54,7 +54,7 @@ def compute_in_passes(
         1, min(max_rows // job.n_trj, int(MAX_PASS_STEPS // (job.n_trj * job.horizon * cost)))
     )
     parts, a, size, last_pace = [], k0, 1, None
-    checked, paused = time.perf_counter(), 0.0
+    checked = paused = 0.0  # per pass: when keep_going was last asked, and how long it took
 
     def inside() -> None:  # between two chunks of steps of a pass
         nonlocal checked, paused
@@ -71,8 +71,8 @@ def compute_in_passes(
         if parts and keep_going is not None and not keep_going():
             raise LeaseAbandoned(f"[{k0}, {k1}) abandoned at ticket {a}")
         b = min(a + size, k1)
-        started, paused = time.perf_counter(), 0.0
-        checked = started
+        checked = started = time.perf_counter()
+        paused = 0.0
         with pausing(inside):
             parts.append(compute_tickets(job, a, b))
         elapsed = time.perf_counter() - started - paused

@@ -256,9 +256,7 @@ def journaled_simulator(what: str, record: dict) -> envs.Simulator:
     except (KeyError, TypeError) as exc:
         raise JournalError(f"{what}: its journaled record is unusable: {exc!r}") from None
     try:
-        return envs.make(spec, config=config)
-    except envs.SimulatorNotAllowed:
-        raise
+        return envs.make(spec, config=config)  # this process allows any module
     except (ValueError, TypeError) as exc:
         raise UsageError(
             f"{what}: its simulator cannot be made here: {exc} (resume with the PYTHONPATH "

@@ -98,7 +98,7 @@ def online(args: argparse.Namespace) -> int:
     return as_coordinator(args, "online", _online)
 
 
-def _new_loop(args: argparse.Namespace) -> tuple[OnlineLoop, dict]:
+def _new_loop(args: argparse.Namespace, owner: str | None) -> tuple[OnlineLoop, dict]:
     """The loop the flags describe, and the record every round's journal entry keeps."""
     try:
         sim, settings, prior, data, data_path = resolve_job(args)
@@ -112,7 +112,7 @@ def _new_loop(args: argparse.Namespace) -> tuple[OnlineLoop, dict]:
         raise UsageError(str(exc)) from None
     record = {
         # under the coordinator's name, as its jobs (the TLS ACL's rule: abcrl.net.keys)
-        "loop": keys.owned(f"loop-{uuid.uuid4().hex[:12]}", config_owner(args.config)),
+        "loop": keys.owned(f"loop-{uuid.uuid4().hex[:12]}", owner),
         "env": envs.spec_of(sim),
         "simulator_config": envs.config_of(sim),
         "settings": settings.to_dict(),
@@ -191,12 +191,15 @@ def _loop_conflict(args: argparse.Namespace, on: OnlineSettings) -> str | None:
 
 
 def _online(args: argparse.Namespace, log, journal: Journal | None) -> int:
-    client_config(args.connect or [], config_file=args.config)  # ConfigError before any work
+    conf = client_config(args.connect or [], config_file=args.config)  # ConfigError now
     if args.resume and journal is None:
         raise UsageError("--resume needs the journal; drop --no-journal")
     if getattr(args, "out", None):
         check_out(args.out, force=args.force)
-    loop, record = _resumed_loop(args, journal) if args.resume else _new_loop(args)
+    if args.resume:
+        loop, record = _resumed_loop(args, journal)
+    else:
+        loop, record = _new_loop(args, config_owner(conf))
     loop_id = record["loop"]
     known = {j["id"] for j in journal.jobs()} if journal is not None else set()
     journaled = [f"{loop_id}-r1" in known]

@@ -147,8 +147,8 @@ def as_coordinator(args: argparse.Namespace, command: str, body) -> int:
 
 
 def _run(args: argparse.Namespace, log, journal: Journal | None) -> int:
-    client_config(args.connect or [], config_file=args.config)  # ConfigError before any work
-    owner = config_owner(args.config)  # the job id goes under it (the TLS ACL's rule)
+    conf = client_config(args.connect or [], config_file=args.config)  # ConfigError now
+    owner = config_owner(conf)  # the job id goes under it (the TLS ACL's rule)
     job = job_to_run(args, journal)
     if job.finished is not None:  # resuming a job that had already finished
         print(f"abcrl run: job {args.resume} had already finished", file=sys.stderr)

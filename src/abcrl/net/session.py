@@ -43,13 +43,11 @@ def _zenoh_says(exc: zenoh.ZError) -> str:
 NAME_METADATA = "abcrl_name"
 
 
-def config_owner(config_file: str | None) -> str | None:
+def config_owner(conf: zenoh.Config) -> str | None:
     """The name a coordinator's job ids go under (abcrl.net.keys.owned): ``metadata.
     abcrl_name`` of its zenoh config, which under TLS is its certificate's name."""
-    if not config_file:
-        return None
     try:
-        meta = json.loads(_base(config_file).get_json("metadata"))
+        meta = json.loads(conf.get_json("metadata"))
     except (zenoh.ZError, ValueError):
         return None
     name = meta.get(NAME_METADATA) if isinstance(meta, dict) else None
@@ -58,9 +56,7 @@ def config_owner(config_file: str | None) -> str | None:
     try:
         return keys.check_name(name) if isinstance(name, str) else keys.check_name(repr(name))
     except ValueError as exc:
-        raise ConfigError(
-            f"zenoh config file {config_file!r}: metadata.{NAME_METADATA}: {exc}"
-        ) from None
+        raise ConfigError(f"zenoh config: metadata.{NAME_METADATA}: {exc}") from None
 
 
 def _base(config_file: str | None) -> zenoh.Config:
